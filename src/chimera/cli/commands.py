@@ -1,0 +1,14 @@
+"""Import every command module so that each registers itself on the app."""
+
+from chimera.cli import (  # noqa: F401
+    config_cmd,
+    demo_cmd,
+    eval_cmd,
+    info_cmd,
+    map_cmd,
+    pgo_cmd,
+    register_cmd,
+    run_cmd,
+    synth_cmd,
+    vio_cmd,
+)

@@ -1,0 +1,1 @@
+"""(placeholder: command module to be written)"""

@@ -1,0 +1,70 @@
+"""Typed configuration: pydantic sections that reject unknown keys, loaded from and dumped to YAML.
+
+Every stage defines its own section model deriving from :class:`Section`; a run saves the
+resolved configuration so that it can be reproduced.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, TypeVar
+
+import yaml
+from pydantic import BaseModel, ConfigDict, ValidationError
+
+from chimera.errors import ConfigError
+
+S = TypeVar("S", bound="Section")
+
+
+class Section(BaseModel):
+    """A configuration section: typos fail loudly with the key's name."""
+
+    model_config = ConfigDict(extra="forbid", validate_assignment=True)
+
+
+def format_validation_error(err: ValidationError, source: str) -> str:
+    """One line per bad key, e.g. ``frontend.max_features: Input should be a valid integer``."""
+    lines = []
+    for e in err.errors():
+        key = ".".join(str(p) for p in e["loc"]) or "<root>"
+        msg = "unknown key" if e["type"] == "extra_forbidden" else e["msg"]
+        lines.append(f"{source}: {key}: {msg}")
+    return "\n".join(lines)
+
+
+def load_yaml(path: str | Path) -> dict[str, Any]:
+    """Read a YAML mapping (accepting OpenCV's ``%YAML:1.0`` header), with errors naming the file."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as e:
+        raise ConfigError(f"{path}: cannot read: {e.strerror}") from None
+    if text.startswith("%YAML:"):
+        text = text.split("\n", 1)[1] if "\n" in text else ""
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as e:
+        raise ConfigError(f"{path}: not valid YAML: {e}") from None
+    if data is None:
+        return {}
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path}: expected a mapping at the top level")
+    return data
+
+
+def load_section(model: type[S], path: str | Path | None) -> S:
+    """Build ``model`` from a YAML file (or its defaults when ``path`` is None)."""
+    if path is None:
+        return model()
+    try:
+        return model.model_validate(load_yaml(path))
+    except ValidationError as e:
+        raise ConfigError(format_validation_error(e, str(path))) from None
+
+
+def dump_yaml(config: BaseModel, path: str | Path) -> None:
+    """Write a resolved configuration atomically."""
+    from chimera.io.atomic import atomic_write_text
+
+    atomic_write_text(path, yaml.safe_dump(config.model_dump(mode="json"), sort_keys=False))

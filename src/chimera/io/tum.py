@@ -1,0 +1,64 @@
+"""TUM trajectory files: ``timestamp tx ty tz qx qy qz qw`` per line, seconds, '#' comments."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from chimera.errors import DataError
+from chimera.io.atomic import atomic_open
+from chimera.io.trajectory import Trajectory
+
+
+def read_tum(path: str | Path) -> Trajectory:
+    """Read and validate a TUM file; every problem names the file and line."""
+    path = Path(path)
+    if not path.is_file():
+        raise DataError("file not found", path)
+    rows: list[list[float]] = []
+    lines: list[int] = []
+    with path.open() as f:
+        for lineno, raw in enumerate(f, start=1):
+            line = raw.strip()
+            if not line or line.startswith("#"):
+                continue
+            parts = line.replace(",", " ").split()
+            if len(parts) != 8:
+                raise DataError(
+                    f"expected 8 values (timestamp tx ty tz qx qy qz qw), got {len(parts)}",
+                    path,
+                    lineno,
+                )
+            try:
+                vals = [float(p) for p in parts]
+            except ValueError:
+                raise DataError(f"not a number in {line!r}", path, lineno) from None
+            if not np.all(np.isfinite(vals)):
+                raise DataError("NaN or infinite value", path, lineno)
+            if np.linalg.norm(vals[4:]) < 1e-6:
+                raise DataError("zero quaternion", path, lineno)
+            if rows and vals[0] <= rows[-1][0]:
+                what = "duplicate" if vals[0] == rows[-1][0] else "unsorted"
+                raise DataError(
+                    f"{what} timestamp {parts[0]} (previous {rows[-1][0]!r} at line {lines[-1]})",
+                    path,
+                    lineno,
+                )
+            rows.append(vals)
+            lines.append(lineno)
+    if not rows:
+        raise DataError("no poses in file", path)
+    a = np.asarray(rows)
+    q = a[:, [7, 4, 5, 6]]
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    return Trajectory(a[:, 0].copy(), a[:, 1:4].copy(), q)
+
+
+def write_tum(path: str | Path, traj: Trajectory) -> None:
+    """Write atomically at full float precision."""
+    with atomic_open(path) as f:
+        f.write("# timestamp tx ty tz qx qy qz qw\n")
+        for t, p, q in zip(traj.stamps, traj.positions, traj.quats_wxyz, strict=True):
+            vals = (t, p[0], p[1], p[2], q[1], q[2], q[3], q[0])
+            f.write(" ".join(repr(float(v)) for v in vals) + "\n")
