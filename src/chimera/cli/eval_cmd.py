@@ -1,1 +1,167 @@
-"""(placeholder: command module to be written)"""
+"""``chimera eval ate|rpe|map``: score trajectories and maps against ground truth."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from enum import StrEnum
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import typer
+from rich.console import Console
+from rich.table import Table
+
+from chimera.cli.app import console, eval_app
+
+if TYPE_CHECKING:
+    from chimera.eval.map_metrics import MapMetrics
+    from chimera.eval.trajectory_metrics import TrajectoryErrors
+
+stdout = Console()
+
+
+class AlignChoice(StrEnum):
+    se3 = "se3"
+    sim3 = "sim3"
+    none = "none"
+
+
+class DeltaUnitChoice(StrEnum):
+    m = "m"
+    s = "s"
+    frames = "frames"
+
+
+GT_HELP = "Ground truth: a TUM file or an EuRoC dataset folder (the one holding mav0/)."
+EST_HELP = "Estimated trajectory, TUM format (timestamp tx ty tz qx qy qz qw, seconds)."
+MAX_DIFF_HELP = "Largest time difference [s] at which an estimated and a true pose are paired."
+
+
+def trajectory_table(rows: Sequence[tuple[str, TrajectoryErrors]]) -> Table:
+    """One row per result: translation statistics in metres, the rotation RMSE in degrees.
+
+    80 columns wide at most; std and min are in the JSON.
+    """
+    table = Table(title="trajectory error \\[m]", title_justify="left")
+    for col in ("metric", "rmse", "mean", "median", "max", "rot rmse \\[°]", "pairs"):
+        table.add_column(col, justify="left" if col == "metric" else "right", no_wrap=True)
+    for name, r in rows:
+        s = r.stats
+        rot = r.summary()["rotation_deg"]["rmse"]
+        table.add_row(
+            name,
+            *(f"{s[k]:.4f}" for k in ("rmse", "mean", "median", "max")),
+            f"{rot:.3f}",
+            str(r.pairs),
+        )
+    return table
+
+
+def map_table(m: MapMetrics) -> Table:
+    table = Table(title=f"map accuracy (threshold {m.threshold:g} m)", title_justify="left")
+    table.add_column("metric")
+    table.add_column("value", justify="right")
+    for name, value in m.table_rows():
+        table.add_row(name, value)
+    return table
+
+
+def _label(r: TrajectoryErrors) -> str:
+    if r.kind == "ate":
+        return f"ATE {r.align}"
+    return f"RPE {r.delta:g} {r.delta_unit}" + ("" if r.align == "none" else f" {r.align}")
+
+
+@eval_app.command(
+    epilog="Example: [bold]chimera eval ate data/V1_01_easy runs/latest/trajectory.tum "
+    "--align se3 --output-dir eval[/]",
+)
+def ate(
+    gt: Path = typer.Argument(..., help=GT_HELP),
+    est: Path = typer.Argument(..., help=EST_HELP),
+    align: AlignChoice = typer.Option(
+        AlignChoice.se3, "--align", help="se3 (stereo/VIO), sim3 (monocular: also scale), none."
+    ),
+    max_time_diff: float = typer.Option(0.01, "--max-time-diff", help=MAX_DIFF_HELP),
+    output_dir: Path = typer.Option(Path("."), "--output-dir", "-o", help="Where ate.json/png go."),
+) -> None:
+    """Absolute trajectory error: associate stamps, align (Umeyama), score every pose."""
+    from chimera.eval.trajectory_metrics import ate as compute_ate
+    from chimera.eval.trajectory_metrics import load_trajectory
+
+    result = compute_ate(load_trajectory(gt), load_trajectory(est), align.value, max_time_diff)
+    _report(result, output_dir, gt, est)
+
+
+@eval_app.command(
+    epilog="Example: [bold]chimera eval rpe gt.tum est.tum --delta 1 --delta-unit m[/]",
+)
+def rpe(
+    gt: Path = typer.Argument(..., help=GT_HELP),
+    est: Path = typer.Argument(..., help=EST_HELP),
+    delta: float = typer.Option(1.0, "--delta", help="Distance between the two poses of a pair."),
+    delta_unit: DeltaUnitChoice = typer.Option(
+        DeltaUnitChoice.m, "--delta-unit", help="m (travelled path), s, or frames."
+    ),
+    align: AlignChoice = typer.Option(
+        AlignChoice.none, "--align", help="Rigid alignment leaves RPE unchanged; sim3 fixes scale."
+    ),
+    max_time_diff: float = typer.Option(0.01, "--max-time-diff", help=MAX_DIFF_HELP),
+    output_dir: Path = typer.Option(Path("."), "--output-dir", "-o", help="Where rpe.json/png go."),
+) -> None:
+    """Relative pose error (drift) over consecutive pose pairs DELTA apart."""
+    from chimera.eval.trajectory_metrics import load_trajectory
+    from chimera.eval.trajectory_metrics import rpe as compute_rpe
+
+    result = compute_rpe(
+        load_trajectory(gt),
+        load_trajectory(est),
+        delta=delta,
+        delta_unit=delta_unit.value,
+        align=align.value,
+        max_time_diff=max_time_diff,
+    )
+    _report(result, output_dir, gt, est)
+
+
+def _report(result: TrajectoryErrors, output_dir: Path, gt: Path, est: Path) -> None:
+    from chimera.eval.results import save_trajectory_result
+
+    json_path, png_path = save_trajectory_result(
+        result,
+        output_dir,
+        extra={"gt": str(gt), "est": str(est)},
+        title=f"{est.name} vs {gt.name}",
+    )
+    stdout.print(trajectory_table([(_label(result), result)]))
+    console.print(f"wrote {json_path} and {png_path}")
+
+
+@eval_app.command(
+    name="map",
+    epilog="Example: [bold]chimera eval map runs/latest/semantic_mesh.ply "
+    "data/room/semantics/gt_labeled_points.npz --labels data/room/semantics/labels.csv[/]",
+)
+def map_(
+    mesh: Path = typer.Argument(..., help="Reconstructed mesh (PLY); its vertices are scored."),
+    gt_points: Path = typer.Argument(
+        ..., help="Ground-truth surface points: .npz with points (N,3) and labels (N,)."
+    ),
+    labels: Path | None = typer.Option(
+        None,
+        "--labels",
+        help="labels.csv (id,name,red,green,blue) to read vertex labels from the mesh colours "
+        "when the PLY has no per-vertex 'label' property.",
+    ),
+    threshold: float = typer.Option(0.05, "--threshold", help="Inlier distance [m]."),
+    output_dir: Path = typer.Option(Path("."), "--output-dir", "-o", help="Where map.json goes."),
+) -> None:
+    """Map accuracy and completeness, and semantic accuracy and mIoU by nearest-neighbour labels."""
+    from chimera.eval.map_metrics import evaluate_map_files
+    from chimera.io.atomic import atomic_write_json
+
+    metrics = evaluate_map_files(mesh, gt_points, labels, threshold)
+    json_path = output_dir / "map.json"
+    atomic_write_json(json_path, {**metrics.summary(), "mesh": str(mesh), "gt": str(gt_points)})
+    stdout.print(map_table(metrics))
+    console.print(f"wrote {json_path}")

@@ -1,1 +1,110 @@
-"""(placeholder: command module to be written)"""
+"""``chimera map``: metric-semantic TSDF map and meshes of a sequence."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+from chimera.cli.app import app, console
+
+
+@app.command(
+    "map",
+    epilog="Example: [bold]chimera map data/room --ground-truth-poses --output-dir out/map[/]",
+)
+def map_command(
+    dataset: Path = typer.Argument(
+        ..., help="EuRoC-format dataset root (the folder holding mav0/)."
+    ),
+    trajectory: Path | None = typer.Option(
+        None, "--trajectory", help="TUM file of body poses T_world_body (e.g. from chimera vio)."
+    ),
+    ground_truth_poses: bool = typer.Option(
+        False, "--ground-truth-poses", help="Use the dataset's ground-truth body poses."
+    ),
+    depth: str = typer.Option("depth0", "--depth", help="Depth source: depth0 or stereo (SGBM)."),
+    voxel_size: float | None = typer.Option(
+        None, "--voxel-size", help="Voxel size [m] (default 0.05)."
+    ),
+    output_dir: Path = typer.Option(
+        Path("map_output"), "--output-dir", help="Folder for the outputs."
+    ),
+    config: Path | None = typer.Option(
+        None, "--config", help="YAML MappingConfig overriding defaults."
+    ),
+    stride: int | None = typer.Option(None, "--stride", help="Integrate every n-th frame."),
+) -> None:
+    """Fuse depth + labels into a sparse TSDF; write the semantic and grey meshes and stats."""
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TextColumn,
+        TimeRemainingColumn,
+    )
+
+    from chimera.config import dump_yaml, load_section
+    from chimera.errors import ConfigError, DataError
+    from chimera.io.euroc import EurocDataset, ns_to_seconds
+    from chimera.io.tum import read_tum
+    from chimera.semantics import (
+        FrameStats,
+        MappingConfig,
+        build_map,
+        interpolate_poses,
+        write_map,
+    )
+
+    if (trajectory is None) == (not ground_truth_poses):
+        raise ConfigError("give exactly one of --trajectory TRAJ.tum and --ground-truth-poses")
+    if depth not in ("depth0", "stereo"):
+        raise ConfigError(f"--depth must be depth0 or stereo, got {depth!r}")
+    cfg = load_section(MappingConfig, config)
+    overrides: dict[str, object] = {"depth_source": depth}
+    if voxel_size is not None:
+        overrides["voxel_size"] = voxel_size
+    if stride is not None:
+        overrides["frame_stride"] = stride
+    try:
+        cfg = MappingConfig.model_validate({**cfg.model_dump(), **overrides})
+    except ValueError as e:
+        raise ConfigError(f"invalid mapping option: {e}") from None
+
+    ds = EurocDataset.open(dataset)
+    for p in ds.problems:
+        console.print(f"[yellow]warning:[/] {p}")
+    if ground_truth_poses:
+        if ds.ground_truth is None:
+            raise DataError("dataset has no ground truth (use --trajectory)", ds.root / "mav0")
+        traj = ds.ground_truth.trajectory()
+    else:
+        traj = read_tum(trajectory)
+    poses, have_pose = interpolate_poses(traj, ns_to_seconds(ds.stereo_stamps_ns))
+    if not have_pose.any():
+        raise DataError(
+            "no camera frame lies within the trajectory's time span", trajectory or dataset
+        )
+
+    n_todo = len(range(0, len(ds), cfg.frame_stride))
+    columns = (TextColumn("[bold]map[/]"), BarColumn(), MofNCompleteColumn())
+    with Progress(
+        *columns, TextColumn("{task.fields[ms]}"), TimeRemainingColumn(), console=console
+    ) as progress:
+        task = progress.add_task("map", total=n_todo, ms="")
+
+        def on_frame(k: int, st: FrameStats | None) -> None:
+            ms = "no pose" if st is None else f"{st.seconds * 1e3:6.1f} ms/frame"
+            progress.update(task, advance=1, ms=ms)
+
+        result = build_map(ds, poses, have_pose, cfg, on_frame)
+
+    labels_csv = ds.root / "semantics" / "labels.csv"
+    stats = write_map(output_dir, result, ds.labels, labels_csv)
+    dump_yaml(cfg, output_dir / "map_config.yaml")
+    console.print(
+        f"{stats['frames']} frames, {stats['ms_per_frame_mean']:.1f} ms/frame mean "
+        f"({stats['ms_per_frame_p95']:.1f} p95), {stats['blocks']} blocks, "
+        f"{stats['memory_mb']:.1f} MB, {stats['surface_area_m2']:.1f} m² surface, "
+        f"{stats['mesh_vertices']} vertices -> {output_dir}"
+    )

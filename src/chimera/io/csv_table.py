@@ -27,9 +27,7 @@ class CsvTable:
         return len(self.stamps_ns)
 
 
-def _split_rows(
-    path: Path, ncols: tuple[int, ...], what: str
-) -> tuple[list[list[str]], list[int]]:
+def _split_rows(path: Path, ncols: tuple[int, ...], what: str) -> tuple[list[list[str]], list[int]]:
     if not path.is_file():
         raise DataError("file not found" if not path.exists() else "not a regular file", path)
     try:
@@ -70,13 +68,15 @@ def _check_increasing(path: Path, stamps: np.ndarray, line_numbers: list[int]) -
     bad = np.flatnonzero(np.diff(stamps) <= 0)
     if bad.size:
         i = int(bad[0]) + 1
-        what = "duplicate" if stamps[i] == stamps[i - 1] else "unsorted"
-        raise DataError(
-            f"{what} timestamp {int(stamps[i])} (previous {int(stamps[i - 1])} at line "
-            f"{line_numbers[i - 1]})",
-            path,
-            line_numbers[i],
-        )
+        prev_line = line_numbers[i - 1]
+        if stamps[i] == stamps[i - 1]:
+            msg = f"duplicate timestamp {int(stamps[i])} (also on line {prev_line})"
+        else:
+            msg = (
+                f"unsorted timestamp {int(stamps[i])} "
+                f"(before {int(stamps[i - 1])} on line {prev_line})"
+            )
+        raise DataError(msg, path, line_numbers[i])
 
 
 def read_numeric_csv(path: str | Path, ncols: int | tuple[int, ...], what: str) -> CsvTable:
@@ -116,9 +116,7 @@ def read_filename_csv(path: str | Path) -> CsvTable:
     path = Path(path)
     rows, line_numbers = _split_rows(path, (2,), "timestamp [ns], filename")
     if not rows:
-        return CsvTable(
-            path, np.zeros(0, np.int64), np.zeros(0, dtype=str), np.zeros(0, dtype=int)
-        )
+        return CsvTable(path, np.zeros(0, np.int64), np.zeros(0, dtype=str), np.zeros(0, dtype=int))
     for r, lineno in zip(rows, line_numbers, strict=True):
         if not r[1]:
             raise DataError("empty file name", path, lineno)

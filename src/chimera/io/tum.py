@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import numpy as np
@@ -16,37 +17,40 @@ def read_tum(path: str | Path) -> Trajectory:
     path = Path(path)
     if not path.is_file():
         raise DataError("file not found", path)
+    try:
+        text = path.read_text(encoding="utf-8-sig")
+    except UnicodeDecodeError as e:
+        raise DataError(f"not a text file ({e.reason})", path) from None
     rows: list[list[float]] = []
     lines: list[int] = []
-    with path.open() as f:
-        for lineno, raw in enumerate(f, start=1):
-            line = raw.strip()
-            if not line or line.startswith("#"):
-                continue
-            parts = line.replace(",", " ").split()
-            if len(parts) != 8:
-                raise DataError(
-                    f"expected 8 values (timestamp tx ty tz qx qy qz qw), got {len(parts)}",
-                    path,
-                    lineno,
-                )
-            try:
-                vals = [float(p) for p in parts]
-            except ValueError:
-                raise DataError(f"not a number in {line!r}", path, lineno) from None
-            if not np.all(np.isfinite(vals)):
-                raise DataError("NaN or infinite value", path, lineno)
-            if np.linalg.norm(vals[4:]) < 1e-6:
-                raise DataError("zero quaternion", path, lineno)
-            if rows and vals[0] <= rows[-1][0]:
-                what = "duplicate" if vals[0] == rows[-1][0] else "unsorted"
-                raise DataError(
-                    f"{what} timestamp {parts[0]} (previous {rows[-1][0]!r} at line {lines[-1]})",
-                    path,
-                    lineno,
-                )
-            rows.append(vals)
-            lines.append(lineno)
+    for lineno, raw in enumerate(text.splitlines(), start=1):
+        line = raw.strip()
+        if not line or line.startswith("#"):
+            continue
+        parts = line.replace(",", " ").split()
+        if len(parts) != 8:
+            raise DataError(
+                f"expected 8 values (timestamp tx ty tz qx qy qz qw), got {len(parts)}",
+                path,
+                lineno,
+            )
+        try:
+            vals = [float(p) for p in parts]
+        except ValueError:
+            raise DataError(f"not a number in {line!r}", path, lineno) from None
+        if not all(math.isfinite(v) for v in vals):
+            raise DataError("NaN or infinite value", path, lineno)
+        if math.hypot(*vals[4:]) < 1e-6:
+            raise DataError("zero quaternion", path, lineno)
+        if rows and vals[0] <= rows[-1][0]:
+            what = "duplicate" if vals[0] == rows[-1][0] else "unsorted"
+            raise DataError(
+                f"{what} timestamp {parts[0]} (previous {rows[-1][0]!r} at line {lines[-1]})",
+                path,
+                lineno,
+            )
+        rows.append(vals)
+        lines.append(lineno)
     if not rows:
         raise DataError("no poses in file", path)
     a = np.asarray(rows)

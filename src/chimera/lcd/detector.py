@@ -1,0 +1,287 @@
+"""Keyframe loop-closure detection: bag-of-words retrieval, then geometric verification.
+
+Per keyframe: ORB on the rectified left image, each keypoint stereo-matched once (so a later
+match needs no images), a TF-IDF bag of words queried against keyframes older than an exclusion
+window. Candidates pass, in order: a score normalized by the similarity to the previous keyframe
+(how alike two views of one place look *here*), island grouping of neighbouring hits (the best
+island's best entry, not the global best hit as Kimera takes), temporal consistency over several
+consecutive queries, 5-point essential RANSAC, and stereo 3D-3D RANSAC whose rotation must agree
+with the 5-point one. Precision is what matters: each test can only reject.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from chimera.config import Section
+from chimera.geometry import invert_pose, make_pose, rotation_angle, skew
+from chimera.lcd.vocabulary import BowDatabase, Vocabulary, bow_score
+from chimera.vio.camera import StereoRig
+from chimera.vio.ransac import mono_ransac_5point, stereo_covariances, stereo_ransac_arun
+from chimera.vio.stereo_matching import StereoStatus, match_stereo
+
+
+class LoopClosureConfig(Section):
+    """Defaults favour precision: a false loop costs far more than a missed one."""
+
+    orb_features: int = 800
+    orb_fast_threshold: int = 12
+    exclude_recent_s: float = 10.0
+    min_nss: float = 0.02  # previous-keyframe similarity below this: the view is unusable
+    min_normalized_score: float = 0.3
+    max_island_gap: int = 3
+    temporal_consistency: int = 2  # consecutive consistent queries needed
+    max_query_gap: int = 2  # keyframes between "consecutive" queries
+    lowe_ratio: float = 0.8
+    mono_threshold_px: float = 1.0
+    min_mono_inliers: int = 20
+    stereo_threshold: float = 7.8  # chi2(3) at 95 %
+    min_stereo_inliers: int = 15
+    max_rotation_disagreement_deg: float = 3.0
+    pixel_sigma: float = 1.0
+    min_depth_m: float = 0.3
+    max_depth_m: float = 12.0
+
+
+@dataclass
+class LoopClosure:
+    """A verified loop: ``T_match_query`` maps query-body coordinates into the match body."""
+
+    query_id: int
+    match_id: int
+    query_stamp: float
+    match_stamp: float
+    T_match_query: np.ndarray  # (4, 4) body frame
+    covariance: np.ndarray  # (6, 6), tangent order (rotation, translation), body frame
+    score: float
+    mono_inliers: int
+    stereo_inliers: int
+
+
+@dataclass
+class _KeyframeEntry:
+    kf_id: int
+    stamp: float
+    keypoints: np.ndarray  # (n, 2) rectified px
+    descriptors: np.ndarray  # (n, 32) uint8
+    uR: np.ndarray  # (n,) right column, NaN where no valid stereo match
+
+
+@dataclass
+class LcdStats:
+    queries: int = 0
+    candidates: int = 0
+    consistent: int = 0
+    verified: int = 0
+    rejected_mono: int = 0
+    rejected_stereo: int = 0
+    timing_ms: list[float] = field(default_factory=list)
+
+
+class LoopClosureDetector:
+    """Feed keyframes in time order with :meth:`add_keyframe`; it returns verified loops."""
+
+    def __init__(
+        self, rig: StereoRig, vocabulary: Vocabulary, config: LoopClosureConfig | None = None
+    ):
+        self.rig = rig
+        self.vocabulary = vocabulary
+        self.config = config or LoopClosureConfig()
+        c = self.config
+        self._orb = cv2.ORB_create(nfeatures=c.orb_features, fastThreshold=c.orb_fast_threshold)
+        self._matcher = cv2.BFMatcher(cv2.NORM_HAMMING)
+        self._db = BowDatabase()
+        self._entries: list[_KeyframeEntry] = []
+        self._prev_bow: dict[int, float] | None = None
+        self._last_island: tuple[int, int] | None = None
+        self._last_query: int | None = None
+        self._consistent = 0
+        self.stats = LcdStats()
+
+    def add_keyframe(
+        self, kf_id: int, stamp: float, left_rect: np.ndarray, right_rect: np.ndarray | None
+    ) -> LoopClosure | None:
+        """Describe, query and store one keyframe; a verified loop to an older one, or None."""
+        import time
+
+        t0 = time.perf_counter()
+        entry = self._describe(kf_id, stamp, left_rect, right_rect)
+        bow = self.vocabulary.transform(entry.descriptors)
+        loop = self._detect(entry, bow)
+        self._db.add(bow)
+        self._entries.append(entry)
+        self._prev_bow = bow
+        self.stats.timing_ms.append((time.perf_counter() - t0) * 1e3)
+        return loop
+
+    def _describe(
+        self, kf_id: int, stamp: float, left: np.ndarray, right: np.ndarray | None
+    ) -> _KeyframeEntry:
+        kps, desc = self._orb.detectAndCompute(left, None)
+        if desc is None or not kps:
+            return _KeyframeEntry(
+                kf_id, stamp, np.zeros((0, 2)), np.zeros((0, 32), np.uint8), np.zeros(0)
+            )
+        pts = np.array([k.pt for k in kps], dtype=np.float64)
+        uR = np.full(len(pts), np.nan)
+        if right is not None:
+            c = self.config
+            fb = self.rig.fx_baseline
+            uR, _, status = match_stereo(
+                left, right, pts, min_disparity=fb / c.max_depth_m, max_disparity=fb / c.min_depth_m
+            )
+            uR = np.where(status == StereoStatus.VALID, uR, np.nan)
+        return _KeyframeEntry(kf_id, stamp, pts, desc, uR)
+
+    def _detect(self, entry: _KeyframeEntry, bow: dict[int, float]) -> LoopClosure | None:
+        c = self.config
+        old = [e.stamp < entry.stamp - c.exclude_recent_s for e in self._entries]
+        n_old = int(np.sum(old))
+        if n_old == 0 or not bow or self._prev_bow is None:
+            return None
+        self.stats.queries += 1
+        nss = bow_score(bow, self._prev_bow)
+        if nss < c.min_nss:
+            return None
+        scores = self._db.query(bow, max_entry=n_old - 1)
+        hits = sorted((i, s / nss) for i, s in scores.items() if s / nss >= c.min_normalized_score)
+        if not hits:
+            self._consistent = 0
+            return None
+        island = self._best_island(hits)
+        best_entry, best_score = max(
+            ((i, s) for i, s in hits if island[0] <= i <= island[1]), key=lambda h: h[1]
+        )
+        self.stats.candidates += 1
+        self._update_consistency(len(self._entries), island)
+        if self._consistent < c.temporal_consistency:
+            return None
+        self.stats.consistent += 1
+        loop = self._verify(entry, self._entries[best_entry], best_score)
+        if loop is not None:
+            self.stats.verified += 1
+        return loop
+
+    def _best_island(self, hits: list[tuple[int, float]]) -> tuple[int, int]:
+        """Group hits whose entry ids are at most ``max_island_gap`` apart; best summed score."""
+        islands: list[tuple[int, int, float]] = []
+        start, end, total = hits[0][0], hits[0][0], hits[0][1]
+        for i, s in hits[1:]:
+            if i - end <= self.config.max_island_gap:
+                end, total = i, total + s
+            else:
+                islands.append((start, end, total))
+                start, end, total = i, i, s
+        islands.append((start, end, total))
+        a, b, _ = max(islands, key=lambda isl: isl[2])
+        return a, b
+
+    def _update_consistency(self, query: int, island: tuple[int, int]) -> None:
+        c = self.config
+        prev, prev_q = self._last_island, self._last_query
+        near = (
+            prev is not None
+            and prev_q is not None
+            and query - prev_q <= c.max_query_gap
+            and island[0] <= prev[1] + c.max_island_gap
+            and prev[0] <= island[1] + c.max_island_gap
+        )
+        self._consistent = self._consistent + 1 if near else 1
+        self._last_island, self._last_query = island, query
+
+    def _verify(
+        self, query: _KeyframeEntry, match: _KeyframeEntry, score: float
+    ) -> LoopClosure | None:
+        c = self.config
+        if len(query.descriptors) < 2 or len(match.descriptors) < 2:
+            return None
+        knn = self._matcher.knnMatch(query.descriptors, match.descriptors, k=2)
+        pairs = np.array(
+            [
+                (m[0].queryIdx, m[0].trainIdx)
+                for m in knn
+                if len(m) == 2 and m[0].distance < c.lowe_ratio * m[1].distance
+            ],
+            dtype=np.int64,
+        ).reshape(-1, 2)
+        if len(pairs) < c.min_mono_inliers:
+            self.stats.rejected_mono += 1
+            return None
+        qi, mi = pairs[:, 0], pairs[:, 1]
+        x_match = self.rig.bearings(match.keypoints[mi])
+        x_query = self.rig.bearings(query.keypoints[qi])
+        mono = mono_ransac_5point(
+            x_match, x_query, focal=self.rig.fx, threshold_px=c.mono_threshold_px
+        )
+        if mono.R is None or mono.inliers.sum() < c.min_mono_inliers:
+            self.stats.rejected_mono += 1
+            return None
+        keep = mono.inliers & np.isfinite(query.uR[qi]) & np.isfinite(match.uR[mi])
+        if keep.sum() < c.min_stereo_inliers:
+            self.stats.rejected_stereo += 1
+            return None
+        qk, mk = qi[keep], mi[keep]
+        s_query = np.column_stack([query.keypoints[qk, 0], query.uR[qk], query.keypoints[qk, 1]])
+        s_match = np.column_stack([match.keypoints[mk, 0], match.uR[mk], match.keypoints[mk, 1]])
+        p_query = self.rig.backproject(s_query[:, 0], s_query[:, 1], s_query[:, 2])
+        p_match = self.rig.backproject(s_match[:, 0], s_match[:, 1], s_match[:, 2])
+        cov_q = stereo_covariances(self.rig.backproject_jacobian(s_query), c.pixel_sigma)
+        cov_m = stereo_covariances(self.rig.backproject_jacobian(s_match), c.pixel_sigma)
+        stereo = stereo_ransac_arun(p_match, p_query, cov_m, cov_q, threshold=c.stereo_threshold)
+        if stereo.R is None or stereo.inliers.sum() < c.min_stereo_inliers:
+            self.stats.rejected_stereo += 1
+            return None
+        disagreement = np.degrees(rotation_angle(mono.R.T @ stereo.R))
+        if disagreement > c.max_rotation_disagreement_deg:
+            self.stats.rejected_stereo += 1
+            return None
+        inl = stereo.inliers
+        info_cam = _pose_information(stereo.R, p_query[inl], cov_m[inl], cov_q[inl])
+        T_cam = make_pose(stereo.R, stereo.t)
+        T_B_C = self.rig.T_B_Lrect
+        T_body = T_B_C @ T_cam @ invert_pose(T_B_C)
+        Ad = _adjoint(T_B_C)
+        try:
+            cov_cam = np.linalg.inv(info_cam)
+        except np.linalg.LinAlgError:
+            return None
+        return LoopClosure(
+            query_id=query.kf_id,
+            match_id=match.kf_id,
+            query_stamp=query.stamp,
+            match_stamp=match.stamp,
+            T_match_query=T_body,
+            covariance=Ad @ cov_cam @ Ad.T,
+            score=score,
+            mono_inliers=int(mono.inliers.sum()),
+            stereo_inliers=int(inl.sum()),
+        )
+
+
+def _pose_information(
+    R: np.ndarray, p_cur: np.ndarray, cov_ref: np.ndarray, cov_cur: np.ndarray
+) -> np.ndarray:
+    """Gauss-Newton information of (rotation, translation) from 3D-3D residuals.
+
+    Residual r = p_ref - (R p_cur + t) with the pose perturbed on the right,
+    T = T_hat Exp(xi): dr/dtheta = R [p_cur]x, dr/dt = -R.
+    """
+    S = cov_ref + R @ cov_cur @ R.T
+    W = np.linalg.inv(S)
+    J = np.zeros((len(p_cur), 3, 6))
+    J[:, :, :3] = R @ skew(p_cur)
+    J[:, :, 3:] = -R
+    return np.einsum("nki,nkl,nlj->ij", J, W, J)
+
+
+def _adjoint(T: np.ndarray) -> np.ndarray:
+    """SE(3) adjoint in (rotation, translation) tangent order."""
+    R, t = T[:3, :3], T[:3, 3]
+    Ad = np.zeros((6, 6))
+    Ad[:3, :3] = R
+    Ad[3:, 3:] = R
+    Ad[3:, :3] = skew(t) @ R
+    return Ad

@@ -1,0 +1,212 @@
+"""Bag-of-binary-words vocabulary (DBoW2-style) for ORB descriptors.
+
+A hierarchical k-majority tree over 256-bit descriptors: each level clusters by Hamming
+distance and the leaves are the words. Words carry an IDF weight learnt from the training
+images, so features common to every image (sensor noise patterns, uniform edges) weigh little.
+Images become L1-normalized TF-IDF vectors; two vectors score ``sum(min(a, b))`` in [0, 1], which
+is DBoW2's L1 score ``1 - |a - b|_1 / 2`` for normalized vectors.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from chimera.errors import DataError
+
+_POPCOUNT = np.array([bin(i).count("1") for i in range(256)], dtype=np.uint16)
+
+
+def hamming(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Hamming distances between (n, 32) and (k, 32) uint8 descriptors → (n, k)."""
+    return _POPCOUNT[np.bitwise_xor(a[:, None, :], b[None, :, :])].sum(axis=2, dtype=np.int32)
+
+
+def _majority(desc: np.ndarray) -> np.ndarray:
+    """Bitwise majority vote: the Hamming-space centroid of a cluster."""
+    bits = np.unpackbits(desc, axis=1)
+    return np.packbits(bits.sum(axis=0) * 2 > len(desc)).astype(np.uint8)
+
+
+def _kmajority(desc: np.ndarray, k: int, rng: np.random.Generator, iters: int) -> np.ndarray:
+    """k-majority clustering with k-means++ seeding; returns (k', 32) centres, k' <= k."""
+    n = len(desc)
+    if n <= k:
+        return desc.copy()
+    centres = [desc[rng.integers(n)]]
+    d = hamming(desc, centres[0][None])[:, 0].astype(float)
+    for _ in range(1, k):
+        p = d**2
+        if p.sum() == 0:
+            break
+        c = desc[rng.choice(n, p=p / p.sum())]
+        centres.append(c)
+        d = np.minimum(d, hamming(desc, c[None])[:, 0])
+    C = np.array(centres)
+    for _ in range(iters):
+        assign = hamming(desc, C).argmin(axis=1)
+        new = np.array([_majority(desc[assign == j]) for j in range(len(C)) if np.any(assign == j)])
+        if new.shape == C.shape and np.array_equal(new, C):
+            break
+        C = new
+    return C
+
+
+@dataclass
+class Vocabulary:
+    """A k-ary tree of descriptor centres; ``nodes[children[i]]`` are node i's children.
+
+    ``words[i]`` is the word id of node i (-1 for inner nodes); ``idf`` is indexed by word id.
+    """
+
+    centres: np.ndarray  # (num_nodes, 32) uint8; node 0 is the root (unused centre)
+    children: np.ndarray  # (num_nodes, k) int32, -1 where absent
+    words: np.ndarray  # (num_nodes,) int32
+    idf: np.ndarray  # (num_words,) float64
+
+    @property
+    def num_words(self) -> int:
+        return len(self.idf)
+
+    @classmethod
+    def train(
+        cls,
+        descriptor_sets: list[np.ndarray],
+        branching: int = 10,
+        depth: int = 4,
+        seed: int = 0,
+        iters: int = 8,
+    ) -> Vocabulary:
+        """Cluster the descriptors of training images; one array of (n_i, 32) uint8 per image."""
+        rng = np.random.default_rng(seed)
+        all_desc = np.concatenate([d for d in descriptor_sets if len(d)])
+        centres: list[np.ndarray] = [np.zeros(32, np.uint8)]
+        children: list[list[int]] = [[]]
+        stack = [(0, np.arange(len(all_desc)), 0)]
+        while stack:
+            node, idx, level = stack.pop()
+            if level == depth or len(idx) <= 1:
+                continue
+            C = _kmajority(all_desc[idx], branching, rng, iters)
+            assign = hamming(all_desc[idx], C).argmin(axis=1)
+            for j, c in enumerate(C):
+                child = len(centres)
+                centres.append(c)
+                children.append([])
+                children[node].append(child)
+                stack.append((child, idx[assign == j], level + 1))
+        num_nodes = len(centres)
+        child_arr = np.full((num_nodes, branching), -1, np.int32)
+        for i, ch in enumerate(children):
+            child_arr[i, : len(ch)] = ch
+        leaf = child_arr[:, 0] < 0
+        leaf[0] = False
+        words = np.full(num_nodes, -1, np.int32)
+        words[leaf] = np.arange(leaf.sum(), dtype=np.int32)
+        voc = cls(np.array(centres), child_arr, words, np.ones(int(leaf.sum())))
+        # IDF: log(N / n_w), n_w = number of training images containing word w.
+        doc_freq = np.zeros(voc.num_words)
+        for d in descriptor_sets:
+            if len(d):
+                doc_freq[np.unique(voc.quantize(d))] += 1
+        voc.idf = np.log(len(descriptor_sets) / np.maximum(doc_freq, 1.0))
+        return voc
+
+    def quantize(self, desc: np.ndarray) -> np.ndarray:
+        """Word id of each (n, 32) descriptor, descending the tree greedily."""
+        node = np.zeros(len(desc), np.int64)
+        while True:
+            ch = self.children[node]  # (n, k)
+            active = ch[:, 0] >= 0
+            if not active.any():
+                return self.words[node]
+            a = np.flatnonzero(active)
+            cand = ch[a]
+            valid = cand >= 0
+            x = np.bitwise_xor(desc[a][:, None, :], self.centres[np.where(valid, cand, 0)])
+            dist = _POPCOUNT[x].sum(axis=2, dtype=np.int32)
+            dist[~valid] = np.iinfo(np.int32).max
+            node[a] = cand[np.arange(len(a)), dist.argmin(axis=1)]
+
+    def transform(self, desc: np.ndarray) -> dict[int, float]:
+        """L1-normalized TF-IDF bag of words of one image."""
+        if len(desc) == 0:
+            return {}
+        w, counts = np.unique(self.quantize(desc), return_counts=True)
+        vals = counts * self.idf[w]
+        total = vals.sum()
+        if total <= 0:
+            return {}
+        return {int(k): float(v) for k, v in zip(w, vals / total, strict=True) if v > 0}
+
+    def save(self, path: str | Path) -> None:
+        from chimera.io.atomic import atomic_open
+
+        with atomic_open(path, "wb") as f:
+            np.savez_compressed(
+                f, centres=self.centres, children=self.children, words=self.words, idf=self.idf
+            )
+
+    @classmethod
+    def load(cls, path: str | Path) -> Vocabulary:
+        try:
+            with np.load(path) as z:
+                return cls(z["centres"], z["children"], z["words"], z["idf"])
+        except (OSError, KeyError, ValueError) as e:
+            raise DataError(f"not a Chimera vocabulary file: {e}", path) from None
+
+
+def bow_score(a: dict[int, float], b: dict[int, float]) -> float:
+    """DBoW2 L1 similarity of two normalized bag-of-words vectors, in [0, 1]."""
+    if len(a) > len(b):
+        a, b = b, a
+    return float(sum(min(v, b[k]) for k, v in a.items() if k in b))
+
+
+class BowDatabase:
+    """Inverted index of keyframe BoW vectors for fast queries."""
+
+    def __init__(self) -> None:
+        self._postings: dict[int, list[tuple[int, float]]] = {}
+        self.entries: list[dict[int, float]] = []
+
+    def __len__(self) -> int:
+        return len(self.entries)
+
+    def add(self, bow: dict[int, float]) -> int:
+        entry = len(self.entries)
+        self.entries.append(bow)
+        for w, v in bow.items():
+            self._postings.setdefault(w, []).append((entry, v))
+        return entry
+
+    def query(self, bow: dict[int, float], max_entry: int) -> dict[int, float]:
+        """Scores of every entry with id <= ``max_entry`` sharing at least one word."""
+        scores: dict[int, float] = {}
+        for w, v in bow.items():
+            for entry, u in self._postings.get(w, ()):
+                if entry <= max_entry:
+                    scores[entry] = scores.get(entry, 0.0) + min(u, v)
+        return scores
+
+
+DEFAULT_VOCABULARY = Path(__file__).with_name("data") / "orb_vocabulary.npz"
+
+
+def default_vocabulary() -> Vocabulary:
+    """The vocabulary shipped with Chimera (trained offline on synthetic imagery)."""
+    return Vocabulary.load(DEFAULT_VOCABULARY)
+
+
+def orb_descriptors(images: list[np.ndarray], features: int = 800) -> list[np.ndarray]:
+    """ORB descriptors of each grayscale image, as the detector computes them."""
+    import cv2
+
+    orb = cv2.ORB_create(nfeatures=features, fastThreshold=12)
+    out = []
+    for img in images:
+        _, d = orb.detectAndCompute(img, None)
+        out.append(np.zeros((0, 32), np.uint8) if d is None else d)
+    return out

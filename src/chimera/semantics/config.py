@@ -1,0 +1,66 @@
+"""Configuration of the metric-semantic map (TSDF geometry, label fusion, dense stereo)."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import Field, model_validator
+
+from chimera.config import Section
+
+
+class MappingConfig(Section):
+    """Kimera-Semantics' geometry defaults (5 cm voxels, 4-voxel truncation, 5 m rays, carving on),
+    with a normalized Bayesian label update instead of its unnormalized vote."""
+
+    voxel_size: float = Field(0.05, gt=0.0, description="Voxel edge length [m].")
+    block_size: int = Field(16, ge=8, le=32, description="Voxels per block side.")
+    truncation_voxels: float = Field(4.0, ge=1.0, le=8.0, description="Truncation band [voxels].")
+    min_ray_length: float = Field(0.1, ge=0.0, description="Closer depths are ignored [m].")
+    max_ray_length: float = Field(
+        5.0, gt=0.0, description="Farther depths only carve free space [m]."
+    )
+    carve_free_space: bool = Field(True, description="Update voxels between camera and surface.")
+    bundle_rays: bool = Field(
+        True, description="One ray per end voxel (Kimera's merged integrator)."
+    )
+    max_weight: float = Field(1.0e4, gt=0.0, description="Cap on a voxel's accumulated weight.")
+    constant_weight: bool = Field(False, description="Weight 1 per point instead of 1/z^2.")
+    label_probability: float = Field(
+        0.9, gt=0.0, lt=1.0, description="Probability that a pixel's label is correct."
+    )
+    min_log_prob: float = Field(
+        -30.0,
+        lt=0.0,
+        description="Floor of a normalized label log-probability (keeps it revisable).",
+    )
+    mesh_min_weight: float = Field(
+        1.0e-4, ge=0.0, description="Voxels below this weight are unknown."
+    )
+    depth_source: Literal["depth0", "stereo"] = "depth0"
+    frame_stride: int = Field(1, ge=1, description="Integrate every n-th frame.")
+    stereo_num_disparities: int = Field(
+        64, ge=16, description="SGBM search range (multiple of 16)."
+    )
+    stereo_block_size: int = Field(5, ge=3, description="SGBM matching window (odd).")
+    stereo_min_disparity_px: float = Field(
+        1.0, gt=0.0, description="Smaller disparities are dropped."
+    )
+    stereo_max_depth: float = Field(
+        4.0, gt=0.0, description="Stereo depths beyond this are dropped [m]."
+    )
+
+    @model_validator(mode="after")
+    def _check(self) -> MappingConfig:
+        if self.stereo_num_disparities % 16:
+            raise ValueError("stereo_num_disparities must be a multiple of 16")
+        if self.stereo_block_size % 2 == 0:
+            raise ValueError("stereo_block_size must be odd")
+        if self.max_ray_length <= self.min_ray_length:
+            raise ValueError("max_ray_length must exceed min_ray_length")
+        return self
+
+    @property
+    def truncation(self) -> float:
+        """Truncation distance [m]."""
+        return self.truncation_voxels * self.voxel_size

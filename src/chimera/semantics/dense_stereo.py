@@ -1,0 +1,105 @@
+"""Per-frame depth for the map: dataset depth0 on raw cam0 pixels, or dense stereo (SGBM).
+
+Both return a :class:`DepthFrame` whose ray table gives every pixel's direction in the cam0
+frame (``point_cam0 = rays[v, u] * depth[v, u]``), so the integrator never needs to know
+about distortion or rectification.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from chimera.geometry import invert_pose
+from chimera.io.sensor_yaml import CameraCalibration
+from chimera.semantics.config import MappingConfig
+
+
+@dataclass(frozen=True)
+class DepthFrame:
+    """Depth [m] (H, W) with its cam0 ray table and the labels / intensity on the same pixels."""
+
+    depth: np.ndarray
+    rays: np.ndarray
+    labels: np.ndarray | None
+    intensity: np.ndarray | None
+
+
+def undistorted_rays(cam: CameraCalibration) -> np.ndarray:
+    """z = 1 ray (H, W, 3) of every raw (distorted) pixel through the radial-tangential model."""
+    w, h = cam.resolution
+    u, v = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
+    pix = np.stack([u.ravel(), v.ravel()], axis=1).reshape(-1, 1, 2)
+    norm = cv2.undistortPoints(pix, cam.K, np.asarray(cam.distortion, np.float64)).reshape(h, w, 2)
+    rays = np.ones((h, w, 3), np.float32)
+    rays[..., :2] = norm
+    return rays
+
+
+class RawDepth:
+    """Dataset depth0 (z-depth on raw cam0 pixels): one cached undistorted ray table."""
+
+    def __init__(self, cam0: CameraCalibration):
+        self.rays = undistorted_rays(cam0)
+
+    def __call__(
+        self, depth: np.ndarray, labels: np.ndarray | None, gray: np.ndarray | None
+    ) -> DepthFrame:
+        return DepthFrame(depth, self.rays, labels, gray)
+
+
+class StereoDepth:
+    """cv2.StereoSGBM on the rectified pair; depth lives on the rectified cam0 grid.
+
+    Low-confidence disparities are removed by SGBM's uniqueness test, its left-right check
+    (``disp12MaxDiff``) and speckle filter, plus a minimum disparity and maximum depth. Labels
+    are carried to the rectified grid with nearest-neighbour remapping.
+    """
+
+    def __init__(self, cam0: CameraCalibration, cam1: CameraCalibration, config: MappingConfig):
+        w, h = cam0.resolution
+        T_c1_c0 = invert_pose(cam1.T_BS) @ cam0.T_BS
+        d0 = np.asarray(cam0.distortion, np.float64)
+        d1 = np.asarray(cam1.distortion, np.float64)
+        R1, R2, P1, P2, *_ = cv2.stereoRectify(
+            cam0.K, d0, cam1.K, d1, (w, h), T_c1_c0[:3, :3], T_c1_c0[:3, 3],
+            flags=cv2.CALIB_ZERO_DISPARITY, alpha=0,
+        )  # fmt: skip
+        self._map0 = cv2.initUndistortRectifyMap(cam0.K, d0, R1, P1, (w, h), cv2.CV_32FC1)
+        self._map1 = cv2.initUndistortRectifyMap(cam1.K, d1, R2, P2, (w, h), cv2.CV_32FC1)
+        self.focal_baseline = float(-P2[0, 3])  # fx_rect * baseline
+        if self.focal_baseline <= 0:
+            raise ValueError("cam1 is not to the right of cam0 after rectification")
+        K_rect = P1[:, :3]
+        u, v = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
+        rect = np.stack([(u - K_rect[0, 2]) / K_rect[0, 0], (v - K_rect[1, 2]) / K_rect[1, 1]], -1)
+        rect = np.concatenate([rect, np.ones((h, w, 1))], axis=-1)
+        self.rays = (rect @ R1).astype(np.float32)  # R1^T maps rectified to cam0
+        inside = (self._map0[0] >= 0) & (self._map0[0] <= w - 1)
+        inside &= (self._map0[1] >= 0) & (self._map0[1] <= h - 1)
+        self._inside = inside
+        b = config.stereo_block_size
+        self._sgbm = cv2.StereoSGBM_create(
+            minDisparity=0, numDisparities=config.stereo_num_disparities, blockSize=b,
+            P1=8 * b * b, P2=32 * b * b, disp12MaxDiff=1, uniquenessRatio=10,
+            speckleWindowSize=100, speckleRange=2, mode=cv2.STEREO_SGBM_MODE_SGBM,
+        )  # fmt: skip
+        self._min_disp = config.stereo_min_disparity_px
+        self._max_depth = config.stereo_max_depth
+
+    def __call__(
+        self, left: np.ndarray, right: np.ndarray, labels: np.ndarray | None
+    ) -> DepthFrame:
+        l_rect = cv2.remap(left, *self._map0, cv2.INTER_LINEAR)
+        r_rect = cv2.remap(right, *self._map1, cv2.INTER_LINEAR)
+        disp = self._sgbm.compute(l_rect, r_rect).astype(np.float32) / 16.0
+        ok = (disp >= self._min_disp) & self._inside
+        depth = np.zeros(disp.shape, np.float32)
+        depth[ok] = self.focal_baseline / disp[ok]
+        depth[depth > self._max_depth] = 0.0
+        lab = None
+        if labels is not None:
+            lab = cv2.remap(labels, *self._map0, cv2.INTER_NEAREST)
+        return DepthFrame(depth, self.rays, lab, l_rect)

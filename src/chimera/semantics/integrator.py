@@ -1,0 +1,466 @@
+"""TSDF + label integration with bundled raycasting (Kimera-Semantics' "merged" integrator).
+
+Per frame: every valid pixel becomes a world point weighted 1/z^2 (voxblox); points are
+grouped by the voxel they end in, and ONE ray per group is cast towards the weighted mean
+point, carrying the summed weight, the mean intensity and the group's label histogram. Points
+beyond ``max_ray_length`` become clearing rays that only carve free space (one per end voxel).
+
+Blocks are allocated only around the truncation band, so memory follows the surface; carving
+updates voxels of blocks that already exist (it erases stale surfaces) but never allocates the
+free space it crosses. Labels are fused only in the truncation band, never in free space.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+from chimera.semantics.config import MappingConfig
+from chimera.semantics.label_fusion import class_index_table, fuse_histogram, measurement_gain
+from chimera.semantics.voxel_grid import EMPTY, VoxelGrid, hash_find, pack_key
+
+
+def pinhole_rays(K: np.ndarray, width: int, height: int) -> np.ndarray:
+    """Ray table (H, W, 3) float32 with z = 1: ``point_cam = rays[v, u] * depth[v, u]``."""
+    u, v = np.meshgrid(np.arange(width, dtype=np.float64), np.arange(height, dtype=np.float64))
+    rays = np.empty((height, width, 3), np.float32)
+    rays[..., 0] = (u - K[0, 2]) / K[0, 0]
+    rays[..., 1] = (v - K[1, 2]) / K[1, 1]
+    rays[..., 2] = 1.0
+    return rays
+
+
+@dataclass(frozen=True)
+class FrameStats:
+    """What one ``integrate`` call did (for progress output and ``map_stats.json``)."""
+
+    points: int
+    rays: int
+    clearing_rays: int
+    new_blocks: int
+    seconds: float
+
+
+@njit(cache=True)
+def _voxel_key(p: np.ndarray, inv_vs: float) -> int:
+    return pack_key(
+        int(np.floor(p[0] * inv_vs)), int(np.floor(p[1] * inv_vs)), int(np.floor(p[2] * inv_vs))
+    )
+
+
+@njit(cache=True)
+def _bundle_points(
+    depth,
+    rays,
+    labels,
+    class_of_id,
+    intensity,
+    R,
+    t,
+    voxel_size,
+    min_range,
+    max_range,
+    const_weight,
+    bundle,
+    num_classes,
+):
+    """Group pixels by end voxel; returns surface bundles and clearing rays (world frame)."""
+    h, w = depth.shape
+    n = h * w
+    inv_vs = 1.0 / voxel_size
+    pts = np.empty((n, 3))
+    wts = np.empty(n)
+    kind = np.zeros(n, np.int8)  # 0 invalid, 1 surface, 2 clearing
+    keys = np.empty(n, np.int64)
+    pc = np.empty(3)
+    pw = np.empty(3)
+    n_valid = 0
+    for v in range(h):
+        for u in range(w):
+            i = v * w + u
+            z = depth[v, u]
+            if not (z > 0.0) or not np.isfinite(z):
+                continue
+            for a in range(3):
+                pc[a] = rays[v, u, a] * z
+            rng = np.sqrt(pc[0] * pc[0] + pc[1] * pc[1] + pc[2] * pc[2])
+            if rng < min_range or pc[2] <= 0.0:
+                continue
+            k = 1
+            if rng > max_range:
+                k = 2
+                for a in range(3):
+                    pc[a] *= max_range / rng
+            for a in range(3):
+                pw[a] = R[a, 0] * pc[0] + R[a, 1] * pc[1] + R[a, 2] * pc[2] + t[a]
+                pts[i, a] = pw[a]
+            wts[i] = 1.0 if const_weight else 1.0 / (pc[2] * pc[2])
+            kind[i] = k
+            keys[i] = _voxel_key(pw, inv_vs) * 2 + (k - 1) if bundle else i * 2 + (k - 1)
+            n_valid += 1
+
+    # group by key with an open-addressing table
+    size = 1
+    while size < 2 * n_valid + 2:
+        size *= 2
+    mask = size - 1
+    tkeys = np.full(size, EMPTY, np.int64)
+    tgroup = np.empty(size, np.int64)
+    group = np.empty(n, np.int64)
+    gkind = np.empty(n_valid, np.int8)
+    n_groups = 0
+    for i in range(n):
+        if kind[i] == 0:
+            continue
+        key = keys[i]
+        s = np.int64(np.uint64(key) * np.uint64(0x9E3779B97F4A7C15) >> np.uint64(20)) & mask
+        while True:
+            if tkeys[s] == key:
+                group[i] = tgroup[s]
+                break
+            if tkeys[s] == EMPTY:
+                tkeys[s] = key
+                tgroup[s] = n_groups
+                group[i] = n_groups
+                gkind[n_groups] = kind[i]
+                n_groups += 1
+                break
+            s = (s + 1) & mask
+
+    gpt = np.zeros((n_groups, 3))
+    gw = np.zeros(n_groups)
+    gint = np.zeros(n_groups)
+    ghist = np.zeros((n_groups, num_classes), np.float32)
+    gfirst = np.full(n_groups, -1, np.int64)
+    has_int = intensity.shape[0] == h
+    has_lab = labels.shape[0] == h and num_classes > 0
+    for i in range(n):
+        if kind[i] == 0:
+            continue
+        g = group[i]
+        if kind[i] == 2:
+            # clearing rays use the group's first point only (as Kimera does)
+            if gfirst[g] < 0:
+                gfirst[g] = i
+                for a in range(3):
+                    gpt[g, a] = pts[i, a]
+                gw[g] = wts[i]
+            continue
+        wi = wts[i]
+        gw[g] += wi
+        for a in range(3):
+            gpt[g, a] += wi * pts[i, a]
+        if has_int:
+            gint[g] += wi * intensity[i // w, i % w]
+        if has_lab:
+            c = class_of_id[labels[i // w, i % w]]
+            if c >= 0:
+                ghist[g, c] += 1.0
+    n_surf = 0
+    for g in range(n_groups):
+        if gkind[g] == 1:
+            n_surf += 1
+    spt = np.empty((n_surf, 3))
+    sw = np.empty(n_surf)
+    sint = np.empty(n_surf)
+    shist = np.empty((n_surf, num_classes), np.float32)
+    cpt = np.empty((n_groups - n_surf, 3))
+    cw = np.empty(n_groups - n_surf)
+    js = 0
+    jc = 0
+    for g in range(n_groups):
+        if gkind[g] == 1:
+            for a in range(3):
+                spt[js, a] = gpt[g, a] / gw[g]
+            sw[js] = gw[g]
+            sint[js] = gint[g] / gw[g]
+            shist[js] = ghist[g]
+            js += 1
+        else:
+            for a in range(3):
+                cpt[jc, a] = gpt[g, a]
+            cw[jc] = gw[g]
+            jc += 1
+    return spt, sw, sint, shist, cpt, cw, n_valid
+
+
+@njit(cache=True)
+def _band_block_keys(points, origin, truncation, voxel_size, block_size):
+    """Packed keys of the blocks touched by each point's truncation band (with duplicates)."""
+    n = points.shape[0]
+    inv_vs = 1.0 / voxel_size
+    steps = int(np.ceil(2.0 * truncation * inv_vs * 1.8)) + 2
+    out = np.empty(n * steps, np.int64)
+    m = 0
+    d = np.empty(3)
+    for j in range(n):
+        dist = 0.0
+        for a in range(3):
+            d[a] = points[j, a] - origin[a]
+            dist += d[a] * d[a]
+        dist = np.sqrt(dist)
+        last = EMPTY
+        for s in range(steps):
+            # sample the band at half-voxel spacing: every voxel it crosses lies in a recorded block
+            off = -truncation + (2.0 * truncation) * s / (steps - 1)
+            bk = pack_key(
+                int(np.floor(np.floor((points[j, 0] + d[0] / dist * off) * inv_vs) / block_size)),
+                int(np.floor(np.floor((points[j, 1] + d[1] / dist * off) * inv_vs) / block_size)),
+                int(np.floor(np.floor((points[j, 2] + d[2] / dist * off) * inv_vs) / block_size)),
+            )
+            if bk != last:
+                out[m] = bk
+                m += 1
+                last = bk
+    return out[:m]
+
+
+@njit(cache=True)
+def _cast_rays(
+    points,
+    weights,
+    intens,
+    hists,
+    clearing,
+    clear_weights,
+    origin,
+    carve,
+    hkeys,
+    hslots,
+    tsdf,
+    weight,
+    intensity,
+    intensity_weight,
+    log_prob,
+    label_count,
+    voxel_size,
+    block_size,
+    truncation,
+    max_weight,
+    const_weight,
+    gain,
+    floor,
+):
+    """Cast surface rays (then clearing rays) through the grid, updating existing blocks."""
+    inv_vs = 1.0 / voxel_size
+    num_classes = log_prob.shape[2]
+    n_surf = points.shape[0]
+    n_total = n_surf + clearing.shape[0]
+    d = np.empty(3)
+    start = np.empty(3)
+    end = np.empty(3)
+    dropoff_eps = voxel_size
+    for j in range(n_total):
+        is_clear = j >= n_surf
+        p = clearing[j - n_surf] if is_clear else points[j]
+        dist = 0.0
+        for a in range(3):
+            d[a] = p[a] - origin[a]
+            dist += d[a] * d[a]
+        dist = np.sqrt(dist)
+        if dist < 1e-9:
+            continue
+        for a in range(3):
+            d[a] /= dist
+        w_ray = clear_weights[j - n_surf] if is_clear else weights[j]
+        labelled = False
+        if not is_clear and num_classes > 0:
+            for c in range(num_classes):
+                if hists[j, c] > 0:
+                    labelled = True
+                    break
+        t0 = 0.0 if (carve or is_clear) else dist - truncation
+        t1 = dist if is_clear else dist + truncation
+        for a in range(3):
+            start[a] = (origin[a] + d[a] * t0) * inv_vs
+            end[a] = (origin[a] + d[a] * t1) * inv_vs
+        ix = int(np.floor(start[0]))
+        iy = int(np.floor(start[1]))
+        iz = int(np.floor(start[2]))
+        ex = int(np.floor(end[0]))
+        ey = int(np.floor(end[1]))
+        ez = int(np.floor(end[2]))
+        sx = 1 if end[0] > start[0] else -1
+        sy = 1 if end[1] > start[1] else -1
+        sz = 1 if end[2] > start[2] else -1
+        dx = end[0] - start[0]
+        dy = end[1] - start[1]
+        dz = end[2] - start[2]
+        inf = 1e30
+        tdx = abs(1.0 / dx) if dx != 0 else inf
+        tdy = abs(1.0 / dy) if dy != 0 else inf
+        tdz = abs(1.0 / dz) if dz != 0 else inf
+        tmx = ((ix + (sx > 0)) - start[0]) / dx if dx != 0 else inf
+        tmy = ((iy + (sy > 0)) - start[1]) / dy if dy != 0 else inf
+        tmz = ((iz + (sz > 0)) - start[2]) / dz if dz != 0 else inf
+        n_steps = abs(ex - ix) + abs(ey - iy) + abs(ez - iz) + 1
+        cbx = 1 << 30
+        cby = 0
+        cbz = 0
+        slot = -1
+        for _ in range(n_steps):
+            bx = ix // block_size
+            by = iy // block_size
+            bz = iz // block_size
+            if bx != cbx or by != cby or bz != cbz:
+                cbx, cby, cbz = bx, by, bz
+                slot = hash_find(hkeys, hslots, pack_key(bx, by, bz))
+            if slot >= 0:
+                lv = ((ix - bx * block_size) * block_size + (iy - by * block_size)) * block_size + (
+                    iz - bz * block_size
+                )
+                if is_clear:
+                    sdf = truncation
+                else:
+                    proj = (
+                        ((ix + 0.5) * voxel_size - origin[0]) * d[0]
+                        + ((iy + 0.5) * voxel_size - origin[1]) * d[1]
+                        + ((iz + 0.5) * voxel_size - origin[2]) * d[2]
+                    )
+                    sdf = dist - proj
+                if sdf >= -truncation:
+                    w = w_ray
+                    if not const_weight and sdf < -dropoff_eps:
+                        w *= (truncation + sdf) / (truncation - dropoff_eps)
+                    if w > 0.0:
+                        near = sdf < truncation
+                        val = sdf if near else truncation
+                        w_old = weight[slot, lv]
+                        w_sum = w_old + w
+                        tsdf[slot, lv] = (tsdf[slot, lv] * w_old + val * w) / w_sum
+                        if near and not is_clear:
+                            wi_old = intensity_weight[slot, lv]
+                            intensity[slot, lv] = (intensity[slot, lv] * wi_old + intens[j] * w) / (
+                                wi_old + w
+                            )
+                            intensity_weight[slot, lv] = wi_old + w
+                            if labelled:
+                                fuse_histogram(log_prob[slot, lv], hists[j], gain, floor)
+                                label_count[slot, lv] += hists[j].sum()
+                        weight[slot, lv] = w_sum if w_sum < max_weight else max_weight
+            if tmx < tmy and tmx < tmz:
+                ix += sx
+                tmx += tdx
+            elif tmy < tmz:
+                iy += sy
+                tmy += tdy
+            else:
+                iz += sz
+                tmz += tdz
+
+
+class TsdfIntegrator:
+    """Fuses depth frames (+ labels, intensity) into a sparse TSDF with label distributions.
+
+    Works on any camera: give either a pinhole ``K`` or a per-pixel ray table ``rays`` (H, W, 3)
+    such that ``point_cam = rays[v, u] * depth[v, u]`` (z = 1 rays for z-depth, as from
+    ``cv2.undistortPoints``; unit rays for range images).
+    """
+
+    def __init__(self, config: MappingConfig | None = None, label_ids: np.ndarray | None = None):
+        self.config = config or MappingConfig()
+        ids = np.asarray(label_ids if label_ids is not None else [], dtype=np.int64)
+        self.class_of_id = class_index_table(ids)
+        self.class_ids = np.array([i for i in ids if i != 0], dtype=np.int64)
+        self.num_classes = len(self.class_ids)
+        self.gain = measurement_gain(self.config.label_probability, self.num_classes)
+        c = self.config
+        self.grid = VoxelGrid(c.voxel_size, c.block_size, self.num_classes, c.truncation)
+        self._ray_cache: dict[tuple, np.ndarray] = {}
+
+    def _rays_for(self, K: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+        key = (*np.asarray(K, float).ravel()[[0, 2, 4, 5]].tolist(), *shape)
+        if key not in self._ray_cache:
+            self._ray_cache[key] = pinhole_rays(K, shape[1], shape[0])
+        return self._ray_cache[key]
+
+    def integrate(
+        self,
+        depth: np.ndarray,
+        T_world_cam: np.ndarray,
+        *,
+        K: np.ndarray | None = None,
+        rays: np.ndarray | None = None,
+        labels: np.ndarray | None = None,
+        intensity: np.ndarray | None = None,
+    ) -> FrameStats:
+        """Fuse one depth image [m] (0 / NaN = no measurement) seen from ``T_world_cam``."""
+        t_start = time.perf_counter()
+        depth = np.ascontiguousarray(depth, dtype=np.float32)
+        if depth.ndim != 2:
+            raise ValueError(f"depth must be (H, W), got {depth.shape}")
+        if rays is None:
+            if K is None:
+                raise ValueError("integrate needs K or a ray table")
+            rays = self._rays_for(K, depth.shape)
+        if rays.shape != (*depth.shape, 3):
+            raise ValueError(f"ray table {rays.shape} does not match depth {depth.shape}")
+        for name, img in (("labels", labels), ("intensity", intensity)):
+            if img is not None and img.shape != depth.shape:
+                raise ValueError(f"{name} {img.shape} does not match depth {depth.shape}")
+        c = self.config
+        g = self.grid
+        T = np.asarray(T_world_cam, dtype=np.float64)
+        lab = (
+            np.ascontiguousarray(labels, np.uint8)
+            if labels is not None
+            else np.zeros((0, 0), np.uint8)
+        )
+        inten = (
+            np.ascontiguousarray(intensity, np.float32)
+            if intensity is not None
+            else np.zeros((0, 0), np.float32)
+        )
+        spt, sw, sint, shist, cpt, cw, n_valid = _bundle_points(
+            depth,
+            np.ascontiguousarray(rays, np.float32),
+            lab,
+            self.class_of_id,
+            inten,
+            np.ascontiguousarray(T[:3, :3]),
+            np.ascontiguousarray(T[:3, 3]),
+            c.voxel_size,
+            c.min_ray_length,
+            c.max_ray_length,
+            c.constant_weight,
+            c.bundle_rays,
+            self.num_classes,
+        )
+        origin = np.ascontiguousarray(T[:3, 3])
+        keys = _band_block_keys(spt, origin, c.truncation, c.voxel_size, c.block_size)
+        new_blocks = g.ensure_blocks(np.unique(keys))
+        _cast_rays(
+            spt,
+            sw,
+            sint,
+            shist,
+            cpt,
+            cw,
+            origin,
+            c.carve_free_space,
+            g.hash_keys,
+            g.hash_slots,
+            g.tsdf,
+            g.weight,
+            g.intensity,
+            g.intensity_weight,
+            g.log_prob,
+            g.label_count,
+            c.voxel_size,
+            c.block_size,
+            c.truncation,
+            c.max_weight,
+            c.constant_weight,
+            self.gain,
+            c.min_log_prob,
+        )
+        return FrameStats(
+            points=int(n_valid),
+            rays=int(spt.shape[0]),
+            clearing_rays=int(cpt.shape[0]),
+            new_blocks=int(new_blocks),
+            seconds=time.perf_counter() - t_start,
+        )

@@ -1,0 +1,143 @@
+"""Corner detection with grid binning and pyramidal KLT tracking with a forward-backward check.
+
+Both work on the rectified left image.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+
+def detect_features(
+    image: np.ndarray,
+    existing: np.ndarray,
+    n_target: int,
+    *,
+    quality_level: float = 0.001,
+    min_distance: float = 20.0,
+    block_size: int = 3,
+    grid_cols: int = 7,
+    grid_rows: int = 5,
+    border: int = 8,
+    subpix_half_window: int = 5,
+    subpix_iterations: int = 20,
+) -> np.ndarray:
+    """New corners (M, 2) float64, M <= n_target, at least ``min_distance`` from ``existing``.
+
+    GFTT candidates are binned on a grid so features spread over the image (Kimera's
+    binning: a per-cell quota, best response first); cells without texture leave their quota
+    to the best remaining candidates elsewhere. Corners are refined with cornerSubPix.
+    """
+    if n_target <= 0:
+        return np.zeros((0, 2))
+    h, w = image.shape
+    mask = np.zeros((h, w), np.uint8)
+    mask[border : h - border, border : w - border] = 255
+    radius = max(int(round(min_distance)), 1)
+    for x, y in np.asarray(existing, dtype=np.float64).reshape(-1, 2):
+        cv2.circle(mask, (int(round(x)), int(round(y))), radius, 0, -1)
+    corners = cv2.goodFeaturesToTrack(
+        image, maxCorners=max(4 * n_target, 1), qualityLevel=quality_level,
+        minDistance=min_distance, mask=mask, blockSize=block_size, useHarrisDetector=False,
+    )
+    if corners is None:
+        return np.zeros((0, 2))
+    corners = corners.reshape(-1, 2)  # sorted by response, best first
+    cell = (
+        np.minimum((corners[:, 1] * grid_rows / h).astype(int), grid_rows - 1) * grid_cols
+        + np.minimum((corners[:, 0] * grid_cols / w).astype(int), grid_cols - 1)
+    )
+    quota = max(int(round(n_target / (grid_cols * grid_rows))), 1)
+    # Rank of each corner inside its cell (corners are already ordered by response).
+    order = np.argsort(cell, kind="stable")
+    sorted_cells = cell[order]
+    starts = np.searchsorted(sorted_cells, sorted_cells, side="left")
+    rank = np.empty(len(cell), int)
+    rank[order] = np.arange(len(cell)) - starts
+    chosen = np.flatnonzero(rank < quota)[:n_target]
+    if len(chosen) < n_target:
+        rest = np.flatnonzero(rank >= quota)[: n_target - len(chosen)]
+        chosen = np.sort(np.concatenate([chosen, rest]))
+    pts = np.ascontiguousarray(corners[chosen], dtype=np.float32).reshape(-1, 1, 2)
+    if subpix_half_window > 0 and len(pts):
+        criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, subpix_iterations, 1e-3)
+        win = (subpix_half_window, subpix_half_window)
+        pts = cv2.cornerSubPix(image, pts, win, (-1, -1), criteria)
+    return pts.reshape(-1, 2).astype(np.float64)
+
+
+class KltTracker:
+    """Pyramidal Lucas-Kanade with initial-flow prediction and a forward-backward check."""
+
+    def __init__(
+        self,
+        *,
+        window: int = 21,
+        max_level: int = 4,
+        iterations: int = 30,
+        epsilon: float = 0.01,
+        fb_threshold_px: float = 1.0,
+    ) -> None:
+        self.window = (window, window)
+        self.max_level = max_level
+        self.criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, iterations, epsilon)
+        self.fb_threshold_px = fb_threshold_px
+
+    def track(
+        self,
+        img_prev: np.ndarray,
+        img_cur: np.ndarray,
+        pts_prev: np.ndarray,
+        pts_guess: np.ndarray,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Track (N, 2) points; returns (positions (N, 2), ok (N,) bool).
+
+        A track survives if KLT converges both ways, tracking back lands within
+        ``fb_threshold_px`` of where it started, and the point stays inside the image.
+        """
+        n = len(pts_prev)
+        if n == 0:
+            return np.zeros((0, 2)), np.zeros(0, bool)
+        p0 = np.ascontiguousarray(pts_prev, dtype=np.float32).reshape(-1, 1, 2)
+        g = np.ascontiguousarray(pts_guess, dtype=np.float32).reshape(-1, 1, 2)
+        flags = cv2.OPTFLOW_USE_INITIAL_FLOW
+        p1, st1, _ = cv2.calcOpticalFlowPyrLK(
+            img_prev, img_cur, p0, g.copy(), winSize=self.window, maxLevel=self.max_level,
+            criteria=self.criteria, flags=flags,
+        )
+        p0b, st2, _ = cv2.calcOpticalFlowPyrLK(
+            img_cur, img_prev, p1, p0.copy(), winSize=self.window, maxLevel=self.max_level,
+            criteria=self.criteria, flags=flags,
+        )
+        p1 = p1.reshape(-1, 2).astype(np.float64)
+        fb = np.linalg.norm(p0b.reshape(-1, 2) - p0.reshape(-1, 2), axis=1)
+        h, w = img_cur.shape[:2]
+        inside = (p1[:, 0] >= 0) & (p1[:, 0] <= w - 1) & (p1[:, 1] >= 0) & (p1[:, 1] <= h - 1)
+        ok = (st1.ravel() == 1) & (st2.ravel() == 1) & (fb < self.fb_threshold_px) & inside
+        return p1, ok
+
+
+def predict_with_rotation(
+    pts: np.ndarray, K: np.ndarray, R_prev_cur: np.ndarray | None, width: int, height: int
+) -> np.ndarray:
+    """Where (N, 2) points of the previous frame should appear after the camera rotates.
+
+    Under pure rotation a pixel moves by the homography K R^T K^-1 (R maps current-camera
+    rays into the previous camera). Predictions that leave the image keep the old position,
+    like Kimera's predictor, so KLT still gets a sensible start.
+    """
+    pts = np.asarray(pts, dtype=np.float64).reshape(-1, 2)
+    if R_prev_cur is None or len(pts) == 0:
+        return pts.copy()
+    H = K @ R_prev_cur.T @ np.linalg.inv(K)
+    hom = np.column_stack([pts, np.ones(len(pts))]) @ H.T
+    with np.errstate(divide="ignore", invalid="ignore"):
+        pred = hom[:, :2] / hom[:, 2:3]
+    bad = ~(
+        (hom[:, 2] > 0)
+        & (pred[:, 0] >= 0) & (pred[:, 0] <= width - 1)
+        & (pred[:, 1] >= 0) & (pred[:, 1] <= height - 1)
+    )
+    pred[bad] = pts[bad]
+    return pred

@@ -1,0 +1,166 @@
+"""IMU handling: GTSAM preintegration parameters from sensor.yaml, a sample buffer that integrates
+over arbitrary time intervals, and gyro-only rotation prediction for the frontend's KLT.
+
+Conventions: body = IMU frame, world z up, gravity (0, 0, -g). A measurement at stamp s_k is
+held over [s_k, s_{k+1}] (zero-order hold, as Kimera); intervals cut at frame stamps are split
+exactly, so preintegration between keyframes never double-counts or drops a sample.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import gtsam
+import numpy as np
+from pydantic import Field
+
+from chimera.config import Section
+from chimera.geometry import so3_exp
+from chimera.io.sensor_yaml import ImuCalibration
+
+GRAVITY = 9.81
+
+
+class ImuConfig(Section):
+    """IMU noise model, scaled from the dataset's sensor.yaml densities."""
+
+    gravity: float = Field(GRAVITY, gt=0.0, description="magnitude of gravity (m/s^2)")
+    gyro_noise_scale: float = Field(1.0, gt=0.0, description="multiplies the gyro noise density")
+    acc_noise_scale: float = Field(1.0, gt=0.0, description="multiplies the acc noise density")
+    gyro_random_walk_scale: float = Field(1.0, gt=0.0)
+    acc_random_walk_scale: float = Field(
+        10.0, gt=0.0, description="Kimera inflates the acc random walk 10x on EuRoC"
+    )
+    integration_sigma: float = Field(1e-8, gt=0.0, description="position integration noise")
+    max_gap_s: float = Field(
+        0.05, gt=0.0, description="a larger gap between IMU samples is recorded as an IMU gap"
+    )
+
+
+@dataclass(frozen=True)
+class ImuNoise:
+    """Continuous-time densities actually used (after scaling)."""
+
+    gyro_sigma: float
+    acc_sigma: float
+    gyro_rw: float
+    acc_rw: float
+    integration_sigma: float
+    gravity: float
+
+    @classmethod
+    def from_calibration(cls, cal: ImuCalibration, cfg: ImuConfig) -> ImuNoise:
+        return cls(
+            gyro_sigma=cal.gyro_noise_density * cfg.gyro_noise_scale,
+            acc_sigma=cal.acc_noise_density * cfg.acc_noise_scale,
+            gyro_rw=cal.gyro_random_walk * cfg.gyro_random_walk_scale,
+            acc_rw=cal.acc_random_walk * cfg.acc_random_walk_scale,
+            integration_sigma=cfg.integration_sigma,
+            gravity=cfg.gravity,
+        )
+
+    def preintegration_params(self, body_P_imu: np.ndarray | None = None) -> gtsam.PreintegrationParams:
+        """Every covariance set explicitly: GTSAM's defaults are the identity, not zero."""
+        p = gtsam.PreintegrationParams.MakeSharedU(self.gravity)
+        I3 = np.eye(3)
+        p.setGyroscopeCovariance(I3 * self.gyro_sigma**2)
+        p.setAccelerometerCovariance(I3 * self.acc_sigma**2)
+        p.setIntegrationCovariance(I3 * self.integration_sigma**2)
+        if body_P_imu is not None and not np.allclose(body_P_imu, np.eye(4)):
+            p.setBodyPSensor(gtsam.Pose3(body_P_imu))
+        return p
+
+    def bias_between_sigmas(self, dt: float) -> np.ndarray:
+        """Random-walk sigmas of the bias change over ``dt`` seconds, ordered [acc, gyro]."""
+        s = np.sqrt(max(dt, 1e-6))
+        return np.r_[np.full(3, self.acc_rw * s), np.full(3, self.gyro_rw * s)]
+
+
+class ImuBuffer:
+    """Time-ordered IMU samples (ns stamps, acc, gyro) with interval integration and pruning."""
+
+    def __init__(self) -> None:
+        self._stamps = np.empty(0, dtype=np.int64)
+        self._acc = np.empty((0, 3))
+        self._gyro = np.empty((0, 3))
+
+    def __len__(self) -> int:
+        return len(self._stamps)
+
+    @property
+    def last_stamp_ns(self) -> int | None:
+        return int(self._stamps[-1]) if len(self._stamps) else None
+
+    def append(self, stamps_ns: np.ndarray, acc: np.ndarray, gyro: np.ndarray) -> np.ndarray:
+        """Add samples newer than the last one (older or duplicate stamps are dropped).
+
+        Returns each kept sample's spacing (seconds) to its predecessor, so that the caller can
+        detect and record IMU gaps.
+        """
+        stamps_ns = np.asarray(stamps_ns, dtype=np.int64)
+        if len(stamps_ns) == 0:
+            return np.empty(0)
+        keep = np.ones(len(stamps_ns), dtype=bool)
+        if len(self._stamps):
+            keep &= stamps_ns > self._stamps[-1]
+        keep[1:] &= np.diff(stamps_ns) > 0
+        prev = self._stamps[-1:] if len(self._stamps) else stamps_ns[keep][:1]
+        self._stamps = np.r_[self._stamps, stamps_ns[keep]]
+        self._acc = np.vstack([self._acc, np.asarray(acc, float)[keep]])
+        self._gyro = np.vstack([self._gyro, np.asarray(gyro, float)[keep]])
+        return np.diff(np.r_[prev, stamps_ns[keep]]) * 1e-9
+
+    def segments(self, t0_ns: int, t1_ns: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Piecewise-constant (acc, gyro, dt) covering [t0, t1] under zero-order hold.
+
+        Before the first sample the first measurement is used; the last sample is held up to t1
+        (that covers an IMU gap, whose length the caller records).
+        """
+        if t1_ns <= t0_ns or len(self._stamps) == 0:
+            return np.empty((0, 3)), np.empty((0, 3)), np.empty(0)
+        s = self._stamps
+        i0 = max(int(np.searchsorted(s, t0_ns, side="right")) - 1, 0)
+        i1 = int(np.searchsorted(s, t1_ns, side="left"))
+        idx = np.arange(i0, max(i1, i0 + 1))
+        starts = np.maximum(s[idx], t0_ns)
+        ends = np.minimum(np.r_[s[idx[1:]], t1_ns], t1_ns)
+        starts[0] = t0_ns
+        dt = (ends - starts) * 1e-9
+        ok = dt > 0
+        return self._acc[idx][ok], self._gyro[idx][ok], dt[ok]
+
+    def integrate(
+        self, pim: gtsam.PreintegratedImuMeasurements, t0_ns: int, t1_ns: int
+    ) -> None:
+        """Add the measurements over [t0, t1] to ``pim``."""
+        acc, gyro, dt = self.segments(t0_ns, t1_ns)
+        for a, w, d in zip(acc, gyro, dt, strict=True):
+            pim.integrateMeasurement(a, w, float(d))
+
+    def mean_and_var(self, t0_ns: int, t1_ns: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, int]:
+        """Mean and variance of acc and gyro for the samples stamped in [t0, t1], and their count."""
+        m = (self._stamps >= t0_ns) & (self._stamps <= t1_ns)
+        a, w = self._acc[m], self._gyro[m]
+        if len(a) == 0:
+            z = np.zeros(3)
+            return z, z, z, z, 0
+        return a.mean(0), a.var(0), w.mean(0), w.var(0), int(m.sum())
+
+    def prune_before(self, t_ns: int) -> None:
+        """Forget samples no longer needed (keep the one holding at ``t_ns``): memory stays flat."""
+        i = max(int(np.searchsorted(self._stamps, t_ns, side="right")) - 1, 0)
+        if i > 0:
+            self._stamps = self._stamps[i:]
+            self._acc = self._acc[i:]
+            self._gyro = self._gyro[i:]
+
+
+def gyro_rotation(buffer: ImuBuffer, t0_ns: int, t1_ns: int, gyro_bias: np.ndarray) -> np.ndarray:
+    """Body rotation R_{b(t0) b(t1)} from bias-corrected gyro integration (for KLT prediction)."""
+    _, gyro, dt = buffer.segments(t0_ns, t1_ns)
+    R = np.eye(3)
+    if len(dt) == 0:
+        return R
+    for D in so3_exp((gyro - gyro_bias) * dt[:, None]):
+        R = R @ D
+    return R
