@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
+from typing import Any
 
 import pytest
 import yaml
+from pydantic import BaseModel
 from typer.testing import CliRunner
 
 from chimera import pipeline_config
@@ -20,14 +23,20 @@ from chimera.pipeline_config import (
 )
 
 
-def a_section_key() -> tuple[str, str]:
-    """Some available section and one of its fields (whichever stages exist today)."""
-    fields = pipeline_config_model().model_fields
-    if not fields:
-        pytest.skip("no stage has a config section yet")
-    key = next(iter(fields))
-    section = getattr(default_pipeline_config(), key)
-    return key, next(iter(type(section).model_fields))
+def a_leaf() -> tuple[list[str], Any]:
+    """The path to some scalar setting and its default (whichever stages exist today)."""
+    node: BaseModel = default_pipeline_config()
+    path: list[str] = []
+    while isinstance(node, BaseModel):
+        if not type(node).model_fields:
+            pytest.skip("no stage has a config section yet")
+        path.append(next(iter(type(node).model_fields)))
+        node = getattr(node, path[-1])
+    return path, node
+
+
+def nested(path: list[str], value: Any) -> dict[str, Any]:
+    return {path[0]: nested(path[1:], value)} if len(path) > 1 else {path[0]: value}
 
 
 def test_dump_round_trips_to_the_defaults(tmp_path: Path) -> None:
@@ -40,13 +49,13 @@ def test_dump_round_trips_to_the_defaults(tmp_path: Path) -> None:
 
 
 def test_override_and_typo(tmp_path: Path) -> None:
-    key, field = a_section_key()
-    value = getattr(getattr(default_pipeline_config(), key), field)
+    keys, value = a_leaf()
     path = tmp_path / "c.yaml"
-    path.write_text(yaml.safe_dump({key: {field: value}}))
-    assert getattr(getattr(load_pipeline_config(path), key), field) == value
-    path.write_text(yaml.safe_dump({key: {field + "_typo": value}}))
-    with pytest.raises(ConfigError, match=rf"{key}\.{field}_typo: unknown key"):
+    path.write_text(yaml.safe_dump(nested(keys, value)))
+    assert load_pipeline_config(path) == default_pipeline_config()
+    typo = [*keys[:-1], keys[-1] + "_typo"]
+    path.write_text(yaml.safe_dump(nested(typo, value)))
+    with pytest.raises(ConfigError, match=re.escape(".".join(typo)) + ": unknown key"):
         load_pipeline_config(path)
     path.write_text("no_such_stage: {}\n")
     with pytest.raises(ConfigError, match="no_such_stage: unknown key"):

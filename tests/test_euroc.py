@@ -116,12 +116,15 @@ def test_eight_column_ground_truth_crlf_and_optional_folders(tmp_path: Path) -> 
     t = write_tiny_euroc(tmp_path, gt_columns=8, depth=False, semantic=False, newline="\r\n")
     csv = tmp_path / "mav0" / "imu0" / "data.csv"
     csv.write_bytes(csv.read_bytes().replace(b",", b" , ", 3))  # stray spaces around commas
+    cam0 = tmp_path / "mav0" / "cam0" / "data.csv"
+    cam0.write_bytes(cam0.read_bytes().replace(b"#timestamp", b"timestamp"))  # header without '#'
     ds = EurocDataset.open(tmp_path / "mav0")  # the mav0 folder itself is accepted too
     gt = ds.ground_truth
     assert gt is not None and gt.velocities is None and gt.acc_bias is None
     np.testing.assert_array_equal(gt.positions, t.gt[:, 0:3])
     assert not ds.has_depth and not ds.has_semantics and ds.labels is None
     assert ds.gt_points() is None
+    assert len(ds) == 6 and ds.problems == []
     frame = ds.frame(0)
     assert frame.depth is None and frame.semantic is None
     np.testing.assert_array_equal(ds.imu_gyro, t.gyro)
@@ -295,6 +298,12 @@ FATAL = {
         "quaternion norm",
     ),
     "cam duplicate": (_replace_line(CAM0, 3, "1403715273262142976,x.png"), CAM0, 3, "duplicate"),
+    "cam empty": (
+        lambda r: (r / "mav0" / "cam1" / "data.csv").write_text("#timestamp [ns],filename\n"),
+        "cam1/data.csv",
+        None,
+        "no frames listed",
+    ),
     "cam columns": (_replace_line(CAM0, 4, "1403715273362142976"), CAM0, 4, "expected 2 columns"),
     "yaml syntax": (
         _yaml_edit("cam1/sensor.yaml", "rate_hz: 20", "rate_hz: [20"),
@@ -367,6 +376,13 @@ def test_all_fatal_problems_are_reported_together(tiny: TinyEuroc) -> None:
     assert len(lines) == 2
     assert lines[0].startswith(f"{tiny.root / 'mav0' / IMU}:5: unsorted timestamp")
     assert lines[1].startswith(f"{tiny.root / 'mav0' / GT}:6: expected 17 or 8 columns")
+
+
+def test_missing_dataset_folder(tmp_path: Path) -> None:
+    with pytest.raises(
+        DataError, match=re.escape(f"{tmp_path / 'nope'}: dataset folder not found")
+    ):
+        EurocDataset.open(tmp_path / "nope")
 
 
 def test_no_stereo_pairs_is_fatal(tiny: TinyEuroc) -> None:

@@ -3,13 +3,16 @@
 from __future__ import annotations
 
 import json
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from chimera.cli import app
+from chimera.cli import app, main
 from chimera.errors import ChimeraError
 from chimera.eval import ate, load_trajectory, rpe
 from chimera.geometry import make_pose, rotation_angle, so3_exp
@@ -177,3 +180,43 @@ def test_cli_ate_and_rpe_write_json_and_png(tmp_path: Path) -> None:
     data = json.loads((out / "rpe.json").read_text())
     assert data["delta_unit"] == "frames" and data["pairs"] == (len(gt) - 1) // 10
     assert (out / "rpe.png").is_file()
+
+
+def test_cli_errors_are_one_line(tmp_path: Path, capsys) -> None:
+    gt = synthetic_gt()
+    write_tum(tmp_path / "gt.tum", gt)
+    write_tum(tmp_path / "late.tum", Trajectory(gt.stamps + 500.0, gt.positions, gt.quats_wxyz))
+    (tmp_path / "bad.tum").write_text("1.0 0 0 0 0 0 0 1\n2.0 0 0 0 0 0 1\n")
+    for est, message in (
+        ("late.tum", "max time diff 0.01 s"),
+        ("bad.tum", "bad.tum:2: expected 8"),
+    ):
+        with pytest.raises(SystemExit) as exit_info:
+            main(
+                ["eval", "ate", str(tmp_path / "gt.tum"), str(tmp_path / est), "-o", str(tmp_path)]
+            )
+        assert exit_info.value.code == 1
+        err = capsys.readouterr().err
+        assert message in " ".join(err.split()) and "Traceback" not in err
+
+
+def test_cli_leaves_home_alone_and_prints_no_warnings(tmp_path: Path) -> None:
+    """evo's tools would create ~/.evo; only evo.core is used, so HOME stays untouched."""
+    gt = synthetic_gt(5.0)
+    write_tum(tmp_path / "gt.tum", gt)
+    write_tum(tmp_path / "est.tum", transformed(gt, RIGID))
+    home = tmp_path / "home"
+    home.mkdir()
+    env = {**os.environ, "HOME": str(home), "MPLCONFIGDIR": str(tmp_path / "mpl")}
+    args = ["eval", "ate", str(tmp_path / "gt.tum"), str(tmp_path / "est.tum"), "-o", str(tmp_path)]
+    r = subprocess.run(
+        [sys.executable, "-m", "chimera", *args],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env=env,
+    )
+    assert r.returncode == 0, r.stderr
+    assert list(home.iterdir()) == []
+    assert "warn" not in r.stderr.lower()
+    assert "ATE se3" in r.stdout

@@ -13,10 +13,13 @@ from __future__ import annotations
 import functools
 import importlib
 from pathlib import Path
+from typing import Any
 
-from pydantic import Field, create_model
+import yaml
+from pydantic import BaseModel, Field, create_model
 
-from chimera.config import Section, dump_yaml, load_section
+from chimera.config import Section, load_section
+from chimera.io.atomic import atomic_write_text
 
 #: (YAML key, module, class) of every stage's section, in pipeline order. To add a stage, append
 #: its entry here; ``chimera config dump`` and every run's saved ``config.yaml`` then include it.
@@ -66,4 +69,25 @@ def load_pipeline_config(path: str | Path | None) -> Section:
 
 
 def save_pipeline_config(config: Section, path: str | Path) -> None:
-    dump_yaml(config, path)
+    """Write ``config`` as commented YAML (atomically); it loads back to an equal config."""
+    atomic_write_text(path, commented_yaml(config))
+
+
+def commented_yaml(config: BaseModel) -> str:
+    """YAML of ``config`` with every field's description as a comment above its key."""
+    lines: list[str] = []
+    _emit(config, config.model_dump(mode="json"), 0, lines)
+    return "\n".join(lines) + "\n" if lines else "{}\n"
+
+
+def _emit(model: BaseModel, data: dict[str, Any], depth: int, lines: list[str]) -> None:
+    pad = "  " * depth
+    for name, info in type(model).model_fields.items():
+        lines += [f"{pad}# {c.strip()}" for c in (info.description or "").strip().splitlines()]
+        value = getattr(model, name)
+        if isinstance(value, BaseModel) and type(value).model_fields:
+            lines.append(f"{pad}{name}:")
+            _emit(value, data[name], depth + 1, lines)
+        else:
+            text = yaml.safe_dump(data[name], default_flow_style=True, width=1 << 30).strip()
+            lines.append(f"{pad}{name}: {text.removesuffix('...').strip()}")

@@ -19,7 +19,7 @@ def main(argv: list[str] | None = None) -> None:
         app(args=argv, prog_name="chimera")
     except ChimeraError as e:
         for line in str(e).splitlines() or [type(e).__name__]:
-            console.print(f"[bold red]error:[/] {line}", highlight=False)
+            console.print(f"[bold red]error:[/] {line}", highlight=False, soft_wrap=True)
         sys.exit(1)
     except KeyboardInterrupt:
         console.print("interrupted: outputs written so far are kept")

@@ -5,7 +5,6 @@ from __future__ import annotations
 from pathlib import Path
 
 import typer
-import yaml
 
 from chimera.cli.app import config_app, console
 
@@ -21,6 +20,7 @@ def dump(
 ) -> None:
     """Write the default configuration of every stage as YAML."""
     from chimera.pipeline_config import (
+        commented_yaml,
         default_pipeline_config,
         missing_sections,
         save_pipeline_config,
@@ -28,7 +28,7 @@ def dump(
 
     config = default_pipeline_config()
     if file is None:
-        typer.echo(yaml.safe_dump(config.model_dump(mode="json"), sort_keys=False), nl=False)
+        typer.echo(commented_yaml(config), nl=False)
     else:
         save_pipeline_config(config, file)
         console.print(f"wrote {file}")

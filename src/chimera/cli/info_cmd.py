@@ -124,4 +124,4 @@ def info(
         return
     Console().print(_table(summary))
     for line in summary["problems"]:
-        console.print(f"[yellow]problem:[/] {line}", highlight=False)
+        console.print(f"[yellow]problem:[/] {line}", highlight=False, soft_wrap=True)

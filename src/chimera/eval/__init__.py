@@ -4,6 +4,7 @@ completeness and semantic scores, and the figures that show them."""
 from chimera.eval.map_metrics import MapMetrics, evaluate_map, evaluate_map_files
 from chimera.eval.perturb import perturb_trajectory
 from chimera.eval.plots import plot_timing, plot_trajectory_errors
+from chimera.eval.report import ReportFiles, write_report
 from chimera.eval.results import save_trajectory_evaluation, save_trajectory_result
 from chimera.eval.trajectory_metrics import (
     TrajectoryErrors,
@@ -15,6 +16,7 @@ from chimera.eval.trajectory_metrics import (
 
 __all__ = [
     "MapMetrics",
+    "ReportFiles",
     "TrajectoryErrors",
     "ate",
     "error_statistics",
@@ -27,4 +29,5 @@ __all__ = [
     "rpe",
     "save_trajectory_evaluation",
     "save_trajectory_result",
+    "write_report",
 ]

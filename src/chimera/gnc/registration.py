@@ -160,9 +160,7 @@ def register(
     timings["pairs_scale"] = time.perf_counter() - t0
     best = None
     for s in scales:
-        clique = max_clique(
-            _consistency_graph(ds, dd, n, s, bound2), time_limit=clique_time_limit
-        )
+        clique = max_clique(_consistency_graph(ds, dd, n, s, bound2), time_limit=clique_time_limit)
         if best is None or len(clique.members) > len(best[1].members):
             best = (s, clique)
     assert best is not None

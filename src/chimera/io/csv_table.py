@@ -41,6 +41,8 @@ def _split_rows(path: Path, ncols: tuple[int, ...], what: str) -> tuple[list[lis
         if not line or line.startswith("#"):
             continue
         parts = [p.strip() for p in line.split(",")]
+        if not rows and not parts[0][:1].isdigit() and parts[0].lower().startswith("timestamp"):
+            continue  # a header line written without the leading '#'
         if len(parts) not in ncols:
             expected = " or ".join(str(n) for n in ncols)
             raise DataError(f"expected {expected} columns ({what}), got {len(parts)}", path, lineno)

@@ -428,6 +428,9 @@ class EurocDataset:
     ) -> None:
         s0, s1 = streams["cam0"], streams["cam1"]
         assert s0 is not None and s1 is not None
+        for s in (s0, s1):
+            if len(s.table) == 0:
+                raise DataError("no frames listed", s.table.path)
         v0, v1 = np.flatnonzero(s0.present), np.flatnonzero(s1.present)
         m0, m1 = match_stamps(s0.stamps_ns[v0], s1.stamps_ns[v1], tol_ns)
         i0, i1 = v0[m0], v1[m1]

@@ -386,7 +386,7 @@ def _assemble(path: Path, elements: list[_Element], rows: dict[str, _Rows]) -> P
             colors = np.clip(cols, 0, 255).astype(np.uint8)
             used |= set(trio)
             break
-    extra = {n: np.ascontiguousarray(v[n]) for n in names if n not in used}
+    extra = {n: np.array(v[n], dtype=v[n].dtype.newbyteorder("=")) for n in names if n not in used}
     faces = None
     face_el = next((e for e in elements if e.name == "face"), None)
     if face_el is not None:

@@ -171,6 +171,7 @@ class VioBackend:
         self.T_B_C = np.asarray(camera.T_B_Lrect, dtype=float)
         self.camera = (camera.fx, camera.fy, camera.cx, camera.cy, camera.baseline)
         self.pim_params = imu_noise.preintegration_params()
+        self.gap_pim_params = imu_noise.inflated().preintegration_params()
         self.stats = BackendStats()
         self._smart_noise = gtsam.noiseModel.Isotropic.Sigma(3, config.smart_noise_sigma_px)
         self._proj_noise = gtsam.noiseModel.Robust.Create(
@@ -260,10 +261,16 @@ class VioBackend:
         self._read_estimate(kf.stamp_ns)
         return self.latest
 
-    def add_keyframe(self, kf: KeyframeMeasurements, imu: ImuBuffer) -> NavEstimate:
-        """Add keyframe ``kf`` (IMU from the previous keyframe's stamp) and return its estimate."""
+    def add_keyframe(
+        self, kf: KeyframeMeasurements, imu: ImuBuffer, imu_gap: bool = False
+    ) -> NavEstimate:
+        """Add keyframe ``kf`` (IMU from the previous keyframe's stamp) and return its estimate.
+
+        ``imu_gap``: samples are missing in the interval, so its IMU factor is down-weighted.
+        """
         prev = self.latest
-        pim = gtsam.PreintegratedImuMeasurements(self.pim_params, prev.imu_bias())
+        params = self.gap_pim_params if imu_gap else self.pim_params
+        pim = gtsam.PreintegratedImuMeasurements(params, prev.imu_bias())
         imu.integrate(pim, prev.stamp_ns, kf.stamp_ns)
         predicted = pim.predict(prev.nav_state(), prev.imu_bias())
         guess = NavEstimate(

@@ -32,9 +32,9 @@ class FrontendConfig(Section):
     # Sparse stereo matching (ZNCC along rectified rows).
     min_depth_m: float = Field(0.3, gt=0)
     max_depth_m: float = Field(15.0, gt=0)
-    stereo_patch_half_width: int = Field(6, ge=1)
+    stereo_patch_half_width: int = Field(10, ge=1)
     stereo_patch_half_height: int = Field(3, ge=0)
-    stereo_min_ncc: float = Field(0.8, gt=-1, lt=1)
+    stereo_min_ncc: float = Field(0.85, gt=-1, lt=1)
     stereo_uniqueness_margin: float = Field(
         0.05, ge=0, description="second ZNCC peak must be this much below the best"
     )

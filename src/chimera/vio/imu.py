@@ -8,7 +8,7 @@ exactly, so preintegration between keyframes never double-counts or drops a samp
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import gtsam
 import numpy as np
@@ -35,6 +35,9 @@ class ImuConfig(Section):
     max_gap_s: float = Field(
         0.05, gt=0.0, description="a larger gap between IMU samples is recorded as an IMU gap"
     )
+    gap_noise_inflation: float = Field(
+        100.0, ge=1.0, description="IMU noise sigmas are multiplied by this across an IMU gap"
+    )
 
 
 @dataclass(frozen=True)
@@ -47,6 +50,7 @@ class ImuNoise:
     acc_rw: float
     integration_sigma: float
     gravity: float
+    gap_inflation: float = 100.0
 
     @classmethod
     def from_calibration(cls, cal: ImuCalibration, cfg: ImuConfig) -> ImuNoise:
@@ -57,7 +61,13 @@ class ImuNoise:
             acc_rw=cal.acc_random_walk * cfg.acc_random_walk_scale,
             integration_sigma=cfg.integration_sigma,
             gravity=cfg.gravity,
+            gap_inflation=cfg.gap_noise_inflation,
         )
+
+    def inflated(self) -> ImuNoise:
+        """The noise model for an interval with an IMU gap (held samples are guesses)."""
+        f = self.gap_inflation
+        return replace(self, gyro_sigma=self.gyro_sigma * f, acc_sigma=self.acc_sigma * f)
 
     def preintegration_params(self, body_P_imu: np.ndarray | None = None) -> gtsam.PreintegrationParams:
         """Every covariance set explicitly: GTSAM's defaults are the identity, not zero."""

@@ -107,10 +107,13 @@ def mono_ransac_5point(
     p_ref = np.ascontiguousarray(x_ref[:, :2], dtype=np.float64)
     p_cur = np.ascontiguousarray(x_cur[:, :2], dtype=np.float64)
     # Points1 = current, points2 = reference, so that recoverPose returns ref <- cur.
-    E, mask = cv2.findEssentialMat(
-        p_cur, p_ref, np.eye(3), method=cv2.RANSAC, prob=confidence,
-        threshold=threshold_px / focal, maxIters=max_iterations,
-    )
+    try:
+        E, mask = cv2.findEssentialMat(
+            p_cur, p_ref, np.eye(3), method=cv2.RANSAC, prob=confidence,
+            threshold=threshold_px / focal, maxIters=max_iterations,
+        )
+    except cv2.error:  # degenerate samples (e.g. no parallax) make its polynomial solver assert
+        return MonoResult(np.zeros(n, bool), None, None)
     if E is None or mask is None or E.shape[0] < 3:
         return MonoResult(np.zeros(n, bool), None, None)
     E = E[:3]

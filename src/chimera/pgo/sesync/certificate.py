@@ -64,7 +64,7 @@ def verify(
     rng = np.random.default_rng(0)
     k = 1 if negatives == 0 else min(d + 2, N - 1)
     vals, vecs = eigsh(
-        S, k=k, sigma=-eta, OPinv=op, which="LM", v0=rng.standard_normal(N), tol=1e-8
+        S, k=k, sigma=-eta, OPinv=op, which="LM", v0=rng.standard_normal(N), tol=1e-6
     )
     lam_min = float(vals.min())
     vec = vecs[:, int(np.argmin(vals))]

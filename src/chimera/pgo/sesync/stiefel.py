@@ -1,6 +1,7 @@
 """The product of Stiefel manifolds St(d, r)^n, stored as (n, d, r) arrays with orthonormal rows.
 
-Batched block operations (einsum over the n blocks) keep every step O(n d^2 r) in numpy.
+Batched block operations (stacked matmul over the n blocks, faster than einsum for these tiny
+blocks) keep every step O(n d^2 r) in numpy.
 """
 
 from __future__ import annotations
@@ -15,20 +16,20 @@ def sym_blocks(A: np.ndarray) -> np.ndarray:
 
 def block_gram(Z: np.ndarray, V: np.ndarray) -> np.ndarray:
     """Z_i V_i^T for every block: (n, d, d)."""
-    return np.einsum("nar,nbr->nab", Z, V)
+    return Z @ np.swapaxes(V, 1, 2)
 
 
 def project(V: np.ndarray, Z: np.ndarray) -> np.ndarray:
     """Orthogonal projection of an ambient (n, d, r) array onto the tangent space at V."""
-    return Z - np.einsum("nab,nbr->nar", sym_blocks(block_gram(Z, V)), V)
+    return Z - sym_blocks(block_gram(Z, V)) @ V
 
 
 def retract(V: np.ndarray, Z: np.ndarray) -> np.ndarray:
     """Polar retraction: the nearest point of St(d, r)^n to V + Z."""
     M = V + Z
     w, U = np.linalg.eigh(block_gram(M, M))
-    inv_sqrt = np.einsum("nab,nb,ncb->nac", U, 1.0 / np.sqrt(w), U)
-    return np.einsum("nab,nbr->nar", inv_sqrt, M)
+    inv_sqrt = (U / np.sqrt(w)[:, None, :]) @ np.swapaxes(U, 1, 2)
+    return inv_sqrt @ M
 
 
 def lift(R: np.ndarray, r: int) -> np.ndarray:

@@ -1,0 +1,34 @@
+"""Synthetic visual-inertial worlds: textured, labelled scenes, drone trajectories, IMU, EuRoC output.
+
+``generate(out_dir, scene, duration, seed)`` writes a complete EuRoC-format dataset. The same
+building blocks are public so that tests of later stages can render single frames or sample the
+exact motion: ``make_scene`` → ``make_trajectory`` → ``render`` / ``simulate_imu``.
+"""
+
+from chimera.datasets.camera_model import EUROC_CAM0, EUROC_CAM1, EUROC_IMU, CameraModel, ImuModel
+from chimera.datasets.generate import GenerationReport, generate
+from chimera.datasets.imu import GRAVITY, ImuSamples, simulate_imu
+from chimera.datasets.renderer import render
+from chimera.datasets.scene import LABELS, SCENES, Scene, make_scene
+from chimera.datasets.trajectory import MotionState, PatrolTrajectory, make_trajectory
+
+__all__ = [
+    "EUROC_CAM0",
+    "EUROC_CAM1",
+    "EUROC_IMU",
+    "GRAVITY",
+    "LABELS",
+    "SCENES",
+    "CameraModel",
+    "GenerationReport",
+    "ImuModel",
+    "ImuSamples",
+    "MotionState",
+    "PatrolTrajectory",
+    "Scene",
+    "generate",
+    "make_scene",
+    "make_trajectory",
+    "render",
+    "simulate_imu",
+]
