@@ -17,7 +17,9 @@ def camera_rays(K: np.ndarray = K, w: int = W, h: int = H) -> np.ndarray:
     return np.dstack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones((h, w))])
 
 
-def look_at(eye: np.ndarray, target: np.ndarray, up: np.ndarray = np.array([0, 0, 1.0])) -> np.ndarray:
+def look_at(
+    eye: np.ndarray, target: np.ndarray, up: np.ndarray = np.array([0, 0, 1.0])
+) -> np.ndarray:
     """T_world_cam of a camera at ``eye`` whose optical axis (z) points at ``target``."""
     f = (target - eye) / np.linalg.norm(target - eye)
     r = np.cross(f, up)

@@ -67,12 +67,18 @@ def simulate(
     """Discrete propagation: R+=Exp(w dt), v+=a dt, p+=v dt + a dt^2/2 (what GTSAM integrates)."""
     rng = np.random.default_rng(seed)
     bias = np.zeros(6) if bias is None else bias
-    n = int(round(duration_s / (DT_NS * 1e-9))) + 1
+    n = round(duration_s / (DT_NS * 1e-9)) + 1
     t = np.arange(n) * DT_NS * 1e-9
     tm = np.maximum(t - static_s, 0.0)
     ramp = np.clip(tm / 1.0, 0.0, 1.0) ** 2 * (3 - 2 * np.clip(tm / 1.0, 0.0, 1.0))  # smooth start
-    w = ramp[:, None] * np.c_[0.15 * np.sin(0.7 * tm), 0.1 * np.cos(0.9 * tm), 0.25 * np.sin(0.4 * tm)]
-    a = ramp[:, None] * np.c_[0.6 * np.cos(0.5 * tm), 0.5 * np.sin(0.8 * tm), 0.3 * np.sin(1.1 * tm)]
+    w = (
+        ramp[:, None]
+        * np.c_[0.15 * np.sin(0.7 * tm), 0.1 * np.cos(0.9 * tm), 0.25 * np.sin(0.4 * tm)]
+    )
+    a = (
+        ramp[:, None]
+        * np.c_[0.6 * np.cos(0.5 * tm), 0.5 * np.sin(0.8 * tm), 0.3 * np.sin(1.1 * tm)]
+    )
     R = np.empty((n, 3, 3))
     p = np.empty((n, 3))
     v = np.empty((n, 3))
@@ -90,7 +96,9 @@ def simulate(
     return Sim(np.arange(n, dtype=np.int64) * DT_NS + 1_000_000_000, R, p, v, acc, gyro, lm, bias)
 
 
-def observe(sim: Sim, rig: Rig, i: int, noise_px: float = 0.0, rng=None) -> tuple[np.ndarray, np.ndarray]:
+def observe(
+    sim: Sim, rig: Rig, i: int, noise_px: float = 0.0, rng=None
+) -> tuple[np.ndarray, np.ndarray]:
     """Stereo (uL, uR, v) of every landmark visible from IMU sample ``i``."""
     T_wc = sim.pose(i) @ rig.T_B_Lrect
     pc = (sim.landmarks - T_wc[:3, 3]) @ T_wc[:3, :3]
@@ -99,7 +107,15 @@ def observe(sim: Sim, rig: Rig, i: int, noise_px: float = 0.0, rng=None) -> tupl
         uL = rig.fx * pc[:, 0] / z + rig.cx
         uR = rig.fx * (pc[:, 0] - rig.baseline) / z + rig.cx
         vv = rig.fy * pc[:, 1] / z + rig.cy
-    ok = (z > 0.5) & (z < 20.0) & (uL > 0) & (uL < rig.width) & (uR > 0) & (vv > 0) & (vv < rig.height)
+    ok = (
+        (z > 0.5)
+        & (z < 20.0)
+        & (uL > 0)
+        & (uL < rig.width)
+        & (uR > 0)
+        & (vv > 0)
+        & (vv < rig.height)
+    )
     meas = np.c_[uL, uR, vv][ok]
     if noise_px and rng is not None:
         meas = meas + rng.normal(0.0, noise_px, meas.shape)
@@ -107,11 +123,15 @@ def observe(sim: Sim, rig: Rig, i: int, noise_px: float = 0.0, rng=None) -> tupl
 
 
 def euroc_imu(scale: float = 1.0) -> ImuNoise:
-    cal = ImuCalibration(np.eye(4), 200.0, 1.6968e-4 * scale, 1.9393e-5 * scale, 2.0e-3 * scale, 3.0e-3 * scale)
+    cal = ImuCalibration(
+        np.eye(4), 200.0, 1.6968e-4 * scale, 1.9393e-5 * scale, 2.0e-3 * scale, 3.0e-3 * scale
+    )
     return ImuNoise.from_calibration(cal, ImuConfig(acc_random_walk_scale=1.0))
 
 
-def run_backend(sim: Sim, cfg: BackendConfig, init_bias: np.ndarray, blank_kfs=(), noise_px=0.0, seed=0):
+def run_backend(
+    sim: Sim, cfg: BackendConfig, init_bias: np.ndarray, blank_kfs=(), noise_px=0.0, seed=0
+):
     rig = Rig()
     rng = np.random.default_rng(seed)
     be = VioBackend(rig, euroc_imu(), cfg)
@@ -133,8 +153,12 @@ def run_backend(sim: Sim, cfg: BackendConfig, init_bias: np.ndarray, blank_kfs=(
 
 
 def errors(sim: Sim, kf_idx, ests):
-    pos = np.array([np.linalg.norm(e.pose[:3, 3] - sim.p[i]) for i, e in zip(kf_idx, ests, strict=True)])
-    vel = np.array([np.linalg.norm(e.velocity - sim.v[i]) for i, e in zip(kf_idx, ests, strict=True)])
+    pos = np.array(
+        [np.linalg.norm(e.pose[:3, 3] - sim.p[i]) for i, e in zip(kf_idx, ests, strict=True)]
+    )
+    vel = np.array(
+        [np.linalg.norm(e.velocity - sim.v[i]) for i, e in zip(kf_idx, ests, strict=True)]
+    )
     return pos, vel
 
 
@@ -158,8 +182,8 @@ def test_exact_measurements_recover_poses_velocities_biases():
 def test_bias_estimated_from_a_wrong_initial_guess():
     sim = simulate(8.0, bias=BIAS)
     cfg = BackendConfig(lag_keyframes=15, relinearize_threshold=1e-5, extra_iterations=2)
-    be, kf_idx, ests = run_backend(sim, cfg, init_bias=np.zeros(6))
-    pos, vel = errors(sim, kf_idx, ests)
+    _be, kf_idx, ests = run_backend(sim, cfg, init_bias=np.zeros(6))
+    pos, _vel = errors(sim, kf_idx, ests)
     assert np.abs(ests[-1].bias[3:] - BIAS[3:]).max() < 2e-4  # gyro bias
     assert np.abs(ests[-1].bias[:3] - BIAS[:3]).max() < 2e-2  # acc bias (weakly observable)
     assert pos.max() < 2e-2
@@ -169,7 +193,9 @@ def test_bias_estimated_from_a_wrong_initial_guess():
 def test_noisy_pixels_and_blank_keyframes_keep_running(mode):
     sim = simulate(8.0, bias=BIAS)
     cfg = BackendConfig(mode=mode, smart_noise_sigma_px=1.0, projection_noise_sigma_px=1.0)
-    be, kf_idx, ests = run_backend(sim, cfg, init_bias=BIAS, blank_kfs=(15, 16, 17, 18, 19), noise_px=1.0)
+    be, kf_idx, ests = run_backend(
+        sim, cfg, init_bias=BIAS, blank_kfs=(15, 16, 17, 18, 19), noise_px=1.0
+    )
     pos, _ = errors(sim, kf_idx, ests)
     assert be.stats.failures == 0
     assert np.sqrt(np.mean(pos**2)) < 0.05
@@ -184,7 +210,9 @@ def test_failed_update_is_recovered(monkeypatch):
     def flaky(self, kf, pim, guess):
         calls["n"] += 1
         if calls["n"] == 8:
-            raise RuntimeError("Indeterminant linear system detected while working near variable x8")
+            raise RuntimeError(
+                "Indeterminant linear system detected while working near variable x8"
+            )
         return orig(self, kf, pim, guess)
 
     monkeypatch.setattr(VioBackend, "_update", flaky)

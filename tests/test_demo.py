@@ -10,7 +10,7 @@ import pytest
 from typer.testing import CliRunner
 
 from chimera.cli import app
-from chimera.eval import ate, perturb_trajectory, rpe, save_trajectory_evaluation
+from chimera.eval import ate, evaluate_trajectory, perturb_trajectory, rpe
 from chimera.geometry import make_pose, so3_exp
 from chimera.io import Trajectory, read_tum
 
@@ -49,27 +49,22 @@ def test_random_walk_densities_show_up_in_rpe() -> None:
     assert np.sqrt(np.mean(r.rotation_errors_deg**2)) == pytest.approx(0.5, rel=0.12)
 
 
-def test_default_perturbation_drifts_and_evaluation_is_written(tmp_path: Path) -> None:
+def test_default_perturbation_drifts() -> None:
     gt = flight(60.0)
     est = perturb_trajectory(gt, seed=0)
-    results = save_trajectory_evaluation(gt, est, tmp_path, align="none", extra={"seed": 0})
+    results = evaluate_trajectory(gt, est, align="none", rpe_delta=1.0, rpe_delta_unit="s")
     errors = results["ate"].errors
     assert errors[:5].max() < 0.03  # starts at the truth (white noise only) ...
     assert results["ate"].stats["rmse"] > 0.05  # ... and drifts away from it
-    metrics = json.loads((tmp_path / "metrics.json").read_text())
-    assert metrics["seed"] == 0
-    assert metrics["ate"]["rmse"] == pytest.approx(results["ate"].stats["rmse"], rel=1e-12)
-    assert metrics["rpe"]["pairs"] == results["rpe"].pairs > 10
-    for name in ("ate.json", "ate.png", "rpe.json", "rpe.png"):
-        assert (tmp_path / name).stat().st_size > 100
+    assert results["rpe"].pairs == 59 and results["rpe"].align == "none"
+    sim3 = evaluate_trajectory(gt, est, align="sim3")
+    assert sim3["rpe"].align == "sim3" and sim3["rpe"].delta_unit == "m"
 
 
 def test_demo_end_to_end(tmp_path: Path) -> None:
-    if not hasattr(pytest.importorskip("chimera.datasets"), "generate"):
-        pytest.skip("chimera.datasets.generate is not written yet")
     out = tmp_path / "demo"
     res = CliRunner().invoke(
-        app, ["demo", "--output-dir", str(out), "--duration", "3", "--seed", "2"]
+        app, ["demo", "-o", str(out), "--duration", "3", "--seed", "2", "--image-scale", "0.25"]
     )
     assert res.exit_code == 0, res.output
     metrics = json.loads((out / "metrics.json").read_text())
@@ -78,3 +73,8 @@ def test_demo_end_to_end(tmp_path: Path) -> None:
     assert metrics["ate"]["rmse"] == pytest.approx(ate(gt, est).stats["rmse"], rel=1e-9)
     assert 0.0 < metrics["ate"]["rmse"] < 0.5
     assert (out / "dataset" / "mav0" / "cam0" / "data.csv").is_file()
+    report = (out / "report.md").read_text()
+    assert f"{metrics['ate']['rmse']:.6g}" in report
+    for png in ("ate_estimate.png", "rpe_estimate.png", "timing.png"):
+        assert f"]({png})" in report and (out / png).is_file()
+    assert (out / "report.html").stat().st_size > 10_000

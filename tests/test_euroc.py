@@ -214,11 +214,32 @@ def test_small_stamp_jitter_still_pairs(tiny: TinyEuroc) -> None:
     assert len(EurocDataset.open(tiny.root, sync_tolerance_ns=0)) == 5
 
 
+def test_imu_gaps_and_coverage_are_reported(tiny: TinyEuroc) -> None:
+    csv = tiny.root / "mav0" / IMU
+    lines = csv.read_text().splitlines()
+    del lines[20:24]  # four samples dropped: a 25 ms gap before (new) line 21
+    del lines[-3:]  # the IMU now ends before the last frame
+    csv.write_text("\n".join(lines) + "\n")
+    ds = EurocDataset.open(tiny.root)
+    assert ds.problems == [
+        f"{csv}: 1 stereo frames follow the last IMU sample",
+        f"{csv}:21: IMU gap of 25.0 ms (200 Hz expected)",
+    ]
+
+
 def test_missing_ground_truth_csv_is_a_problem(tiny: TinyEuroc) -> None:
     (tiny.root / "mav0" / "state_groundtruth_estimate0" / "data.csv").unlink()
     ds = EurocDataset.open(tiny.root)
     assert not ds.has_ground_truth
     assert any("state_groundtruth_estimate0/data.csv: file not found" in p for p in ds.problems)
+
+
+def test_semantic_images_without_label_table_is_a_problem(tiny: TinyEuroc) -> None:
+    (tiny.root / "semantics" / "labels.csv").unlink()
+    ds = EurocDataset.open(tiny.root)
+    assert ds.has_semantics and ds.labels is None
+    assert ds.problems == [f"{tiny.root / 'semantics' / 'labels.csv'}: file not found (label names "
+                           "and colours unknown)"]  # fmt: skip
 
 
 def test_match_stamps_is_one_to_one() -> None:

@@ -19,7 +19,7 @@ def test_report_markdown_and_html(tmp_path: Path) -> None:
     pos = np.stack([np.cos(0.2 * t), np.sin(0.3 * t), 0.1 * t], axis=1)
     gt = Trajectory.from_poses(t, make_pose(so3_exp(np.outer(t, [0, 0, 0.1])), pos))
     est = perturb_trajectory(gt, seed=3)
-    trajectories = {"vio": ate(gt, est), "vio drift": rpe(gt, est, 1.0, "s")}
+    trajectories = [("vio", ate(gt, est)), ("vio drift", rpe(gt, est, 1.0, "s"))]
     grid = np.stack(np.meshgrid(np.arange(10.0), np.arange(10.0)), -1).reshape(-1, 2) * 0.02
     pts = np.column_stack([grid, np.zeros(len(grid))])
     labels = np.ones(len(pts), dtype=int)
@@ -33,7 +33,7 @@ def test_report_markdown_and_html(tmp_path: Path) -> None:
     )
     md = files.markdown.read_text()
     page = files.html.read_text()
-    rmse = f"{trajectories['vio'].stats['rmse']:.6g}"
+    rmse = f"{trajectories[0][1].stats['rmse']:.6g}"
     assert f"| vio | ATE | se3 | {rmse} |" in md
     assert rmse in page
     assert "| class_iou.1:wall | 1 |" in md and "| frontend | 3.000 | 75.0 % |" in md

@@ -220,3 +220,28 @@ def test_cli_leaves_home_alone_and_prints_no_warnings(tmp_path: Path) -> None:
     assert list(home.iterdir()) == []
     assert "warn" not in r.stderr.lower()
     assert "ATE se3" in r.stdout
+
+
+def test_rotation_errors_match_evo_pose_relation() -> None:
+    """The batched rotation errors are evo's ``rotation_angle_deg`` relation, pose by pose."""
+    from evo.core import metrics, sync
+    from evo.core.trajectory import PoseTrajectory3D
+
+    gt = synthetic_gt(10.0)
+    rng = np.random.default_rng(5)
+    jitter = so3_exp(rng.normal(0.0, 0.02, (len(gt), 3)))
+    est = Trajectory.from_poses(gt.stamps, make_pose(gt.rotations @ jitter, gt.positions))
+
+    def evo(traj: Trajectory) -> PoseTrajectory3D:
+        return PoseTrajectory3D(traj.positions, traj.quats_wxyz, traj.stamps)
+
+    ref, e = sync.associate_trajectories(evo(gt), evo(est))
+    ape = metrics.APE(metrics.PoseRelation.rotation_angle_deg)
+    ape.process_data((ref, e))
+    np.testing.assert_allclose(ate(gt, est, align="none").rotation_errors_deg, ape.error, atol=1e-6)
+    pairs = metrics.RPE(
+        metrics.PoseRelation.rotation_angle_deg, delta=1, delta_unit=metrics.Unit.frames
+    )
+    pairs.process_data((ref, e))
+    r = rpe(gt, est, delta=1, delta_unit="frames")
+    np.testing.assert_allclose(r.rotation_errors_deg, pairs.error, atol=1e-6)

@@ -4,7 +4,6 @@ alignment from a moving start against the exact simulator of test_backend."""
 from __future__ import annotations
 
 import numpy as np
-from test_backend import BIAS, DT_NS, KF_EVERY, euroc_imu, simulate
 
 from chimera.geometry import quat_wxyz_to_matrix, rotation_angle
 from chimera.io.euroc import read_euroc_ground_truth, read_euroc_imu
@@ -16,6 +15,7 @@ from chimera.vio.initialization import (
     is_still,
     static_initialization,
 )
+from test_backend import BIAS, DT_NS, KF_EVERY, euroc_imu, simulate
 
 EZ = np.array([0.0, 0.0, 1.0])
 
@@ -63,7 +63,10 @@ def test_static_start_on_real_v1_02_imu(shared_data):
     buf = _buffer(stamps, acc, gyro)
     cfg = InitConfig()
     # rotors off for the first 0.5 s, then idling on the ground (vibration) until ~4 s
-    for t, gyro_tol in ((int(stamps[0]) + 500_000_000, 2e-3), (int(gt.stamps_ns[0]) + 500_000_000, 5e-3)):
+    for t, gyro_tol in (
+        (int(stamps[0]) + 500_000_000, 2e-3),
+        (int(gt.stamps_ns[0]) + 500_000_000, 5e-3),
+    ):
         assert is_still(buf, t, cfg, 200.0)
         est = static_initialization(buf, t, cfg, 9.81)
         R_gt = quat_wxyz_to_matrix(gt.quats_wxyz[0])  # it does not move before 4 s
@@ -94,4 +97,6 @@ def test_visual_inertial_alignment_from_a_moving_start():
     assert np.arccos(np.clip(g_true @ g_est, -1, 1)) < 1e-5
     assert abs(np.linalg.norm(res.state.velocity) - np.linalg.norm(sim.v[i])) < 1e-4
     # velocity in the body frame is yaw-free
-    np.testing.assert_allclose(res.state.pose[:3, :3].T @ res.state.velocity, sim.R[i].T @ sim.v[i], atol=1e-4)
+    np.testing.assert_allclose(
+        res.state.pose[:3, :3].T @ res.state.velocity, sim.R[i].T @ sim.v[i], atol=1e-4
+    )

@@ -58,7 +58,9 @@ def test_kimera_shift_test_on_real_euroc(euroc_micro) -> None:
     """Kimera's unit test: right = left shifted by 5/10/20 px -> nearly all matches VALID
     within 0.5 px (Kimera: 849 of 900)."""
     img = cv2.imread(str(sorted((euroc_micro / "mav0/cam0/data").glob("*.png"))[30]), 0)
-    pts = cv2.goodFeaturesToTrack(img, 300, 0.001, 20).reshape(-1, 2).astype(float)
+    mask = np.zeros_like(img)
+    mask[11:-11, 11:-11] = 255  # the 21x7 patch must fit
+    pts = cv2.goodFeaturesToTrack(img, 300, 0.001, 20, mask=mask).reshape(-1, 2).astype(float)
     n_ok = 0
     for d in (5.0, 10.0, 20.0):
         right = _shift(img.astype(np.float32), d)
@@ -66,7 +68,7 @@ def test_kimera_shift_test_on_real_euroc(euroc_micro) -> None:
         valid = status == StereoStatus.VALID
         assert np.all(np.abs(pts[valid, 0] - uR[valid] - d) < 0.5)
         n_ok += valid.sum()
-    assert n_ok >= 0.9 * 3 * len(pts)
+    assert n_ok >= 0.94 * 3 * len(pts)
 
 
 def test_blank_image_gives_no_match() -> None:

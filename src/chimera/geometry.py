@@ -14,8 +14,10 @@ from scipy.spatial.transform import Rotation
 def quat_wxyz_to_matrix(q: np.ndarray) -> np.ndarray:
     """(..., 4) w-first quaternions (need not be exactly unit) → (..., 3, 3) rotations."""
     q = np.asarray(q, dtype=float)
-    return Rotation.from_quat(q[..., [1, 2, 3, 0]].reshape(-1, 4)).as_matrix().reshape(
-        q.shape[:-1] + (3, 3)
+    return (
+        Rotation.from_quat(q[..., [1, 2, 3, 0]].reshape(-1, 4))
+        .as_matrix()
+        .reshape(q.shape[:-1] + (3, 3))
     )
 
 

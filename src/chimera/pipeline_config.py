@@ -25,7 +25,11 @@ from chimera.io.atomic import atomic_write_text
 #: its entry here; ``chimera config dump`` and every run's saved ``config.yaml`` then include it.
 SECTIONS: tuple[tuple[str, str, str], ...] = (
     ("vio", "chimera.vio.config", "VioConfig"),
+    ("mesher", "chimera.mesher.mesher", "MesherConfig"),
+    ("loop_closure", "chimera.lcd.detector", "LoopClosureConfig"),
+    ("pgo", "chimera.pipeline.pose_graph", "OnlinePgoConfig"),
     ("mapping", "chimera.semantics.config", "MappingConfig"),
+    ("system", "chimera.pipeline.config", "SystemConfig"),
 )
 
 

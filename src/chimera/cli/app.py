@@ -28,7 +28,9 @@ app = typer.Typer(
     pretty_exceptions_enable=False,
     add_completion=False,
 )
-eval_app = typer.Typer(help="Evaluate trajectories and maps against ground truth.", no_args_is_help=True)
+eval_app = typer.Typer(
+    help="Evaluate trajectories and maps against ground truth.", no_args_is_help=True
+)
 config_app = typer.Typer(help="Inspect and write configuration files.", no_args_is_help=True)
 app.add_typer(eval_app, name="eval")
 app.add_typer(config_app, name="config")

@@ -14,24 +14,40 @@ from chimera.cli.app import app, console
 )
 def synth(
     out_dir: Path = typer.Argument(..., help="Dataset root to create (mav0/ goes inside)."),
-    scene: str = typer.Option("room", "--scene", help="Scene: room (10x8x4 m) or warehouse "
-                              "(30x20x8 m)."),
+    scene: str = typer.Option(
+        "room", "--scene", help="Scene: room (10x8x4 m) or warehouse (30x20x8 m)."
+    ),
     duration: float = typer.Option(30.0, "--duration", help="Sequence length in seconds."),
     seed: int = typer.Option(0, "--seed", help="Seed of layout, textures, motion and noise."),
     scale: float = typer.Option(1.0, "--scale", help="Image scale (1 = 752x480 EuRoC size)."),
-    overwrite: bool = typer.Option(False, "--overwrite",
-                                   help="Replace an earlier chimera synth dataset at OUT_DIR."),
+    overwrite: bool = typer.Option(
+        False, "--overwrite", help="Replace an earlier chimera synth dataset at OUT_DIR."
+    ),
 ) -> None:
     """Render stereo images, depth and labels, and simulate IMU and ground truth (EuRoC layout)."""
-    from rich.progress import (BarColumn, MofNCompleteColumn, Progress, SpinnerColumn,
-                               TextColumn, TimeElapsedColumn, TimeRemainingColumn)
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        SpinnerColumn,
+        TextColumn,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
+    )
 
     from chimera.datasets import generate
 
-    columns = (SpinnerColumn(), TextColumn("[bold]{task.description}"), BarColumn(),
-               MofNCompleteColumn(), TextColumn("frames"),
-               TextColumn("{task.fields[fps]:5.1f} fps"), TimeElapsedColumn(),
-               TextColumn("eta"), TimeRemainingColumn())
+    columns = (
+        SpinnerColumn(),
+        TextColumn("[bold]{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TextColumn("frames"),
+        TextColumn("{task.fields[fps]:5.1f} fps"),
+        TimeElapsedColumn(),
+        TextColumn("eta"),
+        TimeRemainingColumn(),
+    )
     with Progress(*columns, console=console, transient=False) as progress:
         task = progress.add_task(f"synth {scene}", total=None, fps=0.0)
 
@@ -39,8 +55,15 @@ def synth(
             elapsed = progress.tasks[task].elapsed or 1e-9
             progress.update(task, completed=done, total=total, fps=done / elapsed)
 
-        report = generate(out_dir, scene=scene, duration=duration, seed=seed, scale=scale,
-                          overwrite=overwrite, on_frame=on_frame)
+        report = generate(
+            out_dir,
+            scene=scene,
+            duration=duration,
+            seed=seed,
+            scale=scale,
+            overwrite=overwrite,
+            on_frame=on_frame,
+        )
     console.print(
         f"wrote [bold]{report.path}[/]: {report.frames} stereo frames, {report.imu_samples} IMU "
         f"samples, {report.gt_points} labelled GT points in {report.seconds:.1f} s"

@@ -1,1 +1,69 @@
-"""(placeholder: command module to be written)"""
+"""``chimera vio``: stereo visual-inertial odometry on an EuRoC-format dataset."""
+
+from __future__ import annotations
+
+from enum import StrEnum
+from pathlib import Path
+
+import typer
+
+from chimera.cli.app import app, console
+
+
+class InitChoice(StrEnum):
+    auto = "auto"
+    ground_truth = "ground-truth"
+
+
+@app.command(
+    epilog="Example: [bold]chimera vio data/room --output-dir runs/room[/]  "
+    "(writes trajectory.tum, trajectory_frames.tum, trajectory_imu.tum, timing.json, "
+    "config.yaml, status.json)",
+)
+def vio(
+    dataset: Path = typer.Argument(
+        ..., help="EuRoC-format dataset root (the folder holding mav0/)."
+    ),
+    config: Path | None = typer.Option(
+        None,
+        "--config",
+        help="YAML with frontend/backend/imu/init/pipeline sections "
+        "(see `chimera config`); unset keys keep their defaults.",
+    ),
+    output_dir: Path = typer.Option(Path("vio_output"), "--output-dir", help="Where outputs go."),
+    init: InitChoice = typer.Option(
+        InitChoice.auto,
+        "--init",
+        help="auto: static start or visual-inertial alignment; ground-truth: experiments only.",
+    ),
+    progress: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar."),
+) -> None:
+    """Track stereo features, fuse them with the IMU in a fixed-lag smoother, write trajectories."""
+    from chimera.config import load_section
+    from chimera.errors import SolverError
+    from chimera.io.euroc import EurocDataset
+    from chimera.vio.config import VioConfig
+    from chimera.vio.runner import run_vio
+
+    cfg = load_section(VioConfig, config)
+    cfg.init.method = init.value
+    ds = EurocDataset.open(dataset)
+    for line in ds.problems:
+        console.print(f"[yellow]warning:[/] {line}", highlight=False, soft_wrap=True)
+    res = run_vio(ds, cfg, output_dir, progress=progress)
+    t, s = res.timing, res.status
+    inc = {k: v for k, v in s["incidents"].items() if v}
+    console.print(
+        f"{s['keyframes']} keyframes, init {s['initialization']['method']}; "
+        f"frontend {t['frontend_per_frame'].get('mean_ms', 0):.1f} ms/frame, "
+        f"backend {t['backend_per_keyframe'].get('mean_ms', 0):.1f} ms/KF, "
+        f"real-time factor {t['real_time_factor'] or 0:.2f}"
+        + (f"; incidents {inc}" if inc else ""),
+        highlight=False,
+    )
+    console.print(f"outputs in {output_dir}", highlight=False)
+    if res.keyframes is None:
+        raise SolverError(
+            f"VIO never initialized on {dataset} (see {output_dir / 'status.json'}): the start "
+            "was neither still nor trackable by stereo VO"
+        )

@@ -1,4 +1,4 @@
-"""Synthetic visual-inertial worlds: textured, labelled scenes, drone trajectories, IMU, EuRoC output.
+"""Synthetic visual-inertial worlds: labelled textured scenes, drone motion, IMU, EuRoC output.
 
 ``generate(out_dir, scene, duration, seed)`` writes a complete EuRoC-format dataset. The same
 building blocks are public so that tests of later stages can render single frames or sample the
@@ -9,7 +9,7 @@ from chimera.datasets.camera_model import EUROC_CAM0, EUROC_CAM1, EUROC_IMU, Cam
 from chimera.datasets.generate import GenerationReport, generate
 from chimera.datasets.imu import GRAVITY, ImuSamples, simulate_imu
 from chimera.datasets.renderer import render
-from chimera.datasets.scene import LABELS, SCENES, Scene, make_scene
+from chimera.datasets.scene import LABEL_ID, LABELS, SCENES, Scene, make_scene, scene_from_boxes
 from chimera.datasets.trajectory import MotionState, PatrolTrajectory, make_trajectory
 
 __all__ = [
@@ -18,6 +18,7 @@ __all__ = [
     "EUROC_IMU",
     "GRAVITY",
     "LABELS",
+    "LABEL_ID",
     "SCENES",
     "CameraModel",
     "GenerationReport",
@@ -30,5 +31,6 @@ __all__ = [
     "make_scene",
     "make_trajectory",
     "render",
+    "scene_from_boxes",
     "simulate_imu",
 ]

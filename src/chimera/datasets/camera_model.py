@@ -32,6 +32,11 @@ class CameraModel:
         fx, fy, cx, cy = self.intrinsics
         return np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
 
+    @property
+    def resolution(self) -> tuple[int, int]:
+        """(width, height), as in ``chimera.io.euroc.CameraCalibration``."""
+        return (self.width, self.height)
+
     def scaled(self, factor: float) -> CameraModel:
         """Same optics on an image ``factor`` times the size (fast unit tests on tiny images)."""
         fx, fy, cx, cy = self.intrinsics
@@ -40,8 +45,12 @@ class CameraModel:
             self,
             width=round(self.width * factor),
             height=round(self.height * factor),
-            intrinsics=(fx * factor, fy * factor, (cx + 0.5) * factor - 0.5,
-                        (cy + 0.5) * factor - 0.5),
+            intrinsics=(
+                fx * factor,
+                fy * factor,
+                (cx + 0.5) * factor - 0.5,
+                (cy + 0.5) * factor - 0.5,
+            ),
         )
 
     def distort(self, xn: np.ndarray) -> np.ndarray:
@@ -55,7 +64,7 @@ class CameraModel:
         return np.stack([xd, yd], axis=-1)
 
     def undistort(self, xd: np.ndarray, iterations: int = 60) -> np.ndarray:
-        """Invert :meth:`distort` by fixed-point iteration (converges over the whole EuRoC image)."""
+        """Invert :meth:`distort` by fixed-point iteration (converges over all EuRoC pixels)."""
         xd = np.asarray(xd, dtype=float)
         k1, k2, p1, p2 = self.distortion
         x, y = xd[..., 0].copy(), xd[..., 1].copy()
@@ -87,7 +96,7 @@ class CameraModel:
         xn = self.undistort(xd)
         residual = np.abs(self.distort(xn) - xd).max() * max(fx, fy)
         if residual > 1e-6:
-            raise ValueError(f"{self.name}: distortion model does not invert (residual {residual} px)")
+            raise ValueError(f"{self.name}: distortion does not invert (residual {residual} px)")
         return xn
 
 
@@ -114,12 +123,26 @@ EUROC_CAM0 = CameraModel(
     height=480,
     intrinsics=(458.654, 457.296, 367.215, 248.375),
     distortion=(-0.28340811, 0.07395907, 0.00019359, 1.76187114e-05),
-    T_BS=_pose([
-        0.0148655429818, -0.999880929698, 0.00414029679422, -0.0216401454975,
-        0.999557249008, 0.0149672133247, 0.025715529948, -0.064676986768,
-        -0.0257744366974, 0.00375618835797, 0.999660727178, 0.00981073058949,
-        0.0, 0.0, 0.0, 1.0,
-    ]),
+    T_BS=_pose(
+        [
+            0.0148655429818,
+            -0.999880929698,
+            0.00414029679422,
+            -0.0216401454975,
+            0.999557249008,
+            0.0149672133247,
+            0.025715529948,
+            -0.064676986768,
+            -0.0257744366974,
+            0.00375618835797,
+            0.999660727178,
+            0.00981073058949,
+            0.0,
+            0.0,
+            0.0,
+            1.0,
+        ]
+    ),
     name="cam0",
 )
 
@@ -128,12 +151,26 @@ EUROC_CAM1 = CameraModel(
     height=480,
     intrinsics=(457.587, 456.134, 379.999, 255.238),
     distortion=(-0.28368365, 0.07451284, -0.00010473, -3.55590700e-05),
-    T_BS=_pose([
-        0.0125552670891, -0.999755099723, 0.0182237714554, -0.0198435579556,
-        0.999598781151, 0.0130119051815, 0.0251588363115, 0.0453689425024,
-        -0.0253898008918, 0.0179005838253, 0.999517347078, 0.00786212447038,
-        0.0, 0.0, 0.0, 1.0,
-    ]),
+    T_BS=_pose(
+        [
+            0.0125552670891,
+            -0.999755099723,
+            0.0182237714554,
+            -0.0198435579556,
+            0.999598781151,
+            0.0130119051815,
+            0.0251588363115,
+            0.0453689425024,
+            -0.0253898008918,
+            0.0179005838253,
+            0.999517347078,
+            0.00786212447038,
+            0.0,
+            0.0,
+            0.0,
+            1.0,
+        ]
+    ),
     name="cam1",
 )
 

@@ -18,12 +18,16 @@ import numpy as np
 from chimera.datasets.camera_model import CameraModel, ImuModel
 from chimera.io.atomic import atomic_open, atomic_write_text
 
-IMU_HEADER = ("#timestamp [ns],w_RS_S_x [rad s^-1],w_RS_S_y [rad s^-1],w_RS_S_z [rad s^-1],"
-              "a_RS_S_x [m s^-2],a_RS_S_y [m s^-2],a_RS_S_z [m s^-2]")
-GT_HEADER = ("#timestamp, p_RS_R_x [m], p_RS_R_y [m], p_RS_R_z [m], q_RS_w [], q_RS_x [], "
-             "q_RS_y [], q_RS_z [], v_RS_R_x [m s^-1], v_RS_R_y [m s^-1], v_RS_R_z [m s^-1], "
-             "b_w_RS_S_x [rad s^-1], b_w_RS_S_y [rad s^-1], b_w_RS_S_z [rad s^-1], "
-             "b_a_RS_S_x [m s^-2], b_a_RS_S_y [m s^-2], b_a_RS_S_z [m s^-2]")
+IMU_HEADER = (
+    "#timestamp [ns],w_RS_S_x [rad s^-1],w_RS_S_y [rad s^-1],w_RS_S_z [rad s^-1],"
+    "a_RS_S_x [m s^-2],a_RS_S_y [m s^-2],a_RS_S_z [m s^-2]"
+)
+GT_HEADER = (
+    "#timestamp, p_RS_R_x [m], p_RS_R_y [m], p_RS_R_z [m], q_RS_w [], q_RS_x [], "
+    "q_RS_y [], q_RS_z [], v_RS_R_x [m s^-1], v_RS_R_y [m s^-1], v_RS_R_z [m s^-1], "
+    "b_w_RS_S_x [rad s^-1], b_w_RS_S_y [rad s^-1], b_w_RS_S_z [rad s^-1], "
+    "b_a_RS_S_x [m s^-2], b_a_RS_S_y [m s^-2], b_a_RS_S_z [m s^-2]"
+)
 _ZIP_EPOCH = (1980, 1, 1, 0, 0, 0)
 
 
@@ -80,7 +84,7 @@ def body_yaml(comment: str) -> str:
 
 def _format_rows(stamps_ns: np.ndarray, values: np.ndarray) -> str:
     lines = [
-        f"{int(s)}," + ",".join(repr(float(v)) for v in row)
+        f"{int(s)}," + ",".join(repr(float(v) + 0.0) for v in row)  # + 0.0: no "-0.0"
         for s, row in zip(stamps_ns, values, strict=True)
     ]
     return "\n".join(lines) + "\n"
@@ -91,9 +95,15 @@ def write_imu_csv(path: Path, stamps_ns: np.ndarray, gyro: np.ndarray, acc: np.n
     atomic_write_text(path, IMU_HEADER + "\n" + _format_rows(stamps_ns, np.hstack([gyro, acc])))
 
 
-def write_ground_truth_csv(path: Path, stamps_ns: np.ndarray, positions: np.ndarray,
-                           quats_wxyz: np.ndarray, velocities: np.ndarray,
-                           gyro_bias: np.ndarray, acc_bias: np.ndarray) -> None:
+def write_ground_truth_csv(
+    path: Path,
+    stamps_ns: np.ndarray,
+    positions: np.ndarray,
+    quats_wxyz: np.ndarray,
+    velocities: np.ndarray,
+    gyro_bias: np.ndarray,
+    acc_bias: np.ndarray,
+) -> None:
     """The full 17-column state_groundtruth_estimate0/data.csv."""
     values = np.hstack([positions, quats_wxyz, velocities, gyro_bias, acc_bias])
     atomic_write_text(path, GT_HEADER + "\n" + _format_rows(stamps_ns, values))

@@ -89,8 +89,14 @@ def generate(
         shutil.rmtree(stage)
     mav = stage / "mav0"
     try:
-        for sub in ("cam0/data", "cam1/data", "depth0/data", "semantic0/data", "imu0",
-                    "state_groundtruth_estimate0"):
+        for sub in (
+            "cam0/data",
+            "cam1/data",
+            "depth0/data",
+            "semantic0/data",
+            "imu0",
+            "state_groundtruth_estimate0",
+        ):
             (mav / sub).mkdir(parents=True)
         (stage / "semantics").mkdir()
         _write_static(stage, cam0, cam1)
@@ -99,48 +105,55 @@ def generate(
         ew.write_imu_csv(mav / "imu0/data.csv", imu_ns, imu.gyro, imu.acc)
         st = traj.state(imu_t)
         ew.write_ground_truth_csv(
-            mav / "state_groundtruth_estimate0/data.csv", imu_ns, st.position,
-            matrix_to_quat_wxyz(st.rotation), st.velocity, imu.gyro_bias, imu.acc_bias,
+            mav / "state_groundtruth_estimate0/data.csv",
+            imu_ns,
+            st.position,
+            matrix_to_quat_wxyz(st.rotation),
+            st.velocity,
+            imu.gyro_bias,
+            imu.acc_bias,
         )
         points, point_labels = world.gt_points()
-        ew.write_npz(stage / "semantics/gt_labeled_points.npz", points=points,
-                     labels=point_labels)
+        ew.write_npz(stage / "semantics/gt_labeled_points.npz", points=points, labels=point_labels)
 
-        _render_frames(world, traj, cam0, cam1, frame_ticks / imu_rate, frame_ns, mav, seed,
-                       on_frame)
+        _render_frames(
+            world, traj, cam0, cam1, frame_ticks / imu_rate, frame_ns, mav, seed, on_frame
+        )
         for name in ("cam0", "cam1", "depth0", "semantic0"):
             ew.write_image_csv(mav / name / "data.csv", frame_ns)
-        atomic_write_json(stage / INFO_NAME, {
-            "generator": "chimera synth",
-            "chimera_version": __version__,
-            "scene": scene,
-            "seed": seed,
-            "duration_s": float(duration),
-            "image_scale": float(scale),
-            "resolution": [cam0.width, cam0.height],
-            "camera_rate_hz": cam0.rate_hz,
-            "imu_rate_hz": imu_rate,
-            "frames": len(frame_ns),
-            "imu_samples": n_imu,
-            "gt_points": len(points),
-            "gt_point_spacing_m": 0.02,
-            "image_noise_sigma": NOISE_SIGMA,
-            "gravity": [0.0, 0.0, -9.81],
-            "scene_size_m": world.size.tolist(),
-            "scene_boxes": world.n_boxes,
-            "rest_s": traj.rest,
-            "lap_length_m": traj.lap_length,
-            "lap_time_s": traj.first_revisit_delay(),
-            "first_stamp_ns": int(imu_ns[0]),
-        })
+        atomic_write_json(
+            stage / INFO_NAME,
+            {
+                "generator": "chimera synth",
+                "chimera_version": __version__,
+                "scene": scene,
+                "seed": seed,
+                "duration_s": float(duration),
+                "image_scale": float(scale),
+                "resolution": [cam0.width, cam0.height],
+                "camera_rate_hz": cam0.rate_hz,
+                "imu_rate_hz": imu_rate,
+                "frames": len(frame_ns),
+                "imu_samples": n_imu,
+                "gt_points": len(points),
+                "gt_point_spacing_m": 0.02,
+                "image_noise_sigma": NOISE_SIGMA,
+                "gravity": [0.0, 0.0, -9.81],
+                "scene_size_m": world.size.tolist(),
+                "scene_boxes": world.n_boxes,
+                "rest_s": traj.rest,
+                "lap_length_m": traj.lap_length,
+                "lap_time_s": traj.first_revisit_delay(),
+                "first_stamp_ns": int(imu_ns[0]),
+            },
+        )
         if out.exists():
             shutil.rmtree(out)
         os.replace(stage, out)
     finally:
         if stage.exists():
             shutil.rmtree(stage, ignore_errors=True)
-    return GenerationReport(out, len(frame_ns), n_imu, len(points),
-                            time.perf_counter() - started)
+    return GenerationReport(out, len(frame_ns), n_imu, len(points), time.perf_counter() - started)
 
 
 def _rig(scale: float) -> tuple[CameraModel, CameraModel]:
@@ -158,11 +171,14 @@ def _check_target(out: Path, overwrite: bool) -> None:
     if not any(out.iterdir()):
         return
     if not overwrite:
-        raise ConfigError(f"{out}: folder is not empty (pass --overwrite to replace a dataset "
-                          "written by chimera synth)")
+        raise ConfigError(
+            f"{out}: folder is not empty (pass --overwrite to replace a dataset "
+            "written by chimera synth)"
+        )
     if not (out / INFO_NAME).is_file():
-        raise ConfigError(f"{out}: not written by chimera synth (no {INFO_NAME}); refusing to "
-                          "delete it")
+        raise ConfigError(
+            f"{out}: not written by chimera synth (no {INFO_NAME}); refusing to delete it"
+        )
 
 
 def _write_static(stage: Path, cam0: CameraModel, cam1: CameraModel) -> None:
@@ -170,27 +186,48 @@ def _write_static(stage: Path, cam0: CameraModel, cam1: CameraModel) -> None:
     atomic_write_text(mav / "body.yaml", ew.body_yaml("chimera synthetic EuRoC-like rig"))
     atomic_write_text(mav / "cam0/sensor.yaml", ew.camera_yaml(cam0, comment="synthetic cam0"))
     atomic_write_text(mav / "cam1/sensor.yaml", ew.camera_yaml(cam1, comment="synthetic cam1"))
-    atomic_write_text(mav / "depth0/sensor.yaml", ew.camera_yaml(
-        cam0, "depth", "cam0-aligned depth: uint16 millimetres along the optical axis, 0 = no hit"))
-    atomic_write_text(mav / "semantic0/sensor.yaml", ew.camera_yaml(
-        cam0, "semantic", "cam0-aligned semantic label ids, see ../../semantics/labels.csv"))
+    atomic_write_text(
+        mav / "depth0/sensor.yaml",
+        ew.camera_yaml(
+            cam0,
+            "depth",
+            "cam0-aligned depth: uint16 millimetres along the optical axis, 0 = no hit",
+        ),
+    )
+    atomic_write_text(
+        mav / "semantic0/sensor.yaml",
+        ew.camera_yaml(
+            cam0, "semantic", "cam0-aligned semantic label ids, see ../../semantics/labels.csv"
+        ),
+    )
     atomic_write_text(mav / "imu0/sensor.yaml", ew.imu_yaml(EUROC_IMU))
     atomic_write_text(mav / "state_groundtruth_estimate0/sensor.yaml", ew.ground_truth_yaml())
     ew.write_labels_csv(stage / "semantics/labels.csv", LABELS)
 
 
-def _render_frames(world, traj, cam0, cam1, times, stamps_ns, mav: Path, seed: int,
-                   on_frame: Callable[[int, int], None] | None) -> None:
+def _render_frames(
+    world,
+    traj,
+    cam0,
+    cam1,
+    times,
+    stamps_ns,
+    mav: Path,
+    seed: int,
+    on_frame: Callable[[int, int], None] | None,
+) -> None:
     """Render stereo + depth + labels per frame; PNG encoding overlaps on worker threads."""
     poses = traj.state(times).poses
     pending: deque[Future] = deque()
     with ThreadPoolExecutor(max_workers=2) as pool:
         for j, (T_wb, ns) in enumerate(zip(poses, stamps_ns, strict=True)):
             name = f"{int(ns)}.png"
-            left, depth, labels = render(world, cam0, T_wb @ cam0.T_BS, NOISE_SIGMA,
-                                         _frame_seed(seed, j, 0))
-            right, _, _ = render(world, cam1, T_wb @ cam1.T_BS, NOISE_SIGMA,
-                                 _frame_seed(seed, j, 1))
+            left, depth, labels = render(
+                world, cam0, T_wb @ cam0.T_BS, NOISE_SIGMA, _frame_seed(seed, j, 0)
+            )
+            right, _, _ = render(
+                world, cam1, T_wb @ cam1.T_BS, NOISE_SIGMA, _frame_seed(seed, j, 1)
+            )
             pending.append(pool.submit(_write_frame, mav, name, left, right, depth, labels))
             while len(pending) > 6:
                 pending.popleft().result()

@@ -97,109 +97,218 @@ def render_raw(
     depth = np.empty((h, w), dtype=np.float32)
     labels = np.empty((h, w), dtype=np.uint8)
     _render_kernel(
-        table.rays, table.footprint, np.ascontiguousarray(T[:3, :3]), origin.copy(),
-        scene.bounds_min, scene.bounds_max, scene.box_min, scene.box_max, scene.grid_origin,
-        scene.grid_cell, scene.grid_dims, scene.cell_start, scene.cell_items, scene.face_label,
-        scene.face_seed, scene.face_surface, scene.face_layers, radiance, depth, labels,
+        table.rays,
+        table.footprint,
+        np.ascontiguousarray(T[:3, :3]),
+        origin.copy(),
+        scene.bounds_min,
+        scene.bounds_max,
+        scene.box_min,
+        scene.box_max,
+        scene.grid_origin,
+        scene.grid_cell,
+        scene.grid_dims,
+        scene.cell_start,
+        scene.cell_items,
+        scene.cell_skip,
+        scene.face_label,
+        scene.face_seed,
+        scene.face_surface,
+        scene.face_layers,
+        radiance,
+        depth,
+        labels,
     )
     return radiance, depth, labels
 
 
 @njit(cache=True, inline="always")
-def _cast(o, d, bmin, bmax, box_min, box_max, origin, cell, dims, cell_start, cell_items, inv,
-          idx, step, t_next, t_delta):
-    """Nearest hit (t, face) of the ray o + t d (tuples); the shell guarantees a hit from inside.
+def _cell_of(p: float, origin: float, cell: float, n: np.int64) -> np.int64:
+    return min(max(np.int64(math.floor((p - origin) / cell)), 0), n - 1)
 
-    ``inv`` .. ``t_delta`` are 3-element scratch arrays, allocated once per image row.
+
+@njit(cache=True, inline="always")
+def _boundary(
+    o: float, origin: float, cell: float, i: np.int64, step: np.int64, inv: float
+) -> float:
+    """Ray parameter of the next cell boundary along one axis (1e30 when not moving)."""
+    if step > 0:
+        return (origin + (i + 1) * cell - o) * inv
+    if step < 0:
+        return (origin + i * cell - o) * inv
+    return _INF
+
+
+@njit(cache=True, inline="always")
+def _sign(x: float) -> np.int64:
+    return 1 if x > _EPS else (-1 if x < -_EPS else 0)
+
+
+@njit(cache=True, inline="always")
+def _inverse(x: float) -> float:
+    return 1.0 / x if abs(x) > _EPS else _INF
+
+
+@njit(cache=True, inline="always")
+def _cast(
+    ox,
+    oy,
+    oz,
+    dx,
+    dy,
+    dz,
+    bmin,
+    bmax,
+    box_min,
+    box_max,
+    origin,
+    cell,
+    dims,
+    cell_start,
+    cell_items,
+    cell_skip,
+):
+    """Nearest hit (t, face) of the ray o + t d; the shell guarantees a hit from inside.
+
+    Amanatides-Woo grid walk, written with scalars so that numba keeps the state in registers.
+    A cell whose ``cell_skip`` (Chebyshev distance in cells to the nearest occupied cell) is
+    k >= 2 is the centre of an empty cube of radius k - 1, which the ray crosses in one jump.
     """
-    best_t = _INF
-    best_f = -1
-    for a in range(3):
-        if d[a] > _EPS:
-            t = (bmax[a] - o[a]) / d[a]
-            f = 2 * a + 1
-        elif d[a] < -_EPS:
-            t = (bmin[a] - o[a]) / d[a]
-            f = 2 * a
-        else:
-            continue
-        if t < best_t:
-            best_t = t
-            best_f = f
+    ix, iy, iz = _inverse(dx), _inverse(dy), _inverse(dz)
+    sx, sy, sz = _sign(dx), _sign(dy), _sign(dz)
+    # Exit through the shell: the farthest any hit can be.
+    tx = (bmax[0] - ox) * ix if sx > 0 else ((bmin[0] - ox) * ix if sx < 0 else _INF)
+    ty = (bmax[1] - oy) * iy if sy > 0 else ((bmin[1] - oy) * iy if sy < 0 else _INF)
+    tz = (bmax[2] - oz) * iz if sz > 0 else ((bmin[2] - oz) * iz if sz < 0 else _INF)
+    if tx <= ty and tx <= tz:
+        best_t, best_f = tx, (1 if sx > 0 else 0)
+    elif ty <= tz:
+        best_t, best_f = ty, (3 if sy > 0 else 2)
+    else:
+        best_t, best_f = tz, (5 if sz > 0 else 4)
     t_exit = best_t
-    for a in range(3):
-        inv[a] = 1.0 / d[a] if abs(d[a]) > _EPS else _INF
-        idx[a] = min(max(np.int64((o[a] - origin[a]) / cell), 0), dims[a] - 1)
-        if d[a] > _EPS:
-            step[a] = 1
-            t_next[a] = (origin[a] + (idx[a] + 1) * cell - o[a]) * inv[a]
-            t_delta[a] = cell * inv[a]
-        elif d[a] < -_EPS:
-            step[a] = -1
-            t_next[a] = (origin[a] + idx[a] * cell - o[a]) * inv[a]
-            t_delta[a] = -cell * inv[a]
-        else:
-            step[a] = 0
-            t_next[a] = _INF
-            t_delta[a] = _INF
+    nx, ny, nz = dims[0], dims[1], dims[2]
+    cx = _cell_of(ox, origin[0], cell, nx)
+    cy = _cell_of(oy, origin[1], cell, ny)
+    cz = _cell_of(oz, origin[2], cell, nz)
+    tnx = _boundary(ox, origin[0], cell, cx, sx, ix)
+    tny = _boundary(oy, origin[1], cell, cy, sy, iy)
+    tnz = _boundary(oz, origin[2], cell, cz, sz, iz)
+    dtx, dty, dtz = abs(cell * ix), abs(cell * iy), abs(cell * iz)
     while True:
-        c = (idx[0] * dims[1] + idx[1]) * dims[2] + idx[2]
-        for k in range(cell_start[c], cell_start[c + 1]):
-            b = cell_items[k]
-            t_near = -_INF
-            t_far = _INF
-            face = 0
-            for a in range(3):
-                if step[a] == 0:
-                    if o[a] <= box_min[b, a] or o[a] >= box_max[b, a]:
-                        t_far = -1.0
-                    continue
-                t1 = (box_min[b, a] - o[a]) * inv[a]
-                t2 = (box_max[b, a] - o[a]) * inv[a]
-                if step[a] > 0:
-                    tn, tf, side = t1, t2, 0
-                else:
-                    tn, tf, side = t2, t1, 1
-                if tn > t_near:
-                    t_near = tn
-                    face = 2 * a + side
-                t_far = min(t_far, tf)
-            if t_near <= t_far and t_near > 0.0 and t_near < best_t:
+        c = (cx * ny + cy) * nz + cz
+        k = cell_skip[c]
+        if k >= 2:
+            r = k - 1
+            lx = _boundary(ox, origin[0], cell, cx + sx * r, sx, ix)
+            ly = _boundary(oy, origin[1], cell, cy + sy * r, sy, iy)
+            lz = _boundary(oz, origin[2], cell, cz + sz * r, sz, iz)
+            t = min(lx, min(ly, lz))
+            if t >= t_exit:
+                break
+            t += 1e-9 * (1.0 + t)
+            cx = _cell_of(ox + t * dx, origin[0], cell, nx)
+            cy = _cell_of(oy + t * dy, origin[1], cell, ny)
+            cz = _cell_of(oz + t * dz, origin[2], cell, nz)
+            tnx = _boundary(ox, origin[0], cell, cx, sx, ix)
+            tny = _boundary(oy, origin[1], cell, cy, sy, iy)
+            tnz = _boundary(oz, origin[2], cell, cz, sz, iz)
+            continue
+        for j in range(cell_start[c], cell_start[c + 1]):
+            b = cell_items[j]
+            ax = (box_min[b, 0] - ox) * ix
+            bx = (box_max[b, 0] - ox) * ix
+            ay = (box_min[b, 1] - oy) * iy
+            by = (box_max[b, 1] - oy) * iy
+            az = (box_min[b, 2] - oz) * iz
+            bz = (box_max[b, 2] - oz) * iz
+            nxt = min(ax, bx)
+            nyt = min(ay, by)
+            nzt = min(az, bz)
+            t_near = max(nxt, max(nyt, nzt))
+            t_far = min(max(ax, bx), min(max(ay, by), max(az, bz)))
+            if t_near <= t_far and 0.0 < t_near < best_t:
                 best_t = t_near
-                best_f = 6 + 6 * b + face
-        a = 0
-        if t_next[1] < t_next[a]:
-            a = 1
-        if t_next[2] < t_next[a]:
-            a = 2
-        if best_t <= t_next[a] or t_next[a] >= t_exit:
-            break
-        idx[a] += step[a]
-        if idx[a] < 0 or idx[a] >= dims[a]:
-            break
-        t_next[a] += t_delta[a]
+                if t_near == nxt:
+                    best_f = 6 + 6 * b + (0 if sx > 0 else 1)
+                elif t_near == nyt:
+                    best_f = 6 + 6 * b + (2 if sy > 0 else 3)
+                else:
+                    best_f = 6 + 6 * b + (4 if sz > 0 else 5)
+        if tnx <= tny and tnx <= tnz:
+            if best_t <= tnx or tnx >= t_exit:
+                break
+            cx += sx
+            if cx < 0 or cx >= nx:
+                break
+            tnx += dtx
+        elif tny <= tnz:
+            if best_t <= tny or tny >= t_exit:
+                break
+            cy += sy
+            if cy < 0 or cy >= ny:
+                break
+            tny += dty
+        else:
+            if best_t <= tnz or tnz >= t_exit:
+                break
+            cz += sz
+            if cz < 0 or cz >= nz:
+                break
+            tnz += dtz
     return best_t, best_f
 
 
 @njit(parallel=True, cache=True, nogil=True)
-def _render_kernel(rays, footprint, R, o, bmin, bmax, box_min, box_max, origin, cell, dims,
-                   cell_start, cell_items, face_label, face_seed, face_surface, face_layers,
-                   radiance, depth, labels):
+def _render_kernel(
+    rays,
+    footprint,
+    R,
+    o,
+    bmin,
+    bmax,
+    box_min,
+    box_max,
+    origin,
+    cell,
+    dims,
+    cell_start,
+    cell_items,
+    cell_skip,
+    face_label,
+    face_seed,
+    face_surface,
+    face_layers,
+    radiance,
+    depth,
+    labels,
+):
     h, w = footprint.shape
     for r in prange(h):
-        inv = np.empty(3)
-        idx = np.empty(3, dtype=np.int64)
-        step = np.empty(3, dtype=np.int64)
-        t_next = np.empty(3)
-        t_delta = np.empty(3)
         for col in range(w):
             x = rays[r, col, 0]
             y = rays[r, col, 1]
             d0 = R[0, 0] * x + R[0, 1] * y + R[0, 2]
             d1 = R[1, 0] * x + R[1, 1] * y + R[1, 2]
             d2 = R[2, 0] * x + R[2, 1] * y + R[2, 2]
-            t, f = _cast((o[0], o[1], o[2]), (d0, d1, d2), bmin, bmax, box_min, box_max, origin,
-                         cell, dims, cell_start, cell_items, inv, idx, step, t_next, t_delta)
+            t, f = _cast(
+                o[0],
+                o[1],
+                o[2],
+                d0,
+                d1,
+                d2,
+                bmin,
+                bmax,
+                box_min,
+                box_max,
+                origin,
+                cell,
+                dims,
+                cell_start,
+                cell_items,
+                cell_skip,
+            )
             if f < 0:
                 radiance[r, col] = 0.0
                 depth[r, col] = 0.0
@@ -221,6 +330,6 @@ def _render_kernel(rays, footprint, R, o, bmin, bmax, box_min, box_max, origin, 
             fw = t * norm * footprint[r, col] / math.sqrt(cos_inc)
             val = surface_value(face_seed[f], face_layers[f], u, v, fw)
             val = 0.5 + face_surface[f, 1] * (val - 0.5)
-            radiance[r, col] = 255.0 * face_surface[f, 0] * min(max(0.06 + 0.9 * val, 0.0), 1.0)
+            radiance[r, col] = 255.0 * face_surface[f, 0] * min(max(0.03 + 0.97 * val, 0.0), 1.0)
             depth[r, col] = t
             labels[r, col] = face_label[f]

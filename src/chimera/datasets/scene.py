@@ -17,6 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from numba import njit
+from scipy.ndimage import distance_transform_cdt
 
 from chimera.datasets.texture import LAYER_FIELDS, N_LAYERS, SURFACE_FIELDS
 
@@ -68,6 +69,7 @@ class Scene:
     grid_dims: np.ndarray  # (3,) int64
     cell_start: np.ndarray  # (C + 1,) int64, CSR offsets into cell_items
     cell_items: np.ndarray  # (M,) int64 box indices
+    cell_skip: np.ndarray  # (C,) int64 Chebyshev distance (cells) to the nearest occupied cell
     patrol_loop: np.ndarray  # (K, 2) closed polygon (xy) through free space
     fly_height: tuple[float, float]
     speed: float  # nominal cruise speed along the patrol loop [m/s]
@@ -86,8 +88,8 @@ class Scene:
         p = np.asarray(points, dtype=float).reshape(-1, 3)
         d = np.minimum(p - self.bounds_min, self.bounds_max - p).min(axis=1)
         for start in range(0, self.n_boxes, 256):
-            lo = self.box_min[start:start + 256]
-            hi = self.box_max[start:start + 256]
+            lo = self.box_min[start : start + 256]
+            hi = self.box_max[start : start + 256]
             gap = np.maximum(np.maximum(lo[None] - p[:, None], p[:, None] - hi[None]), 0.0)
             d = np.minimum(d, np.sqrt((gap * gap).sum(axis=2)).min(axis=1))
         return d
@@ -134,8 +136,17 @@ class Scene:
         return lo, hi
 
     def _grid_args(self) -> tuple:
-        return (self.bounds_min, self.bounds_max, self.box_min, self.box_max, self.grid_origin,
-                self.grid_cell, self.grid_dims, self.cell_start, self.cell_items)
+        return (
+            self.bounds_min,
+            self.bounds_max,
+            self.box_min,
+            self.box_max,
+            self.grid_origin,
+            self.grid_cell,
+            self.grid_dims,
+            self.cell_start,
+            self.cell_items,
+        )
 
 
 def _face_normals(n_faces: int) -> np.ndarray:
@@ -164,8 +175,11 @@ def _solid_at(q, bmin, bmax, box_min, box_max, origin, cell, dims, cell_start, c
         c = (idx[0] * dims[1] + idx[1]) * dims[2] + idx[2]
         for k in range(cell_start[c], cell_start[c + 1]):
             b = cell_items[k]
-            if (box_min[b, 0] < q[n, 0] < box_max[b, 0] and box_min[b, 1] < q[n, 1] < box_max[b, 1]
-                    and box_min[b, 2] < q[n, 2] < box_max[b, 2]):
+            if (
+                box_min[b, 0] < q[n, 0] < box_max[b, 0]
+                and box_min[b, 1] < q[n, 1] < box_max[b, 1]
+                and box_min[b, 2] < q[n, 2] < box_max[b, 2]
+            ):
                 out[n] = True
                 break
     return out
@@ -209,8 +223,11 @@ class _Builder:
             for _ in range(levels):
                 h = self.rng.uniform(0.3, 0.65)
                 j = self.rng.uniform(-0.03, 0.03, size=2)
-                self.box((cx0 + shrink + j[0], cy0 + shrink + j[1], z),
-                         (cx1 - shrink + j[0], cy1 - shrink + j[1], z + h), label)
+                self.box(
+                    (cx0 + shrink + j[0], cy0 + shrink + j[1], z),
+                    (cx1 - shrink + j[0], cy1 - shrink + j[1], z + h),
+                    label,
+                )
                 z += h
                 shrink += self.rng.uniform(0.02, 0.08)
 
@@ -227,8 +244,12 @@ class _Builder:
             s = self.rng.uniform(0.25, 0.45) * w
             cx = self.rng.uniform(x0 + s, x1 - s)
             cy = self.rng.uniform(y0 + s, y1 - s)
-            self.crates((cx - s / 2, cx + s / 2, cy - s / 2, cy + s / 2), z0=height,
-                        max_levels=2, label="box")
+            self.crates(
+                (cx - s / 2, cx + s / 2, cy - s / 2, cy + s / 2),
+                z0=height,
+                max_levels=2,
+                label="box",
+            )
 
     def chair(self, r, back_side: str) -> None:
         """A seat, four legs and a backrest on ``back_side`` ('x0', 'x1', 'y0' or 'y1')."""
@@ -241,8 +262,10 @@ class _Builder:
                 self.box((lx, ly, 0.0), (lx + leg, ly + leg, seat - 0.04), "chair")
         t = 0.04
         bx0, bx1, by0, by1 = {
-            "x0": (x0, x0 + t, y0, y1), "x1": (x1 - t, x1, y0, y1),
-            "y0": (x0, x1, y0, y0 + t), "y1": (x0, x1, y1 - t, y1),
+            "x0": (x0, x0 + t, y0, y1),
+            "x1": (x1 - t, x1, y0, y1),
+            "y0": (x0, x1, y0, y0 + t),
+            "y1": (x0, x1, y1 - t, y1),
         }[back_side]
         self.box((bx0, by0, seat), (bx1, by1, seat + 0.45), "chair")
 
@@ -264,8 +287,12 @@ class _Builder:
         for k in range(levels):
             z = 0.08 + k * (height - 0.08) / levels
             self.box((x0, y0, z), (x1, y1, z + t), "shelf")
-            self._goods((x0 + t, x1 - t, y0 + t, y1 - t), z + t,
-                        min((height - 0.08) / levels - 0.08, 0.45), along_x)
+            self._goods(
+                (x0 + t, x1 - t, y0 + t, y1 - t),
+                z + t,
+                min((height - 0.08) / levels - 0.08, 0.45),
+                along_x,
+            )
         self.box((x0, y0, height - t), (x1, y1, height), "shelf")
 
     def _goods(self, r, z: float, max_h: float, along_x: bool) -> None:
@@ -293,25 +320,38 @@ def _wall_items(b: _Builder, room: tuple[float, float], band: float) -> None:
     W, D = room
     rng = b.rng
     # (span start, span end, constant coordinate of the wall, wall is at min side?, along x?)
-    walls = ((0.1, W - 0.1, 0.0, True, True), (0.1, W - 0.1, D, False, True),
-             (band + 0.15, D - band - 0.15, 0.0, True, False),
-             (band + 0.15, D - band - 0.15, W, False, False))
+    walls = (
+        (0.1, W - 0.1, 0.0, True, True),
+        (0.1, W - 0.1, D, False, True),
+        (band + 0.15, D - band - 0.15, 0.0, True, False),
+        (band + 0.15, D - band - 0.15, W, False, False),
+    )
     for start, end, wall, at_min, along_x in walls:
         pos = start + rng.uniform(0.0, 0.4)
         while True:
-            kind = rng.choice(["shelf", "cabinet", "crates", "table", "gap"],
-                              p=[0.32, 0.2, 0.26, 0.14, 0.08])
-            width = {"shelf": rng.uniform(0.9, 1.6), "cabinet": rng.uniform(0.6, 1.2),
-                     "crates": rng.uniform(0.5, 1.2), "table": rng.uniform(1.0, 1.6),
-                     "gap": rng.uniform(0.3, 0.8)}[kind]
+            kind = rng.choice(
+                ["shelf", "cabinet", "crates", "table", "gap"], p=[0.32, 0.2, 0.26, 0.14, 0.08]
+            )
+            width = {
+                "shelf": rng.uniform(0.9, 1.6),
+                "cabinet": rng.uniform(0.6, 1.2),
+                "crates": rng.uniform(0.5, 1.2),
+                "table": rng.uniform(1.0, 1.6),
+                "gap": rng.uniform(0.3, 0.8),
+            }[kind]
             if pos + width > end:
                 break
-            depth = {"shelf": rng.uniform(0.35, 0.5), "cabinet": rng.uniform(0.45, 0.65),
-                     "crates": rng.uniform(0.5, band - 0.05), "table": rng.uniform(0.6, 0.8),
-                     "gap": 0.0}[kind]
+            depth = {
+                "shelf": rng.uniform(0.35, 0.5),
+                "cabinet": rng.uniform(0.45, 0.65),
+                "crates": rng.uniform(0.5, band - 0.05),
+                "table": rng.uniform(0.6, 0.8),
+                "gap": 0.0,
+            }[kind]
             off = rng.uniform(0.02, 0.08)
-            n0, n1 = (wall + off, wall + off + depth) if at_min else (wall - off - depth,
-                                                                       wall - off)
+            n0, n1 = (
+                (wall + off, wall + off + depth) if at_min else (wall - off - depth, wall - off)
+            )
             r = (pos, pos + width, n0, n1) if along_x else (n0, n1, pos, pos + width)
             back = ("y0" if at_min else "y1") if along_x else ("x0" if at_min else "x1")
             if kind == "shelf":
@@ -349,8 +389,9 @@ def _room(seed: int) -> tuple[_Builder, dict]:
     ya = (band + cy - hy) / 2 + rng.uniform(-0.1, 0.1)
     yb = (D - band + cy + hy) / 2 + rng.uniform(-0.1, 0.1)
     loop = np.array([[xa, ya], [xb, ya], [xb, yb], [xa, yb]])
-    return b, dict(size=(W, D, H), loop=loop, fly_height=(1.1, 1.7), speed=1.0, cell=0.5,
-                   layer_gain=1.0)
+    return b, dict(
+        size=(W, D, H), loop=loop, fly_height=(1.1, 1.7), speed=1.0, cell=1.0, layer_gain=1.0
+    )
 
 
 def _warehouse(seed: int) -> tuple[_Builder, dict]:
@@ -382,10 +423,17 @@ def _warehouse(seed: int) -> tuple[_Builder, dict]:
     k = int(rng.integers(0, 3))
     left = blocks[k] - (cross / 2 if k > 0 else x0 / 2)
     right = blocks[k] + block + (cross / 2 if k < 2 else x0 / 2)
-    loop = np.array([[left, row - pitch / 2], [right, row - pitch / 2],
-                     [right, row + pitch / 2], [left, row + pitch / 2]])
-    return b, dict(size=(W, D, H), loop=loop, fly_height=(1.4, 2.4), speed=1.15, cell=1.0,
-                   layer_gain=1.6)
+    loop = np.array(
+        [
+            [left, row - pitch / 2],
+            [right, row - pitch / 2],
+            [right, row + pitch / 2],
+            [left, row + pitch / 2],
+        ]
+    )
+    return b, dict(
+        size=(W, D, H), loop=loop, fly_height=(1.4, 2.4), speed=1.1, cell=1.0, layer_gain=1.6
+    )
 
 
 def _rack(b: _Builder, r) -> None:
@@ -419,28 +467,77 @@ def _rack(b: _Builder, r) -> None:
 
 
 def make_scene(name: str = "room", seed: int = 0) -> Scene:
-    """Build scene ``name`` ('room' ~10x8x4 m or 'warehouse' 30x20x8 m) with layout seed ``seed``."""
+    """Scene ``name`` ('room' ~10x8x4 m or 'warehouse' 30x20x8 m) with layout seed ``seed``."""
     builders = {"room": _room, "warehouse": _warehouse}
     if name not in builders:
         raise ValueError(f"unknown scene {name!r}; choose one of {', '.join(SCENES)}")
     b, p = builders[name](seed)
+    return scene_from_boxes(
+        p["size"],
+        b.boxes,
+        name=name,
+        seed=seed,
+        patrol_loop=p["loop"],
+        fly_height=p["fly_height"],
+        speed=p["speed"],
+        cell=p["cell"],
+        layer_gain=p["layer_gain"],
+    )
+
+
+def scene_from_boxes(
+    size,
+    boxes,
+    *,
+    name: str = "custom",
+    seed: int = 0,
+    patrol_loop=None,
+    fly_height: tuple[float, float] = (1.0, 1.5),
+    speed: float = 0.8,
+    cell: float = 1.0,
+    layer_gain: float = 1.0,
+) -> Scene:
+    """A scene from a shell of ``size`` (x, y, z metres, min corner at the origin) and solid
+    ``boxes`` given as (min xyz, max xyz, label id); textures are seeded by ``seed``.
+
+    Useful for tests that need an exactly known geometry (e.g. an empty room).
+    """
     bmin = np.zeros(3)
-    bmax = np.array(p["size"], dtype=float)
-    box_min = np.array([lo for lo, _, _ in b.boxes], dtype=float).reshape(-1, 3)
-    box_max = np.array([hi for _, hi, _ in b.boxes], dtype=float).reshape(-1, 3)
-    box_label = np.array([lab for _, _, lab in b.boxes], dtype=np.uint8)
+    bmax = np.array(size, dtype=float)
+    box_min = np.array([lo for lo, _, _ in boxes], dtype=float).reshape(-1, 3)
+    box_max = np.array([hi for _, hi, _ in boxes], dtype=float).reshape(-1, 3)
+    box_label = np.array([lab for _, _, lab in boxes], dtype=np.uint8)
     shell_labels = [LABEL_ID["wall"]] * 4 + [LABEL_ID["floor"], LABEL_ID["ceiling"]]
     face_label = np.concatenate([np.array(shell_labels, np.uint8), np.repeat(box_label, 6)])
     rng = np.random.default_rng(np.random.SeedSequence([seed, 0x54455854, len(face_label)]))
-    face_seed, face_surface, face_layers = _surface_params(rng, len(face_label), p["layer_gain"])
-    face_surface[:, 0] *= 0.7 + 0.3 * _face_normals(len(face_label)) @ _LIGHT  # flat shading
-    origin, cell, dims, start, items = _build_grid(bmin, bmax, box_min, box_max, p["cell"])
+    face_seed, face_surface, face_layers = _surface_params(rng, len(face_label), layer_gain)
+    face_surface[:, 0] *= 0.8 + 0.2 * _face_normals(len(face_label)) @ _LIGHT  # flat shading
+    origin, cell, dims, start, items, skip = _build_grid(bmin, bmax, box_min, box_max, cell)
+    if patrol_loop is None:  # a rectangle 1 m inside the walls
+        patrol_loop = np.array(
+            [[1.0, 1.0], [bmax[0] - 1, 1.0], [bmax[0] - 1, bmax[1] - 1], [1.0, bmax[1] - 1]]
+        )
     return Scene(
-        name=name, seed=seed, bounds_min=bmin, bounds_max=bmax, box_min=box_min,
-        box_max=box_max, box_label=box_label, face_label=face_label, face_seed=face_seed,
-        face_surface=face_surface, face_layers=face_layers, grid_origin=origin, grid_cell=cell,
-        grid_dims=dims, cell_start=start, cell_items=items, patrol_loop=p["loop"],
-        fly_height=p["fly_height"], speed=p["speed"],
+        name=name,
+        seed=seed,
+        bounds_min=bmin,
+        bounds_max=bmax,
+        box_min=box_min,
+        box_max=box_max,
+        box_label=box_label,
+        face_label=face_label,
+        face_seed=face_seed,
+        face_surface=face_surface,
+        face_layers=face_layers,
+        grid_origin=origin,
+        grid_cell=cell,
+        grid_dims=dims,
+        cell_start=start,
+        cell_items=items,
+        cell_skip=skip,
+        patrol_loop=np.asarray(patrol_loop, dtype=float),
+        fly_height=fly_height,
+        speed=speed,
     )
 
 
@@ -448,8 +545,8 @@ def _surface_params(rng: np.random.Generator, n_faces: int, layer_gain: float):
     """Per-face seeds, gain/contrast, and rotated, shifted, rescaled texture layers."""
     face_seed = rng.integers(0, 2**63, size=n_faces, dtype=np.int64).astype(np.uint64)
     surface = np.empty((n_faces, SURFACE_FIELDS))
-    surface[:, 0] = rng.uniform(0.78, 1.0, n_faces)  # albedo; shading is multiplied in later
-    surface[:, 1] = rng.uniform(0.85, 1.15, n_faces)  # contrast
+    surface[:, 0] = rng.uniform(0.7, 1.0, n_faces)  # albedo; shading is multiplied in later
+    surface[:, 1] = rng.uniform(1.15, 1.45, n_faces)  # contrast
     layers = np.empty((n_faces, N_LAYERS, LAYER_FIELDS))
     for k, base in enumerate(_LAYER_SCALES):
         angle = rng.uniform(0.0, math.pi / 2, n_faces)
@@ -474,4 +571,9 @@ def _build_grid(bmin, bmax, box_min, box_max, cell: float):
     start = np.zeros(len(buckets) + 1, dtype=np.int64)
     start[1:] = np.cumsum([len(x) for x in buckets])
     items = np.array([b for x in buckets for b in x], dtype=np.int64)
-    return bmin.astype(float).copy(), float(cell), dims, start, items
+    occupied = (np.diff(start) > 0).reshape(tuple(dims))
+    if occupied.any():
+        skip = distance_transform_cdt(~occupied, metric="chessboard").astype(np.int64)
+    else:
+        skip = np.full(occupied.shape, int(dims.max()) + 1, dtype=np.int64)
+    return bmin.astype(float).copy(), float(cell), dims, start, items, skip.ravel()

@@ -80,8 +80,9 @@ def value_noise(seed: np.uint64, x: float, y: float) -> float:
 
 
 @njit(cache=True, inline="always")
-def _shape_layer(seed: np.uint64, x: float, y: float, scale: float, fw: float, val: float,
-                 fade: float) -> float:
+def _shape_layer(
+    seed: np.uint64, x: float, y: float, scale: float, fw: float, val: float, fade: float
+) -> float:
     """Blend the one shape of cell floor(x, y) (cell units) over ``val``, edge-smoothed by fw."""
     fx = math.floor(x)
     fy = math.floor(y)

@@ -64,9 +64,16 @@ class PatrolTrajectory:
     forward axis, as on the EuRoC VI-sensor.
     """
 
-    def __init__(self, scene: Scene, duration: float, seed: int = 0, rest: float = 1.5,
-                 speed_up: float = 2.5, smoothing: float | None = None,
-                 R_BS_cam0: np.ndarray | None = None):
+    def __init__(
+        self,
+        scene: Scene,
+        duration: float,
+        seed: int = 0,
+        rest: float = 1.5,
+        speed_up: float = 2.5,
+        smoothing: float | None = None,
+        R_BS_cam0: np.ndarray | None = None,
+    ):
         rng = np.random.default_rng(np.random.SeedSequence([seed, 0x5452414A]))
         self.duration = float(duration)
         self.rest = float(rest)
@@ -81,15 +88,27 @@ class PatrolTrajectory:
         lo, hi = scene.fly_height
         mid, half = (lo + hi) / 2, (hi - lo) / 2
         self._mid_height = mid
-        self._height = _Sinusoids(np.array([0.6, 0.35]) * half, 2 * np.pi / rng.uniform(
-            [9.0, 4.0], [14.0, 6.0]), rng.uniform(0, 2 * np.pi, 2))
-        self._yaw = _Sinusoids(np.array([0.22, 0.08]), 2 * np.pi / rng.uniform(
-            [7.0, 3.0], [10.0, 4.5]), rng.uniform(0, 2 * np.pi, 2))
+        self._height = _Sinusoids(
+            np.array([0.6, 0.35]) * half,
+            2 * np.pi / rng.uniform([9.0, 4.0], [14.0, 6.0]),
+            rng.uniform(0, 2 * np.pi, 2),
+        )
+        self._yaw = _Sinusoids(
+            np.array([0.22, 0.08]),
+            2 * np.pi / rng.uniform([7.0, 3.0], [10.0, 4.5]),
+            rng.uniform(0, 2 * np.pi, 2),
+        )
         self._pitch0 = rng.uniform(0.0, 0.08)  # slightly nose-down
-        self._pitch = _Sinusoids(np.array([0.05, 0.02]), 2 * np.pi / rng.uniform(
-            [5.0, 2.5], [8.0, 3.5]), rng.uniform(0, 2 * np.pi, 2))
-        self._roll = _Sinusoids(np.array([0.05, 0.02]), 2 * np.pi / rng.uniform(
-            [6.0, 2.0], [9.0, 3.0]), rng.uniform(0, 2 * np.pi, 2))
+        self._pitch = _Sinusoids(
+            np.array([0.05, 0.02]),
+            2 * np.pi / rng.uniform([5.0, 2.5], [8.0, 3.5]),
+            rng.uniform(0, 2 * np.pi, 2),
+        )
+        self._roll = _Sinusoids(
+            np.array([0.05, 0.02]),
+            2 * np.pi / rng.uniform([6.0, 2.0], [9.0, 3.0]),
+            rng.uniform(0, 2 * np.pi, 2),
+        )
         R_BS = EUROC_CAM0.T_BS[:3, :3] if R_BS_cam0 is None else np.asarray(R_BS_cam0)[:3, :3]
         self.R_level_body = _R_L_CAM @ R_BS.T
 
@@ -99,8 +118,9 @@ class PatrolTrajectory:
         """Distance λ(t) [m] and its two time derivatives; C3 smootherstep speed-up after rest."""
         u = np.clip((t - self.rest) / self.speed_up, 0.0, 1.0)
         ramp = self.speed_up * (u**6 - 3 * u**5 + 2.5 * u**4)
-        ramp = np.where(t > self.rest + self.speed_up, self.speed_up / 2 + (
-            t - self.rest - self.speed_up), ramp)
+        ramp = np.where(
+            t > self.rest + self.speed_up, self.speed_up / 2 + (t - self.rest - self.speed_up), ramp
+        )
         ramp_d = 6 * u**5 - 15 * u**4 + 10 * u**3
         ramp_dd = (30 * u**4 - 60 * u**3 + 30 * u**2) / self.speed_up
         return self.speed * ramp, self.speed * ramp_d, self.speed * ramp_dd
@@ -135,11 +155,14 @@ class PatrolTrajectory:
         R_wl = _euler_zyx(yaw, pitch, roll)
         # Body rates of R = Rz(yaw) Ry(pitch) Rx(roll), expressed in the level frame.
         cp, sp, cr, sr = np.cos(pitch), np.sin(pitch), np.cos(roll), np.sin(roll)
-        omega_l = np.stack([
-            roll_d - yaw_d * sp,
-            pitch_d * cr + yaw_d * cp * sr,
-            -pitch_d * sr + yaw_d * cp * cr,
-        ], axis=1)
+        omega_l = np.stack(
+            [
+                roll_d - yaw_d * sp,
+                pitch_d * cr + yaw_d * cp * sr,
+                -pitch_d * sr + yaw_d * cp * cr,
+            ],
+            axis=1,
+        )
         rotation = R_wl @ self.R_level_body
         omega_b = omega_l @ self.R_level_body  # R_lb^T ω_l, batched
         return MotionState(t, position, velocity, acceleration, rotation, omega_b)
@@ -171,7 +194,7 @@ def _euler_zyx(yaw: np.ndarray, pitch: np.ndarray, roll: np.ndarray) -> np.ndarr
     cy, sy = np.cos(yaw), np.sin(yaw)
     cp, sp = np.cos(pitch), np.sin(pitch)
     cr, sr = np.cos(roll), np.sin(roll)
-    R = np.empty(yaw.shape + (3, 3))
+    R = np.empty((*yaw.shape, 3, 3))
     R[..., 0, 0] = cy * cp
     R[..., 0, 1] = cy * sp * sr - sy * cr
     R[..., 0, 2] = cy * sp * cr + sy * sr
@@ -210,8 +233,9 @@ def make_trajectory(scene: Scene, duration: float, seed: int = 0) -> PatrolTraje
     t = np.arange(0.0, duration + 1e-9, 0.05)
     st = traj.state(t)
     cams = st.position + st.rotation @ EUROC_CAM0.T_BS[:3, 3]
-    clearance = min(scene.distance_to_obstacles(st.position).min(),
-                    scene.distance_to_obstacles(cams).min())
+    clearance = min(
+        scene.distance_to_obstacles(st.position).min(), scene.distance_to_obstacles(cams).min()
+    )
     if clearance < scene.clearance:
         raise RuntimeError(
             f"trajectory for scene {scene.name!r} seed {seed} passes {clearance:.2f} m from an "

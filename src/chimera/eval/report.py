@@ -12,7 +12,7 @@ import base64
 import html
 import math
 import re
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -49,17 +49,17 @@ class ReportFiles:
 def write_report(
     out_dir: str | Path,
     metrics: Mapping[str, Any],
-    trajectories: Mapping[str, TrajectoryErrors] | None = None,
+    trajectories: Sequence[tuple[str, TrajectoryErrors]] = (),
     timing: Mapping[str, float] | None = None,
     title: str = "Chimera run report",
     info: Mapping[str, Any] | None = None,
 ) -> ReportFiles:
     """Write ``report.md``, ``report.html`` and their PNGs into ``out_dir``.
 
-    ``metrics``: section name → flat or nested dict of numbers/strings (e.g. ``{"ate": ...,
-    "map": MapMetrics.summary()}``); ``trajectories``: name → ATE/RPE result to plot (e.g.
-    ``{"vio": ..., "pgo": ...}``); ``timing``: stage → seconds; ``info``: run facts shown first
-    (dataset, duration, version).
+    ``metrics``: section name → flat or nested dict of numbers/strings (e.g.
+    ``{"map": MapMetrics.summary()}``); ``trajectories``: (name, ATE or RPE result) pairs to
+    tabulate and plot, e.g. ``[("vio", ate_vio), ("vio", rpe_vio), ("pgo", ate_pgo)]``;
+    ``timing``: stage → seconds; ``info``: run facts shown first (dataset, duration, version).
     """
     out_dir = Path(out_dir)
     images: list[Path] = []
@@ -73,11 +73,11 @@ def write_report(
             ["trajectory", "metric", "align", *STAT_COLUMNS],
             [
                 [name, r.kind.upper(), r.align, *(_fmt(r.summary()[c]) for c in STAT_COLUMNS)]
-                for name, r in trajectories.items()
+                for name, r in trajectories
             ],
         )
         content: list[_Table | _Image | str] = [table]
-        for name, r in trajectories.items():
+        for name, r in trajectories:
             slug = re.sub(r"[^A-Za-z0-9_.-]+", "_", name)
             png = plot_trajectory_errors(r, out_dir / f"{r.kind}_{slug}.png", f"{name}: {r.kind}")
             images.append(png)

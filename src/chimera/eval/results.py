@@ -1,4 +1,4 @@
-"""Write evaluation results the way the commands and the pipeline share: JSON + PNG side by side."""
+"""Evaluate a trajectory the way the commands and the pipeline share, and write the results."""
 
 from __future__ import annotations
 
@@ -27,30 +27,20 @@ def save_trajectory_result(
     return json_path, png_path
 
 
-def save_trajectory_evaluation(
+def evaluate_trajectory(
     gt: Trajectory,
     est: Trajectory,
-    out_dir: str | Path,
     align: Align = "se3",
     rpe_delta: float = 1.0,
     rpe_delta_unit: DeltaUnit = "m",
-    extra: dict[str, Any] | None = None,
-    label: str = "the estimate",
 ) -> dict[str, TrajectoryErrors]:
-    """ATE and RPE of ``est``, each written as JSON + PNG, plus ``metrics.json`` with both.
+    """``{"ate": ..., "rpe": ...}`` of ``est``: the trajectory part of a run's evaluation.
 
-    This is the trajectory part of a run's evaluation (demo and pipeline alike). RPE is blind
-    to a rigid alignment, so it is aligned only when ``align`` is ``sim3`` (to fix the scale).
+    RPE is blind to a rigid alignment, so it is aligned only when ``align`` is ``sim3`` (to
+    fix the scale of a monocular estimate).
     """
-    out_dir = Path(out_dir)
     rpe_align: Align = "sim3" if align == "sim3" else "none"
-    results = {
+    return {
         "ate": ate(gt, est, align=align),
         "rpe": rpe(gt, est, delta=rpe_delta, delta_unit=rpe_delta_unit, align=rpe_align),
     }
-    for name, result in results.items():
-        save_trajectory_result(result, out_dir, name, extra, title=f"{name.upper()} of {label}")
-    atomic_write_json(
-        out_dir / "metrics.json", {**{k: r.summary() for k, r in results.items()}, **(extra or {})}
-    )
-    return results

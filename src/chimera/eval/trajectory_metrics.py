@@ -12,7 +12,7 @@ from __future__ import annotations
 import copy
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Literal, TypeVar
 
 import numpy as np
 from evo import EvoException
@@ -21,11 +21,13 @@ from evo.core.filters import filter_pairs_by_index, filter_pairs_by_path
 from evo.core.trajectory import PoseTrajectory3D
 
 from chimera.errors import ChimeraError, DataError
+from chimera.geometry import quat_wxyz_to_matrix, so3_log
 from chimera.io.trajectory import Trajectory
 from chimera.io.tum import read_tum
 
 Align = Literal["se3", "sim3", "none"]
 DeltaUnit = Literal["m", "s", "frames"]
+M = TypeVar("M", bound=metrics.PE)
 ALIGN_CHOICES: tuple[str, ...] = ("se3", "sim3", "none")
 DELTA_UNITS: tuple[str, ...] = ("m", "s", "frames")
 
@@ -121,12 +123,13 @@ def ate(
     ref, e = _associate(gt, est, max_time_diff)
     scale, alignment = _align(ref, e, align)
     translation = _run(metrics.APE(metrics.PoseRelation.translation_part), ref, e)
-    rotation = _run(metrics.APE(metrics.PoseRelation.rotation_angle_deg), ref, e)
+    R_ref = quat_wxyz_to_matrix(ref.orientations_quat_wxyz)
+    R_est = quat_wxyz_to_matrix(e.orientations_quat_wxyz)
     return TrajectoryErrors(
         kind="ate",
         stamps=ref.timestamps.copy(),
-        errors=translation,
-        rotation_errors_deg=rotation,
+        errors=np.asarray(translation.error, dtype=float),
+        rotation_errors_deg=_angles_deg(np.swapaxes(R_est, -1, -2) @ R_ref),
         gt_positions=ref.positions_xyz.copy(),
         est_positions=e.positions_xyz.copy(),
         align=align,
@@ -167,16 +170,15 @@ def rpe(
     pair_ref, pair_est = copy.deepcopy(ref), copy.deepcopy(e)
     pair_ref.reduce_to_ids(ids)
     pair_est.reduce_to_ids(ids)
-
-    def relative(relation: metrics.PoseRelation) -> np.ndarray:
-        metric = metrics.RPE(relation, delta=1, delta_unit=metrics.Unit.frames)
-        return _run(metric, pair_ref, pair_est)
-
+    metric = metrics.RPE(
+        metrics.PoseRelation.translation_part, delta=1, delta_unit=metrics.Unit.frames
+    )
+    _run(metric, pair_ref, pair_est)
     return TrajectoryErrors(
         kind="rpe",
         stamps=pair_ref.timestamps[:-1].copy(),
-        errors=relative(metrics.PoseRelation.translation_part),
-        rotation_errors_deg=relative(metrics.PoseRelation.rotation_angle_deg),
+        errors=np.asarray(metric.error, dtype=float),
+        rotation_errors_deg=_angles_deg(np.asarray(metric.E)[:, :3, :3]),
         gt_positions=ref.positions_xyz.copy(),
         est_positions=e.positions_xyz.copy(),
         align=align,
@@ -254,9 +256,16 @@ def _chained_ids(ref: PoseTrajectory3D, delta: float, unit: DeltaUnit) -> list[i
     return [pairs[0][0], *(j for _, j in pairs)] if pairs else []
 
 
-def _run(metric: metrics.PE, ref: PoseTrajectory3D, est: PoseTrajectory3D) -> np.ndarray:
+def _run(metric: M, ref: PoseTrajectory3D, est: PoseTrajectory3D) -> M:
     try:
         metric.process_data((ref, est))
     except EvoException as e:
         raise ChimeraError(f"trajectory metric failed: {e}") from None
-    return np.asarray(metric.error, dtype=float)
+    return metric
+
+
+def _angles_deg(R: np.ndarray) -> np.ndarray:
+    """Geodesic angles of (N,3,3) error rotations: evo's ``rotation_angle_deg`` relation,
+    batched (evo's per-pose loop takes seconds on a 30k-pose ground truth). The log map, unlike
+    arccos of the trace, stays accurate for the tiny angles of a good estimate."""
+    return np.degrees(np.linalg.norm(so3_log(R.reshape(-1, 3, 3)), axis=-1))

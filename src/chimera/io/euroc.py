@@ -51,6 +51,8 @@ DEPTH_MM_TO_M = 1e-3
 #: cam1/depth/semantic stamps within this of a cam0 stamp belong to the same frame. EuRoC's
 #: cameras are hardware-triggered (identical stamps); the slack absorbs other writers' jitter.
 DEFAULT_SYNC_TOLERANCE_NS = 1_000_000
+#: A jump between IMU stamps longer than this many nominal periods is reported as a gap.
+IMU_GAP_PERIODS = 2.5
 #: Per kind of non-fatal problem, how many individual lines to list before summarizing.
 MAX_LISTED_PROBLEMS = 5
 
@@ -105,9 +107,13 @@ def read_euroc_ground_truth(path: str | Path) -> GroundTruth:
     )
 
 
+def _read_imu_table(path: str | Path) -> CsvTable:
+    return read_numeric_csv(path, 7, "timestamp, w xyz, a xyz")
+
+
 def read_euroc_imu(path: str | Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Read ``imu0/data.csv`` → (stamps_ns (M,), gyro (M,3) rad/s, acc (M,3) m/s²)."""
-    table = read_numeric_csv(path, 7, "timestamp, w xyz, a xyz")
+    table = _read_imu_table(path)
     return table.stamps_ns, table.columns[:, 0:3].copy(), table.columns[:, 3:6].copy()
 
 
@@ -371,7 +377,7 @@ class EurocDataset:
         for name in ("cam0", "cam1", "imu0"):
             if not (mav0 / name).is_dir():
                 errors.append(DataError(f"missing folder {name}/", mav0))
-        cams = {}
+        cams: dict[str, CameraCalibration | None] = {}
         streams: dict[str, _ImageStream | None] = {}
         for name in ("cam0", "cam1"):
             if (mav0 / name).is_dir():
@@ -380,7 +386,7 @@ class EurocDataset:
         imu_cal = imu_data = None
         if (mav0 / "imu0").is_dir():
             imu_cal = attempt(read_imu_yaml, mav0 / "imu0" / "sensor.yaml")
-            imu_data = attempt(read_euroc_imu, mav0 / "imu0" / "data.csv")
+            imu_data = attempt(_read_imu_table, mav0 / "imu0" / "data.csv")
 
         self.ground_truth: GroundTruth | None = None
         gt_csv = mav0 / GT_FOLDER / "data.csv"
@@ -403,13 +409,18 @@ class EurocDataset:
         labels_csv = root / "semantics" / "labels.csv"
         if labels_csv.exists():
             self.labels = attempt(read_labels_csv, labels_csv)
+        elif (mav0 / "semantic0").is_dir():
+            problems.lines.append(f"{labels_csv}: file not found (label names and colours unknown)")
         self._gt_points_path = root / "semantics" / "gt_labeled_points.npz"
 
         if errors:
             _raise_all(errors)
-        assert imu_cal is not None and imu_data is not None
-        self.cam0: CameraCalibration = cams["cam0"]
-        self.cam1: CameraCalibration = cams["cam1"]
+        cam0, cam1 = cams["cam0"], cams["cam1"]
+        assert (
+            cam0 is not None and cam1 is not None and imu_cal is not None and imu_data is not None
+        )
+        self.cam0: CameraCalibration = cam0
+        self.cam1: CameraCalibration = cam1
         if self.cam0.resolution != self.cam1.resolution:
             raise DataError(
                 f"cam0 is {self.cam0.resolution} but cam1 is {self.cam1.resolution}: "
@@ -417,10 +428,12 @@ class EurocDataset:
                 mav0 / "cam1" / "sensor.yaml",
             )
         self.imu: ImuCalibration = imu_cal
-        self.imu_stamps_ns, self.imu_gyro, self.imu_acc = imu_data
+        self.imu_stamps_ns = imu_data.stamps_ns
+        self.imu_gyro = imu_data.columns[:, 0:3].copy()
+        self.imu_acc = imu_data.columns[:, 3:6].copy()
         self._streams = streams
         self._pair_frames(streams, tol_ns, problems)
-        self._check_imu_coverage(problems)
+        self._check_imu(imu_data, problems)
         self.problems: list[str] = problems.lines
 
     def _pair_frames(
@@ -485,15 +498,27 @@ class EurocDataset:
             )
         return out
 
-    def _check_imu_coverage(self, problems: _Problems) -> None:
-        imu, frames = self.imu_stamps_ns, self.stereo_stamps_ns
-        csv = self.root / "mav0" / "imu0" / "data.csv"
+    def _check_imu(self, table: CsvTable, problems: _Problems) -> None:
+        """Report frames outside the IMU's time span and gaps of dropped IMU samples."""
+        imu, frames = table.stamps_ns, self.stereo_stamps_ns
         before = int(np.sum(frames < imu[0]))
         after = int(np.sum(frames > imu[-1]))
         if before:
-            problems.lines.append(f"{csv}: {before} stereo frames precede the first IMU sample")
+            problems.lines.append(
+                f"{table.path}: {before} stereo frames precede the first IMU sample"
+            )
         if after:
-            problems.lines.append(f"{csv}: {after} stereo frames follow the last IMU sample")
+            problems.lines.append(f"{table.path}: {after} stereo frames follow the last IMU sample")
+        period_ns = 1e9 / self.imu.rate_hz
+        gaps = np.flatnonzero(np.diff(imu) > IMU_GAP_PERIODS * period_ns)
+        problems.add(
+            [
+                f"{_where(table, int(i) + 1)}: IMU gap of {(imu[i + 1] - imu[i]) * 1e-6:.1f} ms "
+                f"({self.imu.rate_hz:g} Hz expected)"
+                for i in gaps
+            ],
+            "IMU gaps",
+        )
 
     # -- public interface ---------------------------------------------------------------
 

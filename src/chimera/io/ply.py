@@ -29,6 +29,16 @@ NUMPY_TO_PLY = {
     "i1": "char", "u1": "uchar", "i2": "short", "u2": "ushort",
     "i4": "int", "u4": "uint", "f4": "float", "f8": "double",
 }  # fmt: skip
+STRUCT_CODES = {
+    "i1": "b",
+    "u1": "B",
+    "i2": "h",
+    "u2": "H",
+    "i4": "i",
+    "u4": "I",
+    "f4": "f",
+    "f8": "d",
+}
 COLOR_NAMES = (
     ("red", "green", "blue"),
     ("r", "g", "b"),
@@ -196,17 +206,16 @@ def _read_binary_rows(
 ) -> tuple[_Rows, int]:
     """Row-by-row path for variable-length lists (polygon meshes)."""
     out: dict[str, list] = {p.name: [] for p in el.properties}
-    bo = "<" if endian == "<" else ">"
     try:
         for _ in range(el.count):
             for p in el.properties:
                 if p.count_dtype is None:
                     size = np.dtype(p.dtype).itemsize
-                    value = struct.unpack_from(bo + _struct_code(p.dtype), data, offset)[0]
+                    value = struct.unpack_from(endian + STRUCT_CODES[p.dtype], data, offset)[0]
                     out[p.name].append(value)
                     offset += size
                 else:
-                    (n,) = struct.unpack_from(bo + _struct_code(p.count_dtype), data, offset)
+                    (n,) = struct.unpack_from(endian + STRUCT_CODES[p.count_dtype], data, offset)
                     offset += np.dtype(p.count_dtype).itemsize
                     item = np.dtype(endian + p.dtype)
                     if offset + n * item.itemsize > len(data):
@@ -219,12 +228,6 @@ def _read_binary_rows(
     for p in el.properties:
         rows[p.name] = out[p.name] if p.count_dtype else np.asarray(out[p.name], dtype=p.dtype)
     return rows, offset
-
-
-def _struct_code(code: str) -> str:
-    return {"i1": "b", "u1": "B", "i2": "h", "u2": "H", "i4": "i", "u4": "I", "f4": "f", "f8": "d"}[
-        code
-    ]
 
 
 def _read_ascii(

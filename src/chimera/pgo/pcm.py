@@ -24,12 +24,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import numba
 import numpy as np
 from pydantic import Field
 from scipy.stats import chi2
 
 from chimera.config import Section
+from chimera.geometry import skew
 from chimera.gnc.max_clique import max_clique
 
 
@@ -63,7 +63,7 @@ class PcmConfig(Section):
 
 def to_homogeneous(R: np.ndarray, t: np.ndarray) -> np.ndarray:
     d = R.shape[-1]
-    T = np.zeros(R.shape[:-2] + (d + 1, d + 1))
+    T = np.zeros((*R.shape[:-2], d + 1, d + 1))
     T[..., :d, :d] = R
     T[..., :d, d] = t
     T[..., d, d] = 1.0
@@ -75,14 +75,14 @@ def adjoint(T: np.ndarray) -> np.ndarray:
     d = T.shape[-1] - 1
     R, t = T[..., :d, :d], T[..., :d, d]
     k = 3 if d == 2 else 6
-    A = np.zeros(T.shape[:-2] + (k, k))
+    A = np.zeros((*T.shape[:-2], k, k))
     if d == 2:
         A[..., :2, :2] = R
         A[..., 0, 2] = t[..., 1]
         A[..., 1, 2] = -t[..., 0]
         A[..., 2, 2] = 1.0
     else:
-        tx = np.zeros(T.shape[:-2] + (3, 3))
+        tx = np.zeros((*T.shape[:-2], 3, 3))
         tx[..., 0, 1], tx[..., 0, 2] = -t[..., 2], t[..., 1]
         tx[..., 1, 0], tx[..., 1, 2] = t[..., 2], -t[..., 0]
         tx[..., 2, 0], tx[..., 2, 1] = -t[..., 1], t[..., 0]
@@ -92,167 +92,111 @@ def adjoint(T: np.ndarray) -> np.ndarray:
     return A
 
 
-@numba.njit(cache=True)
 def _log_se3(T: np.ndarray) -> np.ndarray:
-    R = T[:3, :3]
-    tr = R[0, 0] + R[1, 1] + R[2, 2]
-    c = min(1.0, max(-1.0, (tr - 1.0) / 2.0))
+    """SE(3) logarithm of (m, 4, 4) → (m, 6) [v, omega], robust near theta = 0 and pi."""
+    R, t = T[:, :3, :3], T[:, :3, 3]
+    c = np.clip((np.trace(R, axis1=1, axis2=2) - 1.0) / 2.0, -1.0, 1.0)
     theta = np.arccos(c)
-    w = np.empty(3)
-    vee = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
-    if theta < 1e-6:
-        w[:] = 0.5 * vee * (1.0 + theta * theta / 6.0)
-    elif np.pi - theta < 1e-4:
-        # near pi the antisymmetric part vanishes: take the axis from (R + I) / 2 = a a^T
-        k = 0
-        for i in range(1, 3):
-            if R[i, i] > R[k, k]:
-                k = i
-        a = np.empty(3)
-        for i in range(3):
-            a[i] = 0.5 * (R[i, k] + (1.0 if i == k else 0.0))
-        a /= np.sqrt(a @ a)
-        if a @ vee < 0.0:
-            a = -a
-        w[:] = theta * a
-    else:
-        w[:] = 0.5 * theta / np.sin(theta) * vee
-    W = np.zeros((3, 3))
-    W[0, 1], W[0, 2], W[1, 2] = -w[2], w[1], -w[0]
-    W[1, 0], W[2, 0], W[2, 1] = w[2], -w[1], w[0]
-    if theta < 1e-6:
-        coef = 1.0 / 12.0
-    else:
-        coef = (1.0 - theta * np.sin(theta) / (2.0 * (1.0 - np.cos(theta)))) / (theta * theta)
-    Vinv = np.eye(3) - 0.5 * W + coef * (W @ W)
-    out = np.empty(6)
-    out[:3] = Vinv @ np.ascontiguousarray(T[:3, 3])
-    out[3:] = w
-    return out
+    vee = np.stack([R[:, 2, 1] - R[:, 1, 2], R[:, 0, 2] - R[:, 2, 0], R[:, 1, 0] - R[:, 0, 1]], 1)
+    small = theta < 1e-6
+    near_pi = np.pi - theta < 1e-4
+    sin_t = np.where(small | near_pi, 1.0, np.sin(theta))
+    w = (
+        np.where(
+            small[:, None],
+            0.5 * (1.0 + theta[:, None] ** 2 / 6.0),
+            0.5 * theta[:, None] / sin_t[:, None],
+        )
+        * vee
+    )
+    if near_pi.any():
+        # near pi the antisymmetric part vanishes: (R + I) / 2 = a a^T gives the axis
+        Rp = R[near_pi]
+        k = np.argmax(np.diagonal(Rp, axis1=1, axis2=2), axis=1)
+        col = 0.5 * (np.take_along_axis(Rp, k[:, None, None].repeat(3, 1), axis=2)[:, :, 0])
+        col[np.arange(len(k)), k] += 0.5
+        col /= np.linalg.norm(col, axis=1, keepdims=True)
+        flip = np.sum(col * vee[near_pi], axis=1) < 0.0
+        col[flip] *= -1.0
+        w[near_pi] = theta[near_pi, None] * col
+    W = skew(w)
+    th2 = np.where(small, 1.0, theta**2)
+    one_minus_cos = np.where(small, 1.0, 1.0 - np.cos(theta))
+    coef = np.where(small, 1.0 / 12.0, (1.0 - theta * np.sin(theta) / (2.0 * one_minus_cos)) / th2)
+    Vinv = np.eye(3) - 0.5 * W + coef[:, None, None] * (W @ W)
+    return np.concatenate([np.einsum("mij,mj->mi", Vinv, t), w], axis=1)
 
 
-@numba.njit(cache=True)
 def _log_se2(T: np.ndarray) -> np.ndarray:
-    theta = np.arctan2(T[1, 0], T[0, 0])
-    if abs(theta) < 1e-6:
-        a = 1.0 - theta * theta / 12.0
-    else:
-        a = theta * np.sin(theta) / (2.0 * (1.0 - np.cos(theta)))
+    """SE(2) logarithm of (m, 3, 3) → (m, 3) [v, theta]."""
+    theta = np.arctan2(T[:, 1, 0], T[:, 0, 0])
+    small = np.abs(theta) < 1e-6
+    one_minus_cos = np.where(small, 1.0, 1.0 - np.cos(theta))
+    a = np.where(small, 1.0 - theta**2 / 12.0, theta * np.sin(theta) / (2.0 * one_minus_cos))
     b = theta / 2.0
-    x, y = T[0, 2], T[1, 2]
-    return np.array([a * x + b * y, -b * x + a * y, theta])
+    x, y = T[:, 0, 2], T[:, 1, 2]
+    return np.stack([a * x + b * y, -b * x + a * y, theta], axis=1)
 
 
-@numba.njit(cache=True)
-def _log(T: np.ndarray) -> np.ndarray:
-    return _log_se2(T) if T.shape[0] == 3 else _log_se3(T)
+def log_se(T: np.ndarray) -> np.ndarray:
+    """Logarithm of (m, d+1, d+1) SE(2)/SE(3) elements, tangent order [v, omega]."""
+    return _log_se2(T) if T.shape[-1] == 3 else _log_se3(T)
 
 
-@numba.njit(cache=True)
-def _adjoint_nb(T: np.ndarray) -> np.ndarray:
-    d = T.shape[0] - 1
-    if d == 2:
-        A = np.zeros((3, 3))
-        A[:2, :2] = T[:2, :2]
-        A[0, 2], A[1, 2], A[2, 2] = T[1, 2], -T[0, 2], 1.0
-        return A
-    R = np.ascontiguousarray(T[:3, :3])
-    t = T[:3, 3]
-    tx = np.zeros((3, 3))
-    tx[0, 1], tx[0, 2], tx[1, 2] = -t[2], t[1], -t[0]
-    tx[1, 0], tx[2, 0], tx[2, 1] = t[2], -t[1], t[0]
-    A = np.zeros((6, 6))
-    A[:3, :3] = R
-    A[:3, 3:] = tx @ R
-    A[3:, 3:] = R
-    return A
+def invert_se(T: np.ndarray) -> np.ndarray:
+    d = T.shape[-1] - 1
+    Rt = np.swapaxes(T[..., :d, :d], -1, -2)
+    return to_homogeneous(Rt, -np.einsum("...ij,...j->...i", Rt, T[..., :d, d]))
 
 
-@numba.njit(cache=True)
-def _mahalanobis2(xi: np.ndarray, cov: np.ndarray) -> float:
-    """xi^T cov^-1 xi by Cholesky; inf when cov is not positive definite."""
-    k = len(xi)
-    Lc = np.zeros((k, k))
-    for i in range(k):
-        for j in range(i + 1):
-            s = cov[i, j]
-            for m in range(j):
-                s -= Lc[i, m] * Lc[j, m]
-            if i == j:
-                if s <= 0.0:
-                    return np.inf
-                Lc[i, i] = np.sqrt(s)
-            else:
-                Lc[i, j] = s / Lc[j, j]
-    y = np.empty(k)
-    for i in range(k):
-        s = xi[i]
-        for m in range(i):
-            s -= Lc[i, m] * y[m]
-        y[i] = s / Lc[i, i]
-    return float(y @ y)
+def mahalanobis2(xi: np.ndarray, cov: np.ndarray) -> np.ndarray:
+    """Batched xi^T cov^-1 xi; inf where cov is singular."""
+    try:
+        sol = np.linalg.solve(cov, xi[..., None])[..., 0]
+    except np.linalg.LinAlgError:
+        sol = np.stack([np.linalg.lstsq(c, x, rcond=None)[0] for c, x in zip(cov, xi, strict=True)])
+        sol[np.linalg.matrix_rank(cov) < cov.shape[-1]] = np.inf
+    return np.sum(xi * sol, axis=-1)
 
 
-@numba.njit(cache=True)
-def _inverse(T: np.ndarray) -> np.ndarray:
-    d = T.shape[0] - 1
-    Ti = np.zeros_like(T)
-    Rt = np.ascontiguousarray(T[:d, :d].T)
-    Ti[:d, :d] = Rt
-    Ti[:d, d] = -(Rt @ np.ascontiguousarray(T[:d, d]))
-    Ti[d, d] = 1.0
-    return Ti
+def _segment(S: np.ndarray, slot_x, pos_x, slot_y, pos_y) -> np.ndarray:
+    """Covariance of w_x - w_y along one chain: the prefix-sum difference, later minus earlier."""
+    later = (pos_x >= pos_y)[:, None, None]
+    return np.where(later, S[slot_x] - S[slot_y], S[slot_y] - S[slot_x])
 
 
-@numba.njit(cache=True)
-def _consistency_row(
-    q: int,
-    L: np.ndarray,
-    C: np.ndarray,
-    from_slot: np.ndarray,
-    to_slot: np.ndarray,
-    from_pos: np.ndarray,
-    to_pos: np.ndarray,
-    same_chain: np.ndarray,
-    group: np.ndarray,
-    active: np.ndarray,
-    S: np.ndarray,
-    threshold2: float,
-    out: np.ndarray,
-) -> None:
-    """Pairwise test of loop q against every loop p < q; writes out[p]."""
-    k = C.shape[1]
-    Lq = L[q]
-    for p in range(q):
-        out[p] = False
-        if not active[p] or group[p] != group[q]:
-            continue
-        xi = _log(Lq @ _inverse(L[p]))
-        cov = C[q] + C[p]
-        if same_chain[q]:
-            # cycle noise w_c - w_a + w_b - w_d; coefficient of each odometry edge from the signs
-            pos = np.array([from_pos[q], from_pos[p], to_pos[p], to_pos[q]])
-            slot = np.array([from_slot[q], from_slot[p], to_slot[p], to_slot[q]])
-            sgn = np.array([1.0, -1.0, 1.0, -1.0])
-            order = np.argsort(pos)
-            coef = 0.0
-            for r in range(3, 0, -1):
-                coef += sgn[order[r]]
-                if coef != 0.0:
-                    cov = cov + coef * coef * (S[slot[order[r]]] - S[slot[order[r - 1]]])
-        else:
-            # chains A (from) and B (to) are independent: w_c - w_a and Ad(L_q)(w_b - w_d)
-            sa, sc = from_slot[p], from_slot[q]
-            segA = S[sc] - S[sa] if from_pos[q] >= from_pos[p] else S[sa] - S[sc]
-            sb, sd = to_slot[p], to_slot[q]
-            segB = S[sb] - S[sd] if to_pos[p] >= to_pos[q] else S[sd] - S[sb]
-            Ad = _adjoint_nb(Lq)
-            cov = cov + segA + Ad @ segB @ Ad.T
-        if threshold2 == np.inf:
-            out[p] = True
-        else:
-            out[p] = _mahalanobis2(xi, cov) <= threshold2
-    _ = k
+def pairwise_distances2(
+    P: np.ndarray, Q: np.ndarray, loops: dict[str, np.ndarray], S: np.ndarray
+) -> np.ndarray:
+    """Squared Mahalanobis norm of the cycle a→c→d→b→a of loops a→b = P[n] and c→d = Q[n]
+    (which join the same pair of chains)."""
+    L, C = loops["L"], loops["C"]
+    xi = log_se(L[Q] @ invert_se(L[P]))
+    cov = C[P] + C[Q]
+    fs, ts, fp, tp = loops["from_slot"], loops["to_slot"], loops["from_pos"], loops["to_pos"]
+    same = loops["same"][Q]
+    if same.any():
+        # cycle noise w_c - w_a + w_b - w_d: each odometry edge counts with the summed signs of the
+        # endpoints at or beyond it
+        q, p = Q[same], P[same]
+        pos = np.stack([fp[q], fp[p], tp[p], tp[q]], axis=1)
+        slot = np.stack([fs[q], fs[p], ts[p], ts[q]], axis=1)
+        order = np.argsort(pos, axis=1, kind="stable")
+        slot = np.take_along_axis(slot, order, axis=1)
+        sgn = np.array([1.0, -1.0, 1.0, -1.0])[order]
+        coef = np.cumsum(sgn[:, ::-1], axis=1)[:, ::-1]  # coef[:, r] = sum of signs r..3
+        acc = np.zeros((len(q), *cov.shape[1:]))
+        for r in range(1, 4):
+            acc += coef[:, r, None, None] ** 2 * (S[slot[:, r]] - S[slot[:, r - 1]])
+        cov[same] += acc
+    if (~same).any():
+        # different chains A (from) and B (to) are independent: w_c - w_a and Ad(L_q)(w_b - w_d)
+        q, p = Q[~same], P[~same]
+        segA = _segment(S, fs[q], fp[q], fs[p], fp[p])
+        segB = _segment(S, ts[p], tp[p], ts[q], tp[q])
+        Ad = adjoint(L[q])
+        cov[~same] += segA + Ad @ segB @ np.swapaxes(Ad, 1, 2)
+    return mahalanobis2(xi, cov)
 
 
 # --- incremental PCM ------------------------------------------------------------------------
@@ -318,9 +262,9 @@ class Pcm:
         }
         self._same = _Growable((), np.bool_)
         self._active = _Growable((), np.bool_)
+        self._odom_d2 = _Growable(())
         self._groups: dict[tuple[int, int], int] = {}
         self._adj = np.zeros((16, 16), dtype=bool)
-        self._row = np.zeros(16, dtype=bool)
 
     # vertices and odometry
 
@@ -365,10 +309,9 @@ class Pcm:
     def num_loops(self) -> int:
         return self._L.size
 
-    def add_loop(
+    def _append_loop(
         self, i: int, j: int, R: np.ndarray, t: np.ndarray, information: np.ndarray
     ) -> bool:
-        """Add candidate ``i → j``; returns whether it passed the odometry check."""
         for v in (i, j):
             if int(v) not in self._slot:
                 raise ValueError(f"loop closure to unknown vertex {v}")
@@ -379,23 +322,24 @@ class Pcm:
         if ci > cj:  # orient inter-chain loops from the lower chain id: Z^-1, Ad(Z) cov Ad(Z)^T
             AdZ = adjoint(Z)
             cov = AdZ @ cov @ AdZ.T
-            Z = np.linalg.inv(Z)
+            Z = invert_se(Z)
             si, sj, ci, cj = sj, si, cj, ci
         Xi, Xj = self._X.data[si], self._X.data[sj]
-        L = Xi @ Z @ np.linalg.inv(Xj)
+        L = Xi @ Z @ invert_se(Xj)
         AdXZ = adjoint(Xi @ Z)
         C = AdXZ @ cov @ AdXZ.T
         same = ci == cj
-        ok = True
-        if same and self.odom_thr2 != np.inf:
-            Si, Sj = self._S.data[si], self._S.data[sj]
-            seg = Sj - Si if self._pos_of_slot.data[sj] >= self._pos_of_slot.data[si] else Si - Sj
-            ok = _mahalanobis2(_log(L), seg + C) <= self.odom_thr2
-        key = (ci, cj)
-        group = self._groups.setdefault(key, len(self._groups))
-        q = self.num_loops
+        d2 = np.nan  # no odometry cycle between different chains
+        if same:
+            pi, pj = self._pos_of_slot.data[si], self._pos_of_slot.data[sj]
+            seg = _segment(
+                self._S.data, np.array([sj]), np.array([pj]), np.array([si]), np.array([pi])
+            )
+            d2 = float(mahalanobis2(log_se(L[None]), seg + C[None])[0])
+        ok = not (d2 > self.odom_thr2)
         self._L.append(L)
         self._C.append(C)
+        group = self._groups.setdefault((ci, cj), len(self._groups))
         for name, val in (
             ("from_slot", si),
             ("to_slot", sj),
@@ -406,31 +350,80 @@ class Pcm:
             self._ints[name].append(val)
         self._same.append(same)
         self._active.append(ok)
-        if q >= len(self._adj):
-            cap = 2 * len(self._adj)
+        self._odom_d2.append(d2)
+        q = self.num_loops
+        if q > len(self._adj):
+            cap = max(2 * len(self._adj), q)
             adj = np.zeros((cap, cap), dtype=bool)
-            adj[:q, :q] = self._adj[:q, :q]
+            adj[: q - 1, : q - 1] = self._adj[: q - 1, : q - 1]
             self._adj = adj
-            self._row = np.zeros(cap, dtype=bool)
-        if ok:
-            _consistency_row(
-                q,
-                self._L.data,
-                self._C.data,
-                self._ints["from_slot"].data,
-                self._ints["to_slot"].data,
-                self._ints["from_pos"].data,
-                self._ints["to_pos"].data,
-                self._same.data,
-                self._ints["group"].data,
-                self._active.data,
-                self._S.data,
-                self.loop_thr2,
-                self._row,
-            )
-            self._adj[q, :q] = self._row[:q]
-            self._adj[:q, q] = self._row[:q]
         return bool(ok)
+
+    def pairwise_distances(self, P: np.ndarray, Q: np.ndarray) -> np.ndarray:
+        """Mahalanobis distances of the pairwise cycles of loops P[n], Q[n] (NaN when the two loops
+        join different pairs of chains), for diagnostics and threshold tuning."""
+        P, Q = np.asarray(P, dtype=np.int64), np.asarray(Q, dtype=np.int64)
+        group = self._ints["group"].view
+        d2 = np.full(len(P), np.nan)
+        ok = group[P] == group[Q]
+        d2[ok] = pairwise_distances2(P[ok], Q[ok], self._loops(), self._S.view)
+        return np.sqrt(d2)
+
+    def _loops(self) -> dict[str, np.ndarray]:
+        views = {name: g.view for name, g in self._ints.items()}
+        views.update(L=self._L.view, C=self._C.view, same=self._same.view)
+        return views
+
+    def _test_pairs(self, P: np.ndarray, Q: np.ndarray, chunk: int = 50_000) -> None:
+        """Fill the consistency matrix for the candidate pairs (P[n], Q[n])."""
+        loops = self._loops()
+        active, group = self._active.view, loops["group"]
+        keep = active[P] & active[Q] & (group[P] == group[Q])
+        P, Q = P[keep], Q[keep]
+        for start in range(0, len(P), chunk):
+            p, q = P[start : start + chunk], Q[start : start + chunk]
+            if self.loop_thr2 == np.inf:
+                ok = np.ones(len(p), dtype=bool)
+            else:
+                ok = pairwise_distances2(p, q, loops, self._S.view) <= self.loop_thr2
+            self._adj[p[ok], q[ok]] = True
+            self._adj[q[ok], p[ok]] = True
+
+    def add_loop(
+        self, i: int, j: int, R: np.ndarray, t: np.ndarray, information: np.ndarray
+    ) -> bool:
+        """Add candidate ``i → j`` and test it against every earlier candidate; returns whether it
+        passed the odometry check."""
+        ok = self._append_loop(i, j, R, t, information)
+        q = self.num_loops - 1
+        if ok and q:
+            self._test_pairs(np.arange(q), np.full(q, q))
+        return ok
+
+    def add_loops(
+        self, i: np.ndarray, j: np.ndarray, R: np.ndarray, t: np.ndarray, information: np.ndarray
+    ) -> np.ndarray:
+        """Add a batch of candidates (same result as one :meth:`add_loop` each, but the pairwise
+        tests run in large vectorized chunks); returns the odometry-check outcomes."""
+        first = self.num_loops
+        ok = np.array(
+            [self._append_loop(*args) for args in zip(i, j, R, t, information, strict=True)],
+            dtype=bool,
+        )
+        # every new loop against every earlier loop (old ones and new ones before it), in blocks
+        # of about ``chunk`` pairs to bound memory
+        chunk = 200_000
+        q = first
+        while q < self.num_loops:
+            q_end = q + 1
+            while q_end < self.num_loops and (q_end - q + 1) * q_end <= chunk:
+                q_end += 1
+            qs = np.arange(q, q_end)
+            Q = np.repeat(qs, qs)
+            P = np.arange(len(Q)) - np.repeat(np.cumsum(qs) - qs, qs)
+            self._test_pairs(P, Q)
+            q = q_end
+        return ok
 
     @property
     def consistency(self) -> np.ndarray:
@@ -441,6 +434,11 @@ class Pcm:
     @property
     def odometry_consistent(self) -> np.ndarray:
         return self._active.view.copy()
+
+    @property
+    def odometry_distances(self) -> np.ndarray:
+        """Mahalanobis distance of each loop's odometry cycle (NaN between different chains)."""
+        return np.sqrt(self._odom_d2.view)
 
     def solve(self) -> PcmSolution:
         """Maximum clique of the consistency graph per chain pair, among odometry-consistent

@@ -218,42 +218,56 @@ def _band_block_keys(points, origin, truncation, voxel_size, block_size):
     return out[:m]
 
 
+@njit(cache=True, inline="always")
+def _dda_setup(o, d, t, cell):
+    """Amanatides-Woo state at ray parameter ``t`` on a grid of ``cell``-sized cells."""
+    idx = np.empty(3, np.int64)
+    step = np.empty(3, np.int64)
+    t_next = np.empty(3)
+    t_delta = np.empty(3)
+    for a in range(3):
+        x = o[a] + d[a] * t
+        idx[a] = int(np.floor(x / cell))
+        if d[a] > 1e-12:
+            step[a] = 1
+            t_next[a] = t + ((idx[a] + 1) * cell - x) / d[a]
+            t_delta[a] = cell / d[a]
+        elif d[a] < -1e-12:
+            step[a] = -1
+            t_next[a] = t + (idx[a] * cell - x) / d[a]
+            t_delta[a] = -cell / d[a]
+        else:
+            step[a] = 0
+            t_next[a] = np.inf
+            t_delta[a] = np.inf
+    return idx, step, t_next, t_delta
+
+
+@njit(cache=True, inline="always")
+def _dda_axis(t_next):
+    if t_next[0] < t_next[1] and t_next[0] < t_next[2]:
+        return 0
+    return 1 if t_next[1] < t_next[2] else 2
+
+
 @njit(cache=True)
 def _cast_rays(
-    points,
-    weights,
-    intens,
-    hists,
-    clearing,
-    clear_weights,
-    origin,
-    carve,
-    hkeys,
-    hslots,
-    tsdf,
-    weight,
-    intensity,
-    intensity_weight,
-    log_prob,
-    label_count,
-    voxel_size,
-    block_size,
-    truncation,
-    max_weight,
-    const_weight,
-    gain,
-    floor,
-):
-    """Cast surface rays (then clearing rays) through the grid, updating existing blocks."""
-    inv_vs = 1.0 / voxel_size
-    num_classes = log_prob.shape[2]
+    points, weights, intens, hists, clearing, clear_weights, origin, carve,
+    hkeys, hslots, tsdf, weight, intensity, intensity_weight, label_prob, label_count,
+    voxel_size, block_size, truncation, max_weight, const_weight, gain, floor,
+):  # fmt: skip
+    """Cast surface rays (then clearing rays) through the grid, updating existing blocks.
+
+    Two-level traversal: blocks along the ray first, voxels only inside blocks that exist, so
+    the free space a ray crosses costs one hash lookup per block, not one step per voxel.
+    """
+    num_classes = label_prob.shape[2]
+    b = block_size
+    block_len = b * voxel_size
     n_surf = points.shape[0]
-    n_total = n_surf + clearing.shape[0]
     d = np.empty(3)
-    start = np.empty(3)
-    end = np.empty(3)
     dropoff_eps = voxel_size
-    for j in range(n_total):
+    for j in range(n_surf + clearing.shape[0]):
         is_clear = j >= n_surf
         p = clearing[j - n_surf] if is_clear else points[j]
         dist = 0.0
@@ -267,89 +281,74 @@ def _cast_rays(
             d[a] /= dist
         w_ray = clear_weights[j - n_surf] if is_clear else weights[j]
         labelled = False
-        if not is_clear and num_classes > 0:
+        if not is_clear:
             for c in range(num_classes):
                 if hists[j, c] > 0:
                     labelled = True
                     break
-        t0 = 0.0 if (carve or is_clear) else dist - truncation
+        t0 = 0.0 if (carve or is_clear) else max(dist - truncation, 0.0)
         t1 = dist if is_clear else dist + truncation
-        for a in range(3):
-            start[a] = (origin[a] + d[a] * t0) * inv_vs
-            end[a] = (origin[a] + d[a] * t1) * inv_vs
-        ix = int(np.floor(start[0]))
-        iy = int(np.floor(start[1]))
-        iz = int(np.floor(start[2]))
-        ex = int(np.floor(end[0]))
-        ey = int(np.floor(end[1]))
-        ez = int(np.floor(end[2]))
-        sx = 1 if end[0] > start[0] else -1
-        sy = 1 if end[1] > start[1] else -1
-        sz = 1 if end[2] > start[2] else -1
-        dx = end[0] - start[0]
-        dy = end[1] - start[1]
-        dz = end[2] - start[2]
-        inf = 1e30
-        tdx = abs(1.0 / dx) if dx != 0 else inf
-        tdy = abs(1.0 / dy) if dy != 0 else inf
-        tdz = abs(1.0 / dz) if dz != 0 else inf
-        tmx = ((ix + (sx > 0)) - start[0]) / dx if dx != 0 else inf
-        tmy = ((iy + (sy > 0)) - start[1]) / dy if dy != 0 else inf
-        tmz = ((iz + (sz > 0)) - start[2]) / dz if dz != 0 else inf
-        n_steps = abs(ex - ix) + abs(ey - iy) + abs(ez - iz) + 1
-        cbx = 1 << 30
-        cby = 0
-        cbz = 0
-        slot = -1
-        for _ in range(n_steps):
-            bx = ix // block_size
-            by = iy // block_size
-            bz = iz // block_size
-            if bx != cbx or by != cby or bz != cbz:
-                cbx, cby, cbz = bx, by, bz
-                slot = hash_find(hkeys, hslots, pack_key(bx, by, bz))
+        bidx, bstep, bnext, bdelta = _dda_setup(origin, d, t0, block_len)
+        t_in = t0
+        while t_in < t1:
+            ax = _dda_axis(bnext)
+            t_out = min(bnext[ax], t1)
+            slot = hash_find(hkeys, hslots, pack_key(bidx[0], bidx[1], bidx[2]))
             if slot >= 0:
-                lv = ((ix - bx * block_size) * block_size + (iy - by * block_size)) * block_size + (
-                    iz - bz * block_size
-                )
-                if is_clear:
-                    sdf = truncation
-                else:
-                    proj = (
-                        ((ix + 0.5) * voxel_size - origin[0]) * d[0]
-                        + ((iy + 0.5) * voxel_size - origin[1]) * d[1]
-                        + ((iz + 0.5) * voxel_size - origin[2]) * d[2]
-                    )
-                    sdf = dist - proj
-                if sdf >= -truncation:
-                    w = w_ray
-                    if not const_weight and sdf < -dropoff_eps:
-                        w *= (truncation + sdf) / (truncation - dropoff_eps)
-                    if w > 0.0:
-                        near = sdf < truncation
-                        val = sdf if near else truncation
-                        w_old = weight[slot, lv]
-                        w_sum = w_old + w
-                        tsdf[slot, lv] = (tsdf[slot, lv] * w_old + val * w) / w_sum
-                        if near and not is_clear:
-                            wi_old = intensity_weight[slot, lv]
-                            intensity[slot, lv] = (intensity[slot, lv] * wi_old + intens[j] * w) / (
-                                wi_old + w
-                            )
-                            intensity_weight[slot, lv] = wi_old + w
-                            if labelled:
-                                fuse_histogram(log_prob[slot, lv], hists[j], gain, floor)
-                                label_count[slot, lv] += hists[j].sum()
-                        weight[slot, lv] = w_sum if w_sum < max_weight else max_weight
-            if tmx < tmy and tmx < tmz:
-                ix += sx
-                tmx += tdx
-            elif tmy < tmz:
-                iy += sy
-                tmy += tdy
-            else:
-                iz += sz
-                tmz += tdz
+                # voxels of this block between t_in and t_out
+                vidx, vstep, vnext, vdelta = _dda_setup(origin, d, t_in, voxel_size)
+                for a in range(3):  # rounding at the block's face may start one voxel outside
+                    lo = bidx[a] * b
+                    clamped = min(max(vidx[a], lo), lo + b - 1)
+                    if clamped != vidx[a]:
+                        vidx[a] = clamped
+                        if vstep[a] != 0:
+                            bound = (clamped + (vstep[a] > 0)) * voxel_size
+                            vnext[a] = (bound - origin[a]) / d[a]
+                while True:
+                    lx = vidx[0] - bidx[0] * b
+                    ly = vidx[1] - bidx[1] * b
+                    lz = vidx[2] - bidx[2] * b
+                    if lx < 0 or ly < 0 or lz < 0 or lx >= b or ly >= b or lz >= b:
+                        break
+                    lv = (lx * b + ly) * b + lz
+                    if is_clear:
+                        sdf = truncation
+                    else:
+                        proj = (
+                            ((vidx[0] + 0.5) * voxel_size - origin[0]) * d[0]
+                            + ((vidx[1] + 0.5) * voxel_size - origin[1]) * d[1]
+                            + ((vidx[2] + 0.5) * voxel_size - origin[2]) * d[2]
+                        )
+                        sdf = dist - proj
+                    if sdf >= -truncation:
+                        w = w_ray
+                        if not const_weight and sdf < -dropoff_eps:
+                            w *= (truncation + sdf) / (truncation - dropoff_eps)
+                        if w > 0.0:
+                            near = sdf < truncation
+                            val = sdf if near else truncation
+                            w_old = weight[slot, lv]
+                            w_sum = w_old + w
+                            tsdf[slot, lv] = (tsdf[slot, lv] * w_old + val * w) / w_sum
+                            weight[slot, lv] = w_sum if w_sum < max_weight else max_weight
+                            if near and not is_clear:
+                                wi = intensity_weight[slot, lv]
+                                intensity[slot, lv] = (intensity[slot, lv] * wi + intens[j] * w) / (
+                                    wi + w
+                                )
+                                intensity_weight[slot, lv] = wi + w
+                                if labelled:
+                                    fuse_histogram(label_prob[slot, lv], hists[j], gain, floor)
+                                    label_count[slot, lv] += hists[j].sum()
+                    va = _dda_axis(vnext)
+                    if vnext[va] >= t_out:
+                        break
+                    vidx[va] += vstep[va]
+                    vnext[va] += vdelta[va]
+            bidx[ax] += bstep[ax]
+            bnext[ax] += bdelta[ax]
+            t_in = t_out
 
 
 class TsdfIntegrator:
@@ -447,7 +446,7 @@ class TsdfIntegrator:
             g.weight,
             g.intensity,
             g.intensity_weight,
-            g.log_prob,
+            g.label_prob,
             g.label_count,
             c.voxel_size,
             c.block_size,
@@ -455,7 +454,7 @@ class TsdfIntegrator:
             c.max_weight,
             c.constant_weight,
             self.gain,
-            c.min_log_prob,
+            float(np.exp(c.min_log_prob)),
         )
         return FrameStats(
             points=int(n_valid),

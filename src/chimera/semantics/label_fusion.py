@@ -5,7 +5,7 @@ of the other ``K - 1`` classes, uniformly. For a histogram ``n`` of observed lab
 log-likelihood of class ``c`` is ``n_c ln p + (N - n_c) ln((1 - p) / (K - 1))``; the term in ``N``
 is shared by all classes and cancels in the normalization, leaving ``n_c * gain`` with
 ``gain = ln p - ln((1 - p) / (K - 1))``. After each update the log-probabilities are
-renormalized (log-sum-exp) and floored, so they stay bounded and a voxel can still change its
+renormalized and floored, so they stay bounded and a voxel can still change its
 mind -- unlike Kimera-Semantics' unnormalized sum, which grows without bound and reduces to a
 majority vote whatever ``p`` is.
 
@@ -41,22 +41,32 @@ def class_index_table(label_ids: np.ndarray) -> np.ndarray:
 
 
 @njit(cache=True, inline="always")
-def fuse_histogram(log_prob: np.ndarray, counts: np.ndarray, gain: float, floor: float) -> None:
-    """In-place Bayesian update of a voxel's log-probabilities (K,) with a label histogram (K,)."""
-    k = log_prob.shape[0]
-    m = -np.inf
+def fuse_histogram(prob: np.ndarray, counts: np.ndarray, gain: float, floor: float) -> None:
+    """In-place Bayesian update of a voxel's class probabilities (K,) with a label histogram (K,).
+
+    Equivalent to adding ``gain * counts`` to the log-probabilities and renormalizing with
+    log-sum-exp, but only the observed classes need a log/exp: the others are scaled by one
+    shared factor. Computed in float64 and floored at ``floor``.
+    """
+    k = prob.shape[0]
+    m = 0.0  # the unobserved classes' log-scale (0) is a candidate maximum
     for c in range(k):
-        v = log_prob[c] + gain * counts[c]
-        log_prob[c] = v
-        if v > m:
-            m = v
+        if counts[c] > 0:
+            v = np.log(max(prob[c], 1e-300)) + gain * counts[c]
+            if v > m:
+                m = v
+    rest = np.exp(-m)
     s = 0.0
     for c in range(k):
-        s += np.exp(log_prob[c] - m)
-    norm = m + np.log(s)
+        if counts[c] > 0:
+            v = np.exp(np.log(max(prob[c], 1e-300)) + gain * counts[c] - m)
+        else:
+            v = prob[c] * rest
+        prob[c] = v
+        s += v
     for c in range(k):
-        v = log_prob[c] - norm
-        log_prob[c] = v if v > floor else floor
+        v = prob[c] / s
+        prob[c] = v if v > floor else floor
 
 
 def posterior(

@@ -146,7 +146,7 @@ def _vertex_attributes(
     psum = np.zeros(n)
     for w, (s, lv) in zip(w_ends, data, strict=True):
         wl = w * (grid.label_count[s, lv] > 0)
-        prob += wl[:, None] * np.exp(grid.log_prob[s, lv].astype(np.float64))
+        prob += wl[:, None] * grid.label_prob[s, lv]
         psum += wl
     labelled = psum > 0
     prob[labelled] /= psum[labelled, None]

@@ -21,16 +21,21 @@ def _left_jacobian(w: np.ndarray) -> np.ndarray:
     return np.eye(3) + a * W + b * (W @ W)
 
 
-def interpolate_poses(traj: Trajectory, stamps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def interpolate_poses(
+    traj: Trajectory, stamps: np.ndarray, tolerance: float = 1e-3
+) -> tuple[np.ndarray, np.ndarray]:
     """Poses (M, 4, 4) at ``stamps`` [s] and a mask of those inside the trajectory's time span.
 
     Between two samples the pose follows the SE(3) geodesic ``T0 exp(a log(T0^-1 T1))`` (screw
-    motion); stamps outside the span get the identity and ``False``.
+    motion). Stamps up to ``tolerance`` outside the span (float rounding of TUM stamps) take the
+    end pose; farther ones get the identity and ``False``.
     """
     stamps = np.asarray(stamps, dtype=float)
     out = np.tile(np.eye(4), (len(stamps), 1, 1))
-    inside = (stamps >= traj.stamps[0]) & (stamps <= traj.stamps[-1])
-    if len(traj) == 0 or not inside.any():
+    if len(traj) == 0:
+        return out, np.zeros(len(stamps), bool)
+    inside = (stamps >= traj.stamps[0] - tolerance) & (stamps <= traj.stamps[-1] + tolerance)
+    if not inside.any():
         return out, inside
     poses = traj.poses
     s = stamps[inside]

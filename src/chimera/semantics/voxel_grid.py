@@ -2,8 +2,8 @@
 
 Blocks of ``B^3`` voxels are allocated only where a truncation band was observed; an
 open-addressing hash (packed block coordinates -> slot) finds them from numba kernels.
-Per voxel: TSDF value, weight, intensity and its weight, and the normalized log-probability of every
-non-void class plus the number of label observations it fused.
+Per voxel: TSDF value, weight, intensity and its weight, the posterior probability of every
+non-void class and the number of label observations it fused.
 """
 
 from __future__ import annotations
@@ -106,10 +106,10 @@ class VoxelGrid:
             "intensity": (np.float32, (b3,), 0.0),
             "intensity_weight": (np.float32, (b3,), 0.0),
             "label_count": (np.float32, (b3,), 0.0),
-            "log_prob": (
+            "label_prob": (
                 np.float32,
                 (b3, self.num_classes),
-                -np.log(self.num_classes) if self.num_classes else 0.0,
+                1.0 / self.num_classes if self.num_classes else 0.0,
             ),
         }
         for name, (dtype, shape, fill) in fields.items():
@@ -175,7 +175,7 @@ class VoxelGrid:
                 "intensity",
                 "intensity_weight",
                 "label_count",
-                "log_prob",
+                "label_prob",
                 "block_coords",
             )
         )

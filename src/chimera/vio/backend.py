@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from itertools import chain
 from typing import Literal, Protocol
 
 import gtsam
@@ -130,8 +131,9 @@ class BackendStats:
     active_vision_factors: int = 0
     max_active_vision_factors: int = 0
     update_ms: list[float] = field(default_factory=list)
+    failure_reasons: list[str] = field(default_factory=list)
 
-    def as_dict(self) -> dict[str, int]:
+    def as_dict(self) -> dict[str, int | list[str]]:
         return {
             "keyframes": self.keyframes,
             "updates": self.updates,
@@ -141,6 +143,7 @@ class BackendStats:
             "stationary_keyframes": self.stationary_keyframes,
             "rejected_observations": self.rejected_observations,
             "max_active_vision_factors": self.max_active_vision_factors,
+            "failure_reasons": list(self.failure_reasons),
         }
 
 
@@ -248,13 +251,17 @@ class VioBackend:
             graph,
             0,
             state,
-            self._world_rotation_cov(state.pose[:3, :3], c.prior_roll_pitch_sigma, c.prior_yaw_sigma),
+            self._world_rotation_cov(
+                state.pose[:3, :3], c.prior_roll_pitch_sigma, c.prior_yaw_sigma
+            ),
             c.prior_position_sigma,
             c.prior_velocity_sigma,
         )
         self._add_vision(graph, 0, kf, state, values, stamps)
         self._smoother.update(graph, values, stamps, [])
-        self._after_update(self._pending_slots, list(self._smoother.getISAM2Result().getNewFactorsIndices()))
+        self._after_update(
+            self._pending_slots, list(self._smoother.getISAM2Result().getNewFactorsIndices())
+        )
         self.stats.keyframes += 1
         self._estimate = state
         self._window = {0: state}
@@ -284,8 +291,12 @@ class VioBackend:
             if self._diverged(self.latest):
                 self.stats.divergences += 1
                 raise RuntimeError("estimate diverged")
-        except GTSAM_FAILURES:
+        except GTSAM_FAILURES as e:
             self.stats.failures += 1
+            if len(self.stats.failure_reasons) < 20:
+                self.stats.failure_reasons.append(
+                    f"KF {self._k + 1}: {type(e).__name__}: {str(e).strip()[:200]}"
+                )
             self._recover(kf, pim, prev, guess)
         self.stats.update_ms.append((time.perf_counter() - t0) * 1e3)
         return self.latest
@@ -327,15 +338,23 @@ class VioBackend:
         cov = np.zeros((6, 6))
         cov[:3, :3] = rot_cov
         cov[3:, 3:] = np.eye(3) * pos_sigma**2
-        graph.add(gtsam.PriorFactorPose3(X(k), gtsam.Pose3(s.pose), gtsam.noiseModel.Gaussian.Covariance(cov)))
+        graph.add(
+            gtsam.PriorFactorPose3(
+                X(k), gtsam.Pose3(s.pose), gtsam.noiseModel.Gaussian.Covariance(cov)
+            )
+        )
         graph.add(
             gtsam.PriorFactorVector(
                 V(k), np.asarray(s.velocity, float), gtsam.noiseModel.Isotropic.Sigma(3, vel_sigma)
             )
         )
-        bias_sig = np.r_[np.full(3, self.cfg.prior_acc_bias_sigma), np.full(3, self.cfg.prior_gyro_bias_sigma)]
+        bias_sig = np.r_[
+            np.full(3, self.cfg.prior_acc_bias_sigma), np.full(3, self.cfg.prior_gyro_bias_sigma)
+        ]
         graph.add(
-            gtsam.PriorFactorConstantBias(B(k), s.imu_bias(), gtsam.noiseModel.Diagonal.Sigmas(bias_sig))
+            gtsam.PriorFactorConstantBias(
+                B(k), s.imu_bias(), gtsam.noiseModel.Diagonal.Sigmas(bias_sig)
+            )
         )
 
     def _add_imu(
@@ -352,10 +371,16 @@ class VioBackend:
     def _add_stationary(self, graph: gtsam.NonlinearFactorGraph, k: int) -> None:
         c = self.cfg
         graph.add(
-            gtsam.PriorFactorVector(V(k), np.zeros(3), gtsam.noiseModel.Isotropic.Sigma(3, c.zero_velocity_sigma))
+            gtsam.PriorFactorVector(
+                V(k), np.zeros(3), gtsam.noiseModel.Isotropic.Sigma(3, c.zero_velocity_sigma)
+            )
         )
         sig = np.r_[np.full(3, c.no_motion_rotation_sigma), np.full(3, c.no_motion_position_sigma)]
-        graph.add(gtsam.BetweenFactorPose3(X(k - 1), X(k), gtsam.Pose3(), gtsam.noiseModel.Diagonal.Sigmas(sig)))
+        graph.add(
+            gtsam.BetweenFactorPose3(
+                X(k - 1), X(k), gtsam.Pose3(), gtsam.noiseModel.Diagonal.Sigmas(sig)
+            )
+        )
 
     def _update(
         self, kf: KeyframeMeasurements, pim: gtsam.PreintegratedImuMeasurements, guess: NavEstimate
@@ -386,20 +411,28 @@ class VioBackend:
         for i in range(graph.size()):
             for key in graph.at(i).keys():
                 if not (values.exists(key) or live.exists(key)):
-                    raise RuntimeError(f"factor references a dead key {gtsam.DefaultKeyFormatter(key)}")
+                    raise RuntimeError(
+                        f"factor references a dead key {gtsam.DefaultKeyFormatter(key)}"
+                    )
 
     def _read_estimate(self, stamp_ns: int) -> None:
         assert self._smoother is not None
         est = self._smoother.calculateEstimate()
         k = self._k
         self._estimate = NavEstimate(
-            stamp_ns, est.atPose3(X(k)).matrix(), np.asarray(est.atVector(V(k))), est.atConstantBias(B(k)).vector()
+            stamp_ns,
+            est.atPose3(X(k)).matrix(),
+            np.asarray(est.atVector(V(k))),
+            est.atConstantBias(B(k)).vector(),
         )
         stamps = {i: w.stamp_ns for i, w in self._window.items()}
         stamps[k] = stamp_ns
         self._window = {
             i: NavEstimate(
-                stamps[i], est.atPose3(X(i)).matrix(), np.asarray(est.atVector(V(i))), est.atConstantBias(B(i)).vector()
+                stamps[i],
+                est.atPose3(X(i)).matrix(),
+                np.asarray(est.atVector(V(i))),
+                est.atConstantBias(B(i)).vector(),
             )
             for i in range(self._oldest, k + 1)
             if i in stamps and est.exists(X(i))
@@ -432,7 +465,12 @@ class VioBackend:
         self._insert_state(values, stamps, k_prev, prev)
         self._insert_state(values, stamps, k, guess)
         self._add_priors(
-            graph, k_prev, prev, np.eye(3) * c.recovery_rotation_sigma**2, c.recovery_position_sigma, c.recovery_velocity_sigma
+            graph,
+            k_prev,
+            prev,
+            np.eye(3) * c.recovery_rotation_sigma**2,
+            c.recovery_position_sigma,
+            c.recovery_velocity_sigma,
         )
         self._add_imu(graph, k, pim)
         if kf.stationary:
@@ -464,7 +502,12 @@ class VioBackend:
         graph, values, stamps = gtsam.NonlinearFactorGraph(), gtsam.Values(), {}
         self._insert_state(values, stamps, k, state)
         self._add_priors(
-            graph, k, state, np.eye(3) * c.recovery_rotation_sigma**2, c.recovery_position_sigma, c.recovery_velocity_sigma
+            graph,
+            k,
+            state,
+            np.eye(3) * c.recovery_rotation_sigma**2,
+            c.recovery_position_sigma,
+            c.recovery_velocity_sigma,
         )
         self._smoother.update(graph, values, stamps, [])
         self._k = k
@@ -509,9 +552,13 @@ class VioBackend:
             if tr.slot is not None:
                 remove.append(tr.slot)
                 tr.slot, tr.factor = None, None
-            if len(tr.kfs) < self.cfg.min_track_length or not any(np.isfinite(m[1]) for m in tr.meas):
+            if len(tr.kfs) < self.cfg.min_track_length or not any(
+                np.isfinite(m[1]) for m in tr.meas
+            ):
                 continue
-            f = gtsam_unstable.SmartStereoProjectionPoseFactor(self._smart_noise, self._smart_params, self.body_P_cam)
+            f = gtsam_unstable.SmartStereoProjectionPoseFactor(
+                self._smart_noise, self._smart_params, self.body_P_cam
+            )
             for kk, m in zip(tr.kfs, tr.meas, strict=True):
                 f.add(gtsam.StereoPoint2(m[0], m[1], m[2]), X(kk), self.K)
             self._pending_slots.append((graph.size(), lid))
@@ -559,41 +606,52 @@ class VioBackend:
         self.stats.max_active_vision_factors = max(self.stats.max_active_vision_factors, active)
 
     def _check_outliers(self) -> None:
-        """Drop observations whose reprojection error on the current estimate is too large."""
-        if self.cfg.mode == "projection":
+        """Drop observations whose reprojection error on the current estimate is too large.
+
+        Vectorized over every observation of every live track (hundreds per keyframe).
+        """
+        if self.cfg.mode == "projection" or not self._window:
             return
-        poses = {i: w.pose for i, w in self._window.items()}
-        fx, fy, cx, cy, b = self.camera
-        thr = self.cfg.max_reprojection_error_px
+        tracks, points = [], []
         for tr in self._tracks.values():
             if tr.factor is None:
                 continue
             res = tr.factor.point()
-            if not res.valid():
-                continue
-            p_w = res.get()
-            bad = []
-            for i, (kk, m) in enumerate(zip(tr.kfs, tr.meas, strict=True)):
-                T = poses.get(kk)
-                if T is None:
-                    continue
-                T_wc = T @ self.T_B_C
-                pc = T_wc[:3, :3].T @ (p_w - T_wc[:3, 3])
-                if pc[2] <= 0:
-                    bad.append(i)
-                    continue
-                uL = fx * pc[0] / pc[2] + cx
-                v = fy * pc[1] / pc[2] + cy
-                err = [uL - m[0], v - m[2]]
-                if np.isfinite(m[1]):
-                    err.append(uL - fx * b / pc[2] - m[1])
-                if np.sqrt(np.sum(np.square(err))) > thr:
-                    bad.append(i)
-            if bad:
-                self.stats.rejected_observations += len(bad)
-                tr.kfs = [kk for i, kk in enumerate(tr.kfs) if i not in bad]
-                tr.meas = [m for i, m in enumerate(tr.meas) if i not in bad]
-                tr.dirty = True
+            if res.valid():
+                tracks.append(tr)
+                points.append(res.get())
+        if not tracks:
+            return
+        kf_ids = sorted(self._window)
+        slot_of = {k: i for i, k in enumerate(kf_ids)}
+        T_wc = np.array([self._window[k].pose for k in kf_ids]) @ self.T_B_C
+        counts = np.array([len(tr.kfs) for tr in tracks])
+        owner = np.repeat(np.arange(len(tracks)), counts)
+        kfs = np.fromiter(
+            chain.from_iterable(tr.kfs for tr in tracks), dtype=np.int64, count=counts.sum()
+        )
+        meas = np.array(list(chain.from_iterable(tr.meas for tr in tracks))).reshape(-1, 3)
+        known = np.array([k in slot_of for k in kfs.tolist()], dtype=bool)
+        idx = np.array([slot_of.get(k, 0) for k in kfs.tolist()], dtype=np.int64)
+        R, t = T_wc[idx, :3, :3], T_wc[idx, :3, 3]
+        pc = np.einsum("nji,nj->ni", R, np.asarray(points)[owner] - t)
+        fx, fy, cx, cy, b = self.camera
+        z = np.where(pc[:, 2] > 1e-9, pc[:, 2], np.nan)
+        uL = fx * pc[:, 0] / z + cx
+        err2 = (uL - meas[:, 0]) ** 2 + (fy * pc[:, 1] / z + cy - meas[:, 2]) ** 2
+        has_r = np.isfinite(meas[:, 1])
+        err2[has_r] += (uL[has_r] - fx * b / z[has_r] - meas[has_r, 1]) ** 2
+        bad = known & ~(err2 <= self.cfg.max_reprojection_error_px**2)  # NaN (behind) is bad
+        if not bad.any():
+            return
+        self.stats.rejected_observations += int(bad.sum())
+        offsets = np.r_[0, np.cumsum(counts)]
+        for j in np.unique(owner[bad]).tolist():
+            tr = tracks[j]
+            keep = ~bad[offsets[j] : offsets[j + 1]]
+            tr.kfs = [k for k, ok in zip(tr.kfs, keep, strict=True) if ok]
+            tr.meas = [m for m, ok in zip(tr.meas, keep, strict=True) if ok]
+            tr.dirty = True
 
     # -- projection mode -----------------------------------------------------------------
 
@@ -617,7 +675,10 @@ class VioBackend:
             if not np.all(np.isfinite(m)):
                 continue
             disp = m[0] - m[1]
-            if disp < self.cfg.min_disparity_px or fx * b / disp > self.cfg.landmark_distance_threshold_m:
+            if (
+                disp < self.cfg.min_disparity_px
+                or fx * b / disp > self.cfg.landmark_distance_threshold_m
+            ):
                 continue
             tr = self._tracks.setdefault(lid, _Track())
             if tr.var is not None and (tr.last_kf < live_from or not est.exists(L(tr.var))):
@@ -629,11 +690,21 @@ class VioBackend:
                 if pc[2] <= 0:
                     self.stats.rejected_observations += 1
                     continue
-                pred = np.array([fx * pc[0] / pc[2] + cx, fx * (pc[0] - b) / pc[2] + cx, fy * pc[1] / pc[2] + cy])
+                pred = np.array(
+                    [
+                        fx * pc[0] / pc[2] + cx,
+                        fx * (pc[0] - b) / pc[2] + cx,
+                        fy * pc[1] / pc[2] + cy,
+                    ]
+                )
                 if np.linalg.norm(pred - m) > gate:
                     self.stats.rejected_observations += 1
                     continue
-                graph.add(gtsam.GenericStereoFactor3D(sp, self._proj_noise, X(k), L(tr.var), self.K, self.body_P_cam))
+                graph.add(
+                    gtsam.GenericStereoFactor3D(
+                        sp, self._proj_noise, X(k), L(tr.var), self.K, self.body_P_cam
+                    )
+                )
                 stamps[L(tr.var)] = float(k)
                 tr.last_kf = k
                 continue
@@ -650,7 +721,12 @@ class VioBackend:
             for kk, mm in zip(tr.kfs, tr.meas, strict=True):
                 graph.add(
                     gtsam.GenericStereoFactor3D(
-                        gtsam.StereoPoint2(mm[0], mm[1], mm[2]), self._proj_noise, X(kk), L(tr.var), self.K, self.body_P_cam
+                        gtsam.StereoPoint2(mm[0], mm[1], mm[2]),
+                        self._proj_noise,
+                        X(kk),
+                        L(tr.var),
+                        self.K,
+                        self.body_P_cam,
                     )
                 )
             tr.kfs, tr.meas = [], []
@@ -658,8 +734,14 @@ class VioBackend:
 
     def _expire_landmarks(self) -> None:
         live_from = self._k - self.cfg.lag_keyframes
-        dead = [lid for lid, tr in self._tracks.items() if tr.var is not None and tr.last_kf < live_from and not tr.kfs]
+        dead = [
+            lid
+            for lid, tr in self._tracks.items()
+            if tr.var is not None and tr.last_kf < live_from and not tr.kfs
+        ]
         for lid in dead:
             del self._tracks[lid]
         self.stats.active_vision_factors = sum(tr.var is not None for tr in self._tracks.values())
-        self.stats.max_active_vision_factors = max(self.stats.max_active_vision_factors, self.stats.active_vision_factors)
+        self.stats.max_active_vision_factors = max(
+            self.stats.max_active_vision_factors, self.stats.active_vision_factors
+        )

@@ -20,7 +20,7 @@ _UNDISTORT_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 40, 1e-1
 
 
 class CameraCalibrationLike(Protocol):
-    """What :meth:`StereoRig.from_calibration` reads (``chimera.io.sensor_yaml.CameraCalibration``)."""
+    """What :meth:`StereoRig.from_calibration` reads (the reader's ``CameraCalibration``)."""
 
     T_BS: np.ndarray
     distortion: np.ndarray
@@ -75,8 +75,15 @@ class StereoRig:
         d0 = np.asarray(cam0.distortion, dtype=float)
         d1 = np.asarray(cam1.distortion, dtype=float)
         R1, R2, P1, P2, _Q, _roi1, _roi2 = cv2.stereoRectify(
-            K0, d0, K1, d1, (width, height), T_C1_C0[:3, :3], T_C1_C0[:3, 3].reshape(3, 1),
-            flags=cv2.CALIB_ZERO_DISPARITY, alpha=0.0,
+            K0,
+            d0,
+            K1,
+            d1,
+            (width, height),
+            T_C1_C0[:3, :3],
+            T_C1_C0[:3, 3].reshape(3, 1),
+            flags=cv2.CALIB_ZERO_DISPARITY,
+            alpha=0.0,
         )
         baseline = -float(P2[0, 3]) / float(P2[0, 0])
         if baseline <= 0:
@@ -88,10 +95,24 @@ class StereoRig:
         maps_left = cv2.initUndistortRectifyMap(K0, d0, R1, P1, (width, height), cv2.CV_16SC2)
         maps_right = cv2.initUndistortRectifyMap(K1, d1, R2, P2, (width, height), cv2.CV_16SC2)
         return cls(
-            fx=float(P1[0, 0]), fy=float(P1[1, 1]), cx=float(P1[0, 2]), cy=float(P1[1, 2]),
-            baseline=baseline, width=width, height=height, T_B_Lrect=T_B_C0 @ T_Lraw_Lrect,
-            K_left=K0, dist_left=d0, K_right=K1, dist_right=d1, R1=R1, R2=R2, P1=P1, P2=P2,
-            maps_left=maps_left, maps_right=maps_right,
+            fx=float(P1[0, 0]),
+            fy=float(P1[1, 1]),
+            cx=float(P1[0, 2]),
+            cy=float(P1[1, 2]),
+            baseline=baseline,
+            width=width,
+            height=height,
+            T_B_Lrect=T_B_C0 @ T_Lraw_Lrect,
+            K_left=K0,
+            dist_left=d0,
+            K_right=K1,
+            dist_right=d1,
+            R1=R1,
+            R2=R2,
+            P1=P1,
+            P2=P2,
+            maps_left=maps_left,
+            maps_right=maps_right,
         )
 
     @property

@@ -34,21 +34,25 @@ def detect_features(
     h, w = image.shape
     mask = np.zeros((h, w), np.uint8)
     mask[border : h - border, border : w - border] = 255
-    radius = max(int(round(min_distance)), 1)
+    radius = max(round(min_distance), 1)
     for x, y in np.asarray(existing, dtype=np.float64).reshape(-1, 2):
-        cv2.circle(mask, (int(round(x)), int(round(y))), radius, 0, -1)
+        cv2.circle(mask, (round(x), round(y)), radius, 0, -1)
     corners = cv2.goodFeaturesToTrack(
-        image, maxCorners=max(4 * n_target, 1), qualityLevel=quality_level,
-        minDistance=min_distance, mask=mask, blockSize=block_size, useHarrisDetector=False,
+        image,
+        maxCorners=max(4 * n_target, 1),
+        qualityLevel=quality_level,
+        minDistance=min_distance,
+        mask=mask,
+        blockSize=block_size,
+        useHarrisDetector=False,
     )
     if corners is None:
         return np.zeros((0, 2))
     corners = corners.reshape(-1, 2)  # sorted by response, best first
-    cell = (
-        np.minimum((corners[:, 1] * grid_rows / h).astype(int), grid_rows - 1) * grid_cols
-        + np.minimum((corners[:, 0] * grid_cols / w).astype(int), grid_cols - 1)
-    )
-    quota = max(int(round(n_target / (grid_cols * grid_rows))), 1)
+    cell = np.minimum(
+        (corners[:, 1] * grid_rows / h).astype(int), grid_rows - 1
+    ) * grid_cols + np.minimum((corners[:, 0] * grid_cols / w).astype(int), grid_cols - 1)
+    quota = max(round(n_target / (grid_cols * grid_rows)), 1)
     # Rank of each corner inside its cell (corners are already ordered by response).
     order = np.argsort(cell, kind="stable")
     sorted_cells = cell[order]
@@ -74,7 +78,7 @@ class KltTracker:
         self,
         *,
         window: int = 21,
-        max_level: int = 4,
+        max_level: int = 3,
         iterations: int = 30,
         epsilon: float = 0.01,
         fb_threshold_px: float = 1.0,
@@ -94,7 +98,9 @@ class KltTracker:
         """Track (N, 2) points; returns (positions (N, 2), ok (N,) bool).
 
         A track survives if KLT converges both ways, tracking back lands within
-        ``fb_threshold_px`` of where it started, and the point stays inside the image.
+        ``fb_threshold_px`` of where it started, and the point stays inside the image. The
+        backward pass starts from the forward result minus the predicted flow, not from the
+        start point itself, so that it cannot succeed just by staying where it was put.
         """
         n = len(pts_prev)
         if n == 0:
@@ -103,12 +109,24 @@ class KltTracker:
         g = np.ascontiguousarray(pts_guess, dtype=np.float32).reshape(-1, 1, 2)
         flags = cv2.OPTFLOW_USE_INITIAL_FLOW
         p1, st1, _ = cv2.calcOpticalFlowPyrLK(
-            img_prev, img_cur, p0, g.copy(), winSize=self.window, maxLevel=self.max_level,
-            criteria=self.criteria, flags=flags,
+            img_prev,
+            img_cur,
+            p0,
+            g.copy(),
+            winSize=self.window,
+            maxLevel=self.max_level,
+            criteria=self.criteria,
+            flags=flags,
         )
         p0b, st2, _ = cv2.calcOpticalFlowPyrLK(
-            img_cur, img_prev, p1, p0.copy(), winSize=self.window, maxLevel=self.max_level,
-            criteria=self.criteria, flags=flags,
+            img_cur,
+            img_prev,
+            p1,
+            p1 - (g - p0),
+            winSize=self.window,
+            maxLevel=self.max_level,
+            criteria=self.criteria,
+            flags=flags,
         )
         p1 = p1.reshape(-1, 2).astype(np.float64)
         fb = np.linalg.norm(p0b.reshape(-1, 2) - p0.reshape(-1, 2), axis=1)
@@ -136,8 +154,10 @@ def predict_with_rotation(
         pred = hom[:, :2] / hom[:, 2:3]
     bad = ~(
         (hom[:, 2] > 0)
-        & (pred[:, 0] >= 0) & (pred[:, 0] <= width - 1)
-        & (pred[:, 1] >= 0) & (pred[:, 1] <= height - 1)
+        & (pred[:, 0] >= 0)
+        & (pred[:, 0] <= width - 1)
+        & (pred[:, 1] >= 0)
+        & (pred[:, 1] <= height - 1)
     )
     pred[bad] = pts[bad]
     return pred

@@ -63,6 +63,8 @@ class FrontendOutput:
     n_stereo_inliers: int  # landmarks emitted with a valid (RANSAC-consistent) stereo match
     n_new_features: int
     timing_ms: float
+    left_rect: np.ndarray | None = None  # rectified left image (uint8), every frame
+    right_rect: np.ndarray | None = None  # rectified right image, keyframes with a right image
 
 
 class _Tracks:
@@ -99,8 +101,11 @@ class StereoFrontend:
         self.config = config if config is not None else FrontendConfig()
         c = self.config
         self._tracker = KltTracker(
-            window=c.klt_window, max_level=c.klt_max_level, iterations=c.klt_iterations,
-            epsilon=c.klt_epsilon, fb_threshold_px=c.klt_fb_threshold_px,
+            window=c.klt_window,
+            max_level=c.klt_max_level,
+            iterations=c.klt_iterations,
+            epsilon=c.klt_epsilon,
+            fb_threshold_px=c.klt_fb_threshold_px,
         )
         self._rng = np.random.default_rng(c.ransac_seed)
         self._tracks = _Tracks()
@@ -135,9 +140,9 @@ class StereoFrontend:
         right = self._check_image(right, "right") if right is not None else None
         left_rect = self.rig.rectify_left(left)
         R_cam = None
-        if R_body_prev_cur is not None:
+        if R_body_prev_cur is not None and np.all(np.isfinite(R_body_prev_cur)):
             R_BC = self.rig.R_B_Lrect
-            R_cam = R_BC.T @ np.asarray(R_body_prev_cur, dtype=float) @ R_BC
+            R_cam = R_BC.T @ np.asarray(R_body_prev_cur, dtype=float).reshape(3, 3) @ R_BC
 
         tr = self._tracks
         if self._prev_img is not None and len(tr):
@@ -159,16 +164,26 @@ class StereoFrontend:
             out = self._process_keyframe(stamp_ns, left_rect, right, n_tracked)
         else:
             out = self._output(
-                stamp_ns, False, TrackingStatus.DISABLED, TrackingStatus.DISABLED,
-                np.full(len(tr), np.nan), None, None, n_tracked, 0, 0,
+                stamp_ns,
+                False,
+                TrackingStatus.DISABLED,
+                TrackingStatus.DISABLED,
+                np.full(len(tr), np.nan),
+                None,
+                None,
+                n_tracked,
+                0,
+                0,
             )
+        out.left_rect = left_rect
         out.timing_ms = 1e3 * (time.perf_counter() - t_start)
         return out
 
     def _check_image(self, image: np.ndarray, which: str) -> np.ndarray:
         img = np.asarray(image)
         if img.ndim == 3 and img.shape[2] in (3, 4):
-            img = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY if img.shape[2] == 3 else cv2.COLOR_BGRA2GRAY)
+            code = cv2.COLOR_BGR2GRAY if img.shape[2] == 3 else cv2.COLOR_BGRA2GRAY
+            img = cv2.cvtColor(img, code)
         if img.shape != (self.rig.height, self.rig.width):
             raise DataError(
                 f"{which} image is {img.shape}, expected ({self.rig.height}, {self.rig.width}) "
@@ -211,40 +226,56 @@ class StereoFrontend:
 
         mono_status, n_mono, R_out = TrackingStatus.DISABLED, 0, None
         if not first:
-            mono_status, n_mono, R_out = self._mono_ransac(R_known)
+            mono_status, n_mono, R_out, imu_ok = self._mono_ransac(R_known)
+            if not imu_ok:
+                R_known = None  # the vision disagrees with the gyro: stereo RANSAC without it
 
         tr.age += 1
         tr.keep(tr.age <= c.max_track_age_keyframes)
 
         n_new = max(c.max_features - len(tr), 0)
         new_pts = detect_features(
-            left_rect, tr.pts, n_new, quality_level=c.quality_level,
-            min_distance=c.min_distance_px, block_size=c.block_size, grid_cols=c.grid_cols,
-            grid_rows=c.grid_rows, subpix_half_window=c.subpix_half_window,
+            left_rect,
+            tr.pts,
+            n_new,
+            quality_level=c.quality_level,
+            min_distance=c.min_distance_px,
+            block_size=c.block_size,
+            grid_cols=c.grid_cols,
+            grid_rows=c.grid_rows,
+            subpix_half_window=c.subpix_half_window,
         )
         n_new = len(new_pts)
         tr.add(np.arange(self._next_id, self._next_id + n_new, dtype=np.int64), new_pts)
         self._next_id += n_new
 
         uR = np.full(len(tr), np.nan)
-        stereo_status, t_out = TrackingStatus.DISABLED, None
+        stereo_status, t_out, right_rect = TrackingStatus.DISABLED, None, None
         if right is not None:
             right_rect = self.rig.rectify_right(right)
             fb = self.rig.fx_baseline
             uR, _, _ = match_stereo(
-                left_rect, right_rect, tr.pts, min_disparity=fb / c.max_depth_m,
-                max_disparity=fb / c.min_depth_m, patch_half_width=c.stereo_patch_half_width,
-                patch_half_height=c.stereo_patch_half_height, min_ncc=c.stereo_min_ncc,
+                left_rect,
+                right_rect,
+                tr.pts,
+                min_disparity=fb / c.max_depth_m,
+                max_disparity=fb / c.min_depth_m,
+                patch_half_width=c.stereo_patch_half_width,
+                patch_half_height=c.stereo_patch_half_height,
+                min_ncc=c.stereo_min_ncc,
                 uniqueness_margin=c.stereo_uniqueness_margin,
                 lr_tolerance_px=c.stereo_lr_tolerance_px,
                 min_texture_std=c.stereo_min_texture_std,
                 left_right_check=c.stereo_left_right_check,
             )
-            stereo_status, t_out = self._stereo_ransac(uR, R_known, first)
+            stereo_status, R_stereo, t_out = self._stereo_ransac(uR, R_known, first)
+            if R_known is None and R_stereo is not None:
+                R_out = R_stereo  # 3D-3D (Arun) rotation beats 5-point on short baselines
 
         out = self._output(
             stamp_ns, True, mono_status, stereo_status, uR, R_out, t_out, n_tracked, n_mono, n_new
         )
+        out.right_rect = right_rect
         tr.lkf_pts = tr.pts.copy()
         tr.lkf_stereo = out.stereo_meas.copy()
         self._lkf_stamp_ns = stamp_ns
@@ -257,53 +288,63 @@ class StereoFrontend:
 
     def _mono_ransac(
         self, R_known: np.ndarray | None
-    ) -> tuple[TrackingStatus, int, np.ndarray | None]:
-        """KF-to-KF mono RANSAC on tracks seen at the last keyframe; outliers are killed."""
+    ) -> tuple[TrackingStatus, int, np.ndarray | None, bool]:
+        """KF-to-KF mono RANSAC on tracks seen at the last keyframe; outliers are killed.
+
+        Returns (status, inliers, rotation, whether the IMU rotation was confirmed). With the
+        IMU rotation the 2-point solver runs first; if it explains too few tracks (e.g. the
+        gyro bias is still unknown) the 5-point solver is tried and wins if clearly better.
+        """
         c = self.config
         tr = self._tracks
         shared = np.flatnonzero(~np.isnan(tr.lkf_pts[:, 0]))
         if len(shared) < c.min_mono_inliers:
-            return TrackingStatus.FEW_MATCHES, 0, R_known
+            return TrackingStatus.FEW_MATCHES, 0, R_known, True
         x_ref = self.rig.bearings(tr.lkf_pts[shared])
         x_cur = self.rig.bearings(tr.pts[shared])
+        res, imu_ok = None, R_known is not None
         if R_known is not None:
             res = mono_ransac_known_rotation(
-                x_ref, x_cur, R_known, focal=self.rig.fx,
+                x_ref,
+                x_cur,
+                R_known,
+                focal=self.rig.fx,
                 threshold_px=c.mono_ransac_threshold_px,
-                iterations=c.mono_ransac_iterations, rng=self._rng,
+                iterations=c.mono_ransac_iterations,
+                rng=self._rng,
             )
-        else:
-            res = mono_ransac_5point(
+        if res is None or res.inliers.mean() < c.mono_imu_check_inlier_ratio:
+            res5 = mono_ransac_5point(
                 x_ref, x_cur, focal=self.rig.fx, threshold_px=c.mono_ransac_threshold_px
             )
+            if res is None or res5.inliers.sum() > 1.2 * res.inliers.sum():
+                res, imu_ok = res5, False
         n_inl = int(res.inliers.sum())
         if n_inl < c.min_mono_inliers:
-            return TrackingStatus.FEW_MATCHES, n_inl, R_known
+            return TrackingStatus.FEW_MATCHES, n_inl, R_known, imu_ok
         keep = np.ones(len(tr), bool)
         keep[shared[~res.inliers]] = False
         inl = shared[res.inliers]
         disparity = np.median(np.linalg.norm(tr.pts[inl] - tr.lkf_pts[inl], axis=1))
         tr.keep(keep)
         status = (
-            TrackingStatus.LOW_DISPARITY
-            if disparity < c.low_disparity_px
-            else TrackingStatus.VALID
+            TrackingStatus.LOW_DISPARITY if disparity < c.low_disparity_px else TrackingStatus.VALID
         )
-        return status, n_inl, res.R
+        return status, n_inl, res.R, imu_ok
 
     def _stereo_ransac(
         self, uR: np.ndarray, R_known: np.ndarray | None, first: bool
-    ) -> tuple[TrackingStatus, np.ndarray | None]:
+    ) -> tuple[TrackingStatus, np.ndarray | None, np.ndarray | None]:
         """KF-to-KF 3D RANSAC; inconsistent stereo matches get uR = NaN (in place)."""
         c = self.config
         tr = self._tracks
         valid = ~np.isnan(uR)
         if first:
             ok = valid.sum() >= c.min_stereo_inliers
-            return (TrackingStatus.VALID if ok else TrackingStatus.FEW_MATCHES), None
+            return (TrackingStatus.VALID if ok else TrackingStatus.FEW_MATCHES), None, None
         common = np.flatnonzero(valid & ~np.isnan(tr.lkf_stereo[:, 1]))
         if len(common) < c.min_stereo_inliers:
-            return TrackingStatus.FEW_MATCHES, None
+            return TrackingStatus.FEW_MATCHES, None, None
         s_ref = tr.lkf_stereo[common]
         s_cur = np.column_stack([tr.pts[common, 0], uR[common], tr.pts[common, 1]])
         p_ref = self.rig.backproject(s_ref[:, 0], s_ref[:, 1], s_ref[:, 2])
@@ -313,17 +354,28 @@ class StereoFrontend:
         cov_cur = stereo_covariances(self.rig.backproject_jacobian(s_cur), sigma)
         if R_known is not None:
             res = stereo_ransac_1point(
-                p_ref, p_cur, cov_ref, cov_cur, R_known, threshold=c.stereo_ransac_threshold
+                p_ref,
+                p_cur,
+                cov_ref,
+                cov_cur,
+                R_known,
+                threshold=c.stereo_ransac_threshold,
+                chi2_threshold=c.stereo_ransac_chi2,
             )
         else:
             res = stereo_ransac_arun(
-                p_ref, p_cur, cov_ref, cov_cur, threshold=c.stereo_ransac_arun_threshold,
-                iterations=c.stereo_ransac_iterations, rng=self._rng,
+                p_ref,
+                p_cur,
+                cov_ref,
+                cov_cur,
+                threshold=c.stereo_ransac_chi2,
+                iterations=c.stereo_ransac_iterations,
+                rng=self._rng,
             )
         if res.inliers.sum() < c.min_stereo_inliers:
-            return TrackingStatus.FEW_MATCHES, None
+            return TrackingStatus.FEW_MATCHES, None, None
         uR[common[~res.inliers]] = np.nan
-        return TrackingStatus.VALID, res.t
+        return TrackingStatus.VALID, res.R, res.t
 
     def _output(
         self,
@@ -346,10 +398,19 @@ class StereoFrontend:
             else np.full((len(tr), 3), np.nan)
         )
         return FrontendOutput(
-            stamp_ns=int(stamp_ns), is_keyframe=is_keyframe, mono_status=mono_status,
-            stereo_status=stereo_status, landmark_ids=tr.ids.copy(), stereo_meas=meas,
-            keypoints_raw=self.rig.unrectify_points_left(tr.pts), points_cam=points,
-            R_lkf_cur=R_lkf_cur, t_lkf_cur=t_lkf_cur, n_tracked=n_tracked,
-            n_mono_inliers=n_mono, n_stereo_inliers=int(np.count_nonzero(~np.isnan(uR))),
-            n_new_features=n_new, timing_ms=0.0,
+            stamp_ns=int(stamp_ns),
+            is_keyframe=is_keyframe,
+            mono_status=mono_status,
+            stereo_status=stereo_status,
+            landmark_ids=tr.ids.copy(),
+            stereo_meas=meas,
+            keypoints_raw=self.rig.unrectify_points_left(tr.pts),
+            points_cam=points,
+            R_lkf_cur=R_lkf_cur,
+            t_lkf_cur=t_lkf_cur,
+            n_tracked=n_tracked,
+            n_mono_inliers=n_mono,
+            n_stereo_inliers=int(np.count_nonzero(~np.isnan(uR))),
+            n_new_features=n_new,
+            timing_ms=0.0,
         )

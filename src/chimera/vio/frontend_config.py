@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from pydantic import Field
+from pydantic import Field, model_validator
 
 from chimera.config import Section
 
@@ -24,7 +24,7 @@ class FrontendConfig(Section):
 
     # KLT tracking on the rectified left image.
     klt_window: int = Field(21, ge=5)
-    klt_max_level: int = Field(4, ge=0)
+    klt_max_level: int = Field(3, ge=0, description="pyramid levels above the base")
     klt_iterations: int = Field(30, ge=1)
     klt_epsilon: float = Field(0.01, gt=0)
     klt_fb_threshold_px: float = Field(1.0, gt=0, description="forward-backward check")
@@ -46,11 +46,16 @@ class FrontendConfig(Section):
     mono_ransac_threshold_px: float = Field(1.0, gt=0)
     mono_ransac_iterations: int = Field(100, ge=1)
     min_mono_inliers: int = Field(10, ge=2)
+    mono_imu_check_inlier_ratio: float = Field(
+        0.7, ge=0, le=1, description="below this 2-point inlier ratio 5-point is tried as well"
+    )
     stereo_ransac_pixel_sigma: float = Field(1.0, gt=0)
     stereo_ransac_threshold: float = Field(
         1.0, gt=0, description="squared Mahalanobis compatibility (Kimera's 1-point voting)"
     )
-    stereo_ransac_arun_threshold: float = Field(7.8, gt=0, description="chi2(3) residual test")
+    stereo_ransac_chi2: float = Field(
+        7.8, gt=0, description="final inlier test on a point's residual (chi2, 3 dof)"
+    )
     stereo_ransac_iterations: int = Field(100, ge=1)
     min_stereo_inliers: int = Field(5, ge=3)
     ransac_seed: int = 0
@@ -64,3 +69,13 @@ class FrontendConfig(Section):
     min_tracks_for_keyframe: int = Field(
         50, ge=0, description="a keyframe is made as soon as live tracks drop below this"
     )
+
+    @model_validator(mode="after")
+    def _check_ranges(self) -> FrontendConfig:
+        if self.max_depth_m <= self.min_depth_m:
+            raise ValueError(
+                f"max_depth_m ({self.max_depth_m}) must exceed min_depth_m ({self.min_depth_m})"
+            )
+        if self.max_keyframe_interval_s < self.min_keyframe_interval_s:
+            raise ValueError("max_keyframe_interval_s must be >= min_keyframe_interval_s")
+        return self

@@ -19,6 +19,8 @@ from chimera.geometry import so3_exp
 from chimera.io.sensor_yaml import ImuCalibration
 
 GRAVITY = 9.81
+#: Longest single integration step (s); longer held segments (IMU gaps) are subdivided.
+MAX_STEP_S = 0.0101
 
 
 class ImuConfig(Section):
@@ -69,7 +71,9 @@ class ImuNoise:
         f = self.gap_inflation
         return replace(self, gyro_sigma=self.gyro_sigma * f, acc_sigma=self.acc_sigma * f)
 
-    def preintegration_params(self, body_P_imu: np.ndarray | None = None) -> gtsam.PreintegrationParams:
+    def preintegration_params(
+        self, body_P_imu: np.ndarray | None = None
+    ) -> gtsam.PreintegrationParams:
         """Every covariance set explicitly: GTSAM's defaults are the identity, not zero."""
         p = gtsam.PreintegrationParams.MakeSharedU(self.gravity)
         I3 = np.eye(3)
@@ -139,16 +143,23 @@ class ImuBuffer:
         ok = dt > 0
         return self._acc[idx][ok], self._gyro[idx][ok], dt[ok]
 
-    def integrate(
-        self, pim: gtsam.PreintegratedImuMeasurements, t0_ns: int, t1_ns: int
-    ) -> None:
-        """Add the measurements over [t0, t1] to ``pim``."""
+    def integrate(self, pim: gtsam.PreintegratedImuMeasurements, t0_ns: int, t1_ns: int) -> None:
+        """Add the measurements over [t0, t1] to ``pim``.
+
+        A sample held across a gap is integrated in steps of at most MAX_STEP_S: one long step
+        would make the position and velocity noise perfectly correlated (a singular covariance,
+        hence an indeterminate system), while many steps accumulate it like real samples would.
+        """
         acc, gyro, dt = self.segments(t0_ns, t1_ns)
         for a, w, d in zip(acc, gyro, dt, strict=True):
-            pim.integrateMeasurement(a, w, float(d))
+            n = max(int(np.ceil(d / MAX_STEP_S - 1e-9)), 1)
+            for _ in range(n):
+                pim.integrateMeasurement(a, w, float(d / n))
 
-    def mean_and_var(self, t0_ns: int, t1_ns: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, int]:
-        """Mean and variance of acc and gyro for the samples stamped in [t0, t1], and their count."""
+    def mean_and_var(
+        self, t0_ns: int, t1_ns: int
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, int]:
+        """Mean and variance of acc and gyro of the samples stamped in [t0, t1], and their count."""
         m = (self._stamps >= t0_ns) & (self._stamps <= t1_ns)
         a, w = self._acc[m], self._gyro[m]
         if len(a) == 0:

@@ -60,7 +60,7 @@ def is_still(buffer: ImuBuffer, t_end_ns: int, cfg: InitConfig, rate_hz: float) 
     """
     t0 = t_end_ns - int(cfg.static_window_s * 1e9)
     chunk = int(cfg.still_chunk_s * 1e9)
-    n_chunks = max(int(round(cfg.static_window_s / cfg.still_chunk_s)), 2)
+    n_chunks = max(round(cfg.static_window_s / cfg.still_chunk_s), 2)
     acc_means, gyro_means = [], []
     for c in range(n_chunks):
         a, _, w, _, n = buffer.mean_and_var(t0 + c * chunk, t0 + (c + 1) * chunk - 1)
@@ -129,7 +129,9 @@ class VisualInertialAligner:
     def ready(self) -> bool:
         return len(self.stamps_ns) >= self.cfg.alignment_keyframes
 
-    def _pims(self, buffer: ImuBuffer, gyro_bias: np.ndarray) -> list[gtsam.PreintegratedImuMeasurements]:
+    def _pims(
+        self, buffer: ImuBuffer, gyro_bias: np.ndarray
+    ) -> list[gtsam.PreintegratedImuMeasurements]:
         params = self.noise.preintegration_params()
         bias = gtsam.imuBias.ConstantBias(np.zeros(3), gyro_bias)
         out = []

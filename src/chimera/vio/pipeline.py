@@ -26,8 +26,8 @@ from chimera.vio.frontend import FrontendOutput, StereoFrontend, TrackingStatus
 from chimera.vio.imu import ImuBuffer, ImuNoise, gyro_rotation
 from chimera.vio.initialization import (
     VisualInertialAligner,
-    ground_truth_state,
     gravity_aligned_rotation,
+    ground_truth_state,
     is_still,
     static_initialization,
 )
@@ -213,7 +213,7 @@ class Pipeline:
         if self._frame_period_ns is None or gap < self._frame_period_ns:
             self._frame_period_ns = gap
         if gap > self.config.pipeline.dropped_frame_factor * self._frame_period_ns:
-            missed = int(round(gap / self._frame_period_ns)) - 1
+            missed = round(gap / self._frame_period_ns) - 1
             self.report.dropped_frames += missed
             self.report.event(stamp, "dropped_frames", count=missed, gap_s=gap * 1e-9)
 
@@ -328,11 +328,17 @@ class Pipeline:
         self.report.event(stamp, "initialized", method=method)
         self.report.keyframes += 1
         self._reset_propagation(est)
-        return self._state(est, True, Status.TRACKING, out, np.empty(0, np.int64), np.empty((0, 4, 4)))
+        return self._state(
+            est, True, Status.TRACKING, out, np.empty(0, np.int64), np.empty((0, 4, 4))
+        )
 
     def _vo_body_motion(self, out: FrontendOutput) -> np.ndarray | None:
         """Stereo-VO body motion last KF <- this KF, if the frontend estimated it."""
-        if out.R_lkf_cur is None or out.t_lkf_cur is None or out.stereo_status is not TrackingStatus.VALID:
+        if (
+            out.R_lkf_cur is None
+            or out.t_lkf_cur is None
+            or out.stereo_status is not TrackingStatus.VALID
+        ):
             return None
         T_c = np.eye(4)
         T_c[:3, :3], T_c[:3, 3] = out.R_lkf_cur, out.t_lkf_cur
@@ -341,8 +347,17 @@ class Pipeline:
 
     def _uninitialized(self, stamp: int, out: FrontendOutput | None) -> State:
         nan = np.full(3, np.nan)
-        return State(stamp, np.full((4, 4), np.nan), nan, np.full(6, np.nan), False,
-                     Status.INITIALIZING, np.empty(0, np.int64), np.empty((0, 4, 4)), out)
+        return State(
+            stamp,
+            np.full((4, 4), np.nan),
+            nan,
+            np.full(6, np.nan),
+            False,
+            Status.INITIALIZING,
+            np.empty(0, np.int64),
+            np.empty((0, 4, 4)),
+            out,
+        )
 
     # -- tracking ------------------------------------------------------------------------
 
@@ -388,7 +403,9 @@ class Pipeline:
     # -- IMU-rate propagation from the last keyframe estimate ----------------------------
 
     def _reset_propagation(self, est: NavEstimate) -> None:
-        self._base = NavEstimate(est.stamp_ns, est.pose.copy(), est.velocity.copy(), est.bias.copy())
+        self._base = NavEstimate(
+            est.stamp_ns, est.pose.copy(), est.velocity.copy(), est.bias.copy()
+        )
         self._prop_pim = gtsam.PreintegratedImuMeasurements(self._pim_params, est.imu_bias())
         self._prop_t = est.stamp_ns
 
@@ -418,8 +435,21 @@ class Pipeline:
 
     @staticmethod
     def _state(
-        est: NavEstimate, is_kf: bool, status: Status, out: FrontendOutput | None,
-        imu_stamps: np.ndarray, imu_poses: np.ndarray,
+        est: NavEstimate,
+        is_kf: bool,
+        status: Status,
+        out: FrontendOutput | None,
+        imu_stamps: np.ndarray,
+        imu_poses: np.ndarray,
     ) -> State:
-        return State(est.stamp_ns, est.pose, est.velocity, est.bias, is_kf, status,
-                     imu_stamps, imu_poses, out)
+        return State(
+            est.stamp_ns,
+            est.pose,
+            est.velocity,
+            est.bias,
+            is_kf,
+            status,
+            imu_stamps,
+            imu_poses,
+            out,
+        )

@@ -14,6 +14,8 @@ import cv2
 import numba
 import numpy as np
 
+from chimera.geometry import so3_exp
+
 
 @dataclass
 class MonoResult:
@@ -32,11 +34,16 @@ class StereoResult:
 
 def _sampson_px(x_ref: np.ndarray, x_cur: np.ndarray, E: np.ndarray, focal: float) -> np.ndarray:
     """Sampson epipolar distance in pixels for each essential matrix in E (K, 3, 3) -> (K, N)."""
-    Ex = np.einsum("kij,nj->kni", E, x_cur)  # epipolar lines in the reference image
-    Etx = np.einsum("kji,nj->kni", E, x_ref)
-    num = np.einsum("ni,kni->kn", x_ref, Ex) ** 2
+    Ex = x_cur @ np.transpose(E, (0, 2, 1))  # (K, N, 3) epipolar lines in the reference image
+    Etx = x_ref @ E  # (K, N, 3) lines in the current image
+    num = np.sum(x_ref * Ex, axis=2) ** 2
     den = Ex[..., 0] ** 2 + Ex[..., 1] ** 2 + Etx[..., 0] ** 2 + Etx[..., 1] ** 2
     return focal * np.sqrt(num / np.maximum(den, 1e-300))
+
+
+def _samples(rng: np.random.Generator, n: int, k: int, iterations: int) -> np.ndarray:
+    """(iterations, k) minimal samples of distinct indices in [0, n)."""
+    return np.argpartition(rng.random((iterations, n)), k - 1, axis=1)[:, :k]
 
 
 def _skew_batch(t: np.ndarray) -> np.ndarray:
@@ -67,7 +74,7 @@ def mono_ransac_known_rotation(
         return MonoResult(np.zeros(n, bool), R_ref_cur, None)
     rng = rng if rng is not None else np.random.default_rng(0)
     normals = np.cross(x_ref, x_cur @ R_ref_cur.T)
-    pairs = np.array([rng.choice(n, 2, replace=False) for _ in range(iterations)])
+    pairs = _samples(rng, n, 2, iterations)
     t_hyp = np.cross(normals[pairs[:, 0]], normals[pairs[:, 1]])
     norms = np.linalg.norm(t_hyp, axis=1)
     keep = norms > 1e-12
@@ -109,8 +116,13 @@ def mono_ransac_5point(
     # Points1 = current, points2 = reference, so that recoverPose returns ref <- cur.
     try:
         E, mask = cv2.findEssentialMat(
-            p_cur, p_ref, np.eye(3), method=cv2.RANSAC, prob=confidence,
-            threshold=threshold_px / focal, maxIters=max_iterations,
+            p_cur,
+            p_ref,
+            np.eye(3),
+            method=cv2.RANSAC,
+            prob=confidence,
+            threshold=threshold_px / focal,
+            maxIters=max_iterations,
         )
     except cv2.error:  # degenerate samples (e.g. no parallax) make its polynomial solver assert
         return MonoResult(np.zeros(n, bool), None, None)
@@ -155,7 +167,9 @@ def _compatibility_counts(t: np.ndarray, cov: np.ndarray, threshold: float) -> n
             E = b * c - a * e
             F = a * d - b * b
             m = (
-                A * r0 * r0 + D * r1 * r1 + F * r2 * r2
+                A * r0 * r0
+                + D * r1 * r1
+                + F * r2 * r2
                 + 2.0 * (B * r0 * r1 + C * r0 * r2 + E * r1 * r2)
             ) / det
             if m < threshold:
@@ -172,12 +186,18 @@ def stereo_ransac_1point(
     R_ref_cur: np.ndarray,
     *,
     threshold: float = 1.0,
+    chi2_threshold: float = 7.8,
+    refinements: int = 3,
 ) -> StereoResult:
-    """Kimera's deterministic 1-point voting for the translation with a known rotation.
+    """Kimera's deterministic 1-point voting for the translation with a known rotation, plus a
+    consensus refinement.
 
     Each match proposes t_i = p_ref - R p_cur with covariance S_i = S_ref + R S_cur R^T; the
-    inliers are the largest set of proposals compatible (squared Mahalanobis < threshold) with
-    one of them, and t is their information-weighted mean.
+    seed set is the largest set of proposals compatible (squared Mahalanobis of t_i - t_j with
+    S_i + S_j below ``threshold``) with one of them. Kimera stops there, but a far, uncertain
+    point is compatible with everything, outliers included; so t is re-estimated as the
+    information-weighted mean of the set and the inliers re-selected by their own residual
+    against it (chi2 test with ``chi2_threshold``, 7.8 = 95 % for 3 dof), a few times.
     """
     n = len(p_ref)
     if n == 0:
@@ -188,9 +208,19 @@ def stereo_ransac_1point(
         np.ascontiguousarray(t_i), np.ascontiguousarray(S), float(threshold)
     )
     inliers = compat[int(np.argmax(compat.sum(axis=1)))]
-    info = np.linalg.inv(S[inliers])
-    info_sum = info.sum(axis=0)
-    t = np.linalg.solve(info_sum, np.einsum("nij,nj->i", info, t_i[inliers]))
+    info = np.linalg.inv(S)
+    for it in range(refinements + 1):
+        info_sum = info[inliers].sum(axis=0)
+        t = np.linalg.solve(info_sum, np.einsum("nij,nj->i", info[inliers], t_i[inliers]))
+        if it == refinements:
+            break
+        r = t_i - t
+        S_r = S + np.linalg.inv(info_sum)
+        m = np.einsum("ni,ni->n", r, np.linalg.solve(S_r, r[..., None])[..., 0])
+        new = m < chi2_threshold
+        if new.sum() < 1 or np.array_equal(new, inliers):
+            break
+        inliers = new
     return StereoResult(inliers, R_ref_cur, t, info_sum)
 
 
@@ -215,30 +245,75 @@ def stereo_ransac_arun(
     *,
     threshold: float = 7.8,
     iterations: int = 100,
+    refinements: int = 3,
     rng: np.random.Generator | None = None,
 ) -> StereoResult:
     """3-point Arun RANSAC for R, t; a point fits if its squared Mahalanobis residual (with
-    covariance S_ref + R S_cur R^T) is below ``threshold`` (7.8 = chi2(3) at 95 %)."""
+    covariance S_ref + R S_cur R^T) is below ``threshold`` (7.8 = chi2(3) at 95 %). The winner
+    is refined by Gauss-Newton on its inliers' Mahalanobis residuals, re-selecting inliers."""
     n = len(p_ref)
     if n < 3:
         return StereoResult(np.zeros(n, bool), None, None, None)
     rng = rng if rng is not None else np.random.default_rng(0)
-    idx = np.array([rng.choice(n, 3, replace=False) for _ in range(iterations)])
+    idx = _samples(rng, n, 3, iterations)
     R, t = _kabsch(p_ref[idx], p_cur[idx])
 
-    def residual_inliers(R: np.ndarray, t: np.ndarray) -> np.ndarray:
-        r = p_ref[None] - (np.einsum("kij,nj->kni", R, p_cur) + t[:, None, :])
-        S = cov_ref[None] + np.einsum("kij,njl,kml->knim", R, cov_cur, R)
-        m = np.einsum("kni,kni->kn", r, np.linalg.solve(S, r[..., None])[..., 0])
+    def residual_inliers(R: np.ndarray, t: np.ndarray, W: np.ndarray | None = None) -> np.ndarray:
+        r = p_ref[None] - (p_cur @ np.transpose(R, (0, 2, 1)) + t[:, None, :])
+        if W is None:
+            W = np.linalg.inv(cov_ref[None] + R[:, None] @ cov_cur[None] @ R[:, None].swapaxes(2, 3))
+        m = np.einsum("kni,knij,knj->kn", r, np.broadcast_to(W, (*r.shape, 3)), r)
         return m < threshold
 
-    inl = residual_inliers(R, t)
+    # Hypotheses are scored with the rotation left out of the covariance (inter-keyframe
+    # rotations are small); the winner's inliers use the exact one.
+    W_approx = np.linalg.inv(cov_ref + cov_cur)[None]
+    inl = residual_inliers(R, t, W_approx)
     best = int(np.argmax(inl.sum(axis=1)))
-    inliers = inl[best]
-    R_best, t_best = R[best], t[best]
-    if inliers.sum() >= 3:
-        R_ref, t_ref = _kabsch(p_ref[inliers][None], p_cur[inliers][None])
-        refined = residual_inliers(R_ref, t_ref)[0]
-        if refined.sum() >= inliers.sum():
-            inliers, R_best, t_best = refined, R_ref[0], t_ref[0]
+    inliers, R_best, t_best = inl[best], R[best], t[best]
+    for _ in range(refinements):
+        if inliers.sum() < 3:
+            break
+        R_ref, t_ref = _refine_pose(
+            p_ref[inliers], p_cur[inliers], cov_ref[inliers], cov_cur[inliers], R_best, t_best
+        )
+        refined = residual_inliers(R_ref[None], t_ref[None])[0]
+        if refined.sum() < 3:
+            break
+        done = np.array_equal(refined, inliers)
+        inliers, R_best, t_best = refined, R_ref, t_ref
+        if done:
+            break
     return StereoResult(inliers, R_best, t_best, None)
+
+
+def _refine_pose(
+    p_ref: np.ndarray,
+    p_cur: np.ndarray,
+    cov_ref: np.ndarray,
+    cov_cur: np.ndarray,
+    R: np.ndarray,
+    t: np.ndarray,
+    iterations: int = 5,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Gauss-Newton on sum r^T S^-1 r, r = p_ref - (R p_cur + t): stereo depth noise is strongly
+    anisotropic, so plain (Euclidean) Kabsch is biased by the far points."""
+    for _ in range(iterations):
+        W = np.linalg.inv(cov_ref + R @ cov_cur @ R.T)
+        r = p_ref - (p_cur @ R.T + t)
+        Rp = p_cur @ R.T
+        # d r / d theta (R <- exp(theta) R) = [R p]_x ; d r / d t = -I
+        J = np.zeros((len(r), 3, 6))
+        J[:, 0, 1], J[:, 0, 2] = -Rp[:, 2], Rp[:, 1]
+        J[:, 1, 0], J[:, 1, 2] = Rp[:, 2], -Rp[:, 0]
+        J[:, 2, 0], J[:, 2, 1] = -Rp[:, 1], Rp[:, 0]
+        J[:, :, 3:] = -np.eye(3)
+        JtW = np.transpose(J, (0, 2, 1)) @ W
+        H = np.einsum("nij,njk->ik", JtW, J)
+        g = np.einsum("nij,nj->i", JtW, r)
+        delta = -np.linalg.solve(H, g)
+        R = so3_exp(delta[:3]) @ R
+        t = t + delta[3:]
+        if np.linalg.norm(delta) < 1e-10:
+            break
+    return R, t

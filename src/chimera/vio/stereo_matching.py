@@ -114,8 +114,21 @@ def _best_peak(scores, lo, hi):
 
 @numba.njit(cache=True)
 def _match_kernel(
-    left, right, pts, half_w, half_h, d_min, d_max, min_ncc, margin, lr_tol, min_std, check_lr,
-    out_uR, out_score, out_status,
+    left,
+    right,
+    pts,
+    half_w,
+    half_h,
+    d_min,
+    d_max,
+    min_ncc,
+    margin,
+    lr_tol,
+    min_std,
+    check_lr,
+    out_uR,
+    out_score,
+    out_status,
 ):
     H, W = left.shape
     h = 2 * half_h + 1
@@ -162,6 +175,11 @@ def _match_kernel(
             continue
         if second > best - margin:
             out_status[i] = 4
+            continue
+        if scores[kb - 1] > best or scores[kb + 1] > best:
+            # Still climbing at the end of the searched range: the true peak lies beyond it
+            # (depth out of range, or the match would leave the image).
+            out_status[i] = 6
             continue
         d_int = d_hi + 1 - kb
         if check_lr:
@@ -236,9 +254,20 @@ def match_stereo(
             f"and {right_rect.shape}"
         )
     _match_kernel(
-        np.ascontiguousarray(left_rect), np.ascontiguousarray(right_rect), pts,
-        int(patch_half_width), int(patch_half_height), float(min_disparity),
-        float(max_disparity), float(min_ncc), float(uniqueness_margin), float(lr_tolerance_px),
-        float(min_texture_std), bool(left_right_check), uR, score, status,
+        np.ascontiguousarray(left_rect),
+        np.ascontiguousarray(right_rect),
+        pts,
+        int(patch_half_width),
+        int(patch_half_height),
+        float(min_disparity),
+        float(max_disparity),
+        float(min_ncc),
+        float(uniqueness_margin),
+        float(lr_tolerance_px),
+        float(min_texture_std),
+        bool(left_right_check),
+        uR,
+        score,
+        status,
     )
     return uR, score, status

@@ -5,7 +5,8 @@ dense: by the Schur complement, Q - Lambda is positive semidefinite exactly when
 S_full = M - diag(0, Lambda) is. As in the reference implementation, the test is a factorization
 of S_full + eta I: with diagonal pivoting its inertia (the signs of the pivots, Sylvester's law)
 counts the eigenvalues below -eta. The factor then drives a shift-invert Lanczos run that returns
-the minimum eigenvalue itself, or a direction of negative curvature to escape a saddle.
+the minimum eigenvalue itself, or a direction of negative curvature to escape a saddle (after
+bracketing the minimum eigenvalue from below by inertia when it lies far from -eta).
 """
 
 from __future__ import annotations
@@ -14,7 +15,6 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
-from scipy.sparse.linalg import LinearOperator, eigsh, lobpcg
 
 from chimera.pgo.sesync import stiefel
 from chimera.pgo.sesync.problem import SESyncProblem, factor_spd
@@ -27,6 +27,61 @@ class Certificate:
     certified: bool
     direction: np.ndarray | None  # (n, d) rotational part of a negative-curvature eigenvector
     dual_value: float  # tr(Lambda): the SDP's value, a lower bound on the optimum when S >= 0
+
+
+def _negative_pivots(lu) -> int:
+    """Eigenvalues below zero of the factored matrix (Sylvester), -1 if pivoting broke symmetry."""
+    if not np.array_equal(lu.perm_r, lu.perm_c):
+        return -1
+    return int(np.sum(lu.U.diagonal() <= 0))
+
+
+def _minimum_eigenpair(
+    S: sp.csc_matrix, eta: float, rng: np.random.Generator
+) -> tuple[float, np.ndarray]:
+    """Bracket lambda_min from below by inertia (S - sigma I positive definite), then Lanczos."""
+    N = S.shape[0]
+    identity = sp.identity(N, format="csc")
+    sigma = -10.0 * eta
+    for _ in range(15):
+        lu = factor_spd((S - sigma * identity).tocsc())
+        if _negative_pivots(lu) == 0:
+            break
+        sigma *= 10.0
+    return _nearest_eigenpair(lu.solve, N, sigma, rng)
+
+
+def _nearest_eigenpair(
+    solve, N: int, shift: float, rng: np.random.Generator, steps: int = 30
+) -> tuple[float, np.ndarray]:
+    """Eigenpair of S nearest ``shift``: Lanczos (full reorthogonalization) on (S - shift I)^-1.
+
+    When S - shift I is positive definite this is the minimum eigenvalue. A fixed, small number of
+    steps suffices for the value (it is only reported); ARPACK's restarts would spend hundreds of
+    solves separating the near-zero cluster of weakly connected graphs, which nobody needs.
+    """
+    m = min(steps, N)
+    Qb = np.zeros((N, m))
+    alpha = np.zeros(m)
+    beta = np.zeros(m)
+    q = rng.standard_normal(N)
+    q /= np.linalg.norm(q)
+    k = m
+    for j in range(m):
+        Qb[:, j] = q
+        w = solve(q)
+        alpha[j] = q @ w
+        w -= Qb[:, : j + 1] @ (Qb[:, : j + 1].T @ w)
+        w -= Qb[:, : j + 1] @ (Qb[:, : j + 1].T @ w)
+        beta[j] = np.linalg.norm(w)
+        if beta[j] < 1e-12 * abs(alpha[j]):
+            k = j + 1
+            break
+        q = w / beta[j]
+    T = np.diag(alpha[:k]) + np.diag(beta[: k - 1], 1) + np.diag(beta[: k - 1], -1)
+    theta, s = np.linalg.eigh(T)
+    i = int(np.argmax(np.abs(theta)))
+    return float(shift + 1.0 / theta[i]), Qb[:, :k] @ s[:, i]
 
 
 def lagrange_multipliers(V: np.ndarray, QV: np.ndarray) -> np.ndarray:
@@ -43,9 +98,7 @@ def _block_diag_fast(lam: np.ndarray) -> sp.csr_matrix:
     return sp.csr_matrix((lam.ravel(), (rows, cols)), shape=(n * d, n * d))
 
 
-def verify(
-    problem: SESyncProblem, V: np.ndarray, QV: np.ndarray, eta: float = 1e-3
-) -> Certificate:
+def verify(problem: SESyncProblem, V: np.ndarray, QV: np.ndarray, eta: float = 1e-3) -> Certificate:
     """Certify the critical point V of the rank-r problem, or find an escape direction."""
     n, d = problem.n, problem.d
     lam = lagrange_multipliers(V, QV)
@@ -54,25 +107,13 @@ def verify(
     N = S.shape[0]
     shifted = (S + eta * sp.identity(N, format="csc")).tocsc()
     lu = factor_spd(shifted)
-    pivots = lu.U.diagonal()
-    symmetric_pivoting = np.array_equal(lu.perm_r, lu.perm_c)
-    negatives = int(np.sum(pivots <= 0)) if symmetric_pivoting else -1
+    negatives = _negative_pivots(lu)
 
-    # shift-invert Lanczos around -eta with the same factor: when S + eta I is positive definite
-    # the eigenvalue nearest -eta is the minimum one
-    op = LinearOperator((N, N), matvec=lu.solve, dtype=float)
     rng = np.random.default_rng(0)
-    k = 1 if negatives == 0 else min(d + 2, N - 1)
-    vals, vecs = eigsh(
-        S, k=k, sigma=-eta, OPinv=op, which="LM", v0=rng.standard_normal(N), tol=1e-6
-    )
-    lam_min = float(vals.min())
-    vec = vecs[:, int(np.argmin(vals))]
-    if negatives > 0 and lam_min >= -eta / 2:
-        # every eigenvalue near -eta is close to zero, the negative ones lie far below: LOBPCG
-        X0 = rng.standard_normal((N, 1))
-        vals2, vecs2 = lobpcg(S, X0, largest=False, tol=1e-6, maxiter=2000)
-        lam_min, vec = float(vals2[0]), vecs2[:, 0]
+    lam_min, vec = _nearest_eigenpair(lu.solve, N, -eta, rng)
+    if negatives != 0 and lam_min > -eta:
+        # the eigenvalues nearest -eta are the near-zero ones: the negative ones lie far below
+        lam_min, vec = _minimum_eigenpair(S, eta, rng)
     certified = (negatives == 0) if negatives >= 0 else lam_min > -eta
     direction = None if certified else vec[n:].reshape(n, d)
     return Certificate(

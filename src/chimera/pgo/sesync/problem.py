@@ -4,7 +4,8 @@ Notation: a lifted rotation estimate is stored as ``V`` of shape (n, d, r), bloc
 the transpose of the r x d Stiefel block Y_i of the paper, so that ``V.reshape(n*d, r)`` is Y^T
 and every data-matrix product is one sparse (n d) x (n d) product with r dense columns.
 
-With Y = [R_1 ... R_n] the cost  sum_e kappa_e ||R_j - R_i R~_e||_F^2 + tau_e ||t_j - t_i - R_i t~_e||^2
+With Y = [R_1 ... R_n] the cost
+    sum_e kappa_e ||R_j - R_i R~_e||_F^2 + tau_e ||t_j - t_i - R_i t~_e||^2
 minimised over t is tr(Y Q Y^T), Q = L(G~rho) + Sigma~ - C^T L_tau^-1 C, where L(G~rho) is the
 connection Laplacian, Sigma~ = T~^T Omega T~, C = A^T Omega T~ and L_tau = A^T Omega A the
 translational Laplacian with one vertex anchored (A the oriented incidence matrix).
@@ -22,7 +23,11 @@ from scipy.sparse.linalg import splu
 from chimera.errors import DataError
 from chimera.io.g2o import PoseGraph
 
-_SPD_LU = {"permc_spec": "MMD_AT_PLUS_A", "diag_pivot_thresh": 0.0, "options": {"SymmetricMode": True}}
+_SPD_LU = {
+    "permc_spec": "MMD_AT_PLUS_A",
+    "diag_pivot_thresh": 0.0,
+    "options": {"SymmetricMode": True},
+}
 
 
 def factor_spd(A: sp.spmatrix):
@@ -80,7 +85,9 @@ class SESyncProblem:
     C: sp.csr_matrix  # A_red^T Omega T~, (n-1, nd)
     Ct: sp.csr_matrix
     L_tau_lu: object  # factor of the anchored translational Laplacian, (n-1, n-1)
-    M_full: sp.csr_matrix  # [[L_tau, V~], [V~^T, L + Sigma~]] with all n translations, for certification
+    M_full: (
+        sp.csr_matrix
+    )  # [[L_tau, V~], [V~^T, L + Sigma~]] with all n translations, for certification
 
     @classmethod
     def from_graph(cls, graph: PoseGraph) -> SESyncProblem:
@@ -114,14 +121,20 @@ class SESyncProblem:
         # translational Laplacian and the coupling V~ (n, nd): row i gets +tau t~^T, row j -tau t~^T
         # in the columns of block i, from the cross term -2 tau (t_j - t_i)^T R_i t~
         A = sp.coo_matrix(
-            (np.concatenate([-np.ones(m), np.ones(m)]), (np.tile(np.arange(m), 2), np.concatenate([ei, ej]))),
+            (
+                np.concatenate([-np.ones(m), np.ones(m)]),
+                (np.tile(np.arange(m), 2), np.concatenate([ei, ej])),
+            ),
             shape=(m, n),
         ).tocsr()
         L_tau = (A.T @ sp.diags(tau) @ A).tocsr()
         cols = (ei[:, None] * d + np.arange(d)).ravel()
         tw = (tau[:, None] * t).ravel()
         Vt = sp.coo_matrix(
-            (np.concatenate([tw, -tw]), (np.concatenate([np.repeat(ei, d), np.repeat(ej, d)]), np.tile(cols, 2))),
+            (
+                np.concatenate([tw, -tw]),
+                (np.concatenate([np.repeat(ei, d), np.repeat(ej, d)]), np.tile(cols, 2)),
+            ),
             shape=(n, n * d),
         ).tocsr()
         M_full = sp.bmat([[L_tau, Vt], [Vt.T, M_rr]], format="csr")

@@ -1,0 +1,330 @@
+"""Mapping benchmark: Chimera's TSDF integrator against Open3D, on the same frames in one run.
+
+Usage::
+
+    .venv/bin/python benchmarks/mapping.py [--rgbd DIR] [--euroc DATASET] [--voxel 0.05]
+        [--max-frames N] [--stride K] [--threads 1] [--stereo] [--trajectory TRAJ.tum]
+
+``--rgbd``: a 7-Scenes / tsdf-fusion folder (default: the shared 7-Scenes excerpt); reports time
+per frame, memory, MB per m^2 and the mean distance between the two meshes. ``--euroc``: a
+synthetic EuRoC-format sequence with depth0 / semantic0 / gt_labeled_points.npz (from
+``chimera synth``); reports time per 752x480 frame and accuracy against the ground-truth
+points (RMSE, completeness, semantic accuracy, mIoU). Open3D (``open3d-cpu==0.19.0``:
+ScalableTSDFVolume; 0.20: VoxelBlockGrid) is optional: its column is skipped when it is not
+importable. Both run on ``--threads`` cores (OpenMP / TBB limited before the import); Chimera's
+integrator is single-threaded. Timings on a shared machine are noisy: compare within one run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+DEFAULT_RGBD = REPO.parent / "shared" / "data" / "rgbd_tsdf" / "7scenes_tsdf_fusion_python_every5th"
+
+
+@dataclass
+class Run:
+    """One method on one sequence."""
+
+    name: str
+    integrate_ms: list[float] = field(default_factory=list)
+    mesh_s: float = 0.0
+    vertices: np.ndarray | None = None
+    faces: np.ndarray | None = None
+    labels: np.ndarray | None = None
+    memory_mb: float | None = None
+    area_m2: float | None = None
+
+    def row(self) -> dict[str, str]:
+        ms = np.asarray(self.integrate_ms)
+        return {
+            "method": self.name,
+            "ms/frame mean": f"{ms.mean():.1f}",
+            "ms/frame p95": f"{np.percentile(ms, 95):.1f}",
+            "mesh s": f"{self.mesh_s:.2f}",
+            "vertices": f"{len(self.vertices) if self.vertices is not None else 0}",
+            "memory MB": f"{self.memory_mb:.1f}" if self.memory_mb is not None else "-",
+            "MB/m^2": (
+                f"{self.memory_mb / self.area_m2:.3f}" if self.memory_mb and self.area_m2 else "-"
+            ),
+        }
+
+
+def import_open3d(threads: int):
+    """Open3D, or None when it is not installed (the benchmark then skips its column)."""
+    os.environ["OMP_NUM_THREADS"] = str(threads)
+    try:
+        import open3d as o3d
+    except ImportError as e:  # also OSError-like import failures of its native libraries
+        print(f"open3d not importable ({e}); skipping the Open3D column", file=sys.stderr)
+        return None
+    if hasattr(o3d.utility, "set_max_threads"):
+        o3d.utility.set_max_threads(threads)
+    return o3d
+
+
+class Open3dTsdf:
+    """ScalableTSDFVolume on 0.19 (metric and correct there), VoxelBlockGrid on 0.20+."""
+
+    def __init__(self, o3d, voxel: float, trunc: float, depth_max: float, K: np.ndarray, shape):
+        self.o3d, self.depth_max = o3d, depth_max
+        h, w = shape
+        self.legacy = o3d.__version__.startswith("0.19")
+        if self.legacy:
+            self.name = f"Open3D {o3d.__version__} ScalableTSDFVolume"
+            self.volume = o3d.pipelines.integration.ScalableTSDFVolume(
+                voxel_length=voxel,
+                sdf_trunc=trunc,
+                color_type=o3d.pipelines.integration.TSDFVolumeColorType.NoColor,
+            )
+            self.intr = o3d.camera.PinholeCameraIntrinsic(w, h, K[0, 0], K[1, 1], K[0, 2], K[1, 2])
+            self._color = o3d.geometry.Image(np.zeros((h, w, 3), np.uint8))
+        else:
+            self.name = f"Open3D {o3d.__version__} VoxelBlockGrid"
+            core = o3d.core
+            self.vbg = o3d.t.geometry.VoxelBlockGrid(
+                attr_names=("tsdf", "weight"),
+                attr_dtypes=(core.float32, core.float32),
+                attr_channels=((1), (1)),
+                voxel_size=voxel,
+                block_resolution=16,
+                block_count=50000,
+            )
+            K_shift = K.copy()
+            K_shift[:2, 2] += 0.5  # VoxelBlockGrid truncates pixel coordinates
+            self.K = core.Tensor(K_shift, core.float64)
+            self.trunc_voxels = trunc / voxel
+
+    def integrate(self, depth_m: np.ndarray, T_world_cam: np.ndarray) -> None:
+        o3d = self.o3d
+        extrinsic = np.linalg.inv(T_world_cam)
+        if self.legacy:
+            depth = o3d.geometry.Image(np.ascontiguousarray(depth_m, np.float32))
+            rgbd = o3d.geometry.RGBDImage.create_from_color_and_depth(
+                self._color, depth, depth_scale=1.0, depth_trunc=self.depth_max,
+                convert_rgb_to_intensity=False,
+            )  # fmt: skip
+            self.volume.integrate(rgbd, self.intr, extrinsic)
+        else:
+            core = o3d.core
+            depth = o3d.t.geometry.Image(core.Tensor(np.ascontiguousarray(depth_m, np.float32)))
+            ext = core.Tensor(extrinsic, core.float64)
+            coords = self.vbg.compute_unique_block_coordinates(
+                depth, self.K, ext, 1.0, self.depth_max, self.trunc_voxels
+            )
+            self.vbg.integrate(coords, depth, self.K, ext, 1.0, self.depth_max, self.trunc_voxels)
+
+    def mesh(self) -> tuple[np.ndarray, np.ndarray]:
+        if self.legacy:
+            m = self.volume.extract_triangle_mesh()
+            return np.asarray(m.vertices), np.asarray(m.triangles)
+        m = self.vbg.extract_triangle_mesh(weight_threshold=1.0).to_legacy()
+        return np.asarray(m.vertices), np.asarray(m.triangles)
+
+
+def mesh_distances(o3d, points: np.ndarray, vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Exact point-to-triangle distances (Open3D RaycastingScene; vertex KD-tree without it)."""
+    if o3d is None:
+        from scipy.spatial import cKDTree
+
+        return cKDTree(vertices).query(points)[0]
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(
+        o3d.core.Tensor(vertices.astype(np.float32)), o3d.core.Tensor(faces.astype(np.uint32))
+    )
+    return scene.compute_distance(o3d.core.Tensor(points.astype(np.float32))).numpy()
+
+
+def print_table(title: str, rows: list[dict[str, str]]) -> None:
+    print(f"\n### {title}\n")
+    keys = list(rows[0])
+    print("| " + " | ".join(keys) + " |")
+    print("|" + "|".join("---" for _ in keys) + "|")
+    for r in rows:
+        print("| " + " | ".join(r.get(k, "-") for k in keys) + " |")
+
+
+def run_chimera(frames, cfg, label_ids, name: str) -> tuple[Run, object]:
+    from chimera.semantics import TsdfIntegrator, extract_mesh
+
+    def integrate(integ, f):
+        return integ.integrate(
+            f["depth"], f["T"], rays=f.get("rays"), K=f.get("K"), labels=f.get("labels"),
+            intensity=f.get("gray"),
+        )  # fmt: skip
+
+    integrate(TsdfIntegrator(cfg, label_ids), frames[0])  # warm-up: load the numba cache
+    integ = TsdfIntegrator(cfg, label_ids)
+    run = Run(name)
+    for f in frames:
+        run.integrate_ms.append(integrate(integ, f).seconds * 1e3)
+    t0 = time.perf_counter()
+    mesh = extract_mesh(integ.grid, integ.class_ids, cfg.mesh_min_weight)
+    run.mesh_s = time.perf_counter() - t0
+    run.vertices, run.faces, run.labels = mesh.vertices, mesh.faces, mesh.labels
+    run.memory_mb = integ.grid.memory_bytes() / 1e6
+    run.area_m2 = mesh.area()
+    return run, integ
+
+
+def run_open3d(o3d, frames, voxel, trunc, depth_max, K, shape) -> Run:
+    Open3dTsdf(o3d, voxel, trunc, depth_max, K, shape).integrate(
+        frames[0]["depth_pinhole"], frames[0]["T"]
+    )
+    tsdf = Open3dTsdf(o3d, voxel, trunc, depth_max, K, shape)
+    run = Run(tsdf.name)
+    for f in frames:
+        t0 = time.perf_counter()
+        tsdf.integrate(f["depth_pinhole"], f["T"])
+        run.integrate_ms.append((time.perf_counter() - t0) * 1e3)
+    t0 = time.perf_counter()
+    run.vertices, run.faces = tsdf.mesh()
+    run.mesh_s = time.perf_counter() - t0
+    return run
+
+
+def bench_rgbd(args, o3d) -> None:
+    from chimera.semantics import MappingConfig
+    from chimera.semantics.rgbd_folder import RgbdFolder
+
+    folder = RgbdFolder(args.rgbd)
+    idx = range(0, len(folder), args.stride)[: args.max_frames]
+    frames = []
+    for i in idx:
+        f = folder.frame(i)
+        frames.append(
+            {"depth": f.depth, "depth_pinhole": f.depth, "T": f.T_world_cam, "K": folder.K,
+             "gray": f.gray}
+        )  # fmt: skip
+    cfg = MappingConfig(voxel_size=args.voxel, max_ray_length=args.depth_max)
+    ours, _ = run_chimera(frames, cfg, None, "Chimera (1 core)")
+    runs = [ours]
+    extra = ""
+    if o3d is not None:
+        theirs = run_open3d(
+            o3d,
+            frames,
+            args.voxel,
+            cfg.truncation,
+            args.depth_max,
+            folder.K,
+            frames[0]["depth"].shape,
+        )
+        runs.append(theirs)
+        a = mesh_distances(o3d, ours.vertices, theirs.vertices, theirs.faces)
+        b = mesh_distances(o3d, theirs.vertices, ours.vertices, ours.faces)
+        extra = (
+            f"mesh-to-mesh, Chimera vertices -> Open3D mesh: mean {a.mean() * 100:.2f} cm, "
+            f"median {np.median(a) * 100:.2f} cm; Open3D vertices -> Chimera mesh: mean "
+            f"{b.mean() * 100:.2f} cm, median {np.median(b) * 100:.2f} cm "
+            f"(voxel {args.voxel * 100:g} cm)"
+        )
+    h, w = frames[0]["depth"].shape
+    print_table(
+        f"{Path(args.rgbd).name}: {len(frames)} real RGB-D frames {w}x{h}, voxel {args.voxel} m",
+        [r.row() for r in runs],
+    )
+    if extra:
+        print("\n" + extra)
+
+
+def bench_euroc(args, o3d) -> None:
+    import cv2
+
+    from chimera.eval.map_metrics import evaluate_map
+    from chimera.io.euroc import EurocDataset, ns_to_seconds
+    from chimera.io.tum import read_tum
+    from chimera.semantics import MappingConfig, RawDepth, StereoDepth, interpolate_poses
+
+    ds = EurocDataset.open(args.euroc)
+    if not ds.has_depth:
+        print(f"{args.euroc}: no depth0, skipping the synthetic benchmark", file=sys.stderr)
+        return
+    gt = ds.gt_points()
+    traj = read_tum(args.trajectory) if args.trajectory else ds.ground_truth.trajectory()
+    poses, ok = interpolate_poses(traj, ns_to_seconds(ds.stereo_stamps_ns))
+    cam = ds.cam0
+    K = cam.K
+    w, h = cam.resolution
+    # Open3D needs a pinhole image: undistort depth with nearest-neighbour remapping
+    mapx, mapy = cv2.initUndistortRectifyMap(K, cam.distortion, None, K, (w, h), cv2.CV_32FC1)
+    raw = RawDepth(cam)
+    cfg = MappingConfig(voxel_size=args.voxel, max_ray_length=args.depth_max)
+    stereo = StereoDepth(ds.cam0, ds.cam1, cfg) if args.stereo else None
+    frames, stereo_frames = [], []
+    idx = [k for k in range(0, len(ds), args.stride) if ok[k]][: args.max_frames]
+    for k in idx:
+        f = ds.frame(k)
+        T = poses[k] @ cam.T_BS
+        depth_pinhole = cv2.remap(f.depth, mapx, mapy, cv2.INTER_NEAREST)
+        df = raw(f.depth, f.semantic, f.left)
+        frames.append(
+            {"depth": df.depth, "rays": df.rays, "labels": df.labels, "gray": df.intensity,
+             "T": T, "depth_pinhole": depth_pinhole}
+        )  # fmt: skip
+        if stereo is not None:
+            sf = stereo(f.left, f.right, f.semantic)
+            stereo_frames.append(
+                {"depth": sf.depth, "rays": sf.rays, "labels": sf.labels, "gray": sf.intensity,
+                 "T": T}
+            )  # fmt: skip
+    label_ids = ds.labels.ids if ds.labels is not None else None
+    names = dict(zip(ds.labels.ids.tolist(), ds.labels.names, strict=True)) if ds.labels else None
+    pose_src = "given trajectory" if args.trajectory else "GT poses"
+    runs = [run_chimera(frames, cfg, label_ids, f"Chimera depth0, {pose_src} (1 core)")[0]]
+    if stereo_frames:
+        runs.append(
+            run_chimera(stereo_frames, cfg, label_ids, f"Chimera SGBM stereo, {pose_src}")[0]
+        )
+    if o3d is not None:
+        runs.append(run_open3d(o3d, frames, args.voxel, cfg.truncation, args.depth_max, K, (h, w)))
+    rows = []
+    for r in runs:
+        row = r.row()
+        if gt is not None and r.vertices is not None and len(r.vertices):
+            m = evaluate_map(r.vertices, r.labels, gt[0], gt[1], class_names=names)
+            row["RMSE cm"] = f"{m.accuracy_rmse * 100:.2f}"
+            row["completeness %"] = f"{m.completeness * 100:.1f}"
+            row["sem. acc %"] = f"{m.semantic_accuracy * 100:.1f}" if m.semantic_accuracy else "-"
+            row["mIoU %"] = f"{m.miou * 100:.1f}" if m.miou else "-"
+        rows.append(row)
+    print_table(
+        f"{Path(args.euroc).name}: {len(frames)} frames {w}x{h}, voxel {args.voxel} m", rows
+    )
+    print(
+        "\nChimera times cover integration of depth + labels + intensity from the raw "
+        "(distorted) pixels; Open3D's cover its integrate call on pre-undistorted depth."
+    )
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--rgbd", type=Path, default=DEFAULT_RGBD)
+    p.add_argument("--euroc", type=Path, default=None)
+    p.add_argument("--trajectory", type=Path, default=None, help="TUM body poses for --euroc")
+    p.add_argument("--stereo", action="store_true", help="also map --euroc from SGBM stereo")
+    p.add_argument("--voxel", type=float, default=0.05)
+    p.add_argument("--depth-max", type=float, default=5.0)
+    p.add_argument("--max-frames", type=int, default=200)
+    p.add_argument("--stride", type=int, default=1)
+    p.add_argument("--threads", type=int, default=1)
+    args = p.parse_args()
+    o3d = import_open3d(args.threads)
+    if args.rgbd and args.rgbd.exists():
+        bench_rgbd(args, o3d)
+    else:
+        print(f"{args.rgbd}: not found, skipping the RGB-D benchmark", file=sys.stderr)
+    if args.euroc is not None:
+        bench_euroc(args, o3d)
+
+
+if __name__ == "__main__":
+    main()

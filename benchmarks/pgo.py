@@ -1,0 +1,158 @@
+"""Pose-graph optimization benchmark: SE-Sync vs GTSAM on the SE-Sync benchmark graphs.
+
+Per file: poses, edges, and for SE-Sync, GTSAM LM / GN from the file's odometry and LM from the
+chordal initialization: the SE-Sync objective F of each estimate, whether it is certified
+optimal, the solver time (parsing excluded; SE-Sync: median of --repeat runs) and its ratio to
+SE-Sync's, next to the reference C++ SE-Sync and the paper's MATLAB times.
+
+    .venv/bin/python benchmarks/pgo.py [--files sphere2500 torus3D ...] [--repeat 3]
+    .venv/bin/python benchmarks/pgo.py --scale 10000 100000     # generated 3D graphs
+
+Timings on a shared 2-core machine are noisy: compare ratios within one run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import resource
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from rich.console import Console
+from rich.table import Table
+
+from chimera.errors import ChimeraError
+from chimera.io import read_g2o
+from chimera.pgo import solve
+
+DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "se-sync"
+# reference C++ SE-Sync on this machine, median of 3, solve only (shared/design/sesync.md)
+CPP_S = {
+    "sphere2500": 0.489, "torus3D": 0.849, "parking-garage": 0.524, "cubicle": 1.241,
+    "intel": 0.068, "CSAIL": 0.018, "manhattan": 0.145, "city10000": 1.005,
+}
+MATLAB_S = {"sphere2500": 2.81, "torus3D": 5.67, "parking-garage": 5.33, "cubicle": 13.08}
+OPTIMUM = {
+    "sphere2500": 1687.005678, "torus3D": 24227.04155, "parking-garage": 1.262485535,
+    "cubicle": 717.1340433, "intel": 52.34822759, "CSAIL": 31.70371599, "manhattan": 6431.39139,
+    "city10000": 638.6246219,
+}
+BASELINES = [("gtsam-lm", "odometry"), ("gtsam-gn", "odometry"), ("gtsam-lm", "chordal")]
+
+console = Console()
+
+
+def _fmt_result(F: float | None, cert: bool | None, t: float | None, t_ref: float) -> list[str]:
+    if F is None:
+        return ["failed", "", ""]
+    mark = "[green]yes[/]" if cert else "[red]no[/]"
+    return [f"{F:.7g}", mark, f"{t:.3f} ({t / t_ref:.1f}x)"]
+
+
+def bench_files(names: list[str], repeat: int, baselines: bool) -> None:
+    table = Table(title="SE-Sync vs GTSAM (time: seconds, ratio to SE-Sync)", title_justify="left")
+    for col in ["file", "poses", "edges", "F sesync", "cert", "t sesync", "C++", "x C++",
+                "MATLAB/x"]:
+        table.add_column(col, justify="left" if col == "file" else "right", no_wrap=True)
+    if baselines:
+        for solver, init in BASELINES:
+            tag = f"{solver[6:].upper()} {init[:4]}"
+            for col in (f"F {tag}", "cert", f"t {tag}"):
+                table.add_column(col, justify="right", no_wrap=True)
+    for name in names:
+        path = DATA / f"{name}.g2o"
+        if not path.exists():
+            console.print(f"[yellow]skipped {name}: {path} not found")
+            continue
+        graph = read_g2o(path)
+        runs = [solve(graph) for _ in range(repeat)]
+        t_se = statistics.median(r.time_s for r in runs)
+        se = runs[-1]
+        cpp = CPP_S.get(name)
+        mat = MATLAB_S.get(name)
+        opt = OPTIMUM.get(name)
+        match = "" if opt is None else (" =" if f"{se.objective:.5g}" == f"{opt:.5g}" else " ≠")
+        row = [
+            name, str(graph.num_poses), str(graph.num_edges), f"{se.objective:.7g}{match}",
+            "[green]yes[/]" if se.certified else "[red]no[/]", f"{t_se:.3f}",
+            "" if cpp is None else f"{cpp:.3f}", "" if cpp is None else f"{t_se / cpp:.2f}",
+            "" if mat is None else f"{mat / t_se:.1f}x faster",
+        ]
+        if baselines:
+            for solver, init in BASELINES:
+                try:
+                    r = solve(graph, solver=solver, init=init)
+                    row += _fmt_result(r.objective, r.certified, r.time_s, t_se)
+                except ChimeraError:
+                    row += _fmt_result(None, None, None, t_se)
+        table.add_row(*row)
+        console.print(f"done {name}: sesync {t_se:.3f} s", style="dim")
+    console.print(table)
+    console.print("'=': F equals the published optimum to 5 significant digits.")
+
+
+def _scale_child(n: int) -> None:
+    """One generated graph in this (fresh) process, so the peak RSS is this size's alone."""
+    from chimera.pgo.synthetic import synthetic_pose_graph
+
+    graph, _, _ = synthetic_pose_graph(n, dim=3, rot_sigma=0.02, trans_sigma=0.05, seed=0)
+    t0 = time.perf_counter()
+    r = solve(graph)
+    out = {
+        "poses": graph.num_poses, "edges": graph.num_edges, "time_s": time.perf_counter() - t0,
+        "objective": r.objective, "certified": bool(r.certified), "rank": r.rank,
+        "peak_rss_gb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20,
+        "stages": r.times,
+    }
+    print(json.dumps(out))
+
+
+def bench_scale(sizes: list[int]) -> None:
+    table = Table(title="SE-Sync on generated 3D sphere graphs", title_justify="left")
+    for col in ["poses", "edges", "F", "certified", "time s", "growth", "peak RSS GB"]:
+        table.add_column(col, justify="right")
+    prev = None
+    for n in sizes:
+        proc = subprocess.run(
+            [sys.executable, __file__, "--scale-child", str(n)], capture_output=True, text=True
+        )
+        if proc.returncode != 0:
+            console.print(f"[red]{n} poses failed:[/] {proc.stderr.strip().splitlines()[-1]}")
+            continue
+        r = json.loads(proc.stdout.strip().splitlines()[-1])
+        growth = "" if prev is None else f"{r['time_s'] / prev[1]:.1f}x for {n / prev[0]:.0f}x"
+        table.add_row(
+            str(r["poses"]), str(r["edges"]), f"{r['objective']:.7g}",
+            "yes" if r["certified"] else "no", f"{r['time_s']:.2f}", growth,
+            f"{r['peak_rss_gb']:.2f}",
+        )
+        console.print(f"done {n}: {r['stages']}", style="dim")
+        prev = (n, r["time_s"])
+    console.print(table)
+
+
+def main() -> None:
+    fmt = argparse.RawTextHelpFormatter
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=fmt)
+    ap.add_argument("--files", nargs="*", help="benchmark names (default: all files)")
+    ap.add_argument("--repeat", type=int, default=3, help="SE-Sync runs per file (median)")
+    ap.add_argument("--no-baselines", action="store_true", help="skip the GTSAM solvers")
+    ap.add_argument("--scale", nargs="*", type=int, help="generated graph sizes, e.g. 10000 100000")
+    ap.add_argument("--scale-child", type=int, help=argparse.SUPPRESS)
+    args = ap.parse_args()
+    if args.scale_child:
+        _scale_child(args.scale_child)
+        return
+    if args.scale:
+        bench_scale(args.scale)
+        return
+    names = args.files or sorted(p.stem for p in DATA.glob("*.g2o"))
+    bench_files(names, args.repeat, not args.no_baselines)
+
+
+if __name__ == "__main__":
+    main()

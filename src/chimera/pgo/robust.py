@@ -1,0 +1,428 @@
+"""Robust pose-graph optimization: PCM, GNC (GTSAM's GncLMOptimizer) or both, then a clean solve.
+
+Edges between consecutive vertex ids are odometry (trusted, GNC known inliers); every other edge
+is a loop-closure candidate. Methods:
+
+- ``none``: every candidate is kept;
+- ``pcm``: the maximum pairwise-consistent set (:mod:`chimera.pgo.pcm`);
+- ``gnc``: GTSAM's GNC-TLS over all candidates, odometry and the gauge prior as known inliers;
+- ``pcm+gnc``: GNC over the PCM survivors — PCM removes mutually inconsistent clusters that GNC
+  alone can lock onto, GNC removes what slips through PCM's per-pair thresholds.
+
+The accepted graph is finally solved with Levenberg-Marquardt (GTSAM); :func:`certify_inliers`
+re-solves it with SE-Sync and reports the optimality certificate.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+from pydantic import Field
+
+from chimera.config import Section
+from chimera.errors import ConfigError, SolverError
+from chimera.io.g2o import PoseGraph
+from chimera.pgo.pcm import Pcm, PcmConfig, PcmSolution, adjoint, to_homogeneous
+
+if TYPE_CHECKING:
+    from chimera.pgo.solve import PgoResult
+
+ROBUST_METHODS = ("none", "pcm", "gnc", "pcm+gnc")
+_G2O_TO_GTSAM_3D = np.array([3, 4, 5, 0, 1, 2])  # [t, r] -> GTSAM Pose3 tangent [r, t]
+
+
+class GncPgoConfig(Section):
+    """GTSAM GNC settings; the inlier threshold is 0.5 chi2^-1(probability, dof) on each factor's
+    error (GTSAM's ``setInlierCostThresholdsAtProbability``)."""
+
+    inlier_probability: float = Field(0.999, gt=0.0, lt=1.0)
+    loss: str = Field("tls", pattern="^(tls|gm)$")
+    relative_cost_tol: float = Field(1e-5, gt=0.0)
+    weights_tol: float = Field(1e-4, gt=0.0)
+
+
+class RobustPgoConfig(Section):
+    pcm: PcmConfig = Field(default_factory=PcmConfig)
+    gnc: GncPgoConfig = Field(default_factory=GncPgoConfig)
+    prior_sigma: float = Field(1e-4, gt=0.0)  # gauge prior on the first vertex (m and rad)
+    # pcm+gnc: re-test clusters of accepted loops against the TLS cost (see prune_clusters)
+    cluster_check: bool = True
+    cluster_window: int = Field(30, ge=1)
+
+
+@dataclass
+class RobustPgoResult:
+    """Optimized estimate plus the loop-closure decision. Edge indices refer to the input graph."""
+
+    method: str
+    rotations: np.ndarray
+    translations: np.ndarray
+    odometry: np.ndarray
+    candidates: np.ndarray
+    accepted: np.ndarray
+    rejected: np.ndarray
+    gnc_weights: np.ndarray | None = None  # per candidate (NaN where GNC did not run)
+    pcm: PcmSolution | None = None
+    times: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def inlier_fraction(self) -> float:
+        return float(len(self.accepted) / len(self.candidates)) if len(self.candidates) else 1.0
+
+    def pairs(self, graph: PoseGraph, edges: np.ndarray) -> list[list[int]]:
+        """Edges as [i, j] vertex-id pairs (JSON-friendly Python ints)."""
+        return [[int(graph.edge_i[e]), int(graph.edge_j[e])] for e in edges]
+
+
+def classify_edges(graph: PoseGraph) -> tuple[np.ndarray, np.ndarray]:
+    """(odometry, candidates) edge indices: the first edge joining ids k and k+1 (either way) is
+    odometry; every other edge is a loop-closure candidate."""
+    lo = np.minimum(graph.edge_i, graph.edge_j)
+    consecutive = np.abs(graph.edge_j - graph.edge_i) == 1
+    odom: list[int] = []
+    seen: set[int] = set()
+    for e in np.flatnonzero(consecutive):
+        if int(lo[e]) not in seen:
+            seen.add(int(lo[e]))
+            odom.append(int(e))
+    odometry = np.array(odom, dtype=np.int64)
+    candidates = np.setdiff1d(np.arange(graph.num_edges), odometry)
+    return odometry, candidates
+
+
+def _forward_edge(graph: PoseGraph, e: int) -> tuple[int, np.ndarray, np.ndarray, np.ndarray]:
+    """Odometry edge e oriented k → k+1: (k, R, t, information)."""
+    R, t, info = graph.edge_R[e], graph.edge_t[e], graph.information[e]
+    if graph.edge_j[e] == graph.edge_i[e] + 1:
+        return int(graph.edge_i[e]), R, t, info
+    Z = to_homogeneous(R, t)
+    Adinv = adjoint(np.linalg.inv(Z))
+    Zi = np.linalg.inv(Z)
+    d = graph.dim
+    return int(graph.edge_j[e]), Zi[:d, :d], Zi[:d, d], Adinv.T @ info @ Adinv
+
+
+def build_pcm(graph: PoseGraph, config: PcmConfig | None = None) -> tuple[Pcm, np.ndarray]:
+    """PCM fed with the graph's odometry chains and then its candidates in file order."""
+    odometry, candidates = classify_edges(graph)
+    pcm = Pcm(graph.dim, config)
+    forward = sorted((_forward_edge(graph, int(e)) for e in odometry), key=lambda f: f[0])
+    for k, R, t, info in forward:
+        pcm.add_odometry(k, k + 1, R, t, info)
+    for vid in graph.vertex_ids:
+        pcm.add_vertex(int(vid))
+    pcm.add_loops(
+        graph.edge_i[candidates],
+        graph.edge_j[candidates],
+        graph.edge_R[candidates],
+        graph.edge_t[candidates],
+        graph.information[candidates],
+    )
+    return pcm, candidates
+
+
+def dead_reckoning(graph: PoseGraph) -> tuple[np.ndarray, np.ndarray]:
+    """Compose odometry along each chain, starting every chain at the graph's estimate of its first
+    vertex: an initial guess that no loop closure (and hence no outlier) can corrupt."""
+    odometry, _ = classify_edges(graph)
+    R, t = graph.rotations.copy(), graph.translations.copy()
+    for k, Re, te, _info in sorted(
+        (_forward_edge(graph, int(e)) for e in odometry), key=lambda f: f[0]
+    ):
+        a, b = graph.index_of(np.array([k, k + 1]))
+        R[b] = R[a] @ Re
+        t[b] = t[a] + R[a] @ te
+    return R, t
+
+
+def _gtsam_problem(
+    graph: PoseGraph,
+    edges: np.ndarray,
+    rotations: np.ndarray,
+    translations: np.ndarray,
+    prior_sigma: float,
+) -> tuple[Any, Any]:
+    """NonlinearFactorGraph (prior on vertex 0 first, then ``edges`` in order) and Values."""
+    import gtsam
+
+    g = gtsam.NonlinearFactorGraph()
+    values = gtsam.Values()
+    d = graph.dim
+    keys = [int(v) for v in graph.vertex_ids]
+    if d == 3:
+
+        def pose(R, t):
+            return gtsam.Pose3(gtsam.Rot3(R), np.asarray(t, float))
+
+        prior = gtsam.PriorFactorPose3
+        between = gtsam.BetweenFactorPose3
+        perm = _G2O_TO_GTSAM_3D
+    else:
+
+        def pose(R, t):
+            return gtsam.Pose2(float(t[0]), float(t[1]), float(np.arctan2(R[1, 0], R[0, 0])))
+
+        prior = gtsam.PriorFactorPose2
+        between = gtsam.BetweenFactorPose2
+        perm = np.arange(3)
+    for key, R, t in zip(keys, rotations, translations, strict=True):
+        values.insert(key, pose(R, t))
+    k = 3 if d == 2 else 6
+    g.add(
+        prior(
+            keys[0],
+            pose(rotations[0], translations[0]),
+            gtsam.noiseModel.Isotropic.Sigma(k, prior_sigma),
+        )
+    )
+    for e in edges:
+        info = graph.information[e][np.ix_(perm, perm)]
+        noise = gtsam.noiseModel.Gaussian.Information(0.5 * (info + info.T))
+        g.add(
+            between(
+                int(graph.edge_i[e]),
+                int(graph.edge_j[e]),
+                pose(graph.edge_R[e], graph.edge_t[e]),
+                noise,
+            )
+        )
+    return g, values
+
+
+def _values_to_arrays(graph: PoseGraph, values: Any) -> tuple[np.ndarray, np.ndarray]:
+    d = graph.dim
+    R = np.empty((graph.num_poses, d, d))
+    t = np.empty((graph.num_poses, d))
+    for n, vid in enumerate(graph.vertex_ids):
+        if d == 3:
+            p = values.atPose3(int(vid))
+            R[n], t[n] = p.rotation().matrix(), p.translation()
+        else:
+            p = values.atPose2(int(vid))
+            R[n], t[n] = p.rotation().matrix(), [p.x(), p.y()]
+    return R, t
+
+
+def optimize_lm(
+    graph: PoseGraph,
+    edges: np.ndarray,
+    rotations: np.ndarray,
+    translations: np.ndarray,
+    prior_sigma: float = 1e-4,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Levenberg-Marquardt on the given edges from the given initial estimate."""
+    import gtsam
+
+    g, values = _gtsam_problem(graph, edges, rotations, translations, prior_sigma)
+    params = gtsam.LevenbergMarquardtParams()
+    params.setMaxIterations(200)
+    try:
+        result = gtsam.LevenbergMarquardtOptimizer(g, values, params).optimize()
+    except RuntimeError as e:
+        raise SolverError(f"Levenberg-Marquardt failed: {e}") from None
+    return _values_to_arrays(graph, result)
+
+
+def optimize_gnc(
+    graph: PoseGraph,
+    odometry: np.ndarray,
+    candidates: np.ndarray,
+    rotations: np.ndarray,
+    translations: np.ndarray,
+    config: RobustPgoConfig,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """GTSAM GNC with the prior and odometry as known inliers; returns (R, t, candidate weights)."""
+    import gtsam
+
+    edges = np.concatenate([odometry, candidates])
+    g, values = _gtsam_problem(graph, edges, rotations, translations, config.prior_sigma)
+    cfg = config.gnc
+    lm = gtsam.LevenbergMarquardtParams()
+    lm.setMaxIterations(100)
+    params = gtsam.GncLMParams(lm)
+    params.setLossType(gtsam.GncLossType.TLS if cfg.loss == "tls" else gtsam.GncLossType.GM)
+    params.setRelativeCostTol(cfg.relative_cost_tol)
+    params.setWeightsTol(cfg.weights_tol)
+    params.setKnownInliers(list(range(1 + len(odometry))))  # prior + odometry
+    optimizer = gtsam.GncLMOptimizer(g, values, params)
+    optimizer.setInlierCostThresholdsAtProbability(cfg.inlier_probability)
+    try:
+        result = optimizer.optimize()
+    except RuntimeError as e:
+        raise SolverError(f"GNC failed: {e}") from None
+    weights = np.asarray(optimizer.getWeights(), dtype=float)[1 + len(odometry) :]
+    R, t = _values_to_arrays(graph, result)
+    return R, t, weights
+
+
+def whitened_errors2(
+    graph: PoseGraph, edges: np.ndarray, rotations: np.ndarray, translations: np.ndarray
+) -> np.ndarray:
+    """Squared Mahalanobis error r^2 = xi^T I xi of each edge at an estimate (xi = Log(Z^-1 X_i^-1
+    X_j), g2o-order information)."""
+    from chimera.pgo.pcm import invert_se, log_se
+
+    ei, ej = graph.index_of(graph.edge_i[edges]), graph.index_of(graph.edge_j[edges])
+    Xi = to_homogeneous(rotations[ei], translations[ei])
+    Xj = to_homogeneous(rotations[ej], translations[ej])
+    Z = to_homogeneous(graph.edge_R[edges], graph.edge_t[edges])
+    xi = log_se(invert_se(Z) @ invert_se(Xi) @ Xj)
+    return np.einsum("ni,nij,nj->n", xi, graph.information[edges], xi)
+
+
+def loop_clusters(graph: PoseGraph, loops: np.ndarray, window: int) -> list[np.ndarray]:
+    """Group loops whose endpoints are both within ``window`` ids of each other (union-find over
+    the pairs), the way perceptual aliasing produces them: runs of loops between two places."""
+    a = np.minimum(graph.edge_i[loops], graph.edge_j[loops])
+    b = np.maximum(graph.edge_i[loops], graph.edge_j[loops])
+    parent = list(range(len(loops)))
+
+    def find(x: int) -> int:
+        while parent[x] != x:
+            parent[x] = parent[parent[x]]
+            x = parent[x]
+        return x
+
+    close = (np.abs(a[:, None] - a[None, :]) <= window) & (
+        np.abs(b[:, None] - b[None, :]) <= window
+    )
+    for u, v in zip(*np.nonzero(np.triu(close, 1)), strict=True):
+        parent[find(int(u))] = find(int(v))
+    roots = np.array([find(k) for k in range(len(loops))])
+    return [loops[roots == r] for r in np.unique(roots)]
+
+
+def prune_clusters(
+    graph: PoseGraph,
+    odometry: np.ndarray,
+    accepted: np.ndarray,
+    rotations: np.ndarray,
+    translations: np.ndarray,
+    config: RobustPgoConfig,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Drop every cluster of accepted loops whose removal lowers the truncated-least-squares cost.
+
+    A mutually consistent outlier cluster that is also pairwise consistent with the true loops
+    (within the odometry drift) survives PCM, and GNC started from the least-squares solution can
+    settle in the local minimum that bends the trajectory to fit it. The TLS cost
+    sum_odom r^2 + sum_loops min(r^2, c^2) tells the two hypotheses apart: for each cluster the
+    graph is re-optimized without it and the cluster is rejected when that is cheaper.
+    """
+    import scipy.stats
+
+    dof = 3 if graph.dim == 2 else 6
+    c2 = float(scipy.stats.chi2.ppf(config.gnc.inlier_probability, dof))
+
+    def tls_cost(R: np.ndarray, t: np.ndarray) -> float:
+        r_odom = whitened_errors2(graph, odometry, R, t)
+        r_loop = whitened_errors2(graph, accepted_all, R, t)
+        return float(r_odom.sum() + np.minimum(r_loop, c2).sum())
+
+    accepted_all = accepted  # the TLS cost always runs over the same loops
+    kept = accepted
+    R, t = rotations, translations
+    cost = tls_cost(R, t)
+    for cluster in sorted(loop_clusters(graph, accepted, config.cluster_window), key=len):
+        trial = np.setdiff1d(kept, cluster)
+        Rt, tt = optimize_lm(graph, np.concatenate([odometry, trial]), R, t, config.prior_sigma)
+        trial_cost = tls_cost(Rt, tt)
+        if trial_cost < cost:
+            kept, R, t, cost = trial, Rt, tt, trial_cost
+    return kept, R, t
+
+
+def robust_pgo(
+    graph: PoseGraph,
+    method: str = "pcm+gnc",
+    config: RobustPgoConfig | None = None,
+    initial: tuple[np.ndarray, np.ndarray] | None = None,
+    optimize: bool = True,
+) -> RobustPgoResult:
+    """Reject outlier loop closures with ``method`` and optimize the accepted graph.
+
+    ``initial`` defaults to the graph's own vertex estimate (dead reckoning when the file had no
+    vertices, since a spanning tree through an outlier would be a poor start). With
+    ``optimize=False`` the final Levenberg-Marquardt solve is skipped (the estimate is then GNC's,
+    or the initial one), for callers that solve the inlier graph themselves.
+    """
+    if method not in ROBUST_METHODS:
+        raise ConfigError(
+            f"unknown robust method {method!r}; choose one of {', '.join(ROBUST_METHODS)}"
+        )
+    config = config or RobustPgoConfig()
+    if graph.num_poses == 0:
+        raise SolverError("the pose graph has no vertices")
+    odometry, candidates = classify_edges(graph)
+    if initial is None:
+        initial = (
+            (graph.rotations, graph.translations)
+            if graph.estimate_from_file
+            else dead_reckoning(graph)
+        )
+    R0, t0 = initial
+    times: dict[str, float] = {}
+    kept = candidates
+    pcm_solution = None
+    weights = None
+    if method in ("pcm", "pcm+gnc"):
+        tic = time.perf_counter()
+        pcm, _ = build_pcm(graph, config.pcm)
+        pcm_solution = pcm.solve()
+        kept = candidates[pcm_solution.accepted]
+        times["pcm"] = time.perf_counter() - tic
+    if method in ("gnc", "pcm+gnc") and len(kept):
+        tic = time.perf_counter()
+        R, t, w = optimize_gnc(graph, odometry, kept, R0, t0, config)
+        weights = np.full(len(candidates), np.nan)
+        weights[np.searchsorted(candidates, kept)] = w
+        kept = kept[w > 0.5]
+        R0, t0 = R, t  # the final solve starts from the GNC estimate
+        times["gnc"] = time.perf_counter() - tic
+        if method == "pcm+gnc" and config.cluster_check and len(kept):
+            tic = time.perf_counter()
+            kept, R0, t0 = prune_clusters(graph, odometry, kept, R0, t0, config)
+            times["cluster_check"] = time.perf_counter() - tic
+    R, t = R0, t0
+    if optimize:
+        tic = time.perf_counter()
+        R, t = optimize_lm(graph, np.concatenate([odometry, kept]), R0, t0, config.prior_sigma)
+        times["optimize"] = time.perf_counter() - tic
+    accepted = np.sort(kept)
+    rejected = np.setdiff1d(candidates, accepted)
+    return RobustPgoResult(
+        method, R, t, odometry, candidates, accepted, rejected, weights, pcm_solution, times
+    )
+
+
+def inlier_graph(graph: PoseGraph, result: RobustPgoResult) -> PoseGraph:
+    """The graph restricted to odometry and accepted loop closures, with the robust estimate."""
+    mask = np.zeros(graph.num_edges, dtype=bool)
+    mask[result.odometry] = True
+    mask[result.accepted] = True
+    return graph.with_edges(mask).with_estimate(result.rotations, result.translations)
+
+
+def certify_inliers(graph: PoseGraph, result: RobustPgoResult) -> PgoResult:
+    """Solve the accepted graph with SE-Sync: a globally optimal estimate of the inlier graph with
+    its certificate (or the statement that it could not be certified)."""
+    from chimera.pgo.solve import solve
+
+    return solve(inlier_graph(graph, result), solver="sesync")
+
+
+def loop_report(graph: PoseGraph, result: RobustPgoResult) -> dict[str, Any]:
+    """The loop-closure decision as JSON-ready report fields."""
+    report: dict[str, Any] = {
+        "robust": result.method,
+        "loop_candidates": len(result.candidates),
+        "loop_closures": result.pairs(graph, result.accepted),
+        "rejected": result.pairs(graph, result.rejected),
+        "inlier_fraction": result.inlier_fraction,
+        "robust_times_s": dict(result.times),
+    }
+    if result.pcm is not None:
+        report["pcm_clique_optimal"] = result.pcm.optimal
+    return report

@@ -1,0 +1,66 @@
+"""Configuration of the full system: the ``system`` section, and the root model's entry points.
+
+The root model (one section per stage) is assembled by :mod:`chimera.pipeline_config` from its
+registry; this module owns only what belongs to no single stage: threading, stage switches,
+output rates and checkpoints. ``load_config`` / ``default_config`` are the pipeline's way in.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Literal
+
+from pydantic import Field
+
+from chimera.config import Section
+from chimera.pipeline_config import (
+    default_pipeline_config,
+    load_pipeline_config,
+    save_pipeline_config,
+)
+
+
+class SystemConfig(Section):
+    """How the stages are run together (``chimera run``)."""
+
+    sequential: bool = Field(
+        False, description="Run every stage in the calling thread, in order (deterministic)."
+    )
+    queue_size: int = Field(
+        4, ge=1, description="Capacity of each queue between stage threads (back-pressure)."
+    )
+    mesher: bool = Field(True, description="Build the local 3D mesh per keyframe.")
+    loop_closure: bool = Field(True, description="Detect loops and run robust PGO.")
+    mapping: bool = Field(True, description="Fuse the metric-semantic TSDF map.")
+    depth_source: Literal["auto", "depth0", "stereo"] = Field(
+        "auto", description="Map depth: the dataset's depth0 when present (auto), or dense stereo."
+    )
+    map_every_keyframes: int = Field(
+        1, ge=1, description="Integrate the depth of every n-th keyframe into the map."
+    )
+    global_mesh_period_s: float = Field(
+        1.0, gt=0.0, description="Extract the global mesh this often [s of sequence time]."
+    )
+    vocabulary: Path | None = Field(
+        None, description="ORB vocabulary (.npz) for loop closure; null = the shipped one."
+    )
+    checkpoint_period_s: float = Field(
+        10.0, gt=0.0, description="Rewrite the outputs this often [s of wall time]."
+    )
+    memory_sample_period_s: float = Field(
+        1.0, gt=0.0, description="Sample the resident memory this often [s of wall time]."
+    )
+
+
+def default_config() -> Any:
+    """Every stage's defaults (the root ``PipelineConfig`` model)."""
+    return default_pipeline_config()
+
+
+def load_config(path: str | Path | None) -> Any:
+    """Defaults overridden by a YAML file; an unknown or bad key fails naming the key."""
+    return load_pipeline_config(path)
+
+
+def save_config(config: Any, path: str | Path) -> None:
+    save_pipeline_config(config, path)

@@ -1,0 +1,64 @@
+import numpy as np
+
+from chimera.geometry import invert_pose, make_pose, so3_exp
+from chimera.pgo.online import OnlinePoseGraph
+
+
+def _circle(n: int, radius: float = 5.0) -> np.ndarray:
+    """Two laps of a circle with the body yawing along it: every place is revisited."""
+    a = np.linspace(0.0, 4 * np.pi, n, endpoint=False)
+    R = so3_exp(np.column_stack([np.zeros(n), np.zeros(n), a + np.pi / 2]))
+    return make_pose(R, np.column_stack([radius * np.cos(a), radius * np.sin(a), np.zeros(n)]))
+
+
+def _drifting_odometry(gt: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """VIO-like estimate: relative motions with a small yaw bias and noise."""
+    out = [gt[0]]
+    for k in range(1, len(gt)):
+        rel = invert_pose(gt[k - 1]) @ gt[k]
+        noise = make_pose(so3_exp(np.array([0, 0, 0.002]) + rng.normal(0, 0.001, 3)),
+                          rng.normal(0, 0.005, 3))
+        out.append(out[-1] @ rel @ noise)
+    return np.array(out)
+
+
+def test_true_loops_fix_drift_and_false_cluster_is_rejected() -> None:
+    rng = np.random.default_rng(0)
+    n = 120
+    gt = _circle(n)
+    vio = _drifting_odometry(gt, rng)
+    pg = OnlinePoseGraph()
+    for k in range(n):
+        pg.add_keyframe(k, 0.2 * k, vio[k])
+    cov = np.diag([1e-4] * 3 + [1e-3] * 3)
+    true_loops = [(k - 60, k) for k in range(62, n, 3)]
+    for i, j in true_loops:
+        pg.add_loop_closure(i, j, invert_pose(gt[i]) @ gt[j], cov)
+    # A mutually consistent cluster of wrong loops: all claim a 2 m offset.
+    wrong = make_pose(np.eye(3), np.array([2.0, 0.0, 0.0]))
+    false_loops = [(k - 40, k) for k in range(80, 92, 2)]
+    for i, j in false_loops:
+        pg.add_loop_closure(i, j, invert_pose(gt[i]) @ gt[j] @ wrong, cov)
+    pg.optimize()
+    assert set(pg.accepted) == set(true_loops)
+    assert set(pg.rejected) == set(false_loops)
+    est = pg.trajectory().poses
+    err_vio = np.linalg.norm(vio[:, :3, 3] - gt[:, :3, 3], axis=1).max()
+    err_pgo = np.linalg.norm(est[:, :3, 3] - gt[:, :3, 3], axis=1).max()
+    assert err_vio > 0.5
+    assert err_pgo < 0.2 * err_vio
+
+
+def test_new_keyframes_follow_the_last_correction() -> None:
+    gt = _circle(40)
+    pg = OnlinePoseGraph()
+    shift = make_pose(np.eye(3), np.array([0.3, 0.0, 0.0]))
+    for k in range(30):
+        pg.add_keyframe(k, float(k), gt[k] @ (shift if k >= 20 else np.eye(4)))
+    pg.add_loop_closure(5, 25, invert_pose(gt[5]) @ gt[25], np.eye(6) * 1e-6)
+    pg.optimize()
+    pg.add_keyframe(30, 30.0, gt[30] @ shift)
+    T = pg.trajectory().poses[30]
+    np.testing.assert_allclose(T, pg.map_from_odometry() @ gt[30] @ shift)
+    g = pg.graph()
+    assert g.num_poses == 31 and g.num_edges == 31

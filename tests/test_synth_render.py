@@ -1,0 +1,140 @@
+"""Synthetic scenes, camera optics and the ray caster, checked against independent geometry."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+from scipy.spatial import cKDTree
+
+from chimera.datasets import (
+    EUROC_CAM0,
+    EUROC_CAM1,
+    LABEL_ID,
+    LABELS,
+    make_scene,
+    make_trajectory,
+    render,
+    scene_from_boxes,
+)
+from chimera.geometry import make_pose
+
+SMALL = EUROC_CAM0.scaled(0.25)
+# cam0 looking along +x with its image x axis along -y and image y axis down (-z).
+R_LOOK_X = np.column_stack([[0.0, -1.0, 0.0], [0.0, 0.0, -1.0], [1.0, 0.0, 0.0]])
+
+
+def test_projection_matches_opencv():
+    rng = np.random.default_rng(0)
+    pts = np.column_stack([rng.uniform(-2, 2, 200), rng.uniform(-1.5, 1.5, 200),
+                           rng.uniform(1.5, 5, 200)])
+    for cam in (EUROC_CAM0, EUROC_CAM1):
+        ref, _ = cv2.projectPoints(pts, np.zeros(3), np.zeros(3), cam.K, np.array(cam.distortion))
+        np.testing.assert_allclose(cam.project(pts), ref[:, 0], atol=1e-9)
+
+
+def test_pixel_rays_reproject_to_their_pixels():
+    rays = EUROC_CAM0.pixel_rays()
+    uv = EUROC_CAM0.project(np.dstack([rays, np.ones(rays.shape[:2])]))
+    grid = np.dstack(np.meshgrid(np.arange(752.0), np.arange(480.0)))
+    assert np.abs(uv - grid).max() < 1e-6
+
+
+def test_depth_of_fronto_parallel_wall_is_constant():
+    """Depth is along the optical axis: a wall facing the camera has the same depth everywhere."""
+    scene = scene_from_boxes((6.0, 20.0, 20.0), [])
+    T = make_pose(R_LOOK_X, np.array([2.25, 10.0, 10.0]))
+    gray, depth, labels = render(scene, SMALL, T)
+    np.testing.assert_allclose(depth, 3.75, rtol=1e-6)
+    assert np.all(labels == LABEL_ID["wall"])
+    assert gray.std() > 25  # textured, high contrast
+
+
+def test_rendered_depth_reprojects_onto_known_box():
+    """A box in front of the camera: rendered depth and labels agree with the box geometry."""
+    box = ((4.0, 1.5, 0.5), (4.6, 2.5, 1.5))
+    scene = scene_from_boxes((10.0, 4.0, 3.0), [(*box, LABEL_ID["crate"])])
+    T = make_pose(R_LOOK_X, np.array([1.0, 2.0, 1.0]))
+    _, depth, labels = render(scene, SMALL, T)
+    # The box face x = 4 is 3 m ahead: every pixel that sees it has depth exactly 3.
+    on_box = labels == LABEL_ID["crate"]
+    assert on_box.sum() > 200
+    np.testing.assert_allclose(depth[on_box], 3.0, rtol=1e-6)
+    # Project the face's corners: the labelled region is the quad between them.
+    corners = np.array([[4.0, y, z] for y in box[0][1:2] + box[1][1:2] for z in (0.5, 1.5)])
+    cam = (corners - T[:3, 3]) @ T[:3, :3]
+    uv = SMALL.project(cam)
+    u0, u1 = uv[:, 0].min(), uv[:, 0].max()
+    v0, v1 = uv[:, 1].min(), uv[:, 1].max()
+    vs, us = np.nonzero(on_box)
+    assert u0 - 1.5 <= us.min() and us.max() <= u1 + 1.5
+    assert v0 - 1.5 <= vs.min() and vs.max() <= v1 + 1.5
+    centre = np.round(SMALL.project((np.array([4.0, 2.0, 1.0]) - T[:3, 3]) @ T[:3, :3]))
+    assert on_box[int(centre[1]), int(centre[0])]
+
+
+@pytest.mark.parametrize("name", ["room", "warehouse"])
+def test_rendered_points_lie_on_scene_surfaces(name):
+    scene = make_scene(name, 0)
+    traj = make_trajectory(scene, 20.0, 0)
+    rays = SMALL.pixel_rays()
+    for t in (0.0, 7.0, 14.0):
+        T = traj.pose(t) @ SMALL.T_BS
+        gray, depth, labels = render(scene, SMALL, T)
+        assert np.all(depth > 0) and np.all(labels > 0)
+        cam = np.dstack([rays, np.ones(depth.shape)]) * depth[..., None]
+        world = cam.reshape(-1, 3) @ T[:3, :3].T + T[:3, 3]
+        assert scene.distance_to_obstacles(world).max() < 1e-4
+        assert gray.std() > 30
+
+
+def test_gt_points_cover_surfaces_on_a_2cm_grid():
+    scene = make_scene("room", 0)
+    points, labels = scene.gt_points()
+    assert points.dtype == np.float32 and labels.dtype == np.uint8
+    assert set(np.unique(labels)) <= {i for i, _, _ in LABELS[1:]}
+    sample = points[:: max(1, len(points) // 3000)].astype(float)
+    assert scene.distance_to_obstacles(sample).max() < 1e-5  # on a surface, not in free space
+    # Not buried: stepping 1 cm off the surface along some axis reaches free space.
+    spacing, _ = cKDTree(points).query(sample.astype(np.float32), k=2)
+    assert 0.015 < np.median(spacing[:, 1]) < 0.025
+    # Floor under a cabinet is not a surface anyone can see: it is dropped.
+    cab = np.flatnonzero(scene.box_label == LABEL_ID["cabinet"])[0]
+    lo, hi = scene.box_min[cab], scene.box_max[cab]
+    floor = points[labels == LABEL_ID["floor"]]
+    inside = np.all((floor[:, :2] > lo[:2] + 0.02) & (floor[:, :2] < hi[:2] - 0.02), axis=1)
+    assert not inside.any()
+    # Total area matches the exposed surface area estimate within a few percent.
+    area = len(points) * 0.02**2
+    assert 250 < area < 800
+
+
+def test_scenes_are_seeded():
+    a, b = make_scene("warehouse", 1), make_scene("warehouse", 1)
+    assert np.array_equal(a.box_min, b.box_min) and np.array_equal(a.face_seed, b.face_seed)
+    c = make_scene("warehouse", 2)
+    assert a.n_boxes != c.n_boxes or not np.array_equal(a.box_min, c.box_min)
+
+
+def test_textures_do_not_repeat():
+    """Two patches of the same wall, 1.5 m apart, look different (normalized correlation)."""
+    scene = scene_from_boxes((6.0, 20.0, 20.0), [])
+    g1, _, _ = render(scene, SMALL, make_pose(R_LOOK_X, np.array([4.0, 8.0, 10.0])))
+    g2, _, _ = render(scene, SMALL, make_pose(R_LOOK_X, np.array([4.0, 9.5, 10.0])))
+    a = g1[40:80, 70:120].astype(float)
+    b = g2[40:80, 70:120].astype(float)
+    ncc = ((a - a.mean()) * (b - b.mean())).mean() / (a.std() * b.std())
+    assert abs(ncc) < 0.3
+    corners = cv2.goodFeaturesToTrack(render(scene, EUROC_CAM0, make_pose(
+        R_LOOK_X, np.array([3.0, 8.0, 10.0])))[0], 500, 0.01, 8)
+    assert len(corners) >= 300
+
+
+def test_noise_is_seeded():
+    scene = make_scene("room", 0)
+    T = make_trajectory(scene, 5.0, 0).pose(0.0) @ SMALL.T_BS
+    a = render(scene, SMALL, T, noise_sigma=1.5, noise_seed=7)[0]
+    assert np.array_equal(a, render(scene, SMALL, T, noise_sigma=1.5, noise_seed=7)[0])
+    b = render(scene, SMALL, T, noise_sigma=1.5, noise_seed=8)[0]
+    diff = a.astype(int) - b.astype(int)
+    assert 1.5 < diff.std() < 2.6  # two independent sigma-1.5 noises: sqrt(2) * 1.5

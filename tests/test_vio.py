@@ -1,0 +1,222 @@
+"""End-to-end VIO: the pipeline on frames rendered in memory by ``chimera.datasets`` (half-size
+images, a few seconds), with and without injected sensor faults, the CLI, and real EuRoC."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from functools import cached_property
+
+import numpy as np
+import pytest
+
+from chimera.datasets import (
+    EUROC_CAM0,
+    EUROC_CAM1,
+    EUROC_IMU,
+    make_scene,
+    make_trajectory,
+    render,
+    simulate_imu,
+)
+from chimera.io.sensor_yaml import ImuCalibration
+from chimera.io.trajectory import Trajectory
+from chimera.vio import Pipeline, StereoRig, VioConfig
+
+SCALE = 0.5
+FRAME_EVERY = 10  # 200 Hz IMU, 20 Hz cameras
+
+
+@dataclass
+class _Cam:
+    """A CameraModel seen through the reader's CameraCalibration interface."""
+
+    model: object
+
+    @property
+    def T_BS(self) -> np.ndarray:
+        return self.model.T_BS
+
+    @property
+    def K(self) -> np.ndarray:
+        return self.model.K
+
+    @property
+    def distortion(self) -> np.ndarray:
+        return np.asarray(self.model.distortion)
+
+    @property
+    def resolution(self) -> tuple[int, int]:
+        return (self.model.width, self.model.height)
+
+
+class SynthFrame:
+    """A frame rendered on first access, like the reader's lazily loaded StereoFrame."""
+
+    def __init__(self, seq: SynthSequence, j: int, lo: int, hi: int):
+        self.seq, self.j = seq, j
+        self.stamp_ns = int(seq.imu_ns[j * FRAME_EVERY])
+        self.imu_stamps_ns = seq.imu_ns[lo:hi]
+        self.imu_acc = seq.imu.acc[lo:hi]
+        self.imu_gyro = seq.imu.gyro[lo:hi]
+        self.blank = False
+        self.no_right = False
+
+    @cached_property
+    def left(self) -> np.ndarray:
+        if self.blank:
+            return np.full((self.seq.cam0.height, self.seq.cam0.width), 128, np.uint8)
+        return self.seq.render(self.j, 0)
+
+    @cached_property
+    def right(self) -> np.ndarray | None:
+        if self.no_right:
+            return None
+        if self.blank:
+            return np.full((self.seq.cam1.height, self.seq.cam1.width), 128, np.uint8)
+        return self.seq.render(self.j, 1)
+
+
+class SynthSequence:
+    def __init__(self, duration: float, seed: int = 0, scene: str = "room"):
+        self.world = make_scene(scene, seed)
+        self.traj = make_trajectory(self.world, duration, seed)
+        self.cam0, self.cam1 = EUROC_CAM0.scaled(SCALE), EUROC_CAM1.scaled(SCALE)
+        n = int(np.floor(duration * 200 + 1e-9)) + 1
+        t = np.arange(n) / 200.0
+        self.imu_ns = 1_000_000_000 + np.arange(n, dtype=np.int64) * 5_000_000
+        self.imu = simulate_imu(self.traj, t, EUROC_IMU, seed=seed)
+        self.frame_t = t[::FRAME_EVERY]
+        self.gt_poses = self.traj.state(self.frame_t).poses
+        self.rig = StereoRig.from_calibration(_Cam(self.cam0), _Cam(self.cam1))
+        self.imu_cal = ImuCalibration(
+            np.eye(4),
+            200.0,
+            EUROC_IMU.gyro_noise_density,
+            EUROC_IMU.gyro_random_walk,
+            EUROC_IMU.acc_noise_density,
+            EUROC_IMU.acc_random_walk,
+        )
+
+    def render(self, j: int, cam: int) -> np.ndarray:
+        model = self.cam0 if cam == 0 else self.cam1
+        return render(self.world, model, self.gt_poses[j] @ model.T_BS, 2.0, 2 * j + cam)[0]
+
+    def frames(self, imu_drop: tuple[float, float] | None = None) -> list[SynthFrame]:
+        """Frames with IMU in (previous, this frame]; ``imu_drop`` removes the [t0, t1) samples."""
+        keep = np.ones(len(self.imu_ns), bool)
+        if imu_drop is not None:
+            tt = (self.imu_ns - self.imu_ns[0]) * 1e-9
+            keep = ~((tt >= imu_drop[0]) & (tt < imu_drop[1]))
+        out = []
+        for j in range(len(self.frame_t)):
+            hi = j * FRAME_EVERY + 1
+            lo = 0 if j == 0 else (j - 1) * FRAME_EVERY + 1
+            f = SynthFrame(self, j, lo, hi)
+            sel = keep[lo:hi]
+            f.imu_stamps_ns, f.imu_acc, f.imu_gyro = (
+                f.imu_stamps_ns[sel],
+                f.imu_acc[sel],
+                f.imu_gyro[sel],
+            )
+            out.append(f)
+        return out
+
+    def gt_trajectory(self) -> Trajectory:
+        return Trajectory.from_poses(self.imu_ns[::FRAME_EVERY] * 1e-9, self.gt_poses)
+
+
+def umeyama_ate(gt: np.ndarray, est: np.ndarray) -> float:
+    """RMSE after the rigid alignment minimizing it (Umeyama without scale)."""
+    mg, me = gt.mean(0), est.mean(0)
+    U, _, Vt = np.linalg.svd((gt - mg).T @ (est - me))
+    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))])
+    R = U @ D @ Vt
+    aligned = (est - me) @ R.T + mg
+    return float(np.sqrt(np.mean(np.sum((aligned - gt) ** 2, axis=1))))
+
+
+def run(seq: SynthSequence, frames: list[SynthFrame], config: VioConfig | None = None):
+    pipe = Pipeline(seq.rig, seq.imu_cal, config or VioConfig())
+    est, idx = [], []
+    for _j, f in enumerate(frames):
+        s = pipe.process(f)
+        if s.initialized:
+            est.append(s.pose[:3, 3])
+            idx.append(f.j)
+    assert est, "never initialized"
+    gt = seq.gt_poses[np.array(idx), :3, 3]
+    return pipe, umeyama_ate(gt, np.array(est)), len(est)
+
+
+@pytest.fixture(scope="module")
+def room() -> SynthSequence:
+    return SynthSequence(4.0, seed=2)
+
+
+def test_end_to_end_on_a_short_synthetic_sequence(room):
+    pipe, ate, n = run(room, room.frames())
+    assert pipe.report.init_method == "static"
+    assert n >= 60 and pipe.report.keyframes >= 8
+    assert pipe.backend.stats.failures == 0
+    print("ATE clean", ate)
+    assert ate < 0.03, ate
+
+
+def test_sensor_faults_are_absorbed_and_reported(room):
+    frames = room.frames(imu_drop=(2.2, 2.7))  # a 0.5 s IMU gap while moving
+    del frames[45:48]  # three dropped frames
+    for f in frames[50:70]:  # one second of blank (textureless) images
+        f.blank = True
+    for f in frames[20:26]:
+        f.no_right = True
+    pipe, ate, n = run(room, frames)
+    r = pipe.report
+    assert r.imu_gaps == 1 and 0.45 < r.longest_imu_gap_s < 0.6
+    assert r.dropped_frames == 3
+    assert r.blank_frames == 20
+    assert r.frames_without_right == 6
+    assert n >= len(frames) - 11  # every frame after initialization (~0.5 s) has a state
+    print("ATE with faults", ate, pipe.backend.stats, r)
+    assert ate < 0.25, ate
+
+
+def test_cli_on_real_euroc_micro_under_2cm(euroc_micro, tmp_path):
+    pytest.importorskip("evo")
+    from chimera.cli import main
+    from chimera.eval.trajectory_metrics import ate
+    from chimera.io import read_tum
+    from chimera.io.euroc import EurocDataset
+
+    out = tmp_path / "run"
+    with pytest.raises(SystemExit) as e:
+        main(["vio", str(euroc_micro), "--output-dir", str(out), "--no-progress"])
+    assert e.value.code in (0, None)
+    for name in (
+        "trajectory.tum",
+        "trajectory_frames.tum",
+        "trajectory_imu.tum",
+        "timing.json",
+        "config.yaml",
+        "status.json",
+    ):
+        assert (out / name).is_file(), name
+    status = json.loads((out / "status.json").read_text())
+    assert status["finished"] and status["initialization"]["method"] == "static"
+    timing = json.loads((out / "timing.json").read_text())
+    assert timing["backend_per_keyframe"]["count"] >= 5
+    gt = EurocDataset.open(euroc_micro).ground_truth.trajectory()
+    frames = read_tum(out / "trajectory_frames.tum")
+    res = ate(gt, frames)
+    assert res.pairs >= 70
+    assert res.stats["rmse"] < 0.02
+    imu = read_tum(out / "trajectory_imu.tum")
+    assert len(imu) > 5 * len(frames)
+
+
+def test_cli_reports_a_missing_dataset_in_one_line(tmp_path, capsys):
+    from chimera.cli import main
+
+    with pytest.raises(SystemExit) as e:
+        main(["vio", str(tmp_path / "nope"), "--output-dir", str(tmp_path / "o"), "--no-progress"])
+    assert e.value.code == 1
