@@ -17,7 +17,8 @@ Three tables, each comparing against a baseline in the same run:
 3. Timing per frame / keyframe / non-keyframe on real EuRoC frames (default: the shared
    V1_01 excerpt) and on the rendered sequence.
 
-Timings on a shared 2-core machine are noisy; the best of ``--repeats`` runs is reported.
+Timings on a shared 2-core machine are noisy; the best of ``--repeats`` runs is reported, with
+wall time (what ``FrontendOutput.timing_ms`` holds) and process CPU time side by side.
 """
 
 from __future__ import annotations
@@ -57,8 +58,11 @@ def print_table(title: str, rows: list[dict[str, str]]) -> None:
 # ---------------------------------------------------------------------------- rendered data
 def _calibration(cam) -> CameraCalibration:
     return CameraCalibration(
-        np.asarray(cam.T_BS), np.array(cam.intrinsics), np.array(cam.distortion),
-        (cam.width, cam.height), cam.rate_hz,
+        np.asarray(cam.T_BS),
+        np.array(cam.intrinsics),
+        np.array(cam.distortion),
+        (cam.width, cam.height),
+        cam.rate_hz,
     )
 
 
@@ -95,12 +99,17 @@ class Rendered:
         rig, depth = self.rig, self.depth[k]
         raw = rig.unrectify_points_left(pts_rect)
         xi = np.clip(np.rint(raw).astype(int), 1, [rig.width - 2, rig.height - 2])
-        nb = np.stack([depth[xi[:, 1] + dy, xi[:, 0] + dx] for dy in (-1, 0, 1)
-                       for dx in (-1, 0, 1)])
+        nb = np.stack(
+            [depth[xi[:, 1] + dy, xi[:, 0] + dx] for dy in (-1, 0, 1) for dx in (-1, 0, 1)]
+        )
         smooth = (nb.min(0) > 0) & (np.ptp(nb, axis=0) < 0.02 * nb.mean(0))
         rays = cv2.undistortPoints(raw.reshape(-1, 1, 2), rig.K_left, rig.dist_left).reshape(-1, 2)
-        z_raw = cv2.remap(depth, raw[:, 0].astype(np.float32)[None],
-                          raw[:, 1].astype(np.float32)[None], cv2.INTER_LINEAR)[0]
+        z_raw = cv2.remap(
+            depth,
+            raw[:, 0].astype(np.float32)[None],
+            raw[:, 1].astype(np.float32)[None],
+            cv2.INTER_LINEAR,
+        )[0]
         z_rect = (np.column_stack([rays, np.ones(len(rays))]) * z_raw[:, None]) @ rig.R1[2]
         return rig.fx_baseline / z_rect, smooth
 
@@ -120,8 +129,8 @@ def kimera_match(left: np.ndarray, right: np.ndarray, pts: np.ndarray, fx_b: flo
         sx0 = x + tw // 2 + 2 - stripe_w + 1
         if x0 < 0 or y0 < 0 or x0 + tw > w or y0 + th > h or sx0 < 0:
             continue
-        templ = left[y0:y0 + th, x0:x0 + tw]
-        stripe = right[y0:y0 + th, sx0:x + tw // 2 + 3]
+        templ = left[y0 : y0 + th, x0 : x0 + tw]
+        stripe = right[y0 : y0 + th, sx0 : x + tw // 2 + 3]
         res = cv2.matchTemplate(stripe, templ, cv2.TM_SQDIFF)
         cv2.normalize(res, res, 0, 1, cv2.NORM_MINMAX)
         loc = int(np.argmin(res[0]))
@@ -160,27 +169,39 @@ def bench_stereo(data: Rendered, frames: list[int], repeats: int) -> list[dict[s
     rows = []
     for name, s in stats.items():
         err = np.concatenate(s["err"])
-        rows.append({
-            "matcher": name,
-            "points": str(s["n"]),
-            "valid %": f"{100 * np.concatenate(s['valid']).mean():.1f}",
-            "median err px": f"{np.median(err):.3f}",
-            "p95 err px": f"{np.percentile(err, 95):.2f}",
-            "gross >1px % of valid": f"{100 * np.mean(err > 1):.2f}",
-            "ms / 300 pts": f"{np.median(s['ms']):.1f}",
-        })
+        rows.append(
+            {
+                "matcher": name,
+                "points": str(s["n"]),
+                "valid %": f"{100 * np.concatenate(s['valid']).mean():.1f}",
+                "median err px": f"{np.median(err):.3f}",
+                "p95 err px": f"{np.percentile(err, 95):.2f}",
+                "gross >1px % of valid": f"{100 * np.mean(err > 1):.2f}",
+                "ms / 300 pts": f"{np.median(s['ms']):.1f}",
+            }
+        )
     return rows
 
 
 # ---------------------------------------------------------------------------- frontend
-def run_frontend(rig: StereoRig, frames, config: FrontendConfig | None = None):
-    """frames: iterable of (stamp_ns, left, right, R_body_prev_cur) -> list of outputs."""
+def run_frontend(
+    rig: StereoRig, frames, config: FrontendConfig | None = None
+) -> tuple[list[FrontendOutput], np.ndarray]:
+    """frames: iterable of (stamp_ns, left, right, R_body_prev_cur) -> (outputs, CPU ms per
+    frame); process CPU time is inflated less than wall time by a loaded machine."""
     fe = StereoFrontend(rig, config)
-    return [fe.process(s, left, right, R) for s, left, right, R in frames]
+    outs, cpu = [], []
+    for s, left, right, R in frames:
+        c0 = time.process_time()
+        outs.append(fe.process(s, left, right, R))
+        cpu.append(1e3 * (time.process_time() - c0))
+    return outs, np.array(cpu)
 
 
-def timing_row(name: str, outs: list[FrontendOutput]) -> dict[str, str]:
+def timing_row(name: str, run: tuple[list[FrontendOutput], np.ndarray]) -> dict[str, str]:
+    outs, cpu_all = run
     t = np.array([o.timing_ms for o in outs[1:]])  # frame 0 includes one-off set-up
+    cpu = cpu_all[1:]
     kf = np.array([o.is_keyframe for o in outs[1:]])
     valid_stereo = [o.n_stereo_inliers / max(len(o.landmark_ids), 1) for o in outs if o.is_keyframe]
     return {
@@ -193,14 +214,16 @@ def timing_row(name: str, outs: list[FrontendOutput]) -> dict[str, str]:
         "KF mean ms": f"{t[kf].mean():.1f}" if kf.any() else "-",
         "KF p95 ms": f"{np.percentile(t[kf], 95):.1f}" if kf.any() else "-",
         "non-KF mean ms": f"{t[~kf].mean():.1f}" if (~kf).any() else "-",
+        "CPU ms mean": f"{cpu.mean():.1f}",
+        "CPU KF / non-KF": f"{cpu[kf].mean():.1f} / {cpu[~kf].mean():.1f}",
         "stereo valid %": f"{100 * np.mean(valid_stereo):.0f}",
     }
 
 
-def best_run(rig, frames, repeats: int, config=None) -> list[FrontendOutput]:
+def best_run(rig, frames, repeats: int) -> tuple[list[FrontendOutput], np.ndarray]:
     """The run with the lowest mean frame time (the machine is shared)."""
-    runs = [run_frontend(rig, frames, config) for _ in range(repeats)]
-    return min(runs, key=lambda outs: np.mean([o.timing_ms for o in outs[1:]]))
+    runs = [run_frontend(rig, frames) for _ in range(repeats)]
+    return min(runs, key=lambda run: np.mean([o.timing_ms for o in run[0][1:]]))
 
 
 def euroc_frames(root: Path):
@@ -232,8 +255,16 @@ def accuracy_row(name: str, data: Rendered, idx: list[int], outs) -> dict[str, s
         errs.append(np.linalg.norm(o1.t_lkf_cur - T[:3, 3]) / max(np.linalg.norm(T[:3, 3]), 1e-9))
     for a, b in itertools.pairwise(outs):
         carried.append(b.n_tracked / max(len(a.landmark_ids), 1))
-    mono_ok = np.mean([o.mono_status in (TrackingStatus.VALID, TrackingStatus.LOW_DISPARITY)
-                       for _, o in kfs[1:]]) if len(kfs) > 1 else float("nan")
+    mono_ok = (
+        np.mean(
+            [
+                o.mono_status in (TrackingStatus.VALID, TrackingStatus.LOW_DISPARITY)
+                for _, o in kfs[1:]
+            ]
+        )
+        if len(kfs) > 1
+        else float("nan")
+    )
     return {
         "run": name,
         "KFs": str(len(kfs)),
@@ -256,24 +287,36 @@ def main(argv: list[str] | None = None) -> int:
     times = 4.0 + 0.05 * np.arange(args.frames)  # moving part of the synthetic trajectory
     t0 = time.perf_counter()
     data = Rendered(args.scene, args.seed, times)
-    print(f"rendered {args.frames} stereo frames ({args.scene}, seed {args.seed}) in "
-          f"{time.perf_counter() - t0:.1f} s")
-    print_table("Sparse stereo matching vs rendered depth (smooth-depth GFTT corners, 752x480)",
-                bench_stereo(data, list(range(0, args.frames, max(args.frames // 8, 1))),
-                             args.repeats))
+    print(
+        f"rendered {args.frames} stereo frames ({args.scene}, seed {args.seed}) in "
+        f"{time.perf_counter() - t0:.1f} s"
+    )
+    print_table(
+        "Sparse stereo matching vs rendered depth (smooth-depth GFTT corners, 752x480)",
+        bench_stereo(data, list(range(0, args.frames, max(args.frames // 8, 1))), args.repeats),
+    )
 
     rows = []
     for stride in (1, 3):
         idx = list(range(0, args.frames, stride))
         for use_imu in (True, False):
-            frames = [(int(data.stamps_ns[k]), data.left[k], data.right[k],
-                       data.R_body(p, k) if (use_imu and i > 0) else None)
-                      for i, (p, k) in enumerate(zip([idx[0], *idx[:-1]], idx, strict=True))]
-            outs = run_frontend(data.rig, frames)
+            frames = [
+                (
+                    int(data.stamps_ns[k]),
+                    data.left[k],
+                    data.right[k],
+                    data.R_body(p, k) if (use_imu and i > 0) else None,
+                )
+                for i, (p, k) in enumerate(zip([idx[0], *idx[:-1]], idx, strict=True))
+            ]
+            outs, _ = run_frontend(data.rig, frames)
             name = f"{'IMU rotation' if use_imu else 'no IMU'}, every {stride}. frame"
             rows.append(accuracy_row(name, data, idx, outs))
-    print_table(f"Frontend on the rendered {args.scene} sequence: KF-to-KF stereo-RANSAC "
-                "translation vs ground truth", rows)
+    print_table(
+        f"Frontend on the rendered {args.scene} sequence: KF-to-KF stereo-RANSAC "
+        "translation vs ground truth",
+        rows,
+    )
 
     timing = []
     if args.euroc.exists():
@@ -281,11 +324,14 @@ def main(argv: list[str] | None = None) -> int:
         timing.append(timing_row(f"EuRoC {args.euroc.name}", best_run(rig, frames, args.repeats)))
     else:
         print(f"\n(EuRoC data not found at {args.euroc}: skipped)")
-    frames = [(int(data.stamps_ns[k]), data.left[k], data.right[k],
-               data.R_body(k - 1, k) if k else None) for k in range(args.frames)]
+    frames = [
+        (int(data.stamps_ns[k]), data.left[k], data.right[k], data.R_body(k - 1, k) if k else None)
+        for k in range(args.frames)
+    ]
     timing.append(timing_row(f"rendered {args.scene}", best_run(data.rig, frames, args.repeats)))
-    print_table("Frontend time per frame (752x480, default config; best of "
-                f"{args.repeats} runs)", timing)
+    print_table(
+        f"Frontend time per frame (752x480, default config; best of {args.repeats} runs)", timing
+    )
     return 0
 
 

@@ -9,7 +9,9 @@ Usage::
 per frame, memory, MB per m^2 and the mean distance between the two meshes. ``--euroc``: a
 synthetic EuRoC-format sequence with depth0 / semantic0 / gt_labeled_points.npz (from
 ``chimera synth``); reports time per 752x480 frame and accuracy against the ground-truth
-points (RMSE, completeness, semantic accuracy, mIoU). Open3D (``open3d-cpu==0.19.0``:
+points (RMSE, completeness, semantic accuracy, mIoU) for depth0 and (``--stereo``) SGBM depth
+with ground-truth poses, and SGBM depth with ``--trajectory`` poses (aligned onto the ground
+truth first, as for ATE). Open3D (``open3d-cpu==0.19.0``:
 ScalableTSDFVolume; 0.20: VoxelBlockGrid) is optional: its column is skipped when it is not
 importable. Both run on ``--threads`` cores (OpenMP / TBB limited before the import); Chimera's
 integrator is single-threaded. Timings on a shared machine are noisy: compare within one run.
@@ -36,6 +38,7 @@ class Run:
 
     name: str
     integrate_ms: list[float] = field(default_factory=list)
+    cpu_ms: list[float] = field(default_factory=list)
     mesh_s: float = 0.0
     vertices: np.ndarray | None = None
     faces: np.ndarray | None = None
@@ -49,6 +52,7 @@ class Run:
             "method": self.name,
             "ms/frame mean": f"{ms.mean():.1f}",
             "ms/frame p95": f"{np.percentile(ms, 95):.1f}",
+            "CPU ms/frame": f"{np.mean(self.cpu_ms):.1f}" if self.cpu_ms else "-",
             "mesh s": f"{self.mesh_s:.2f}",
             "vertices": f"{len(self.vertices) if self.vertices is not None else 0}",
             "memory MB": f"{self.memory_mb:.1f}" if self.memory_mb is not None else "-",
@@ -165,7 +169,9 @@ def run_chimera(frames, cfg, label_ids, name: str) -> tuple[Run, object]:
     integ = TsdfIntegrator(cfg, label_ids)
     run = Run(name)
     for f in frames:
-        run.integrate_ms.append(integrate(integ, f).seconds * 1e3)
+        st = integrate(integ, f)
+        run.integrate_ms.append(st.seconds * 1e3)
+        run.cpu_ms.append(st.cpu_seconds * 1e3)
     t0 = time.perf_counter()
     mesh = extract_mesh(integ.grid, integ.class_ids, cfg.mesh_min_weight)
     run.mesh_s = time.perf_counter() - t0
@@ -236,12 +242,26 @@ def bench_rgbd(args, o3d) -> None:
         print("\n" + extra)
 
 
+def aligned_estimate(gt, path: Path):
+    """An odometry TUM file rigidly aligned onto the ground truth (as for ATE) and its ATE RMSE.
+
+    The estimate lives in its own world frame; the map is scored in the ground-truth frame.
+    """
+    from chimera.eval.trajectory_metrics import ate
+    from chimera.io.trajectory import Trajectory
+    from chimera.io.tum import read_tum
+
+    est = read_tum(path)
+    errors = ate(gt, est, align="se3")
+    rmse = float(np.sqrt(np.mean(errors.errors**2)))
+    return Trajectory.from_poses(est.stamps, errors.alignment @ est.poses), rmse
+
+
 def bench_euroc(args, o3d) -> None:
     import cv2
 
     from chimera.eval.map_metrics import evaluate_map
     from chimera.io.euroc import EurocDataset, ns_to_seconds
-    from chimera.io.tum import read_tum
     from chimera.semantics import MappingConfig, RawDepth, StereoDepth, interpolate_poses
 
     ds = EurocDataset.open(args.euroc)
@@ -249,8 +269,15 @@ def bench_euroc(args, o3d) -> None:
         print(f"{args.euroc}: no depth0, skipping the synthetic benchmark", file=sys.stderr)
         return
     gt = ds.gt_points()
-    traj = read_tum(args.trajectory) if args.trajectory else ds.ground_truth.trajectory()
-    poses, ok = interpolate_poses(traj, ns_to_seconds(ds.stereo_stamps_ns))
+    stamps = ns_to_seconds(ds.stereo_stamps_ns)
+    gt_traj = ds.ground_truth.trajectory()
+    gt_poses, ok = interpolate_poses(gt_traj, stamps)
+    pose_sets = {"GT poses": gt_poses}
+    if args.trajectory:
+        est, rmse = aligned_estimate(gt_traj, args.trajectory)
+        est_poses, est_ok = interpolate_poses(est, stamps)
+        ok &= est_ok
+        pose_sets[f"{args.trajectory.name} (ATE {rmse * 100:.1f} cm)"] = est_poses
     cam = ds.cam0
     K = cam.K
     w, h = cam.resolution
@@ -258,33 +285,38 @@ def bench_euroc(args, o3d) -> None:
     mapx, mapy = cv2.initUndistortRectifyMap(K, cam.distortion, None, K, (w, h), cv2.CV_32FC1)
     raw = RawDepth(cam)
     cfg = MappingConfig(voxel_size=args.voxel, max_ray_length=args.depth_max)
-    stereo = StereoDepth(ds.cam0, ds.cam1, cfg) if args.stereo else None
-    frames, stereo_frames = [], []
+    stereo = StereoDepth(ds.cam0, ds.cam1, cfg) if args.stereo or args.trajectory else None
+    depth_frames, stereo_frames = [], []
     idx = [k for k in range(0, len(ds), args.stride) if ok[k]][: args.max_frames]
     for k in idx:
         f = ds.frame(k)
-        T = poses[k] @ cam.T_BS
-        depth_pinhole = cv2.remap(f.depth, mapx, mapy, cv2.INTER_NEAREST)
         df = raw(f.depth, f.semantic, f.left)
-        frames.append(
-            {"depth": df.depth, "rays": df.rays, "labels": df.labels, "gray": df.intensity,
-             "T": T, "depth_pinhole": depth_pinhole}
+        depth_frames.append(
+            {"k": k, "depth": df.depth, "rays": df.rays, "labels": df.labels,
+             "gray": df.intensity,
+             "depth_pinhole": cv2.remap(f.depth, mapx, mapy, cv2.INTER_NEAREST)}
         )  # fmt: skip
         if stereo is not None:
             sf = stereo(f.left, f.right, f.semantic)
             stereo_frames.append(
-                {"depth": sf.depth, "rays": sf.rays, "labels": sf.labels, "gray": sf.intensity,
-                 "T": T}
+                {"k": k, "depth": sf.depth, "rays": sf.rays, "labels": sf.labels,
+                 "gray": sf.intensity}
             )  # fmt: skip
+
+    def posed(frames, poses):
+        return [{**f, "T": poses[f["k"]] @ cam.T_BS} for f in frames]
+
     label_ids = ds.labels.ids if ds.labels is not None else None
     names = dict(zip(ds.labels.ids.tolist(), ds.labels.names, strict=True)) if ds.labels else None
-    pose_src = "given trajectory" if args.trajectory else "GT poses"
-    runs = [run_chimera(frames, cfg, label_ids, f"Chimera depth0, {pose_src} (1 core)")[0]]
-    if stereo_frames:
-        runs.append(
-            run_chimera(stereo_frames, cfg, label_ids, f"Chimera SGBM stereo, {pose_src}")[0]
-        )
+    runs = [
+        run_chimera(posed(depth_frames, gt_poses), cfg, label_ids, "Chimera depth0, GT poses")[0]
+    ]
+    for src, poses in pose_sets.items():
+        if stereo_frames:
+            frames = posed(stereo_frames, poses)
+            runs.append(run_chimera(frames, cfg, label_ids, f"Chimera SGBM stereo, {src}")[0])
     if o3d is not None:
+        frames = posed(depth_frames, gt_poses)
         runs.append(run_open3d(o3d, frames, args.voxel, cfg.truncation, args.depth_max, K, (h, w)))
     rows = []
     for r in runs:
@@ -296,12 +328,11 @@ def bench_euroc(args, o3d) -> None:
             row["sem. acc %"] = f"{m.semantic_accuracy * 100:.1f}" if m.semantic_accuracy else "-"
             row["mIoU %"] = f"{m.miou * 100:.1f}" if m.miou else "-"
         rows.append(row)
-    print_table(
-        f"{Path(args.euroc).name}: {len(frames)} frames {w}x{h}, voxel {args.voxel} m", rows
-    )
+    print_table(f"{Path(args.euroc).name}: {len(idx)} frames {w}x{h}, voxel {args.voxel} m", rows)
     print(
         "\nChimera times cover integration of depth + labels + intensity from the raw "
-        "(distorted) pixels; Open3D's cover its integrate call on pre-undistorted depth."
+        "(distorted) pixels (SGBM itself not included); Open3D's cover its integrate call on "
+        "pre-undistorted depth. Completeness counts every GT point, seen or not."
     )
 
 
@@ -309,7 +340,9 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--rgbd", type=Path, default=DEFAULT_RGBD)
     p.add_argument("--euroc", type=Path, default=None)
-    p.add_argument("--trajectory", type=Path, default=None, help="TUM body poses for --euroc")
+    p.add_argument(
+        "--trajectory", type=Path, default=None, help="TUM odometry body poses for --euroc"
+    )
     p.add_argument("--stereo", action="store_true", help="also map --euroc from SGBM stereo")
     p.add_argument("--voxel", type=float, default=0.05)
     p.add_argument("--depth-max", type=float, default=5.0)

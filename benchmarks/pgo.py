@@ -43,7 +43,7 @@ OPTIMUM = {
 }
 BASELINES = [("gtsam-lm", "odometry"), ("gtsam-gn", "odometry"), ("gtsam-lm", "chordal")]
 
-console = Console()
+console = Console(width=180)
 
 
 def _fmt_result(F: float | None, cert: bool | None, t: float | None, t_ref: float) -> list[str]:
@@ -54,15 +54,17 @@ def _fmt_result(F: float | None, cert: bool | None, t: float | None, t_ref: floa
 
 
 def bench_files(names: list[str], repeat: int, baselines: bool) -> None:
-    table = Table(title="SE-Sync vs GTSAM (time: seconds, ratio to SE-Sync)", title_justify="left")
-    for col in ["file", "poses", "edges", "F sesync", "cert", "t sesync", "C++", "x C++",
-                "MATLAB/x"]:
-        table.add_column(col, justify="left" if col == "file" else "right", no_wrap=True)
-    if baselines:
-        for solver, init in BASELINES:
-            tag = f"{solver[6:].upper()} {init[:4]}"
-            for col in (f"F {tag}", "cert", f"t {tag}"):
-                table.add_column(col, justify="right", no_wrap=True)
+    main = Table(title="SE-Sync vs the reference implementations (seconds)", title_justify="left")
+    for col in ["file", "poses", "edges", "F sesync", "cert", "t sesync", "C++", "t / C++",
+                "MATLAB / t"]:
+        main.add_column(col, justify="left" if col == "file" else "right", no_wrap=True)
+    base = Table(title="GTSAM baselines: F, certified, time (ratio to SE-Sync)",
+                 title_justify="left")
+    base.add_column("file", no_wrap=True)
+    for solver, init in BASELINES:
+        tag = f"{solver[6:].upper()} {init}"
+        for col in (f"F {tag}", "cert", "time"):
+            base.add_column(col, justify="right", no_wrap=True)
     for name in names:
         path = DATA / f"{name}.g2o"
         if not path.exists():
@@ -72,27 +74,28 @@ def bench_files(names: list[str], repeat: int, baselines: bool) -> None:
         runs = [solve(graph) for _ in range(repeat)]
         t_se = statistics.median(r.time_s for r in runs)
         se = runs[-1]
-        cpp = CPP_S.get(name)
-        mat = MATLAB_S.get(name)
-        opt = OPTIMUM.get(name)
+        cpp, mat, opt = CPP_S.get(name), MATLAB_S.get(name), OPTIMUM.get(name)
         match = "" if opt is None else (" =" if f"{se.objective:.5g}" == f"{opt:.5g}" else " ≠")
-        row = [
+        main.add_row(
             name, str(graph.num_poses), str(graph.num_edges), f"{se.objective:.7g}{match}",
             "[green]yes[/]" if se.certified else "[red]no[/]", f"{t_se:.3f}",
             "" if cpp is None else f"{cpp:.3f}", "" if cpp is None else f"{t_se / cpp:.2f}",
-            "" if mat is None else f"{mat / t_se:.1f}x faster",
-        ]
+            "" if mat is None else f"{mat / t_se:.1f}",
+        )
         if baselines:
+            row = [name]
             for solver, init in BASELINES:
                 try:
                     r = solve(graph, solver=solver, init=init)
                     row += _fmt_result(r.objective, r.certified, r.time_s, t_se)
                 except ChimeraError:
                     row += _fmt_result(None, None, None, t_se)
-        table.add_row(*row)
-        console.print(f"done {name}: sesync {t_se:.3f} s", style="dim")
-    console.print(table)
+            base.add_row(*row)
+        console.print(f"done {name}: sesync {t_se:.3f} s {se.times}", style="dim")
+    console.print(main)
     console.print("'=': F equals the published optimum to 5 significant digits.")
+    if baselines:
+        console.print(base)
 
 
 def _scale_child(n: int) -> None:

@@ -12,7 +12,7 @@ from typer.testing import CliRunner
 from chimera.cli import app
 from chimera.errors import ChimeraError, DataError
 from chimera.eval import evaluate_map, evaluate_map_files
-from chimera.eval.map_metrics import labels_from_colors, semantic_scores
+from chimera.eval.map_metrics import labels_from_colors, load_gt_points, semantic_scores
 from chimera.io.ply import write_ply
 
 STEP = 0.02  # the ground-truth surface grid spacing
@@ -128,3 +128,21 @@ def test_cli_eval_map_writes_json(tmp_path: Path) -> None:
     assert data["completeness"] == 1.0 and data["accuracy_rmse"] == pytest.approx(0.0, abs=1e-6)
     assert data["miou"] == pytest.approx((1200 / 1250 + 1300 / 1350) / 2, rel=1e-6)
     assert set(data["class_iou"]) == {"1:wall", "2:floor"}
+
+
+def test_synthetic_dataset_truth_scores_perfectly(tmp_path: Path) -> None:
+    """The generator's labelled points and label colours, written as a mesh, score 100 %."""
+    from chimera.datasets import generate
+    from chimera.io.euroc import read_labels_csv
+
+    root = generate(tmp_path / "ds", duration=0.5, seed=1, scale=0.05).path
+    npz, labels_csv = root / "semantics/gt_labeled_points.npz", root / "semantics/labels.csv"
+    points, labels = load_gt_points(npz)
+    table = read_labels_csv(labels_csv)
+    write_ply(tmp_path / "truth.ply", points, colors=table.color_lut()[labels])
+    m = evaluate_map_files(tmp_path / "truth.ply", npz, labels_csv)
+    assert m.accuracy_rmse == 0.0 and m.precision == 1.0 and m.completeness == 1.0
+    assert m.unmatched_colors == 0
+    assert m.semantic_accuracy == 1.0 and m.miou == 1.0
+    assert m.semantic_points == int(np.sum(labels != 0)) > 0
+    assert len(m.class_iou) >= 3

@@ -13,7 +13,7 @@ import pytest
 from typer.testing import CliRunner
 
 from chimera.cli import app, main
-from chimera.errors import ChimeraError
+from chimera.errors import ChimeraError, DataError
 from chimera.eval import ate, load_trajectory, rpe
 from chimera.geometry import make_pose, rotation_angle, so3_exp
 from chimera.io import Trajectory, read_tum, write_tum
@@ -143,12 +143,32 @@ def test_real_tum_ground_truth_rigidly_moved(shared_data) -> None:
     assert ate(gt, est, align="none").stats["rmse"] > 1.0
 
 
+def test_euroc_csv_as_ground_truth(shared_data, tmp_path: Path) -> None:
+    csv = shared_data("euroc_extras", "V1_02_medium_state_groundtruth_estimate0.csv")
+    gt = load_trajectory(csv)
+    est = Trajectory(gt.stamps[::20], gt.positions[::20] + 0.01, gt.quats_wxyz[::20])
+    write_tum(tmp_path / "est.tum", est)
+    r = ate(gt, read_tum(tmp_path / "est.tum"), align="none")
+    assert r.pairs == len(est)
+    np.testing.assert_allclose(r.errors, 0.01 * np.sqrt(3), rtol=1e-6)
+
+
+def test_dataset_folder_without_ground_truth_is_a_clear_error(tmp_path: Path) -> None:
+    (tmp_path / "mav0" / "cam0").mkdir(parents=True)
+    with pytest.raises(DataError, match="no ground truth"):
+        load_trajectory(tmp_path)
+
+
 def test_euroc_folder_as_ground_truth(euroc_micro: Path, tmp_path: Path) -> None:
     gt = load_trajectory(euroc_micro)
+    assert len(gt) == 28712 and gt.duration > 140.0  # V1_01's full 200 Hz ground truth
     est = transformed(gt, RIGID)
-    write_tum(tmp_path / "est.tum", est)
+    write_tum(
+        tmp_path / "est.tum",
+        Trajectory(est.stamps[::10], est.positions[::10], est.quats_wxyz[::10]),
+    )
     r = ate(gt, read_tum(tmp_path / "est.tum"), align="se3")
-    assert r.pairs == len(gt)
+    assert r.pairs == len(range(0, len(gt), 10))
     assert r.stats["max"] < 1e-6
 
 

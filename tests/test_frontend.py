@@ -40,8 +40,11 @@ class Sequence:
 
 def _calibration(cam) -> CameraCalibration:
     return CameraCalibration(
-        np.asarray(cam.T_BS), np.array(cam.intrinsics), np.array(cam.distortion),
-        (cam.width, cam.height), cam.rate_hz,
+        np.asarray(cam.T_BS),
+        np.array(cam.intrinsics),
+        np.array(cam.distortion),
+        (cam.width, cam.height),
+        cam.rate_hz,
     )
 
 
@@ -80,8 +83,9 @@ def moving() -> Sequence:
     return _render_sequence(3.5 + 0.05 * np.arange(20))
 
 
-def _run(seq: Sequence, frontend: StereoFrontend, use_imu: bool = True,
-         frames: range | None = None) -> list[tuple[int, FrontendOutput]]:
+def _run(
+    seq: Sequence, frontend: StereoFrontend, use_imu: bool = True, frames: range | None = None
+) -> list[tuple[int, FrontendOutput]]:
     outs = []
     prev = None
     for k in frames if frames is not None else range(len(seq.stamps_ns)):
@@ -108,8 +112,12 @@ def _check_depth(seq: Sequence, k: int, out: FrontendOutput) -> np.ndarray:
     xi = np.clip(np.rint(px).astype(int), 1, [depth.shape[1] - 2, depth.shape[0] - 2])
     nb = np.stack([depth[xi[:, 1] + dy, xi[:, 0] + dx] for dy in (-1, 0, 1) for dx in (-1, 0, 1)])
     smooth = (nb.min(0) > 0) & (np.ptp(nb, axis=0) < 0.03 * nb.mean(0))
-    z_true = cv2.remap(depth, px[:, 0].astype(np.float32)[None], px[:, 1].astype(np.float32)[None],
-                       cv2.INTER_LINEAR)[0]
+    z_true = cv2.remap(
+        depth,
+        px[:, 0].astype(np.float32)[None],
+        px[:, 1].astype(np.float32)[None],
+        cv2.INTER_LINEAR,
+    )[0]
     return (np.abs(p_raw[:, 2] - z_true) / z_true)[smooth]
 
 
@@ -121,8 +129,11 @@ def test_tracks_stereo_and_ransac_on_rendered_motion(moving: Sequence) -> None:
     assert 4 <= len(kfs) <= 6
     assert np.all(np.diff(stamps) >= 0.2e9 - 1)
     # KLT keeps nearly every track from frame to frame.
-    carried = [o.n_tracked / max(len(outs[i - 1][1].landmark_ids), 1) for i, (_, o) in
-               enumerate(outs) if i > 0]
+    carried = [
+        o.n_tracked / max(len(outs[i - 1][1].landmark_ids), 1)
+        for i, (_, o) in enumerate(outs)
+        if i > 0
+    ]
     assert np.median(carried) > 0.9
     for (k0, o0), (k1, o1) in itertools.pairwise(kfs):
         assert o1.mono_status is TrackingStatus.VALID
@@ -163,8 +174,9 @@ def test_without_imu_uses_five_point_and_arun(moving: Sequence) -> None:
 def test_dropped_frames_keep_tracking_with_rotation_prediction(moving: Sequence) -> None:
     fe = StereoFrontend(moving.rig, HALF_RES)
     outs = _run(moving, fe, frames=range(0, 20, 3))  # 2 of every 3 frames dropped
-    tracked = [o.n_tracked / len(outs[i - 1][1].landmark_ids) for i, (_, o) in
-               enumerate(outs) if i > 0]
+    tracked = [
+        o.n_tracked / len(outs[i - 1][1].landmark_ids) for i, (_, o) in enumerate(outs) if i > 0
+    ]
     assert np.median(tracked) > 0.7
     assert all(o.mono_status is TrackingStatus.VALID for _, o in _keyframes(outs)[1:])
 
@@ -185,6 +197,7 @@ def test_missing_right_image_and_blank_frames(moving: Sequence) -> None:
     assert np.isnan(outs[4].stereo_meas[:, 1]).all() and len(outs[4].landmark_ids) > 50
     assert outs[4].right_rect is None and outs[4].left_rect.shape == seq.left[4].shape
     assert outs[0].right_rect.shape == seq.right[0].shape
+    assert all(o.left_rect is None and o.right_rect is None for o in outs if not o.is_keyframe)
     assert outs[6].is_keyframe  # tracks lost: immediate keyframe
     blank_kfs = [o for o in outs[6:12] if o.is_keyframe]
     assert all(o.mono_status is TrackingStatus.FEW_MATCHES for o in blank_kfs)
@@ -206,8 +219,12 @@ def test_static_camera_reports_low_disparity_and_waits() -> None:
 
 
 def test_max_keyframe_interval_and_forced_keyframes(moving: Sequence) -> None:
-    fe = StereoFrontend(moving.rig, HALF_RES.model_copy(update={"min_keyframe_interval_s": 10.0,
-                                                                 "max_keyframe_interval_s": 0.3}))
+    fe = StereoFrontend(
+        moving.rig,
+        HALF_RES.model_copy(
+            update={"min_keyframe_interval_s": 10.0, "max_keyframe_interval_s": 0.3}
+        ),
+    )
     kfs = [k for k, _ in _keyframes(_run(moving, fe, frames=range(8)))]
     assert kfs == [0, 6]
     fe.force_keyframe()
@@ -256,3 +273,50 @@ def test_real_euroc_frames(euroc_micro) -> None:
         assert np.mean((z > 0.5) & (z < 10)) > 0.95
         raw = o.keypoints_raw
         assert np.all((raw >= 0) & (raw < [752, 480]))
+
+
+def test_wrong_gyro_bias_falls_back_to_vision(moving: Sequence) -> None:
+    """A 0.1 rad/s gyro bias (unknown before initialization) turns the IMU rotation into a
+    ~1 deg error per keyframe; the 2-point RANSAC would then kill good tracks. The frontend
+    notices the low inlier ratio and uses 5-point + Arun instead."""
+    fe = StereoFrontend(moving.rig, HALF_RES)
+    bias_rot = so3_exp(np.array([0.0, 0.0, 0.1 * 0.05]))  # body z, per 50 ms frame
+    outs = []
+    for k in range(20):
+        R = moving.R_body_prev_cur(k)
+        outs.append(
+            fe.process(
+                int(moving.stamps_ns[k]),
+                moving.left[k],
+                moving.right[k],
+                None if R is None else R @ bias_rot,
+            )
+        )
+    kfs = [(k, o) for k, o in zip(range(20), outs, strict=True) if o.is_keyframe]
+    for (k0, _), (k1, o1) in itertools.pairwise(kfs):
+        assert o1.mono_status is TrackingStatus.VALID
+        assert o1.n_mono_inliers > 0.9 * o1.n_tracked
+        T_true = invert_pose(moving.T_W_Lrect(k0)) @ moving.T_W_Lrect(k1)
+        assert np.degrees(rotation_angle(o1.R_lkf_cur.T @ T_true[:3, :3])) < 0.15
+        assert np.linalg.norm(o1.t_lkf_cur - T_true[:3, 3]) < 0.01
+
+
+def test_old_tracks_expire_gradually(moving: Sequence) -> None:
+    """All first-keyframe features reach the age limit together; they are retired a few per
+    keyframe so no keyframe loses every multi-view landmark at once."""
+
+    def continuing(cap: int) -> tuple[list[int], list[int]]:
+        cfg = HALF_RES.model_copy(
+            update={"max_track_age_keyframes": 2, "max_expired_tracks_per_keyframe": cap}
+        )
+        kfs = _keyframes(_run(moving, StereoFrontend(moving.rig, cfg)))
+        first_ids = set(kfs[0][1].landmark_ids.tolist())
+        alive = [len(first_ids & set(o.landmark_ids.tolist())) for _, o in kfs]
+        return alive, [len(o.landmark_ids) - o.n_new_features for _, o in kfs[1:]]
+
+    alive, cont = continuing(40)
+    assert min(cont) > 100  # every keyframe keeps many tracks with earlier observations
+    assert alive[-1] < 0.5 * alive[1]  # the old ones do expire, at most ~40 per keyframe
+    assert np.all(-np.diff(alive)[1:] <= 40 + 30)  # (+ tracks leaving the view)
+    _, cont_all_at_once = continuing(10_000)
+    assert cont_all_at_once[1] < 40

@@ -42,8 +42,9 @@ def _noisy_rays(rng, p: np.ndarray, sigma_px: float) -> np.ndarray:
 
 def _corrupt(rng, x: np.ndarray, outlier: np.ndarray) -> np.ndarray:
     x = x.copy()
-    x[outlier, :2] += rng.uniform(15, 40, (outlier.sum(), 2)) / FOCAL * rng.choice([-1, 1], (
-        outlier.sum(), 2))
+    x[outlier, :2] += (
+        rng.uniform(15, 40, (outlier.sum(), 2)) / FOCAL * rng.choice([-1, 1], (outlier.sum(), 2))
+    )
     return x
 
 
@@ -92,8 +93,15 @@ def _stereo_problem(seed: int):
     s_ref = rig.project(p_ref) + rng.normal(0, 0.3, (len(p_ref), 3))
     s_cur = rig.project(wrong) + rng.normal(0, 0.3, (len(p_cur), 3))
     J_ref, J_cur = rig.backproject_jacobian(s_ref), rig.backproject_jacobian(s_cur)
-    return (rig.backproject(*s_ref.T), rig.backproject(*s_cur.T),
-            stereo_covariances(J_ref, 0.5), stereo_covariances(J_cur, 0.5), R, t, outlier)
+    return (
+        rig.backproject(*s_ref.T),
+        rig.backproject(*s_cur.T),
+        stereo_covariances(J_ref, 0.5),
+        stereo_covariances(J_cur, 0.5),
+        R,
+        t,
+        outlier,
+    )
 
 
 def _distinguishable(q_ref, q_cur, c_ref, c_cur, R, t, outlier) -> np.ndarray:

@@ -25,7 +25,10 @@ def _shift(img: np.ndarray, disparity: float) -> np.ndarray:
     M = np.float32([[1, 0, disparity], [0, 1, 0]])
     h, w = img.shape
     return cv2.warpAffine(
-        img, M, (w, h), flags=cv2.INTER_CUBIC | cv2.WARP_INVERSE_MAP,
+        img,
+        M,
+        (w, h),
+        flags=cv2.INTER_CUBIC | cv2.WARP_INVERSE_MAP,
         borderMode=cv2.BORDER_REFLECT,
     )
 
@@ -144,8 +147,11 @@ def test_against_rendered_depth() -> None:
 
     def calib(c):
         return CameraCalibration(
-            np.asarray(c.T_BS), np.array(c.intrinsics), np.array(c.distortion),
-            (c.width, c.height), c.rate_hz,
+            np.asarray(c.T_BS),
+            np.array(c.intrinsics),
+            np.array(c.distortion),
+            (c.width, c.height),
+            c.rate_hz,
         )
 
     rig = StereoRig.from_calibration(calib(EUROC_CAM0), calib(EUROC_CAM1))
@@ -164,8 +170,12 @@ def test_against_rendered_depth() -> None:
     nbhd = np.stack([depth[xi[:, 1] + dy, xi[:, 0] + dx] for dy in (-1, 0, 1) for dx in (-1, 0, 1)])
     smooth = (nbhd.min(0) > 0) & (np.ptp(nbhd, axis=0) < 0.02 * nbhd.mean(0))
     rays = cv2.undistortPoints(raw.reshape(-1, 1, 2), rig.K_left, rig.dist_left).reshape(-1, 2)
-    z_raw = cv2.remap(depth, raw[:, 0].astype(np.float32)[None], raw[:, 1].astype(np.float32)[None],
-                      cv2.INTER_LINEAR)[0]
+    z_raw = cv2.remap(
+        depth,
+        raw[:, 0].astype(np.float32)[None],
+        raw[:, 1].astype(np.float32)[None],
+        cv2.INTER_LINEAR,
+    )[0]
     z_rect = (np.column_stack([rays, np.ones(len(rays))]) * z_raw[:, None]) @ rig.R1[2]
     err = (pts[:, 0] - uR) - rig.fx_baseline / z_rect
     valid = status == StereoStatus.VALID
@@ -173,5 +183,9 @@ def test_against_rendered_depth() -> None:
     assert np.median(np.abs(err[valid & smooth])) < 0.2
     assert np.mean(np.abs(err[valid & smooth]) < 1.0) > 0.98
     # Depth in the room is plausible and matches the rendered depth.
-    assert np.all(np.abs(rig.fx_baseline / (pts[valid & smooth, 0] - uR[valid & smooth])
-                         - z_rect[valid & smooth]) < 0.15 * z_rect[valid & smooth])
+    assert np.all(
+        np.abs(
+            rig.fx_baseline / (pts[valid & smooth, 0] - uR[valid & smooth]) - z_rect[valid & smooth]
+        )
+        < 0.15 * z_rect[valid & smooth]
+    )

@@ -29,8 +29,11 @@ def small(tmp_path_factory) -> Path:
 
 
 def _digests(root: Path) -> dict[str, str]:
-    return {str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
-            for p in sorted(root.rglob("*")) if p.is_file()}
+    return {
+        str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
+        for p in sorted(root.rglob("*"))
+        if p.is_file()
+    }
 
 
 def test_layout_is_complete(small):
@@ -114,8 +117,18 @@ def _cli(*args: str) -> int:
 
 def test_cli_synth(tmp_path, capsys):
     out = tmp_path / "wh"
-    args = ("synth", str(out), "--scene", "warehouse", "--duration", "0.5", "--seed", "1",
-            "--scale", "0.2")
+    args = (
+        "synth",
+        str(out),
+        "--scene",
+        "warehouse",
+        "--duration",
+        "0.5",
+        "--seed",
+        "1",
+        "--scale",
+        "0.2",
+    )
     assert _cli(*args) == 0
     ds = EurocDataset.open(out)
     assert len(ds) == 11 and ds.problems == []

@@ -27,10 +27,10 @@ def test_derivatives_match_finite_differences(world):
     t = np.linspace(0.0, 60.0, 2001)
     h = 1e-5
     st, ahead, behind = traj.state(t), traj.state(t + h), traj.state(t - h)
-    np.testing.assert_allclose((ahead.position - behind.position) / (2 * h), st.velocity,
-                               atol=1e-7)
-    np.testing.assert_allclose((ahead.velocity - behind.velocity) / (2 * h), st.acceleration,
-                               atol=1e-6)
+    np.testing.assert_allclose((ahead.position - behind.position) / (2 * h), st.velocity, atol=1e-7)
+    np.testing.assert_allclose(
+        (ahead.velocity - behind.velocity) / (2 * h), st.acceleration, atol=1e-6
+    )
     dR = np.swapaxes(behind.rotation, 1, 2) @ ahead.rotation
     np.testing.assert_allclose(so3_log(dR) / (2 * h), st.angular_velocity, atol=1e-6)
 
@@ -94,8 +94,9 @@ def test_noise_free_imu_integrates_to_ground_truth(world, t0):
     t = t0 + np.arange(0, 1001) / EUROC_IMU.rate_hz  # 5 s at 200 Hz
     imu = simulate_imu(traj, t, noise=False)
     st = traj.state(t)
-    R, v, p = _integrate(st.rotation[0], st.velocity[0], st.position[0], imu.gyro, imu.acc,
-                         1.0 / EUROC_IMU.rate_hz)
+    R, v, p = _integrate(
+        st.rotation[0], st.velocity[0], st.position[0], imu.gyro, imu.acc, 1.0 / EUROC_IMU.rate_hz
+    )
     assert np.linalg.norm(p - st.position[-1]) < 0.01
     assert np.linalg.norm(v - st.velocity[-1]) < 0.01
     assert np.degrees(np.linalg.norm(so3_log(R.T @ st.rotation[-1]))) < 0.1
@@ -120,10 +121,12 @@ def test_imu_noise_and_bias_statistics():
     rate = EUROC_IMU.rate_hz
     gyro_white = noisy.gyro - clean.gyro - noisy.gyro_bias
     acc_white = noisy.acc - clean.acc - noisy.acc_bias
-    np.testing.assert_allclose(gyro_white.std(axis=0), EUROC_IMU.gyro_noise_density * rate**0.5,
-                               rtol=0.05)
-    np.testing.assert_allclose(acc_white.std(axis=0), EUROC_IMU.acc_noise_density * rate**0.5,
-                               rtol=0.05)
+    np.testing.assert_allclose(
+        gyro_white.std(axis=0), EUROC_IMU.gyro_noise_density * rate**0.5, rtol=0.05
+    )
+    np.testing.assert_allclose(
+        acc_white.std(axis=0), EUROC_IMU.acc_noise_density * rate**0.5, rtol=0.05
+    )
     gyro_steps = np.diff(noisy.gyro_bias, axis=0).std(axis=0)
     acc_steps = np.diff(noisy.acc_bias, axis=0).std(axis=0)
     np.testing.assert_allclose(gyro_steps, EUROC_IMU.gyro_random_walk / rate**0.5, rtol=0.05)

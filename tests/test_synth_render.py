@@ -26,8 +26,9 @@ R_LOOK_X = np.column_stack([[0.0, -1.0, 0.0], [0.0, 0.0, -1.0], [1.0, 0.0, 0.0]]
 
 def test_projection_matches_opencv():
     rng = np.random.default_rng(0)
-    pts = np.column_stack([rng.uniform(-2, 2, 200), rng.uniform(-1.5, 1.5, 200),
-                           rng.uniform(1.5, 5, 200)])
+    pts = np.column_stack(
+        [rng.uniform(-2, 2, 200), rng.uniform(-1.5, 1.5, 200), rng.uniform(1.5, 5, 200)]
+    )
     for cam in (EUROC_CAM0, EUROC_CAM1):
         ref, _ = cv2.projectPoints(pts, np.zeros(3), np.zeros(3), cam.K, np.array(cam.distortion))
         np.testing.assert_allclose(cam.project(pts), ref[:, 0], atol=1e-9)
@@ -125,8 +126,9 @@ def test_textures_do_not_repeat():
     b = g2[40:80, 70:120].astype(float)
     ncc = ((a - a.mean()) * (b - b.mean())).mean() / (a.std() * b.std())
     assert abs(ncc) < 0.3
-    corners = cv2.goodFeaturesToTrack(render(scene, EUROC_CAM0, make_pose(
-        R_LOOK_X, np.array([3.0, 8.0, 10.0])))[0], 500, 0.01, 8)
+    corners = cv2.goodFeaturesToTrack(
+        render(scene, EUROC_CAM0, make_pose(R_LOOK_X, np.array([3.0, 8.0, 10.0])))[0], 500, 0.01, 8
+    )
     assert len(corners) >= 300
 
 
@@ -138,3 +140,38 @@ def test_noise_is_seeded():
     b = render(scene, SMALL, T, noise_sigma=1.5, noise_seed=8)[0]
     diff = a.astype(int) - b.astype(int)
     assert 1.5 < diff.std() < 2.6  # two independent sigma-1.5 noises: sqrt(2) * 1.5
+
+
+def _predicted_pixels(cam_from, cam_to, T_w_from, T_w_to, uv, depth):
+    """Where pixels ``uv`` (with depth in the 'from' camera) appear in the 'to' camera."""
+    xn = cam_from.undistort((uv - cam_from.intrinsics[2:]) / cam_from.intrinsics[:2])
+    p = np.column_stack([xn * depth[:, None], depth])
+    world = p @ T_w_from[:3, :3].T + T_w_from[:3, 3]
+    return cam_to.project((world - T_w_to[:3, 3]) @ T_w_to[:3, :3])
+
+
+@pytest.mark.parametrize("pair", ["temporal", "stereo"])
+def test_klt_tracks_agree_with_ground_truth_geometry(pair):
+    """Optical flow measured on the images matches the flow predicted from depth and poses:
+    images, poses, intrinsics, distortion and both extrinsics are mutually consistent."""
+    scene = make_scene("room", 1)
+    traj = make_trajectory(scene, 20.0, 1)
+    t = 9.0
+    T0 = traj.pose(t) @ EUROC_CAM0.T_BS
+    left, depth, _ = render(scene, EUROC_CAM0, T0, noise_sigma=1.5, noise_seed=1)
+    if pair == "temporal":
+        cam_to, T1 = EUROC_CAM0, traj.pose(t + 0.05) @ EUROC_CAM0.T_BS
+    else:
+        cam_to, T1 = EUROC_CAM1, traj.pose(t) @ EUROC_CAM1.T_BS
+    other = render(scene, cam_to, T1, noise_sigma=1.5, noise_seed=2)[0]
+    corners = cv2.goodFeaturesToTrack(left, 400, 0.01, 10).reshape(-1, 2)
+    tracked, status, _ = cv2.calcOpticalFlowPyrLK(
+        left, other, corners.astype(np.float32), None, winSize=(21, 21), maxLevel=3
+    )
+    ok = status.ravel() == 1
+    ij = np.rint(corners).astype(int)
+    z = depth[ij[:, 1], ij[:, 0]].astype(float)
+    predicted = _predicted_pixels(EUROC_CAM0, cam_to, T0, T1, corners, z)
+    err = np.linalg.norm(tracked.reshape(-1, 2) - predicted, axis=1)[ok]
+    assert ok.mean() > 0.9
+    assert np.median(err) < 0.2 and np.mean(err < 1.0) > 0.9

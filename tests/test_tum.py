@@ -86,3 +86,13 @@ def test_real_tum_rgbd_ground_truth(shared_data: Callable[..., Path]) -> None:
     np.testing.assert_array_equal(t.positions[0], [1.3563, 0.6305, 1.6380])
     q = np.array([-0.3986, 0.6132, 0.5962, -0.3311])
     np.testing.assert_allclose(t.quats_wxyz[0], q / np.linalg.norm(q))
+
+
+
+def test_repeated_stamps_of_real_ground_truth(shared_data: Callable[..., Path]) -> None:
+    """fr2_desk prints stamps at 4 decimals, so one repeats: strict by default, skippable."""
+    path = shared_data("tum_rgbd_groundtruth", "freiburg2_desk-groundtruth.txt")
+    with pytest.raises(DataError, match=r":10863: duplicate timestamp"):
+        read_tum(path)
+    traj = read_tum(path, skip_duplicate_stamps=True)
+    assert np.all(np.diff(traj.stamps) > 0)

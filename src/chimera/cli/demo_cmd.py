@@ -22,7 +22,9 @@ def demo(
     output_dir: Path = typer.Option(
         Path("demo_output"), "--output-dir", "-o", help="Output folder."
     ),
-    duration: float = typer.Option(10.0, "--duration", help="Length of the synthetic flight [s]."),
+    duration: float = typer.Option(
+        10.0, "--duration", help="Length of the synthetic flight \\[s]."
+    ),
     seed: int = typer.Option(0, "--seed", help="Seed of the world and of the perturbation."),
     image_scale: float = typer.Option(
         1.0, "--image-scale", help="Shrink the rendered images (0.25: 188x120) for a quicker run."

@@ -32,9 +32,11 @@ class DeltaUnitChoice(StrEnum):
     frames = "frames"
 
 
-GT_HELP = "Ground truth: a TUM file or an EuRoC dataset folder (the one holding mav0/)."
+GT_HELP = (
+    "Ground truth: a TUM file, an EuRoC ground-truth CSV, or a dataset folder (holding mav0/)."
+)
 EST_HELP = "Estimated trajectory, TUM format (timestamp tx ty tz qx qy qz qw, seconds)."
-MAX_DIFF_HELP = "Largest time difference [s] at which an estimated and a true pose are paired."
+MAX_DIFF_HELP = "Largest time difference \\[s] at which an estimated and a true pose are paired."
 
 
 def trajectory_table(rows: Sequence[tuple[str, TrajectoryErrors]]) -> Table:
@@ -153,7 +155,7 @@ def map_(
         help="labels.csv (id,name,red,green,blue) to read vertex labels from the mesh colours "
         "when the PLY has no per-vertex 'label' property.",
     ),
-    threshold: float = typer.Option(0.05, "--threshold", help="Inlier distance [m]."),
+    threshold: float = typer.Option(0.05, "--threshold", help="Inlier distance \\[m]."),
     output_dir: Path = typer.Option(Path("."), "--output-dir", "-o", help="Where map.json goes."),
 ) -> None:
     """Map accuracy and completeness, and semantic accuracy and mIoU by nearest-neighbour labels."""

@@ -104,7 +104,8 @@ def map_command(
     dump_yaml(cfg, output_dir / "map_config.yaml")
     console.print(
         f"{stats['frames']} frames, {stats['ms_per_frame_mean']:.1f} ms/frame mean "
-        f"({stats['ms_per_frame_p95']:.1f} p95), {stats['blocks']} blocks, "
+        f"({stats['ms_per_frame_p95']:.1f} p95; CPU {stats['cpu_ms_per_frame_mean']:.1f}), "
+        f"{stats['blocks']} blocks, "
         f"{stats['memory_mb']:.1f} MB, {stats['surface_area_m2']:.1f} m² surface, "
         f"{stats['mesh_vertices']} vertices -> {output_dir}"
     )

@@ -1,1 +1,93 @@
-"""(placeholder: command module to be written)"""
+"""``chimera run``: the full system on an EuRoC-format dataset, into a timestamped run folder."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+from chimera.cli.app import app, console
+
+
+@app.command(
+    epilog="Example: [bold]chimera run data/room --output-dir runs --save-rrd runs/room.rrd[/]  "
+    "(outputs in runs/latest/: trajectory.tum, trajectory_pgo.tum, mesh_local.ply, mesh.ply, "
+    "semantic_mesh.ply, pose_graph.g2o, config.yaml, timing.json, metrics.json, report.md)",
+)
+def run(
+    dataset: Path = typer.Argument(
+        ..., help="EuRoC-format dataset root (the folder holding mav0/)."
+    ),
+    output_dir: Path = typer.Option(
+        Path("runs"), "--output-dir", help="Each run goes to DIR/<timestamp>/; DIR/latest links it."
+    ),
+    config: Path | None = typer.Option(
+        None,
+        "--config",
+        help="YAML configuration (see `chimera config dump`); unset keys keep their defaults.",
+    ),
+    viz: bool = typer.Option(False, "--viz", help="Live 3D view in the rerun viewer."),
+    save_rrd: Path | None = typer.Option(
+        None, "--save-rrd", help="Write a rerun recording (.rrd) of the run."
+    ),
+    sequential: bool = typer.Option(
+        False, "--sequential", help="All stages in one thread, in order (deterministic)."
+    ),
+    max_frames: int | None = typer.Option(
+        None, "--max-frames", min=1, help="Stop after this many frames."
+    ),
+    progress: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar."),
+) -> None:
+    """VIO, local mesh, loop closures with robust PGO and the metric-semantic map, evaluated."""
+    from chimera.errors import SolverError
+    from chimera.io.euroc import EurocDataset
+    from chimera.pipeline import create_run_folder, load_config, run_pipeline
+    from chimera.viz import make_visualizer
+
+    cfg = load_config(config)
+    if sequential:
+        cfg.system.sequential = True
+    ds = EurocDataset.open(dataset)
+    for line in ds.problems:
+        console.print(f"[yellow]warning:[/] {line}", highlight=False, soft_wrap=True)
+    visualizer = make_visualizer(viz, save_rrd)
+    run_dir = create_run_folder(output_dir)
+    console.print(f"run folder {run_dir}", highlight=False)
+    try:
+        res = run_pipeline(ds, cfg, run_dir, visualizer, progress=progress, max_frames=max_frames)
+    except KeyboardInterrupt:
+        console.print(f"interrupted: partial outputs in {run_dir}", highlight=False)
+        raise
+    for note in res.notes:
+        console.print(f"note: {note}", highlight=False)
+    print_summary(res)
+    if res.trajectories.vio is None:
+        raise SolverError(
+            f"VIO never initialized on {dataset} (see {run_dir / 'status.json'}): the start was "
+            "neither still nor trackable by stereo VO"
+        )
+
+
+def print_summary(res) -> None:
+    """Headline figures: speed, memory, and the metrics when ground truth exists."""
+    t = res.timing
+    c = t["output_counts"]
+    console.print(
+        f"{c['keyframe_state']} keyframes, {c['loop_closures']} loop closures, "
+        f"{c['pgo_trajectory']} PGO updates; real-time factor "
+        f"{t['real_time_factor'] or 0:.2f} ({t['mode']}), "
+        f"peak RSS {t['memory']['peak_rss_mb']:.0f} MB",
+        highlight=False,
+    )
+    m = res.metrics
+    if m:
+        parts = []
+        for name in ("vio", "pgo"):
+            if "ate" in m[name]:
+                parts.append(f"ATE {name} {m[name]['ate']['rmse']:.3f} m")
+        if "accuracy_rmse" in m["map"]:
+            parts.append(f"map RMSE {m['map']['accuracy_rmse']:.3f} m")
+            if m["map"].get("miou") is not None:
+                parts.append(f"mIoU {m['map']['miou']:.3f}")
+        console.print(", ".join(parts), highlight=False)
+    console.print(f"outputs in {res.run_dir}", highlight=False)

@@ -4,15 +4,31 @@ from __future__ import annotations
 
 from enum import StrEnum
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import typer
 
 from chimera.cli.app import app, console
 
+if TYPE_CHECKING:
+    from chimera.vio.config import VioConfig
+
 
 class InitChoice(StrEnum):
     auto = "auto"
     ground_truth = "ground-truth"
+
+
+def _load_config(path: Path | None) -> VioConfig:
+    """A VIO-only YAML, or a full ``chimera config dump`` file (its ``vio`` section)."""
+    from chimera.config import load_section, load_yaml
+    from chimera.vio.config import VioConfig
+
+    if path is not None and "vio" in load_yaml(path):
+        from chimera.pipeline_config import load_pipeline_config
+
+        return load_pipeline_config(path).vio  # type: ignore[attr-defined]
+    return load_section(VioConfig, path)
 
 
 @app.command(
@@ -39,13 +55,11 @@ def vio(
     progress: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar."),
 ) -> None:
     """Track stereo features, fuse them with the IMU in a fixed-lag smoother, write trajectories."""
-    from chimera.config import load_section
     from chimera.errors import SolverError
     from chimera.io.euroc import EurocDataset
-    from chimera.vio.config import VioConfig
     from chimera.vio.runner import run_vio
 
-    cfg = load_section(VioConfig, config)
+    cfg = _load_config(config)
     cfg.init.method = init.value
     ds = EurocDataset.open(dataset)
     for line in ds.problems:

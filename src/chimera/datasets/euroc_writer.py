@@ -135,11 +135,21 @@ def depth_to_png16(depth_m: np.ndarray) -> np.ndarray:
     return mm.astype(np.uint16)
 
 
-def write_png(path: Path, image: np.ndarray, compression: int = 1) -> None:
-    """Fast, deterministic PNG (level 1: the images are noisy, higher levels gain little)."""
+def write_png(path: Path, image: np.ndarray, kind: str = "gray") -> None:
+    """Fast, deterministic PNG with zlib settings tuned per content (measured on synthetic data).
+
+    Noisy grey images gain nothing from LZ matching (Huffman only: faster and smaller than
+    level 1); smooth depth compresses best with the 'up' filter; label images are runs.
+    """
     import cv2
 
-    ok, buf = cv2.imencode(".png", image, [cv2.IMWRITE_PNG_COMPRESSION, compression])
+    params = [cv2.IMWRITE_PNG_COMPRESSION, 1]
+    params += {
+        "gray": [cv2.IMWRITE_PNG_STRATEGY, cv2.IMWRITE_PNG_STRATEGY_HUFFMAN_ONLY],
+        "depth": [cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_UP],
+        "labels": [cv2.IMWRITE_PNG_STRATEGY, cv2.IMWRITE_PNG_STRATEGY_RLE],
+    }[kind]
+    ok, buf = cv2.imencode(".png", image, params)
     if not ok:
         raise OSError(f"PNG encoding failed for {path}")
     path.write_bytes(buf.tobytes())

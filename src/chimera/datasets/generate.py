@@ -240,8 +240,8 @@ def _render_frames(
 def _write_frame(mav: Path, name: str, left, right, depth, labels) -> None:
     ew.write_png(mav / "cam0/data" / name, left)
     ew.write_png(mav / "cam1/data" / name, right)
-    ew.write_png(mav / "depth0/data" / name, ew.depth_to_png16(depth))
-    ew.write_png(mav / "semantic0/data" / name, labels)
+    ew.write_png(mav / "depth0/data" / name, ew.depth_to_png16(depth), "depth")
+    ew.write_png(mav / "semantic0/data" / name, labels, "labels")
 
 
 def _frame_seed(seed: int, frame: int, cam: int) -> int:

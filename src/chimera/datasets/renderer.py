@@ -18,10 +18,12 @@ from numba import njit, prange
 
 from chimera.datasets.camera_model import CameraModel
 from chimera.datasets.scene import Scene
-from chimera.datasets.texture import surface_value
+from chimera.datasets.texture import mix64, surface_value
 
 _EPS = 1e-12
 _INF = 1e30
+_GOLDEN = np.uint64(0x9E3779B97F4A7C15)
+_LOW16 = np.uint64(0xFFFF)
 
 
 @dataclass(frozen=True)
@@ -73,12 +75,8 @@ def render(
     radiance, depth, labels = render_raw(scene, table, T_world_cam)
     if blur_sigma > 0:
         radiance = cv2.GaussianBlur(radiance, (0, 0), blur_sigma)
-    if noise_sigma > 0:
-        rng = np.random.default_rng(np.random.SeedSequence([noise_seed, 0x4E4F495345]))
-        radiance = radiance + rng.standard_normal(radiance.shape, dtype=np.float32) * np.float32(
-            noise_sigma
-        )
-    gray = np.clip(np.rint(radiance), 0, 255).astype(np.uint8)
+    gray = np.empty(radiance.shape, dtype=np.uint8)
+    _expose(radiance, float(noise_sigma), np.uint64(noise_seed % 2**64), gray)
     return gray, depth, labels
 
 
@@ -110,7 +108,6 @@ def render_raw(
         scene.grid_dims,
         scene.cell_start,
         scene.cell_items,
-        scene.cell_skip,
         scene.face_label,
         scene.face_seed,
         scene.face_surface,
@@ -166,13 +163,11 @@ def _cast(
     dims,
     cell_start,
     cell_items,
-    cell_skip,
 ):
     """Nearest hit (t, face) of the ray o + t d; the shell guarantees a hit from inside.
 
-    Amanatides-Woo grid walk, written with scalars so that numba keeps the state in registers.
-    A cell whose ``cell_skip`` (Chebyshev distance in cells to the nearest occupied cell) is
-    k >= 2 is the centre of an empty cube of radius k - 1, which the ray crosses in one jump.
+    Amanatides-Woo grid walk, written with scalars so that numba keeps the state in registers
+    (twice as fast as the same walk over small state arrays).
     """
     ix, iy, iz = _inverse(dx), _inverse(dy), _inverse(dz)
     sx, sy, sz = _sign(dx), _sign(dy), _sign(dz)
@@ -197,23 +192,6 @@ def _cast(
     dtx, dty, dtz = abs(cell * ix), abs(cell * iy), abs(cell * iz)
     while True:
         c = (cx * ny + cy) * nz + cz
-        k = cell_skip[c]
-        if k >= 2:
-            r = k - 1
-            lx = _boundary(ox, origin[0], cell, cx + sx * r, sx, ix)
-            ly = _boundary(oy, origin[1], cell, cy + sy * r, sy, iy)
-            lz = _boundary(oz, origin[2], cell, cz + sz * r, sz, iz)
-            t = min(lx, min(ly, lz))
-            if t >= t_exit:
-                break
-            t += 1e-9 * (1.0 + t)
-            cx = _cell_of(ox + t * dx, origin[0], cell, nx)
-            cy = _cell_of(oy + t * dy, origin[1], cell, ny)
-            cz = _cell_of(oz + t * dz, origin[2], cell, nz)
-            tnx = _boundary(ox, origin[0], cell, cx, sx, ix)
-            tny = _boundary(oy, origin[1], cell, cy, sy, iy)
-            tnz = _boundary(oz, origin[2], cell, cz, sz, iz)
-            continue
         for j in range(cell_start[c], cell_start[c + 1]):
             b = cell_items[j]
             ax = (box_min[b, 0] - ox) * ix
@@ -274,7 +252,6 @@ def _render_kernel(
     dims,
     cell_start,
     cell_items,
-    cell_skip,
     face_label,
     face_seed,
     face_surface,
@@ -307,7 +284,6 @@ def _render_kernel(
                 dims,
                 cell_start,
                 cell_items,
-                cell_skip,
             )
             if f < 0:
                 radiance[r, col] = 0.0
@@ -333,3 +309,24 @@ def _render_kernel(
             radiance[r, col] = 255.0 * face_surface[f, 0] * min(max(0.03 + 0.97 * val, 0.0), 1.0)
             depth[r, col] = t
             labels[r, col] = face_label[f]
+
+
+@njit(parallel=True, cache=True, nogil=True)
+def _expose(radiance, sigma, seed, gray):
+    """Add hashed zero-mean, unit-variance sensor noise (Irwin-Hall of four uniforms) x sigma,
+    then quantize to 8 bits. A pure function of (seed, pixel), so frames are reproducible."""
+    h, w = radiance.shape
+    key = mix64(seed ^ _GOLDEN)
+    for r in prange(h):
+        for c in range(w):
+            v = radiance[r, c]
+            if sigma > 0.0:
+                x = mix64(key + np.uint64(r * w + c) * _GOLDEN)
+                u = (
+                    float(x & _LOW16)
+                    + float((x >> np.uint64(16)) & _LOW16)
+                    + float((x >> np.uint64(32)) & _LOW16)
+                    + float(x >> np.uint64(48))
+                )
+                v += sigma * (u / 65536.0 - 2.0) * 1.7320508075688772
+            gray[r, c] = np.uint8(min(max(math.floor(v + 0.5), 0.0), 255.0))

@@ -17,7 +17,6 @@ from dataclasses import dataclass
 
 import numpy as np
 from numba import njit
-from scipy.ndimage import distance_transform_cdt
 
 from chimera.datasets.texture import LAYER_FIELDS, N_LAYERS, SURFACE_FIELDS
 
@@ -69,7 +68,6 @@ class Scene:
     grid_dims: np.ndarray  # (3,) int64
     cell_start: np.ndarray  # (C + 1,) int64, CSR offsets into cell_items
     cell_items: np.ndarray  # (M,) int64 box indices
-    cell_skip: np.ndarray  # (C,) int64 Chebyshev distance (cells) to the nearest occupied cell
     patrol_loop: np.ndarray  # (K, 2) closed polygon (xy) through free space
     fly_height: tuple[float, float]
     speed: float  # nominal cruise speed along the patrol loop [m/s]
@@ -512,7 +510,7 @@ def scene_from_boxes(
     rng = np.random.default_rng(np.random.SeedSequence([seed, 0x54455854, len(face_label)]))
     face_seed, face_surface, face_layers = _surface_params(rng, len(face_label), layer_gain)
     face_surface[:, 0] *= 0.8 + 0.2 * _face_normals(len(face_label)) @ _LIGHT  # flat shading
-    origin, cell, dims, start, items, skip = _build_grid(bmin, bmax, box_min, box_max, cell)
+    origin, cell, dims, start, items = _build_grid(bmin, bmax, box_min, box_max, cell)
     if patrol_loop is None:  # a rectangle 1 m inside the walls
         patrol_loop = np.array(
             [[1.0, 1.0], [bmax[0] - 1, 1.0], [bmax[0] - 1, bmax[1] - 1], [1.0, bmax[1] - 1]]
@@ -534,7 +532,6 @@ def scene_from_boxes(
         grid_dims=dims,
         cell_start=start,
         cell_items=items,
-        cell_skip=skip,
         patrol_loop=np.asarray(patrol_loop, dtype=float),
         fly_height=fly_height,
         speed=speed,
@@ -571,9 +568,4 @@ def _build_grid(bmin, bmax, box_min, box_max, cell: float):
     start = np.zeros(len(buckets) + 1, dtype=np.int64)
     start[1:] = np.cumsum([len(x) for x in buckets])
     items = np.array([b for x in buckets for b in x], dtype=np.int64)
-    occupied = (np.diff(start) > 0).reshape(tuple(dims))
-    if occupied.any():
-        skip = distance_transform_cdt(~occupied, metric="chessboard").astype(np.int64)
-    else:
-        skip = np.full(occupied.shape, int(dims.max()) + 1, dtype=np.int64)
-    return bmin.astype(float).copy(), float(cell), dims, start, items, skip.ravel()
+    return bmin.astype(float).copy(), float(cell), dims, start, items

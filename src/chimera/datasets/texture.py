@@ -49,8 +49,9 @@ def mix64(x: np.uint64) -> np.uint64:
 
 @njit(cache=True, inline="always")
 def hash_cell(seed: np.uint64, i: np.int64, j: np.int64) -> np.uint64:
-    h = mix64(seed ^ (np.uint64(i + _CELL_OFFSET) * _GOLDEN))
-    return mix64(h ^ np.uint64(j + _CELL_OFFSET))
+    return mix64(
+        seed ^ (np.uint64(i + _CELL_OFFSET) * _GOLDEN) ^ (np.uint64(j + _CELL_OFFSET) * _M2)
+    )
 
 
 @njit(cache=True, inline="always")

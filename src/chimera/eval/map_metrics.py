@@ -83,6 +83,8 @@ class MapMetrics:
             ("completeness mean distance", f"{self.completeness_mean:.4f} m"),
             ("mesh vertices / GT points", f"{self.vertices} / {self.gt_points}"),
         ]
+        if self.unmatched_colors:
+            rows.append(("vertices of unknown colour (void)", str(self.unmatched_colors)))
         if self.semantic_accuracy is not None and self.miou is not None:
             rows += [
                 ("semantic accuracy", f"{100 * self.semantic_accuracy:.2f} %"),
@@ -124,7 +126,10 @@ def evaluate_map(
         vertex_labels = np.asarray(vertex_labels).reshape(-1)
         if len(vertex_labels) != len(vertices):
             raise ChimeraError(f"{len(vertex_labels)} vertex labels for {len(vertices)} vertices")
-        scored = covered & (np.asarray(gt_labels) != VOID)
+        gt_labels = np.asarray(gt_labels).reshape(-1)
+        if len(gt_labels) != len(gt_points):
+            raise ChimeraError(f"{len(gt_labels)} ground-truth labels for {len(gt_points)} points")
+        scored = covered & (gt_labels != VOID)
         semantic = semantic_scores(gt_labels[scored], vertex_labels[nearest_vertex[scored]])
     return MapMetrics(
         threshold=float(threshold),

@@ -95,18 +95,25 @@ def error_statistics(errors: np.ndarray) -> dict[str, float]:
 
 
 def load_trajectory(path: str | Path) -> Trajectory:
-    """A TUM file, or the ground truth of an EuRoC dataset folder (the one holding ``mav0/``)."""
+    """A TUM file, an EuRoC ground-truth CSV, or an EuRoC dataset folder (the one holding mav0/).
+
+    A folder needs only ``mav0/state_groundtruth_estimate0/data.csv``: ground-truth-only
+    recordings (no images) are fine.
+    """
+    from chimera.io.euroc import read_euroc_ground_truth
+
     path = Path(path)
     if path.is_dir():
-        from chimera.io.euroc import EurocDataset
-
-        gt = EurocDataset.open(path).ground_truth
-        if gt is None:
+        csv = path / "mav0" / "state_groundtruth_estimate0" / "data.csv"
+        if not csv.is_file():
             raise DataError(
-                "dataset has no ground truth (mav0/state_groundtruth_estimate0/data.csv)", path
+                "no ground truth in this dataset (mav0/state_groundtruth_estimate0/data.csv)", path
             )
-        return gt.trajectory()
-    return read_tum(path)
+        return read_euroc_ground_truth(csv).trajectory()
+    if path.suffix.lower() == ".csv":
+        return read_euroc_ground_truth(path).trajectory()
+    # Evaluation accepts real ground truth whose rounded stamps repeat (TUM RGB-D fr2_desk).
+    return read_tum(path, skip_duplicate_stamps=True)
 
 
 def ate(

@@ -51,7 +51,7 @@ def weighted_umeyama(
     src: np.ndarray, dst: np.ndarray, weights: np.ndarray | None = None, with_scale: bool = False
 ) -> tuple[float, np.ndarray, np.ndarray]:
     """Weighted least-squares similarity (or rigid) transform: (s, R, t) minimizing
-    sum w ||dst - (s R src + t)||^2."""
+    sum w ||dst - (s R src + t)||^2, in any dimension."""
     w = np.ones(len(src)) if weights is None else np.asarray(weights, dtype=float)
     wsum = w.sum()
     if not wsum > 0:
@@ -61,8 +61,8 @@ def weighted_umeyama(
     xs, xd = src - mu_s, dst - mu_d
     cov = (w[:, None] * xd).T @ xs / wsum
     U, S, Vt = np.linalg.svd(cov)
-    D = np.ones(3)
-    D[2] = np.sign(np.linalg.det(U @ Vt)) or 1.0
+    D = np.ones(src.shape[1])
+    D[-1] = np.sign(np.linalg.det(U @ Vt)) or 1.0
     R = (U * D) @ Vt
     s = 1.0
     if with_scale:

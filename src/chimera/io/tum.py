@@ -12,8 +12,12 @@ from chimera.io.atomic import atomic_open
 from chimera.io.trajectory import Trajectory
 
 
-def read_tum(path: str | Path) -> Trajectory:
-    """Read and validate a TUM file; every problem names the file and line."""
+def read_tum(path: str | Path, skip_duplicate_stamps: bool = False) -> Trajectory:
+    """Read and validate a TUM file; every problem names the file and line.
+
+    Real ground-truth files printed at 4 decimals can repeat a timestamp (TUM RGB-D fr2_desk);
+    ``skip_duplicate_stamps`` keeps the first pose of each repeated stamp instead of failing.
+    """
     path = Path(path)
     if not path.is_file():
         raise DataError("file not found", path)
@@ -42,6 +46,8 @@ def read_tum(path: str | Path) -> Trajectory:
             raise DataError("NaN or infinite value", path, lineno)
         if math.hypot(*vals[4:]) < 1e-6:
             raise DataError("zero quaternion", path, lineno)
+        if rows and vals[0] == rows[-1][0] and skip_duplicate_stamps:
+            continue
         if rows and vals[0] <= rows[-1][0]:
             what = "duplicate" if vals[0] == rows[-1][0] else "unsorted"
             raise DataError(

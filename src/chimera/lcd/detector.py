@@ -12,13 +12,14 @@ with the 5-point one. Precision is what matters: each test can only reject.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Literal
 
 import cv2
 import numpy as np
 
 from chimera.config import Section
 from chimera.geometry import invert_pose, make_pose, rotation_angle, skew
-from chimera.lcd.vocabulary import BowDatabase, Vocabulary, bow_score
+from chimera.lcd.vocabulary import BowDatabase, Vocabulary, bow_score, default_vocabulary
 from chimera.vio.camera import StereoRig
 from chimera.vio.ransac import mono_ransac_5point, stereo_covariances, stereo_ransac_arun
 from chimera.vio.stereo_matching import StereoStatus, match_stereo
@@ -27,6 +28,8 @@ from chimera.vio.stereo_matching import StereoStatus, match_stereo
 class LoopClosureConfig(Section):
     """Defaults favour precision: a false loop costs far more than a missed one."""
 
+    vocabulary: Literal["shipped", "incremental"] = "shipped"
+    incremental_rebuild_every: int = 25  # keyframes between vocabulary rebuilds (incremental)
     orb_features: int = 800
     orb_fast_threshold: int = 12
     exclude_recent_s: float = 10.0
@@ -85,12 +88,19 @@ class LoopClosureDetector:
     """Feed keyframes in time order with :meth:`add_keyframe`; it returns verified loops."""
 
     def __init__(
-        self, rig: StereoRig, vocabulary: Vocabulary, config: LoopClosureConfig | None = None
+        self,
+        rig: StereoRig,
+        vocabulary: Vocabulary | None = None,
+        config: LoopClosureConfig | None = None,
     ):
+        """``vocabulary`` defaults to the shipped one; ignored when the config asks for a
+        vocabulary built incrementally from the keyframes themselves."""
         self.rig = rig
-        self.vocabulary = vocabulary
         self.config = config or LoopClosureConfig()
         c = self.config
+        self.vocabulary: Vocabulary | None = None
+        if c.vocabulary == "shipped":
+            self.vocabulary = vocabulary if vocabulary is not None else default_vocabulary()
         self._orb = cv2.ORB_create(nfeatures=c.orb_features, fastThreshold=c.orb_fast_threshold)
         self._matcher = cv2.BFMatcher(cv2.NORM_HAMMING)
         self._db = BowDatabase()
@@ -109,13 +119,29 @@ class LoopClosureDetector:
 
         t0 = time.perf_counter()
         entry = self._describe(kf_id, stamp, left_rect, right_rect)
-        bow = self.vocabulary.transform(entry.descriptors)
+        c = self.config
+        if c.vocabulary == "incremental" and len(self._entries) % c.incremental_rebuild_every == 0:
+            self._rebuild_vocabulary()
+        bow = {} if self.vocabulary is None else self.vocabulary.transform(entry.descriptors)
         loop = self._detect(entry, bow)
         self._db.add(bow)
         self._entries.append(entry)
         self._prev_bow = bow
         self.stats.timing_ms.append((time.perf_counter() - t0) * 1e3)
         return loop
+
+    def _rebuild_vocabulary(self) -> None:
+        """Retrain on every stored keyframe and re-index them (incremental vocabulary mode)."""
+        if not self._entries:
+            return
+        step = max(1, len(self._entries) // 200)
+        sample = [e.descriptors for e in self._entries[::step]]
+        self.vocabulary = Vocabulary.train(sample, branching=10, depth=3, iters=4)
+        self._db = BowDatabase()
+        for e in self._entries:
+            self._db.add(self.vocabulary.transform(e.descriptors))
+        if self._prev_bow is not None:
+            self._prev_bow = self.vocabulary.transform(self._entries[-1].descriptors)
 
     def _describe(
         self, kf_id: int, stamp: float, left: np.ndarray, right: np.ndarray | None

@@ -143,7 +143,11 @@ def outlier_loops(
                 pairs.append((int(a), int(b)))
                 Rs.append(R)
                 ts.append(t)
-    return np.array(pairs[:count]), np.array(Rs[:count]), np.array(ts[:count])
+    return (
+        np.array(pairs[:count], dtype=np.int64).reshape(-1, 2),
+        np.array(Rs[:count]).reshape(-1, d, d),
+        np.array(ts[:count]).reshape(-1, d),
+    )
 
 
 def make_outlier_graph(

@@ -298,6 +298,8 @@ def loop_clusters(graph: PoseGraph, loops: np.ndarray, window: int) -> list[np.n
 def prune_clusters(
     graph: PoseGraph,
     odometry: np.ndarray,
+    candidates: np.ndarray,
+    pool_all: np.ndarray,
     accepted: np.ndarray,
     rotations: np.ndarray,
     translations: np.ndarray,
@@ -309,7 +311,11 @@ def prune_clusters(
     (within the odometry drift) survives PCM, and GNC started from the least-squares solution can
     settle in the local minimum that bends the trajectory to fit it. The TLS cost
     sum_odom r^2 + sum_loops min(r^2, c^2) tells the two hypotheses apart: for each cluster the
-    graph is re-optimized without it and the cluster is rejected when that is cheaper.
+    graph is re-optimized with every loop of ``pool_all`` but the cluster (GNC may have pushed
+    true loops out to make room for it), loops that do not fit are dropped, and the cluster is
+    rejected when the result is cheaper. The cost runs over every candidate, so both
+    hypotheses are scored on the same terms. Clusters of two or more loops are tested: a lone
+    outlier is left to GNC.
     """
     import scipy.stats
 
@@ -318,16 +324,24 @@ def prune_clusters(
 
     def tls_cost(R: np.ndarray, t: np.ndarray) -> float:
         r_odom = whitened_errors2(graph, odometry, R, t)
-        r_loop = whitened_errors2(graph, accepted_all, R, t)
+        r_loop = whitened_errors2(graph, candidates, R, t)
         return float(r_odom.sum() + np.minimum(r_loop, c2).sum())
 
-    accepted_all = accepted  # the TLS cost always runs over the same loops
     kept = accepted
     R, t = rotations, translations
     cost = tls_cost(R, t)
-    for cluster in sorted(loop_clusters(graph, accepted, config.cluster_window), key=len):
-        trial = np.setdiff1d(kept, cluster)
+    clusters = loop_clusters(graph, accepted, config.cluster_window)
+    for cluster in sorted((c for c in clusters if len(c) >= 2), key=len):
+        # every candidate the pipeline considered except the cluster: loops that GNC pushed out to
+        # make room for the cluster come back, and whatever does not fit then is dropped
+        trial = np.setdiff1d(pool_all, cluster)
         Rt, tt = optimize_lm(graph, np.concatenate([odometry, trial]), R, t, config.prior_sigma)
+        fits = whitened_errors2(graph, trial, Rt, tt) <= c2
+        if not fits.all():
+            trial = trial[fits]
+            Rt, tt = optimize_lm(
+                graph, np.concatenate([odometry, trial]), Rt, tt, config.prior_sigma
+            )
         trial_cost = tls_cost(Rt, tt)
         if trial_cost < cost:
             kept, R, t, cost = trial, Rt, tt, trial_cost
@@ -383,7 +397,8 @@ def robust_pgo(
         times["gnc"] = time.perf_counter() - tic
         if method == "pcm+gnc" and config.cluster_check and len(kept):
             tic = time.perf_counter()
-            kept, R0, t0 = prune_clusters(graph, odometry, kept, R0, t0, config)
+            pool = candidates[pcm_solution.accepted] if pcm_solution is not None else candidates
+            kept, R0, t0 = prune_clusters(graph, odometry, candidates, pool, kept, R0, t0, config)
             times["cluster_check"] = time.perf_counter() - tic
     R, t = R0, t0
     if optimize:

@@ -8,6 +8,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from chimera.errors import SolverError
 from chimera.io.g2o import PoseGraph
 from chimera.pgo.gtsam_solvers import solve_gtsam
 from chimera.pgo.objective import sesync_objective
@@ -147,6 +148,8 @@ def solve(
         graph, R0, t0, method=solver.split("-")[1], noise=noise, max_iterations=max_iterations
     )
     elapsed = time.perf_counter() - t_start
+    if not (np.isfinite(out.rotations).all() and np.isfinite(out.translations).all()):
+        raise SolverError(f"GTSAM {solver[6:].upper()} diverged to a non-finite estimate")
     objective = sesync_objective(graph, out.rotations, out.translations)
     times = {"solve": elapsed}
     nan = float("nan")

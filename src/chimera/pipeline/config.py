@@ -35,6 +35,11 @@ class SystemConfig(Section):
     depth_source: Literal["auto", "depth0", "stereo"] = Field(
         "auto", description="Map depth: the dataset's depth0 when present (auto), or dense stereo."
     )
+    pgo_min_period_s: float = Field(
+        1.0, ge=0.0,
+        description="Optimize the pose graph at most this often [s of sequence time]; loops "
+        "arriving in between join the next optimization (and the final one).",
+    )  # fmt: skip
     map_every_keyframes: int = Field(
         1, ge=1, description="Integrate the depth of every n-th keyframe into the map."
     )

@@ -34,9 +34,7 @@ class OnlinePgoConfig(Section):
         description=f"Outlier rejection: one of {', '.join(ROBUST_METHODS)}.",
     )
     odometry_sigma_rot: float = Field(0.01, gt=0.0, description="Odometry rotation sigma [rad].")
-    odometry_sigma_trans: float = Field(
-        0.05, gt=0.0, description="Odometry translation sigma [m]."
-    )
+    odometry_sigma_trans: float = Field(0.05, gt=0.0, description="Odometry translation sigma [m].")
     robust: RobustPgoConfig = Field(default_factory=RobustPgoConfig)
 
 

@@ -16,7 +16,7 @@ LATEST = "latest"
 
 
 def create_run_folder(base: str | Path, now: float | None = None) -> Path:
-    """Make ``base/<YYYYmmdd-HHMMSS>`` (``-2``, ``-3``... if taken) and point ``base/latest`` at it."""
+    """Make ``base/<YYYYmmdd-HHMMSS>`` (``-2``, ``-3``... if taken); point ``base/latest`` at it."""
     base = Path(base)
     try:
         base.mkdir(parents=True, exist_ok=True)

@@ -46,6 +46,11 @@ class MappingConfig(Section):
     stereo_min_disparity_px: float = Field(
         1.0, gt=0.0, description="Smaller disparities are dropped."
     )
+    stereo_uniqueness: int = Field(10, ge=0, le=50, description="SGBM uniqueness ratio [%].")
+    stereo_edge_jump_px: float = Field(
+        0.5, ge=0.0, description="Drop pixels near disparity jumps above this (0 = off)."
+    )
+    stereo_edge_radius_px: int = Field(3, ge=1, le=10, description="Edge filter radius [px].")
     stereo_max_depth: float = Field(
         4.0, gt=0.0, description="Stereo depths beyond this are dropped [m]."
     )

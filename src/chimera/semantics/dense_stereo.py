@@ -32,7 +32,10 @@ def undistorted_rays(cam: CameraCalibration) -> np.ndarray:
     w, h = cam.resolution
     u, v = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
     pix = np.stack([u.ravel(), v.ravel()], axis=1).reshape(-1, 1, 2)
-    norm = cv2.undistortPoints(pix, cam.K, np.asarray(cam.distortion, np.float64)).reshape(h, w, 2)
+    # undistortPoints' default 5 iterations leave ~0.1 px at strongly distorted corners
+    criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-12)
+    dist = np.asarray(cam.distortion, np.float64)
+    norm = cv2.undistortPoints(pix, cam.K, dist, criteria=criteria).reshape(h, w, 2)
     rays = np.ones((h, w, 3), np.float32)
     rays[..., :2] = norm
     return rays
@@ -54,7 +57,9 @@ class StereoDepth:
     """cv2.StereoSGBM on the rectified pair; depth lives on the rectified cam0 grid.
 
     Low-confidence disparities are removed by SGBM's uniqueness test, its left-right check
-    (``disp12MaxDiff``) and speckle filter, plus a minimum disparity and maximum depth. Labels
+    (``disp12MaxDiff``) and speckle filter, an edge filter (pixels whose neighbourhood spans a
+    disparity jump: depth discontinuities smear and the rims of unmatched regions are wrong),
+    plus a minimum disparity and a maximum depth. Labels
     are carried to the rectified grid with nearest-neighbour remapping.
     """
 
@@ -64,7 +69,8 @@ class StereoDepth:
         d0 = np.asarray(cam0.distortion, np.float64)
         d1 = np.asarray(cam1.distortion, np.float64)
         R1, R2, P1, P2, *_ = cv2.stereoRectify(
-            cam0.K, d0, cam1.K, d1, (w, h), T_c1_c0[:3, :3], T_c1_c0[:3, 3],
+            cam0.K, d0, cam1.K, d1, (w, h), np.ascontiguousarray(T_c1_c0[:3, :3]),
+            np.ascontiguousarray(T_c1_c0[:3, 3:4]),
             flags=cv2.CALIB_ZERO_DISPARITY, alpha=0,
         )  # fmt: skip
         self._map0 = cv2.initUndistortRectifyMap(cam0.K, d0, R1, P1, (w, h), cv2.CV_32FC1)
@@ -88,6 +94,9 @@ class StereoDepth:
         )  # fmt: skip
         self._min_disp = config.stereo_min_disparity_px
         self._max_depth = config.stereo_max_depth
+        self._edge_jump = config.stereo_edge_jump_px
+        self._edge_radius = config.stereo_edge_radius_px
+        self._sgbm.setUniquenessRatio(config.stereo_uniqueness)
 
     def __call__(
         self, left: np.ndarray, right: np.ndarray, labels: np.ndarray | None
@@ -95,7 +104,13 @@ class StereoDepth:
         l_rect = cv2.remap(left, *self._map0, cv2.INTER_LINEAR)
         r_rect = cv2.remap(right, *self._map1, cv2.INTER_LINEAR)
         disp = self._sgbm.compute(l_rect, r_rect).astype(np.float32) / 16.0
+        disp[disp < 0] = 0.0
         ok = (disp >= self._min_disp) & self._inside
+        if self._edge_jump > 0:
+            # depth edges and the rims of unmatched regions: where the disparity jumps nearby
+            k = np.ones((2 * self._edge_radius + 1,) * 2, np.uint8)
+            spread = cv2.dilate(disp, k) - cv2.erode(disp, k)
+            ok &= spread <= self._edge_jump
         depth = np.zeros(disp.shape, np.float32)
         depth[ok] = self.focal_baseline / disp[ok]
         depth[depth > self._max_depth] = 0.0

@@ -19,7 +19,12 @@ import numpy as np
 from numba import njit
 
 from chimera.semantics.config import MappingConfig
-from chimera.semantics.label_fusion import class_index_table, fuse_histogram, measurement_gain
+from chimera.semantics.label_fusion import (
+    class_index_table,
+    fuse_factors,
+    likelihood_factors,
+    measurement_gain,
+)
 from chimera.semantics.voxel_grid import EMPTY, VoxelGrid, hash_find, pack_key
 
 
@@ -41,7 +46,8 @@ class FrameStats:
     rays: int
     clearing_rays: int
     new_blocks: int
-    seconds: float
+    seconds: float  # wall clock
+    cpu_seconds: float  # this thread's CPU time: the one-core cost, whatever else runs
 
 
 @njit(cache=True)
@@ -51,118 +57,113 @@ def _voxel_key(p: np.ndarray, inv_vs: float) -> int:
     )
 
 
+@njit(cache=True, inline="always")
+def _pixel_point(depth, rays, R, t, v, u, min_range, max_range, pw):
+    """World point of pixel (v, u) into ``pw``; returns 0 invalid, 1 surface, 2 clearing, and z."""
+    z = depth[v, u]
+    if not (z > 0.0) or not np.isfinite(z):
+        return 0, 0.0
+    x = rays[v, u, 0] * z
+    y = rays[v, u, 1] * z
+    zc = rays[v, u, 2] * z
+    rng = np.sqrt(x * x + y * y + zc * zc)
+    if rng < min_range or zc <= 0.0:
+        return 0, 0.0
+    kind = 1
+    if rng > max_range:
+        kind = 2
+        f = max_range / rng
+        x *= f
+        y *= f
+        zc *= f
+    for a in range(3):
+        pw[a] = R[a, 0] * x + R[a, 1] * y + R[a, 2] * zc + t[a]
+    return kind, zc
+
+
 @njit(cache=True)
 def _bundle_points(
-    depth,
-    rays,
-    labels,
-    class_of_id,
-    intensity,
-    R,
-    t,
-    voxel_size,
-    min_range,
-    max_range,
-    const_weight,
-    bundle,
-    num_classes,
-):
-    """Group pixels by end voxel; returns surface bundles and clearing rays (world frame)."""
+    depth, rays, labels, class_of_id, intensity, R, t, voxel_size, min_range, max_range,
+    const_weight, bundle, num_classes,
+):  # fmt: skip
+    """Group pixels by end voxel; returns surface bundles and clearing rays (world frame).
+
+    Pass 1 assigns every pixel its group (neighbouring pixels mostly end in the same voxel, so
+    the previous pixel's group is tried before the hash table); pass 2 accumulates.
+    """
     h, w = depth.shape
-    n = h * w
     inv_vs = 1.0 / voxel_size
-    pts = np.empty((n, 3))
-    wts = np.empty(n)
-    kind = np.zeros(n, np.int8)  # 0 invalid, 1 surface, 2 clearing
-    keys = np.empty(n, np.int64)
-    pc = np.empty(3)
+    group = np.full(h * w, -1, np.int32)
     pw = np.empty(3)
     n_valid = 0
     for v in range(h):
         for u in range(w):
-            i = v * w + u
-            z = depth[v, u]
-            if not (z > 0.0) or not np.isfinite(z):
-                continue
-            for a in range(3):
-                pc[a] = rays[v, u, a] * z
-            rng = np.sqrt(pc[0] * pc[0] + pc[1] * pc[1] + pc[2] * pc[2])
-            if rng < min_range or pc[2] <= 0.0:
-                continue
-            k = 1
-            if rng > max_range:
-                k = 2
-                for a in range(3):
-                    pc[a] *= max_range / rng
-            for a in range(3):
-                pw[a] = R[a, 0] * pc[0] + R[a, 1] * pc[1] + R[a, 2] * pc[2] + t[a]
-                pts[i, a] = pw[a]
-            wts[i] = 1.0 if const_weight else 1.0 / (pc[2] * pc[2])
-            kind[i] = k
-            keys[i] = _voxel_key(pw, inv_vs) * 2 + (k - 1) if bundle else i * 2 + (k - 1)
-            n_valid += 1
-
-    # group by key with an open-addressing table
-    size = 1
-    while size < 2 * n_valid + 2:
+            if _pixel_point(depth, rays, R, t, v, u, min_range, max_range, pw)[0] > 0:
+                n_valid += 1
+    size = 1024
+    while size < 2 * n_valid:
         size *= 2
     mask = size - 1
     tkeys = np.full(size, EMPTY, np.int64)
-    tgroup = np.empty(size, np.int64)
-    group = np.empty(n, np.int64)
+    tgroup = np.empty(size, np.int32)
     gkind = np.empty(n_valid, np.int8)
     n_groups = 0
-    for i in range(n):
-        if kind[i] == 0:
-            continue
-        key = keys[i]
-        s = np.int64(np.uint64(key) * np.uint64(0x9E3779B97F4A7C15) >> np.uint64(20)) & mask
-        while True:
-            if tkeys[s] == key:
-                group[i] = tgroup[s]
-                break
-            if tkeys[s] == EMPTY:
-                tkeys[s] = key
-                tgroup[s] = n_groups
-                group[i] = n_groups
-                gkind[n_groups] = kind[i]
-                n_groups += 1
-                break
-            s = (s + 1) & mask
+    last_key = EMPTY
+    last_group = -1
+    for v in range(h):
+        for u in range(w):
+            kind, _ = _pixel_point(depth, rays, R, t, v, u, min_range, max_range, pw)
+            if kind == 0:
+                continue
+            if bundle:
+                key = _voxel_key(pw, inv_vs) * 2 + (kind - 1)
+            else:
+                key = np.int64(v * w + u) * 2 + (kind - 1)
+            if key != last_key:
+                s = np.int64(np.uint64(key) * np.uint64(0x9E3779B97F4A7C15) >> np.uint64(20)) & mask
+                while tkeys[s] != EMPTY and tkeys[s] != key:
+                    s = (s + 1) & mask
+                if tkeys[s] == EMPTY:
+                    tkeys[s] = key
+                    tgroup[s] = n_groups
+                    gkind[n_groups] = kind
+                    n_groups += 1
+                last_key = key
+                last_group = tgroup[s]
+            group[v * w + u] = last_group
 
     gpt = np.zeros((n_groups, 3))
     gw = np.zeros(n_groups)
     gint = np.zeros(n_groups)
     ghist = np.zeros((n_groups, num_classes), np.float32)
-    gfirst = np.full(n_groups, -1, np.int64)
     has_int = intensity.shape[0] == h
     has_lab = labels.shape[0] == h and num_classes > 0
-    for i in range(n):
-        if kind[i] == 0:
-            continue
-        g = group[i]
-        if kind[i] == 2:
-            # clearing rays use the group's first point only (as Kimera does)
-            if gfirst[g] < 0:
-                gfirst[g] = i
-                for a in range(3):
-                    gpt[g, a] = pts[i, a]
-                gw[g] = wts[i]
-            continue
-        wi = wts[i]
-        gw[g] += wi
-        for a in range(3):
-            gpt[g, a] += wi * pts[i, a]
-        if has_int:
-            gint[g] += wi * intensity[i // w, i % w]
-        if has_lab:
-            c = class_of_id[labels[i // w, i % w]]
-            if c >= 0:
-                ghist[g, c] += 1.0
+    for v in range(h):
+        for u in range(w):
+            g = group[v * w + u]
+            if g < 0:
+                continue
+            kind, zc = _pixel_point(depth, rays, R, t, v, u, min_range, max_range, pw)
+            wi = 1.0 if const_weight else 1.0 / (zc * zc)
+            if kind == 2:
+                # clearing rays use their voxel's first point only (as Kimera does)
+                if gw[g] == 0.0:
+                    for a in range(3):
+                        gpt[g, a] = pw[a]
+                    gw[g] = wi
+                continue
+            gw[g] += wi
+            for a in range(3):
+                gpt[g, a] += wi * pw[a]
+            if has_int:
+                gint[g] += wi * intensity[v, u]
+            if has_lab:
+                c = class_of_id[labels[v, u]]
+                if c >= 0:
+                    ghist[g, c] += 1.0
     n_surf = 0
     for g in range(n_groups):
-        if gkind[g] == 1:
-            n_surf += 1
+        n_surf += gkind[g] == 1
     spt = np.empty((n_surf, 3))
     sw = np.empty(n_surf)
     sint = np.empty(n_surf)
@@ -180,8 +181,7 @@ def _bundle_points(
             shist[js] = ghist[g]
             js += 1
         else:
-            for a in range(3):
-                cpt[jc, a] = gpt[g, a]
+            cpt[jc] = gpt[g]
             cw[jc] = gw[g]
             jc += 1
     return spt, sw, sint, shist, cpt, cw, n_valid
@@ -280,12 +280,12 @@ def _cast_rays(
         for a in range(3):
             d[a] /= dist
         w_ray = clear_weights[j - n_surf] if is_clear else weights[j]
-        labelled = False
+        n_labels = 0.0
         if not is_clear:
             for c in range(num_classes):
-                if hists[j, c] > 0:
-                    labelled = True
-                    break
+                n_labels += hists[j, c]
+        labelled = n_labels > 0
+        factors = likelihood_factors(hists[j], gain) if labelled else np.ones(0)
         t0 = 0.0 if (carve or is_clear) else max(dist - truncation, 0.0)
         t1 = dist if is_clear else dist + truncation
         bidx, bstep, bnext, bdelta = _dda_setup(origin, d, t0, block_len)
@@ -339,8 +339,8 @@ def _cast_rays(
                                 )
                                 intensity_weight[slot, lv] = wi + w
                                 if labelled:
-                                    fuse_histogram(label_prob[slot, lv], hists[j], gain, floor)
-                                    label_count[slot, lv] += hists[j].sum()
+                                    fuse_factors(label_prob[slot, lv], factors, floor)
+                                    label_count[slot, lv] += n_labels
                     va = _dda_axis(vnext)
                     if vnext[va] >= t_out:
                         break
@@ -388,6 +388,7 @@ class TsdfIntegrator:
     ) -> FrameStats:
         """Fuse one depth image [m] (0 / NaN = no measurement) seen from ``T_world_cam``."""
         t_start = time.perf_counter()
+        cpu_start = time.thread_time()
         depth = np.ascontiguousarray(depth, dtype=np.float32)
         if depth.ndim != 2:
             raise ValueError(f"depth must be (H, W), got {depth.shape}")
@@ -462,4 +463,5 @@ class TsdfIntegrator:
             clearing_rays=int(cpt.shape[0]),
             new_blocks=int(new_blocks),
             seconds=time.perf_counter() - t_start,
+            cpu_seconds=time.thread_time() - cpu_start,
         )

@@ -4,10 +4,12 @@ Measurement model: a pixel reports the voxel's true class with probability ``p``
 of the other ``K - 1`` classes, uniformly. For a histogram ``n`` of observed labels the
 log-likelihood of class ``c`` is ``n_c ln p + (N - n_c) ln((1 - p) / (K - 1))``; the term in ``N``
 is shared by all classes and cancels in the normalization, leaving ``n_c * gain`` with
-``gain = ln p - ln((1 - p) / (K - 1))``. After each update the log-probabilities are
-renormalized and floored, so they stay bounded and a voxel can still change its
-mind -- unlike Kimera-Semantics' unnormalized sum, which grows without bound and reduces to a
-majority vote whatever ``p`` is.
+``gain = ln p - ln((1 - p) / (K - 1))``. Voxels store the posterior itself (float32), which is
+renormalized after every update and floored, so it stays bounded and a voxel can still change
+its mind -- unlike Kimera-Semantics' unnormalized log sum, which grows without bound and reduces
+to a majority vote whatever ``p`` is. The update is done in the probability domain (multiply by
+the likelihood ratios, divide by their expectation): exactly log-addition + log-sum-exp, but
+with the exponentials computed once per ray instead of once per class and voxel.
 
 Void (id 0) pixels carry no semantic evidence; ids map to dense class indices ``0..K-1``.
 """
@@ -40,33 +42,43 @@ def class_index_table(label_ids: np.ndarray) -> np.ndarray:
     return table
 
 
-@njit(cache=True, inline="always")
-def fuse_histogram(prob: np.ndarray, counts: np.ndarray, gain: float, floor: float) -> None:
-    """In-place Bayesian update of a voxel's class probabilities (K,) with a label histogram (K,).
+#: Cap on ``gain * count``: keeps ``exp`` finite in float64 (the posterior is certain long before).
+MAX_LOG_FACTOR = 600.0
 
-    Equivalent to adding ``gain * counts`` to the log-probabilities and renormalizing with
-    log-sum-exp, but only the observed classes need a log/exp: the others are scaled by one
-    shared factor. Computed in float64 and floored at ``floor``.
+
+@njit(cache=True)
+def likelihood_factors(counts: np.ndarray, gain: float) -> np.ndarray:
+    """Per-class likelihood ratio ``exp(gain * n_c)`` (K,) of a label histogram; 1 if unobserved."""
+    out = np.ones(counts.shape[0])
+    for c in range(counts.shape[0]):
+        if counts[c] > 0:
+            out[c] = np.exp(min(gain * counts[c], MAX_LOG_FACTOR))
+    return out
+
+
+@njit(cache=True, inline="always")
+def fuse_factors(prob: np.ndarray, factors: np.ndarray, floor: float) -> None:
+    """In-place Bayes update of normalized class probabilities (K,) by likelihood ratios (K,).
+
+    ``p_c <- p_c f_c / Z`` with ``Z = sum_c p_c f_c = 1 + sum_c p_c (f_c - 1)``: the same as adding
+    ``gain * n_c`` to log-probabilities and renormalizing with log-sum-exp, without any exp per
+    voxel (the factors are computed once per ray). Any drift of ``sum p`` from 1 shrinks by ``Z``
+    at each update; the floor keeps unlikely classes revisable.
     """
     k = prob.shape[0]
-    m = 0.0  # the unobserved classes' log-scale (0) is a candidate maximum
+    z = 1.0
     for c in range(k):
-        if counts[c] > 0:
-            v = np.log(max(prob[c], 1e-300)) + gain * counts[c]
-            if v > m:
-                m = v
-    rest = np.exp(-m)
-    s = 0.0
+        z += prob[c] * (factors[c] - 1.0)
+    inv_z = 1.0 / z
     for c in range(k):
-        if counts[c] > 0:
-            v = np.exp(np.log(max(prob[c], 1e-300)) + gain * counts[c] - m)
-        else:
-            v = prob[c] * rest
-        prob[c] = v
-        s += v
-    for c in range(k):
-        v = prob[c] / s
+        v = prob[c] * factors[c] * inv_z
         prob[c] = v if v > floor else floor
+
+
+@njit(cache=True)
+def fuse_histogram(prob: np.ndarray, counts: np.ndarray, gain: float, floor: float) -> None:
+    """In-place Bayesian update of a voxel's class probabilities (K,) by a label histogram (K,)."""
+    fuse_factors(prob, likelihood_factors(counts, gain), floor)
 
 
 def posterior(

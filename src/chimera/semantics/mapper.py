@@ -32,6 +32,7 @@ class MapResult:
         """Figures for ``map_stats.json``: size, memory, speed, surface."""
         g = self.integrator.grid
         ms = np.array([f.seconds * 1e3 for f in self.frames]) if self.frames else np.zeros(1)
+        cpu = np.array([f.cpu_seconds * 1e3 for f in self.frames]) if self.frames else np.zeros(1)
         area = self.mesh.area()
         mem_mb = g.memory_bytes() / 1e6
         return {
@@ -46,6 +47,8 @@ class MapResult:
             "memory_mb": mem_mb,
             "ms_per_frame_mean": float(ms.mean()),
             "ms_per_frame_p95": float(np.percentile(ms, 95)),
+            "cpu_ms_per_frame_mean": float(cpu.mean()),
+            "cpu_ms_per_frame_p95": float(np.percentile(cpu, 95)),
             "mesh_vertices": len(self.mesh.vertices),
             "mesh_faces": len(self.mesh.faces),
             "surface_area_m2": area,

@@ -153,12 +153,26 @@ class _Track:
 
     kfs: list[int] = field(default_factory=list)
     meas: list[np.ndarray] = field(default_factory=list)
+    sps: list[gtsam.StereoPoint2] = field(default_factory=list)  # meas, built once for GTSAM
     slot: int | None = None
     dirty: bool = False  # observations changed since the live factor was built
     factor: object | None = None  # the live smart factor (read only: never mutate it)
     # projection mode
     var: int | None = None  # index of the live L(.) variable
     last_kf: int = -1
+
+    def add(self, k: int, m: np.ndarray) -> None:
+        self.kfs.append(k)
+        self.meas.append(m)
+        self.sps.append(gtsam.StereoPoint2(m[0], m[1], m[2]))
+
+    def keep(self, mask: list[bool]) -> None:
+        self.kfs = [x for x, ok in zip(self.kfs, mask, strict=True) if ok]
+        self.meas = [x for x, ok in zip(self.meas, mask, strict=True) if ok]
+        self.sps = [x for x, ok in zip(self.sps, mask, strict=True) if ok]
+
+    def clear(self) -> None:
+        self.kfs, self.meas, self.sps = [], [], []
 
 
 class VioBackend:
@@ -487,7 +501,8 @@ class VioBackend:
             self.stats.recoveries += 1
             # the new keyframe's observations start fresh tracks
             for lid, m in zip(kf.landmark_ids.tolist(), kf.stereo_meas, strict=True):
-                self._tracks[lid] = _Track(kfs=[k], meas=[m], last_kf=k)
+                tr = self._tracks[lid] = _Track(last_kf=k)
+                tr.add(k, m)
         except GTSAM_FAILURES:
             # last resort: restart at the IMU prediction as if initializing afresh
             self._k = k - 1
@@ -542,8 +557,7 @@ class VioBackend:
             tr = self._tracks.setdefault(lid, _Track())
             if tr.kfs and tr.kfs[-1] == k:
                 continue  # duplicate id in one keyframe
-            tr.kfs.append(k)
-            tr.meas.append(m)
+            tr.add(k, m)
             tr.dirty = True
         for lid, tr in self._tracks.items():
             if not tr.dirty:
@@ -559,26 +573,25 @@ class VioBackend:
             f = gtsam_unstable.SmartStereoProjectionPoseFactor(
                 self._smart_noise, self._smart_params, self.body_P_cam
             )
-            for kk, m in zip(tr.kfs, tr.meas, strict=True):
-                f.add(gtsam.StereoPoint2(m[0], m[1], m[2]), X(kk), self.K)
+            for kk, sp in zip(tr.kfs, tr.sps, strict=True):
+                f.add(sp, X(kk), self.K)
             self._pending_slots.append((graph.size(), lid))
             graph.add(f)
             tr.factor = f
         return remove
 
     def _prune_tracks(self, k: int) -> None:
-        """Restart policy: observations at marginalized keyframes never enter a new factor."""
+        """Restart policy: observations at marginalized keyframes never enter a new factor.
+
+        Tracks left empty (restarted, or never seen again) are forgotten: memory stays flat.
+        """
         oldest = max(self._oldest, k - 1 - self.cfg.lag_keyframes) if k > 0 else 0
         dead = []
         for lid, tr in self._tracks.items():
-            if tr.slot is not None or not tr.kfs or tr.kfs[0] >= oldest:
-                continue
-            keep = [i for i, kk in enumerate(tr.kfs) if kk >= oldest]
-            tr.kfs = [tr.kfs[i] for i in keep]
-            tr.meas = [tr.meas[i] for i in keep]
-            if self.cfg.mode == "structureless":
-                tr.dirty = tr.dirty or bool(keep)
-            if not tr.kfs and tr.var is None:
+            if tr.slot is None and tr.kfs and tr.kfs[0] < oldest:
+                tr.keep([kk >= oldest for kk in tr.kfs])
+                tr.dirty = tr.dirty or bool(tr.kfs)
+            if not tr.kfs and tr.slot is None and tr.var is None:
                 dead.append(lid)
         for lid in dead:
             del self._tracks[lid]
@@ -601,7 +614,8 @@ class VioBackend:
             if factors.exists(tr.slot):
                 active += 1
             else:  # marginalized: its information is in the marginal, start over
-                tr.kfs, tr.meas, tr.slot, tr.factor, tr.dirty = [], [], None, None, False
+                tr.clear()
+                tr.slot, tr.factor, tr.dirty = None, None, False
         self.stats.active_vision_factors = active
         self.stats.max_active_vision_factors = max(self.stats.max_active_vision_factors, active)
 
@@ -623,7 +637,6 @@ class VioBackend:
         if not tracks:
             return
         kf_ids = sorted(self._window)
-        slot_of = {k: i for i, k in enumerate(kf_ids)}
         T_wc = np.array([self._window[k].pose for k in kf_ids]) @ self.T_B_C
         counts = np.array([len(tr.kfs) for tr in tracks])
         owner = np.repeat(np.arange(len(tracks)), counts)
@@ -631,8 +644,9 @@ class VioBackend:
             chain.from_iterable(tr.kfs for tr in tracks), dtype=np.int64, count=counts.sum()
         )
         meas = np.array(list(chain.from_iterable(tr.meas for tr in tracks))).reshape(-1, 3)
-        known = np.array([k in slot_of for k in kfs.tolist()], dtype=bool)
-        idx = np.array([slot_of.get(k, 0) for k in kfs.tolist()], dtype=np.int64)
+        ids = np.asarray(kf_ids)
+        idx = np.clip(np.searchsorted(ids, kfs), 0, len(ids) - 1)
+        known = ids[idx] == kfs
         R, t = T_wc[idx, :3, :3], T_wc[idx, :3, 3]
         pc = np.einsum("nji,nj->ni", R, np.asarray(points)[owner] - t)
         fx, fy, cx, cy, b = self.camera
@@ -649,8 +663,7 @@ class VioBackend:
         for j in np.unique(owner[bad]).tolist():
             tr = tracks[j]
             keep = ~bad[offsets[j] : offsets[j + 1]]
-            tr.kfs = [k for k, ok in zip(tr.kfs, keep, strict=True) if ok]
-            tr.meas = [m for m, ok in zip(tr.meas, keep, strict=True) if ok]
+            tr.keep(keep.tolist())
             tr.dirty = True
 
     # -- projection mode -----------------------------------------------------------------
@@ -708,8 +721,7 @@ class VioBackend:
                 stamps[L(tr.var)] = float(k)
                 tr.last_kf = k
                 continue
-            tr.kfs.append(k)
-            tr.meas.append(m)
+            tr.add(k, m)
             if len(tr.kfs) < self.cfg.min_track_length:
                 continue
             # create the landmark from this keyframe's stereo point, with every buffered observation
@@ -718,10 +730,10 @@ class VioBackend:
             values.insert(L(tr.var), cam.backproject(sp))
             stamps[L(tr.var)] = float(k)
             tr.last_kf = k
-            for kk, mm in zip(tr.kfs, tr.meas, strict=True):
+            for kk, sp_k in zip(tr.kfs, tr.sps, strict=True):
                 graph.add(
                     gtsam.GenericStereoFactor3D(
-                        gtsam.StereoPoint2(mm[0], mm[1], mm[2]),
+                        sp_k,
                         self._proj_noise,
                         X(kk),
                         L(tr.var),
@@ -729,7 +741,7 @@ class VioBackend:
                         self.body_P_cam,
                     )
                 )
-            tr.kfs, tr.meas = [], []
+            tr.clear()
         return []
 
     def _expire_landmarks(self) -> None:

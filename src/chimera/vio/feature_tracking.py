@@ -28,6 +28,7 @@ def detect_features(
     GFTT candidates are binned on a grid so features spread over the image (Kimera's
     binning: a per-cell quota, best response first); cells without texture leave their quota
     to the best remaining candidates elsewhere. Corners are refined with cornerSubPix.
+    ``border`` keeps corners away from the image edge, where no patch fits.
     """
     if n_target <= 0:
         return np.zeros((0, 2))
@@ -67,7 +68,12 @@ def detect_features(
     if subpix_half_window > 0 and len(pts):
         criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, subpix_iterations, 1e-3)
         win = (subpix_half_window, subpix_half_window)
-        pts = cv2.cornerSubPix(image, pts, win, (-1, -1), criteria)
+        refined = cv2.cornerSubPix(image, pts.copy(), win, (-1, -1), criteria)
+        # A true corner moves by a fraction of a pixel; a large jump means an edge or blob
+        # (it would also break the spacing), so such points keep their integer position.
+        moved = np.linalg.norm(refined - pts, axis=2).ravel() > 1.0
+        refined[moved] = pts[moved]
+        pts = refined
     return pts.reshape(-1, 2).astype(np.float64)
 
 

@@ -63,7 +63,7 @@ class FrontendOutput:
     n_stereo_inliers: int  # landmarks emitted with a valid (RANSAC-consistent) stereo match
     n_new_features: int
     timing_ms: float
-    left_rect: np.ndarray | None = None  # rectified left image (uint8), every frame
+    left_rect: np.ndarray | None = None  # rectified left image (uint8), keyframes only
     right_rect: np.ndarray | None = None  # rectified right image, keyframes with a right image
 
 
@@ -175,7 +175,6 @@ class StereoFrontend:
                 0,
                 0,
             )
-        out.left_rect = left_rect
         out.timing_ms = 1e3 * (time.perf_counter() - t_start)
         return out
 
@@ -231,7 +230,7 @@ class StereoFrontend:
                 R_known = None  # the vision disagrees with the gyro: stereo RANSAC without it
 
         tr.age += 1
-        tr.keep(tr.age <= c.max_track_age_keyframes)
+        self._expire_old_tracks()
 
         n_new = max(c.max_features - len(tr), 0)
         new_pts = detect_features(
@@ -275,7 +274,7 @@ class StereoFrontend:
         out = self._output(
             stamp_ns, True, mono_status, stereo_status, uR, R_out, t_out, n_tracked, n_mono, n_new
         )
-        out.right_rect = right_rect
+        out.left_rect, out.right_rect = left_rect, right_rect
         tr.lkf_pts = tr.pts.copy()
         tr.lkf_stereo = out.stereo_meas.copy()
         self._lkf_stamp_ns = stamp_ns
@@ -285,6 +284,21 @@ class StereoFrontend:
         self._last_mono_status = mono_status
         self._force = False
         return out
+
+    def _expire_old_tracks(self) -> None:
+        """Drop tracks older than ``max_track_age_keyframes``, oldest first, but at most
+        ``max_expired_tracks_per_keyframe`` per keyframe: features detected together (all of
+        them at the first keyframe) would otherwise expire together and leave one keyframe
+        with nothing but first observations."""
+        c = self.config
+        tr = self._tracks
+        expired = np.flatnonzero(tr.age > c.max_track_age_keyframes)
+        if len(expired) == 0:
+            return
+        order = np.lexsort((tr.ids[expired], -tr.age[expired]))  # oldest, then lowest id
+        keep = np.ones(len(tr), bool)
+        keep[expired[order[: c.max_expired_tracks_per_keyframe]]] = False
+        tr.keep(keep)
 
     def _mono_ransac(
         self, R_known: np.ndarray | None

@@ -21,6 +21,9 @@ class FrontendConfig(Section):
     max_track_age_keyframes: int = Field(
         25, ge=2, description="tracks older than this many keyframes are dropped (refresh)"
     )
+    max_expired_tracks_per_keyframe: int = Field(
+        30, ge=1, description="age-expired tracks dropped per keyframe, oldest first"
+    )
 
     # KLT tracking on the rectified left image.
     klt_window: int = Field(21, ge=5)

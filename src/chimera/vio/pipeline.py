@@ -249,7 +249,9 @@ class Pipeline:
         if right is None:
             self.report.frames_without_right += 1
             self.report.event(stamp, "no_right_image")
-        if left is not None and float(np.std(left)) < self.config.pipeline.blank_image_std:
+        # every 4th pixel in each direction: a blank frame is blank everywhere
+        blank_std = self.config.pipeline.blank_image_std
+        if left is not None and float(np.std(left[::4, ::4])) < blank_std:
             self.report.blank_frames += 1
             if self.report.blank_frames <= MAX_LISTED_EVENTS // 4:
                 self.report.event(stamp, "blank_frame")
@@ -283,13 +285,27 @@ class Pipeline:
         c = self.config
         if c.init.method == "ground-truth":
             assert self.ground_truth is not None
-            return ground_truth_state(self.ground_truth, stamp)
+            state = ground_truth_state(self.ground_truth, stamp)
+            if state is not None and self.ground_truth.gyro_bias is None:
+                state.bias = self._biases_at_rest(stamp, state)
+            return state
         if is_still(self.imu, stamp, c.init, self.imu_rate_hz):
             return static_initialization(self.imu, stamp, c.init, self.noise.gravity)
         assert self._first_stamp is not None
         if (stamp - self._first_stamp) * 1e-9 > c.pipeline.max_init_wait_s:
             return self._gravity_only_state(stamp)
         return None
+
+    def _biases_at_rest(self, stamp: int, gt: NavEstimate) -> np.ndarray:
+        """Ground truth without biases (8-column files): if it shows the platform at rest, the
+        mean IMU over the static window is bias + gravity; otherwise start from zero."""
+        if np.linalg.norm(gt.velocity) > 0.05:
+            return np.zeros(6)
+        t0 = stamp - int(self.config.init.static_window_s * 1e9)
+        acc, _, gyro, _, n = self.imu.mean_and_var(t0, stamp)
+        if n == 0:
+            return np.zeros(6)
+        return np.r_[acc - gt.pose[:3, :3].T @ np.array([0.0, 0.0, self.noise.gravity]), gyro]
 
     def _gravity_only_state(self, stamp: int) -> NavEstimate:
         """Last resort for a start that is neither still nor alignable: mean acc ≈ gravity."""
@@ -314,7 +330,7 @@ class Pipeline:
             else:
                 method = "gravity-only" if self._fallback else "static"
         elif c.init.method == "auto":
-            self.aligner.add_keyframe(stamp, self._vo_body_motion(out))
+            self.aligner.add_keyframe(stamp, self.vo_body_motion(out))
             if self.aligner.ready:
                 res = self.aligner.solve(self.imu)
                 if res is not None:
@@ -332,7 +348,7 @@ class Pipeline:
             est, True, Status.TRACKING, out, np.empty(0, np.int64), np.empty((0, 4, 4))
         )
 
-    def _vo_body_motion(self, out: FrontendOutput) -> np.ndarray | None:
+    def vo_body_motion(self, out: FrontendOutput) -> np.ndarray | None:
         """Stereo-VO body motion last KF <- this KF, if the frontend estimated it."""
         if (
             out.R_lkf_cur is None

@@ -14,7 +14,7 @@ import cv2
 import numba
 import numpy as np
 
-from chimera.geometry import so3_exp
+from chimera.geometry import skew, so3_exp
 
 
 @dataclass
@@ -46,13 +46,6 @@ def _samples(rng: np.random.Generator, n: int, k: int, iterations: int) -> np.nd
     return np.argpartition(rng.random((iterations, n)), k - 1, axis=1)[:, :k]
 
 
-def _skew_batch(t: np.ndarray) -> np.ndarray:
-    S = np.zeros((len(t), 3, 3))
-    S[:, 0, 1], S[:, 0, 2], S[:, 1, 2] = -t[:, 2], t[:, 1], -t[:, 0]
-    S[:, 1, 0], S[:, 2, 0], S[:, 2, 1] = t[:, 2], -t[:, 1], t[:, 0]
-    return S
-
-
 def mono_ransac_known_rotation(
     x_ref: np.ndarray,
     x_cur: np.ndarray,
@@ -81,7 +74,7 @@ def mono_ransac_known_rotation(
     if not keep.any():
         return MonoResult(np.ones(n, bool), R_ref_cur, None)
     t_hyp = t_hyp[keep] / norms[keep, None]
-    E = _skew_batch(t_hyp) @ R_ref_cur
+    E = skew(t_hyp) @ R_ref_cur
     err = _sampson_px(x_ref, x_cur, E, focal)
     inl = err < threshold_px
     best = int(np.argmax(inl.sum(axis=1)))
@@ -91,7 +84,7 @@ def mono_ransac_known_rotation(
     if inliers.sum() >= 3:
         _, _, Vt = np.linalg.svd(normals[inliers], full_matrices=False)
         t_ref = Vt[-1] * np.sign(Vt[-1] @ t)
-        err_ref = _sampson_px(x_ref, x_cur, (_skew_batch(t_ref[None]) @ R_ref_cur), focal)[0]
+        err_ref = _sampson_px(x_ref, x_cur, (skew(t_ref[None]) @ R_ref_cur), focal)[0]
         refined = err_ref < threshold_px
         if refined.sum() >= inliers.sum():
             t, inliers = t_ref, refined
@@ -261,9 +254,10 @@ def stereo_ransac_arun(
     def residual_inliers(R: np.ndarray, t: np.ndarray, W: np.ndarray | None = None) -> np.ndarray:
         r = p_ref[None] - (p_cur @ np.transpose(R, (0, 2, 1)) + t[:, None, :])
         if W is None:
-            W = np.linalg.inv(cov_ref[None] + R[:, None] @ cov_cur[None] @ R[:, None].swapaxes(2, 3))
-        m = np.einsum("kni,knij,knj->kn", r, np.broadcast_to(W, (*r.shape, 3)), r)
-        return m < threshold
+            Rk = R[:, None]
+            W = np.linalg.inv(cov_ref[None] + Rk @ cov_cur[None] @ Rk.swapaxes(2, 3))
+        Wr = (W @ r[..., None])[..., 0]
+        return np.sum(r * Wr, axis=2) < threshold
 
     # Hypotheses are scored with the rotation left out of the covariance (inter-keyframe
     # rotations are small); the winner's inliers use the exact one.
@@ -294,26 +288,23 @@ def _refine_pose(
     cov_cur: np.ndarray,
     R: np.ndarray,
     t: np.ndarray,
-    iterations: int = 5,
+    iterations: int = 4,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Gauss-Newton on sum r^T S^-1 r, r = p_ref - (R p_cur + t): stereo depth noise is strongly
     anisotropic, so plain (Euclidean) Kabsch is biased by the far points."""
     for _ in range(iterations):
         W = np.linalg.inv(cov_ref + R @ cov_cur @ R.T)
         r = p_ref - (p_cur @ R.T + t)
-        Rp = p_cur @ R.T
         # d r / d theta (R <- exp(theta) R) = [R p]_x ; d r / d t = -I
         J = np.zeros((len(r), 3, 6))
-        J[:, 0, 1], J[:, 0, 2] = -Rp[:, 2], Rp[:, 1]
-        J[:, 1, 0], J[:, 1, 2] = Rp[:, 2], -Rp[:, 0]
-        J[:, 2, 0], J[:, 2, 1] = -Rp[:, 1], Rp[:, 0]
+        J[:, :, :3] = skew(p_cur @ R.T)
         J[:, :, 3:] = -np.eye(3)
         JtW = np.transpose(J, (0, 2, 1)) @ W
-        H = np.einsum("nij,njk->ik", JtW, J)
-        g = np.einsum("nij,nj->i", JtW, r)
+        H = (JtW @ J).sum(axis=0)
+        g = (JtW @ r[..., None]).sum(axis=0)[:, 0]
         delta = -np.linalg.solve(H, g)
         R = so3_exp(delta[:3]) @ R
         t = t + delta[3:]
-        if np.linalg.norm(delta) < 1e-10:
+        if np.linalg.norm(delta) < 1e-7:  # ~0.1 mm / 0.1 mrad: far below the noise
             break
     return R, t

@@ -57,21 +57,35 @@ def _sample_rows(img, x0, y0, n_rows, n_cols, out):
 
 @numba.njit(cache=True, fastmath=True)
 def _zncc_scan(patch, strip, n_disp, scores):
-    """scores[k] = ZNCC(patch, strip[:, k:k+w]); patch must already be zero-mean, unit-norm."""
+    """scores[k] = ZNCC(patch, strip[:, k:k+w]); patch must already be zero-mean, unit-norm.
+
+    Window sums and sums of squares slide along the strip (column sums), so only the
+    cross-correlation costs h * w per disparity."""
     h, w = patch.shape
     n = h * w
+    n_cols = n_disp - 1 + w
+    col_s = np.zeros(n_cols)
+    col_s2 = np.zeros(n_cols)
+    for r in range(h):
+        for c in range(n_cols):
+            x = strip[r, c]
+            col_s[c] += x
+            col_s2[c] += x * x
+    s = 0.0
+    s2 = 0.0
+    for c in range(w):
+        s += col_s[c]
+        s2 += col_s2[c]
     for k in range(n_disp):
-        s = 0.0
-        s2 = 0.0
+        if k > 0:
+            s += col_s[k + w - 1] - col_s[k - 1]
+            s2 += col_s2[k + w - 1] - col_s2[k - 1]
         cross = 0.0
         for r in range(h):
             for c in range(w):
-                x = strip[r, k + c]
-                s += x
-                s2 += x * x
-                cross += patch[r, c] * x
+                cross += patch[r, c] * strip[r, k + c]
         var = s2 - s * s / n
-        scores[k] = cross / np.sqrt(var) if var > 1e-9 else 0.0
+        scores[k] = cross / np.sqrt(var) if var > 1e-6 * n else 0.0
 
 
 @numba.njit(cache=True, fastmath=True)
@@ -130,6 +144,8 @@ def _match_kernel(
     out_score,
     out_status,
 ):
+    """Per keypoint: ZNCC scan, validity tests, sub-pixel disparity. Status codes written to
+    ``out_status`` are the :class:`StereoStatus` values (numba cannot use the enum)."""
     H, W = left.shape
     h = 2 * half_h + 1
     w = 2 * half_w + 1

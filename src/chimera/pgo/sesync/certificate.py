@@ -52,35 +52,35 @@ def _minimum_eigenpair(
 
 
 def _nearest_eigenpair(
-    solve, N: int, shift: float, rng: np.random.Generator, steps: int = 30
+    solve, N: int, shift: float, rng: np.random.Generator, max_steps: int = 25, tol: float = 1e-8
 ) -> tuple[float, np.ndarray]:
     """Eigenpair of S nearest ``shift``: Lanczos (full reorthogonalization) on (S - shift I)^-1.
 
-    When S - shift I is positive definite this is the minimum eigenvalue. A fixed, small number of
-    steps suffices for the value (it is only reported); ARPACK's restarts would spend hundreds of
-    solves separating the near-zero cluster of weakly connected graphs, which nobody needs.
+    When S - shift I is positive definite this is the minimum eigenvalue. It stops as soon as the
+    Ritz residual is below ``tol`` relative, or after ``max_steps``: the value is only reported,
+    and ARPACK's restarts would spend hundreds of solves separating the near-zero cluster of
+    weakly connected graphs, which nobody needs.
     """
-    m = min(steps, N)
+    m = min(max_steps, N)
     Qb = np.zeros((N, m))
     alpha = np.zeros(m)
     beta = np.zeros(m)
     q = rng.standard_normal(N)
     q /= np.linalg.norm(q)
-    k = m
     for j in range(m):
         Qb[:, j] = q
         w = solve(q)
         alpha[j] = q @ w
-        w -= Qb[:, : j + 1] @ (Qb[:, : j + 1].T @ w)
-        w -= Qb[:, : j + 1] @ (Qb[:, : j + 1].T @ w)
+        for _ in range(2):  # classical Gram-Schmidt, twice
+            w -= Qb[:, : j + 1] @ (Qb[:, : j + 1].T @ w)
         beta[j] = np.linalg.norm(w)
-        if beta[j] < 1e-12 * abs(alpha[j]):
-            k = j + 1
+        k = j + 1
+        T = np.diag(alpha[:k]) + np.diag(beta[: k - 1], 1) + np.diag(beta[: k - 1], -1)
+        theta, s = np.linalg.eigh(T)
+        i = int(np.argmax(np.abs(theta)))
+        if beta[j] * abs(s[-1, i]) <= tol * abs(theta[i]) or k == m:
             break
         q = w / beta[j]
-    T = np.diag(alpha[:k]) + np.diag(beta[: k - 1], 1) + np.diag(beta[: k - 1], -1)
-    theta, s = np.linalg.eigh(T)
-    i = int(np.argmax(np.abs(theta)))
     return float(shift + 1.0 / theta[i]), Qb[:, :k] @ s[:, i]
 
 

@@ -13,6 +13,7 @@ translational Laplacian with one vertex anchored (A the oriented incidence matri
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -23,6 +24,7 @@ from scipy.sparse.linalg import splu
 from chimera.errors import DataError
 from chimera.io.g2o import PoseGraph
 
+PRECONDITIONER_MAX_CONDITION = 1e6
 _SPD_LU = {
     "permc_spec": "MMD_AT_PLUS_A",
     "diag_pivot_thresh": 0.0,
@@ -42,6 +44,8 @@ def factor_spd(A: sp.spmatrix):
 def check_connected(graph: PoseGraph, ei: np.ndarray, ej: np.ndarray) -> None:
     """A disconnected graph has no unique optimum up to one global gauge: name the components."""
     n = graph.num_poses
+    if graph.num_edges == 0:
+        raise DataError("the pose graph has no edges: nothing to optimize", graph.source)
     adj = sp.coo_matrix((np.ones(len(ei)), (ei, ej)), shape=(n, n))
     count, labels = connected_components(adj, directed=False)
     if count <= 1:
@@ -155,6 +159,15 @@ class SESyncProblem:
             L_tau_lu=factor_spd(L_tau[1:, 1:]),
             M_full=M_full,
         )
+
+    @functools.cached_property
+    def rotation_factor(self):
+        """Factor of the connection Laplacian plus a small shift (condition number <= 1e6): the
+        trust region's preconditioner, and the chordal initialization's (see there)."""
+        L = self.L_rot
+        lam_max = 2.0 * float(np.abs(L).sum(axis=1).max())  # Gershgorin bound
+        shift = lam_max / PRECONDITIONER_MAX_CONDITION
+        return factor_spd((L + shift * sp.identity(L.shape[0])).tocsc())
 
     def Q_product(self, V: np.ndarray) -> np.ndarray:
         """Q V for V of shape (n, d, r)."""

@@ -7,21 +7,19 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
-import scipy.sparse as sp
 
 from chimera.errors import SolverError
-from chimera.geometry import project_to_so
 from chimera.io.g2o import PoseGraph
 from chimera.pgo.sesync import stiefel
 from chimera.pgo.sesync.certificate import Certificate, verify
-from chimera.pgo.sesync.problem import SESyncProblem, factor_spd
+from chimera.pgo.sesync.problem import SESyncProblem
 from chimera.pgo.sesync.trust_region import RtrOptions, riemannian_trust_region
-
-PRECONDITIONER_MAX_CONDITION = 1e6
 
 
 @dataclass
 class SESyncOptions:
+    """Staircase settings; the defaults are the reference implementation's."""
+
     r0: int = 5  # the reference's initial rank; at least d
     max_rank: int = 10
     init: str = "chordal"  # or "odometry": the graph's own estimate
@@ -31,6 +29,8 @@ class SESyncOptions:
 
 @dataclass
 class SESyncOutput:
+    """The rounded estimate and the certificate of the last staircase level (rank ``rank``)."""
+
     rotations: np.ndarray
     translations: np.ndarray
     objective: float  # F of the rounded estimate
@@ -42,15 +42,44 @@ class SESyncOutput:
     times: dict[str, float]
 
 
-def chordal_rotations(problem: SESyncProblem) -> np.ndarray:
-    """Chordal initialization: relax SO(d) to d x d matrices, solve with R_0 = I, project."""
+def chordal_rotations(problem: SESyncProblem, tol: float = 1e-10) -> np.ndarray:
+    """Chordal initialization: relax SO(d) to d x d matrices, solve with R_0 = I, project.
+
+    The anchored system L_rr X = -L_r0 is solved by conjugate gradient preconditioned with the
+    trust region's factor of L + lambda I (restricted to the unanchored blocks): that inverse
+    differs from L_rr^-1 by a rank-d term and a tiny shift, so CG converges in a few steps and
+    no second factorization is needed.
+    """
     n, d = problem.n, problem.d
-    L = problem.L_rot.tocsc()
-    rhs = -L[d:, :d].toarray()
-    X = np.empty((n * d, d))
-    X[:d] = np.eye(d)
-    X[d:] = factor_spd(L[d:, d:]).solve(rhs)
-    return project_to_so(np.swapaxes(X.reshape(n, d, d), 1, 2))
+    L = problem.L_rot
+    lu = problem.rotation_factor
+    L_rr = L[d:, d:]
+    b = -L[d:, :d].toarray()
+
+    def precond(Z: np.ndarray) -> np.ndarray:
+        full = np.zeros((n * d, Z.shape[1]))
+        full[d:] = Z
+        return lu.solve(full)[d:]
+
+    x = np.zeros_like(b)
+    r = b.copy()
+    z = precond(r)
+    p = z.copy()
+    rz = np.sum(r * z, axis=0)
+    b_norm = np.linalg.norm(b, axis=0)
+    for _ in range(100):
+        Ap = L_rr @ p
+        alpha = rz / np.sum(p * Ap, axis=0)
+        x += alpha * p
+        r -= alpha * Ap
+        if np.all(np.linalg.norm(r, axis=0) <= tol * b_norm):
+            break
+        z = precond(r)
+        rz_new = np.sum(r * z, axis=0)
+        p = z + (rz_new / rz) * p
+        rz = rz_new
+    X = np.vstack([np.eye(d), x])
+    return stiefel.nearest_rotations(np.swapaxes(X.reshape(n, d, d), 1, 2))
 
 
 def round_solution(problem: SESyncProblem, V: np.ndarray) -> np.ndarray:
@@ -62,7 +91,7 @@ def round_solution(problem: SESyncProblem, V: np.ndarray) -> np.ndarray:
     for sign in (1.0, -1.0):
         Us = Ud.copy()
         Us[:, -1] *= sign
-        R = project_to_so(np.swapaxes(V @ Us, 1, 2))
+        R = stiefel.nearest_rotations(np.swapaxes(V @ Us, 1, 2))
         Vr = np.swapaxes(R, 1, 2)
         cost = problem.cost(Vr)
         if cost < best_cost:
@@ -92,11 +121,8 @@ def _escape(
 
 
 def _preconditioner(problem: SESyncProblem):
-    """Factor of the connection Laplacian plus a small shift (condition number <= 1e6)."""
-    L = problem.L_rot
-    lam_max = 2.0 * float(np.abs(L).sum(axis=1).max())  # Gershgorin bound
-    P = (L + (lam_max / PRECONDITIONER_MAX_CONDITION) * sp.identity(L.shape[0])).tocsc()
-    lu = factor_spd(P)
+    """Z -> (L + lambda I)^-1 Z on (n, d, r) arrays (projected to the tangent space by RTR)."""
+    lu = problem.rotation_factor
     n, d = problem.n, problem.d
 
     def solve(Z: np.ndarray) -> np.ndarray:

@@ -1,12 +1,16 @@
 """The product of Stiefel manifolds St(d, r)^n, stored as (n, d, r) arrays with orthonormal rows.
 
-Batched block operations (stacked matmul over the n blocks, faster than einsum for these tiny
-blocks) keep every step O(n d^2 r) in numpy.
+The two operations of every inner (tCG) iteration, the tangent projection and the block-diagonal
+product, are numba loops (4x faster than stacked numpy matmuls on these tiny d x r blocks); the
+rest is batched numpy, once per outer iteration.
 """
 
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
+
+from chimera.geometry import project_to_so
 
 
 def sym_blocks(A: np.ndarray) -> np.ndarray:
@@ -19,9 +23,41 @@ def block_gram(Z: np.ndarray, V: np.ndarray) -> np.ndarray:
     return Z @ np.swapaxes(V, 1, 2)
 
 
+@njit(cache=True)
 def project(V: np.ndarray, Z: np.ndarray) -> np.ndarray:
-    """Orthogonal projection of an ambient (n, d, r) array onto the tangent space at V."""
-    return Z - sym_blocks(block_gram(Z, V)) @ V
+    """Orthogonal projection of an ambient (n, d, r) array onto the tangent space at V:
+    Z_i - sym(Z_i V_i^T) V_i."""
+    n, d, r = Z.shape
+    out = np.empty_like(Z)
+    G = np.empty((d, d))
+    for i in range(n):
+        for a in range(d):
+            for b in range(d):
+                acc = 0.0
+                for k in range(r):
+                    acc += Z[i, a, k] * V[i, b, k]
+                G[a, b] = acc
+        for a in range(d):
+            for k in range(r):
+                acc = Z[i, a, k]
+                for b in range(d):
+                    acc -= 0.5 * (G[a, b] + G[b, a]) * V[i, b, k]
+                out[i, a, k] = acc
+    return out
+
+
+@njit(cache=True)
+def block_apply(A: np.ndarray, Z: np.ndarray) -> np.ndarray:
+    """A_i Z_i for (n, d, d) blocks A and (n, d, r) blocks Z."""
+    n, d, r = Z.shape
+    out = np.zeros_like(Z)
+    for i in range(n):
+        for a in range(d):
+            for b in range(d):
+                w = A[i, a, b]
+                for k in range(r):
+                    out[i, a, k] += w * Z[i, b, k]
+    return out
 
 
 def retract(V: np.ndarray, Z: np.ndarray) -> np.ndarray:
@@ -38,6 +74,15 @@ def lift(R: np.ndarray, r: int) -> np.ndarray:
     V = np.zeros((n, d, r))
     V[:, :, :d] = np.swapaxes(R, 1, 2)
     return V
+
+
+def nearest_rotations(M: np.ndarray) -> np.ndarray:
+    """Nearest rotation to each (d, d) block; closed form in 2D (an SVD per block is 10x slower)."""
+    if M.shape[-1] != 2:
+        return project_to_so(M)
+    theta = np.arctan2(M[:, 1, 0] - M[:, 0, 1], M[:, 0, 0] + M[:, 1, 1])
+    c, s = np.cos(theta), np.sin(theta)
+    return np.stack([np.stack([c, -s], -1), np.stack([s, c], -1)], -2)
 
 
 def inner(A: np.ndarray, B: np.ndarray) -> float:

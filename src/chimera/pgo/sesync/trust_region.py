@@ -128,7 +128,7 @@ def riemannian_trust_region(
         lam = stiefel.sym_blocks(stiefel.block_gram(G, V))
 
         def hess(Z: np.ndarray, V: np.ndarray = V, lam: np.ndarray = lam) -> np.ndarray:
-            HZ = 2.0 * problem.Q_product(Z) - lam @ Z
+            HZ = 2.0 * problem.Q_product(Z) - stiefel.block_apply(lam, Z)
             return stiefel.project(V, HZ)
 
         eta, Heta, inner_its, boundary = _tcg(

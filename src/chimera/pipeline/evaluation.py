@@ -1,0 +1,100 @@
+"""Scores of a finished run against the dataset's ground truth: ``metrics.json`` and the report.
+
+Trajectories: ATE (SE(3)-aligned) and RPE (1 s pairs) of the VIO keyframes and of the PGO
+trajectory; map: accuracy / completeness of the global mesh and, when the ground-truth points
+are labelled, semantic accuracy and mIoU. A metric that cannot be computed (too short a run,
+an empty mesh) is recorded with its reason instead of failing the run.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from chimera.errors import ChimeraError
+from chimera.eval import evaluate_map, evaluate_trajectory, write_report
+from chimera.eval.trajectory_metrics import TrajectoryErrors
+from chimera.io.atomic import atomic_write_json
+from chimera.pipeline.outputs import RunTrajectories
+from chimera.pipeline.system import SlamSystem
+
+RPE_DELTA_S = 1.0
+
+
+def evaluate_run(
+    run_dir: Path, system: SlamSystem, trajs: RunTrajectories, timing_info: dict[str, Any]
+) -> dict[str, Any] | None:
+    """Write ``metrics.json``, ``report.md``/``.html`` and plots; None without ground truth."""
+    ds = system.dataset
+    if ds.ground_truth is None:
+        return None
+    gt = ds.ground_truth.trajectory()
+    metrics: dict[str, Any] = {}
+    plotted: list[tuple[str, TrajectoryErrors]] = []
+    for name, est in (("vio", trajs.vio), ("pgo", trajs.pgo)):
+        if est is None:
+            metrics[name] = {"error": "no trajectory (VIO never initialized)"}
+            continue
+        try:
+            res = evaluate_trajectory(
+                gt, est, align="se3", rpe_delta=RPE_DELTA_S, rpe_delta_unit="s"
+            )
+        except ChimeraError as e:
+            metrics[name] = {"error": str(e)}
+            continue
+        metrics[name] = {kind: r.summary() for kind, r in res.items()}
+        plotted += [(name, res["rpe"]), (name, res["ate"])]
+    aligned = dict(plotted)  # the last ATE per name: pgo (the map's frame) wins over vio
+    alignment = aligned["pgo"].alignment if "pgo" in aligned else None
+    metrics["map"] = _map_metrics(system, alignment)
+    metrics["loop_closure"] = {
+        "detected": len(system.loop_closure.loops),
+        "accepted": len(system.pose_graph.accepted_loops),
+    }
+    metrics["performance"] = {
+        "real_time_factor": timing_info["real_time_factor"],
+        "real_time_factor_cpu": timing_info["real_time_factor_cpu"],
+        "peak_rss_mb": timing_info["memory"]["peak_rss_mb"],
+        "sequence_duration_s": timing_info["sequence_duration_s"],
+        "total_wall_s": timing_info["total_wall_s"],
+    }
+    atomic_write_json(run_dir / "metrics.json", metrics)
+    headline = {k: v for k, v in metrics.items() if k not in ("vio", "pgo")}
+    headline["map"] = {k: v for k, v in headline["map"].items() if k != "class_iou"}
+    write_report(
+        run_dir, headline, plotted, timing_info["stage_seconds"], "Chimera run report",
+        {
+            "dataset": str(ds.root),
+            "mode": timing_info["mode"],
+            "frames": len(system.vio.stats.outputs),
+            "keyframes": system.vio.keyframes,
+        },
+    )  # fmt: skip
+    return metrics
+
+
+def _map_metrics(system: SlamSystem, alignment: np.ndarray | None) -> dict[str, Any]:
+    """Mesh vs ground-truth points, the mesh moved into the ground-truth frame by the
+    trajectory's SE(3) alignment (the map lives in the estimate's world frame)."""
+    mp = system.mapping
+    if alignment is None:
+        return {"error": "no trajectory to align the map with the ground truth"}
+    if mp is None:
+        return {"error": "mapping disabled"}
+    gt = system.dataset.gt_points()
+    if gt is None:
+        return {"error": "the dataset has no semantics/gt_labeled_points.npz"}
+    if mp.latest is None or len(mp.latest.vertices) == 0:
+        return {"error": "the global mesh is empty"}
+    points, labels = gt
+    table = system.dataset.labels
+    names = dict(zip(table.ids.tolist(), table.names, strict=True)) if table is not None else {}
+    semantic = system.dataset.has_semantics
+    V = mp.latest.vertices @ alignment[:3, :3].T + alignment[:3, 3]
+    m = evaluate_map(
+        V, mp.latest.labels if semantic else None, points,
+        labels.astype("int64") if semantic else None, 0.05, names,
+    )  # fmt: skip
+    return m.summary()

@@ -1,0 +1,232 @@
+"""Everything a run writes into its folder, rewritten atomically at checkpoints and at the end.
+
+Each file is complete whenever it exists: an interrupted run leaves the last checkpoint's (or
+the interrupt's) consistent set of trajectories, meshes, pose graph, timing and status.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import resource
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from chimera.io.atomic import atomic_write_json
+from chimera.io.ply import write_ply
+from chimera.io.trajectory import Trajectory
+from chimera.io.tum import write_tum
+from chimera.pipeline.system import SlamSystem
+from chimera.semantics import MapResult, write_map
+from chimera.vio.runner import timing_stats
+
+
+class MemoryMonitor:
+    """Resident memory over the run (samples) and its peak, to show it stays flat."""
+
+    def __init__(self, period_s: float):
+        self.period_s = period_s
+        self.t0 = time.perf_counter()
+        self.samples: list[tuple[float, float]] = []
+        self._next = 0.0
+
+    def maybe_sample(self) -> None:
+        now = time.perf_counter() - self.t0
+        if now >= self._next:
+            self.samples.append((now, current_rss_mb()))
+            self._next = now + self.period_s
+
+    def summary(self) -> dict[str, Any]:
+        mb = [m for _, m in self.samples]
+        half = mb[len(mb) // 2 :]
+        return {
+            "peak_rss_mb": peak_rss_mb(),
+            "rss_mb_first": mb[0] if mb else None,
+            "rss_mb_last": mb[-1] if mb else None,
+            # growth over the second half of the run: ~0 when memory is flat
+            "rss_growth_second_half_mb": (half[-1] - half[0]) if len(half) > 1 else None,
+            "rss_mb_samples": [[round(t, 3), round(m, 2)] for t, m in self.samples],
+        }
+
+
+def current_rss_mb() -> float:
+    try:
+        with open("/proc/self/statm") as f:
+            pages = int(f.read().split()[1])
+        return pages * resource.getpagesize() / 2**20
+    except (OSError, ValueError, IndexError):
+        return peak_rss_mb()
+
+
+def peak_rss_mb() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # KiB on Linux
+
+
+def _trajectory(
+    stamps_ns: list[int] | np.ndarray, poses: list[np.ndarray] | np.ndarray
+) -> Trajectory | None:
+    stamps = np.asarray(stamps_ns, dtype=np.int64)
+    if len(stamps) == 0:
+        return None
+    P = np.asarray(poses, dtype=float).reshape(-1, 4, 4)
+    keep = np.r_[True, np.diff(stamps) > 0] & np.isfinite(P.reshape(len(P), -1)).all(axis=1)
+    return Trajectory.from_poses(stamps[keep] * 1e-9, P[keep]) if keep.any() else None
+
+
+@dataclasses.dataclass
+class RunTrajectories:
+    vio: Trajectory | None  # keyframes
+    frames: Trajectory | None
+    imu: Trajectory | None
+    pgo: Trajectory | None  # keyframes after loop closures
+
+
+def trajectories(system: SlamSystem) -> RunTrajectories:
+    t = system.trajectories
+    n = len(t.kf_stamps)  # snapshot lengths: the VIO thread may be appending
+    imu_n = len(t.imu_stamps)
+    imu = None
+    if imu_n:
+        imu = _trajectory(np.concatenate(t.imu_stamps[:imu_n]), np.concatenate(t.imu_poses[:imu_n]))
+    m = len(t.frame_stamps)
+    _, pg_poses = system.pose_graph.poses()  # keyframes 0..k-1, k <= n while it catches up
+    pgo = _trajectory(t.kf_stamps[: len(pg_poses)], pg_poses)
+    return RunTrajectories(
+        _trajectory(t.kf_stamps[:n], t.kf_poses[:n]),
+        _trajectory(t.frame_stamps[:m], t.frame_poses[:m]),
+        imu,
+        pgo,
+    )
+
+
+def timing(
+    system: SlamSystem, wall_s: float, cpu_s: float, memory: MemoryMonitor
+) -> dict[str, Any]:
+    """timing.json: per-stage milliseconds, seconds per stage, output rates, speed and memory."""
+    v = system.vio
+    pipe = v.pipeline
+    duration = system.trajectories.duration_s
+    stages: dict[str, Any] = {
+        "vio_per_frame": timing_stats(v.stats.ms),
+        "frontend_per_frame": timing_stats(pipe.frontend_ms),
+        "backend_per_keyframe": timing_stats(pipe.backend_ms),
+    }
+    seconds = {"vio": sum(v.stats.ms) / 1e3}
+    outputs = {
+        "imu_state": v.imu_states,
+        "frame_state": len(v.stats.outputs),
+        "keyframe_state": v.keyframes,
+    }
+    if system.mesher is not None:
+        stages["mesher_per_keyframe"] = timing_stats(system.mesher.stats.ms)
+        seconds["mesher"] = sum(system.mesher.stats.ms) / 1e3
+        outputs["local_mesh"] = len(system.mesher.stats.outputs)
+    lc = system.loop_closure
+    stages["loop_closure_per_keyframe"] = timing_stats(lc.stats.ms)
+    stages["pgo_per_optimization"] = timing_stats(lc.pgo_ms)
+    seconds["loop_closure_and_pgo"] = sum(lc.stats.ms) / 1e3
+    outputs["loop_closures"] = len(lc.loops)
+    outputs["pgo_trajectory"] = len(lc.stats.outputs)
+    if system.mapping is not None:
+        mp = system.mapping
+        stages["mapping_per_keyframe"] = timing_stats(mp.stats.ms)
+        stages["global_mesh_per_extraction"] = timing_stats(mp.mesh_stats.ms)
+        seconds["mapping"] = sum(mp.stats.ms) / 1e3
+        seconds["global_mesh"] = sum(mp.mesh_stats.ms) / 1e3
+        outputs["global_mesh"] = len(mp.mesh_stats.outputs)
+    rates = {k: (n / duration if duration > 0 else None) for k, n in outputs.items()}
+    return {
+        "mode": "sequential" if system.config.system.sequential else "threaded",
+        "stages": stages,
+        "stage_seconds": seconds,
+        "output_counts": outputs,
+        "output_rates_hz": rates,
+        "total_wall_s": wall_s,
+        "sequence_duration_s": duration,
+        "real_time_factor": duration / wall_s if wall_s > 0 else None,
+        "total_cpu_s": cpu_s,
+        "real_time_factor_cpu": duration / cpu_s if cpu_s > 0 else None,
+        "memory": memory.summary(),
+    }
+
+
+def status(system: SlamSystem, finished: bool, interrupted: bool) -> dict[str, Any]:
+    """status.json: what happened (VIO incidents, loops found and kept, map coverage, notes)."""
+    pipe = system.vio.pipeline
+    report = dataclasses.asdict(pipe.report)
+    lc = system.loop_closure
+    det = lc.detector
+    out: dict[str, Any] = {
+        "finished": finished,
+        "interrupted": interrupted,
+        "dataset": str(system.dataset.root),
+        "frames_total": len(system.dataset),
+        "frames_processed": len(system.vio.stats.outputs),
+        "keyframes": system.vio.keyframes,
+        "notes": list(system.notes),
+        "dataset_problems": list(system.dataset.problems),
+        "vio": report,
+        "vio_backend": pipe.backend.stats.as_dict(),
+        "loop_closure": {
+            "enabled": det is not None,
+            "detected": [
+                {
+                    "query_id": lp.query_id,
+                    "match_id": lp.match_id,
+                    "query_stamp": lp.query_stamp,
+                    "match_stamp": lp.match_stamp,
+                    "mono_inliers": lp.mono_inliers,
+                    "stereo_inliers": lp.stereo_inliers,
+                }
+                for lp in lc.loops
+            ],
+            "accepted_by_pgo": [list(p) for p in system.pose_graph.accepted_loops],
+            "optimizations": system.pose_graph.optimizations,
+            "detector": None
+            if det is None
+            else {k: v for k, v in dataclasses.asdict(det.stats).items() if k != "timing_ms"},
+        },
+    }
+    if system.mapping is not None:
+        out["mapping"] = {
+            "integrated_keyframes": len(system.mapping.frames),
+            "skipped_keyframes": system.mapping.skipped,
+        }
+    return out
+
+
+def write_outputs(
+    run_dir: Path,
+    system: SlamSystem,
+    timing_info: dict[str, Any],
+    finished: bool,
+    interrupted: bool,
+) -> RunTrajectories:
+    """(Re)write every output file of the run from the system's current state."""
+    trajs = trajectories(system)
+    for name, tr in (
+        ("trajectory.tum", trajs.vio),
+        ("trajectory_frames.tum", trajs.frames),
+        ("trajectory_imu.tum", trajs.imu),
+        ("trajectory_pgo.tum", trajs.pgo),
+    ):
+        if tr is not None:
+            write_tum(run_dir / name, tr)
+    if system.mesher is not None:
+        mesh = system.mesher.latest
+        write_ply(run_dir / "mesh_local.ply", mesh.vertices, mesh.faces)
+    if system.vio.keyframes:
+        system.pose_graph.write_g2o(run_dir / "pose_graph.g2o")
+    mp = system.mapping
+    if mp is not None and mp.latest is not None:
+        ds = system.dataset
+        with mp.lock:
+            write_map(
+                run_dir, MapResult(mp.integrator, mp.latest, list(mp.frames), mp.skipped),
+                ds.labels if ds.has_semantics else None, ds.root / "semantics" / "labels.csv",
+            )  # fmt: skip
+    atomic_write_json(run_dir / "timing.json", timing_info)
+    atomic_write_json(run_dir / "status.json", status(system, finished, interrupted))
+    return trajs

@@ -1,0 +1,281 @@
+"""The stages of the full system, each a step object that the sequential system and the
+threaded runner drive the same way: VIO per frame; mesher, loop closure + PGO and mapping per
+keyframe. A stage keeps its own timing and output counts; stages share data only through the
+:class:`KeyframePacket` the VIO emits and the pose graph's correction (which mapping reads).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import threading
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from chimera.io.euroc import LabelTable, StereoFrame
+from chimera.lcd import LoopClosure, LoopClosureDetector
+from chimera.mesher import Mesh3D, Mesher
+from chimera.pipeline.pose_graph import OnlinePoseGraph
+from chimera.semantics import Mesh, RawDepth, StereoDepth, TsdfIntegrator, extract_mesh
+from chimera.vio import Pipeline, State
+from chimera.viz.visualizer import NullVisualizer
+
+
+class SharedVisualizer:
+    """One visualizer for every stage thread: a lock makes "set time, then log" atomic (rerun's
+    time cursor is per thread, so each stage sets its own before logging)."""
+
+    def __init__(self, viz: NullVisualizer):
+        self.viz = viz
+        self.enabled = type(viz) is not NullVisualizer
+        self._lock = threading.Lock()
+
+    @contextlib.contextmanager
+    def at(self, stamp: float) -> Iterator[NullVisualizer]:
+        with self._lock:
+            self.viz.set_time(stamp)
+            yield self.viz
+
+    def close(self) -> None:
+        with self._lock:
+            self.viz.close()
+
+
+@dataclass
+class StageStats:
+    """Wall time per call and the sequence stamps [s] of each output the stage produced."""
+
+    ms: list[float] = field(default_factory=list)
+    outputs: list[float] = field(default_factory=list)
+
+    def timed(self) -> _Timer:
+        return _Timer(self.ms)
+
+
+class _Timer:
+    def __init__(self, sink: list[float]):
+        self._sink = sink
+
+    def __enter__(self) -> None:
+        self._t0 = time.perf_counter()
+
+    def __exit__(self, *exc: object) -> None:
+        self._sink.append((time.perf_counter() - self._t0) * 1e3)
+
+
+@dataclass
+class KeyframePacket:
+    """What the VIO hands the keyframe stages (a snapshot: the VIO moves on meanwhile)."""
+
+    kf_id: int
+    stamp: float  # seconds
+    T_world_body: np.ndarray  # VIO estimate (4, 4)
+    frame: StereoFrame  # raw images, depth0, semantic0 for the map
+    left_rect: np.ndarray
+    right_rect: np.ndarray | None
+    keypoints_rect: np.ndarray  # (N, 2) rectified left pixels of the tracked features
+    keypoint_ids: np.ndarray  # (N,) landmark ids
+    landmarks: dict[int, np.ndarray]  # world points of the landmarks in the smoother horizon
+
+
+class VioStage:
+    """Stereo VIO per frame; on keyframes, packs what the other stages need."""
+
+    def __init__(self, pipeline: Pipeline, viz: SharedVisualizer):
+        self.pipeline = pipeline
+        self.viz = viz
+        self.stats = StageStats()
+        self.imu_states = 0
+        self.keyframes = 0
+
+    def handle(self, frame: StereoFrame) -> tuple[State, KeyframePacket | None]:
+        with self.stats.timed():
+            state = self.pipeline.process(frame)
+        stamp = state.stamp_ns * 1e-9
+        self.imu_states += len(state.imu_stamps_ns)
+        self.stats.outputs.append(stamp)
+        out = state.frontend
+        if self.viz.enabled and out is not None and out.left_rect is not None:
+            with self.viz.at(stamp) as v:
+                v.log_frame(out.left_rect, out.stereo_meas[:, [0, 2]])
+                if state.initialized:
+                    v.log_pose(state.pose, state.is_keyframe)
+        if not (state.is_keyframe and state.initialized) or out is None or out.left_rect is None:
+            return state, None
+        landmarks = self.pipeline.backend.landmarks()
+        packet = KeyframePacket(
+            kf_id=self.keyframes,
+            stamp=stamp,
+            T_world_body=state.pose.copy(),
+            frame=frame,
+            left_rect=out.left_rect,
+            right_rect=out.right_rect,
+            keypoints_rect=np.asarray(out.stereo_meas, dtype=float)[:, [0, 2]],
+            keypoint_ids=np.asarray(out.landmark_ids, dtype=np.int64),
+            landmarks=landmarks,
+        )
+        self.keyframes += 1
+        if self.viz.enabled and landmarks:
+            with self.viz.at(stamp) as v:
+                v.log_landmarks(np.array(list(landmarks.values())))
+        return state, packet
+
+
+class MesherStage:
+    """Kimera-Mesher per keyframe: the local mesh over the smoother horizon."""
+
+    def __init__(self, mesher: Mesher, T_body_cam: np.ndarray, viz: SharedVisualizer):
+        self.mesher = mesher
+        self.T_body_cam = T_body_cam
+        self.viz = viz
+        self.stats = StageStats()
+        self.latest: Mesh3D = Mesh3D.empty()
+
+    def handle(self, p: KeyframePacket) -> None:
+        with self.stats.timed():
+            mesh = self.mesher.update(
+                p.keypoints_rect, p.keypoint_ids, p.landmarks, p.T_world_body @ self.T_body_cam
+            )
+        self.latest = mesh
+        self.stats.outputs.append(p.stamp)
+        if self.viz.enabled:
+            with self.viz.at(p.stamp) as v:
+                v.log_mesh("mesh_local", mesh.vertices, mesh.faces)
+
+
+class LoopClosureStage:
+    """Loop detection per keyframe; verified loops trigger a robust PGO of the graph, at most
+    every ``min_period`` seconds (each optimization covers every loop found so far)."""
+
+    def __init__(
+        self,
+        detector: LoopClosureDetector | None,
+        graph: OnlinePoseGraph,
+        viz: SharedVisualizer,
+        min_period: float = 0.0,
+    ):
+        self.detector = detector
+        self.graph = graph
+        self.viz = viz
+        self.min_period = min_period
+        self.stats = StageStats()  # per keyframe: detection (+ optimization); outputs = PGO runs
+        self.pgo_ms: list[float] = []
+        self.loops: list[LoopClosure] = []
+        self._pending = 0  # loops not yet optimized
+        self._last_opt: float | None = None
+
+    def handle(self, p: KeyframePacket) -> None:
+        with self.stats.timed():
+            self.graph.add_keyframe(p.kf_id, p.stamp, p.T_world_body)
+            loop = None
+            if self.detector is not None:
+                loop = self.detector.add_keyframe(p.kf_id, p.stamp, p.left_rect, p.right_rect)
+            if loop is not None:
+                self.loops.append(loop)
+                self.graph.add_loop_closure(loop)
+                self._pending += 1
+            due = self._last_opt is None or p.stamp - self._last_opt >= self.min_period
+            if not (self._pending and due):
+                return
+            self.optimize(p.stamp)
+        if self.viz.enabled and loop is not None:
+            _, poses = self.graph.poses()
+            with self.viz.at(p.stamp) as v:
+                v.log_loop_closure(poses[loop.query_id][:3, 3], poses[loop.match_id][:3, 3])
+                v.log_trajectory("trajectory_pgo", poses[:, :3, 3])
+
+    def optimize(self, stamp: float) -> None:
+        """Robust PGO over every loop so far (the PGO trajectory output)."""
+        t0 = time.perf_counter()
+        self.graph.optimize()
+        self.pgo_ms.append((time.perf_counter() - t0) * 1e3)
+        self._pending = 0
+        self._last_opt = stamp
+        self.stats.outputs.append(stamp)
+
+    def finish(self, stamp: float) -> None:
+        """Optimize the loops that arrived since the last optimization."""
+        if self._pending:
+            self.optimize(stamp)
+
+
+class MappingStage:
+    """TSDF + label fusion of keyframe depth at PGO-corrected poses; the global mesh about every
+    ``mesh_period`` seconds of sequence time."""
+
+    def __init__(
+        self,
+        integrator: TsdfIntegrator,
+        depth: RawDepth | StereoDepth,
+        T_body_cam0: np.ndarray,
+        labels: LabelTable | None,
+        graph: OnlinePoseGraph,
+        viz: SharedVisualizer,
+        every_keyframes: int = 1,
+        mesh_period: float = 1.0,
+    ):
+        self.integrator = integrator
+        self.depth = depth
+        self.T_body_cam0 = T_body_cam0
+        self.labels = labels
+        self.graph = graph
+        self.viz = viz
+        self.every = every_keyframes
+        self.mesh_period = mesh_period
+        self.stats = StageStats()  # per integrated keyframe
+        self.mesh_stats = StageStats()  # per global mesh extraction
+        self.frames: list[Any] = []  # FrameStats of the integrated frames
+        self.skipped = 0
+        self.latest: Mesh | None = None
+        self.lock = threading.Lock()  # held while the map changes
+        self._last_mesh_stamp: float | None = None
+        self._last_stamp = 0.0
+
+    def handle(self, p: KeyframePacket) -> None:
+        if p.kf_id % self.every:
+            return
+        with self.stats.timed():
+            df = self._depth_frame(p.frame)
+            if df is None:
+                self.skipped += 1
+                return
+            T = self.graph.correction() @ p.T_world_body @ self.T_body_cam0
+            with self.lock:
+                st = self.integrator.integrate(
+                    df.depth, T, rays=df.rays, labels=df.labels, intensity=df.intensity
+                )
+            self.frames.append(st)
+        self._last_stamp = p.stamp
+        if self._last_mesh_stamp is None or p.stamp - self._last_mesh_stamp >= self.mesh_period:
+            self.extract(p.stamp)
+
+    def _depth_frame(self, frame: StereoFrame) -> Any:
+        labels = frame.semantic
+        if isinstance(self.depth, StereoDepth):
+            return self.depth(frame.left, frame.right, labels)
+        depth = frame.depth
+        return None if depth is None else self.depth(depth, labels, frame.left)
+
+    def extract(self, stamp: float | None = None) -> Mesh:
+        """Mesh the whole map now (the global mesh output)."""
+        stamp = self._last_stamp if stamp is None else stamp
+        with self.mesh_stats.timed(), self.lock:
+            mesh = extract_mesh(
+                self.integrator.grid, self.integrator.class_ids,
+                self.integrator.config.mesh_min_weight,
+            )  # fmt: skip
+        self.latest = mesh
+        self._last_mesh_stamp = stamp
+        self.mesh_stats.outputs.append(stamp)
+        if self.viz.enabled and len(mesh.faces):
+            colors = (
+                self.labels.color_lut()[mesh.labels]
+                if self.labels is not None
+                else np.repeat(np.clip(mesh.intensity, 0, 255).astype(np.uint8)[:, None], 3, 1)
+            )
+            with self.viz.at(stamp) as v:
+                v.log_mesh("semantic_mesh", mesh.vertices, mesh.faces, colors)
+        return mesh

@@ -1,0 +1,263 @@
+"""The full system's parts that need no dataset: configuration, run folders, the online pose
+graph on a synthetic loop, and the threaded runner's ordering, back-pressure and errors."""
+
+from __future__ import annotations
+
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from chimera.errors import ConfigError
+from chimera.geometry import invert_pose, make_pose, so3_exp
+from chimera.io.g2o import read_g2o
+from chimera.lcd import LoopClosure
+from chimera.pipeline import (
+    OnlinePgoConfig,
+    OnlinePoseGraph,
+    StageThreads,
+    create_run_folder,
+    default_config,
+    load_config,
+    save_config,
+)
+
+# -- configuration ----------------------------------------------------------------------
+
+
+def test_config_has_a_section_per_stage_and_round_trips(tmp_path: Path) -> None:
+    cfg = default_config()
+    assert set(type(cfg).model_fields) >= {
+        "vio",
+        "mesher",
+        "loop_closure",
+        "pgo",
+        "mapping",
+        "system",
+    }
+    cfg.system.queue_size = 7
+    cfg.pgo.method = "pcm"
+    save_config(cfg, tmp_path / "c.yaml")
+    back = load_config(tmp_path / "c.yaml")
+    assert back == cfg
+    assert back.system.queue_size == 7 and back.pgo.method == "pcm"
+
+
+@pytest.mark.parametrize(
+    ("text", "key"),
+    [
+        ("system:\n  queue_sizee: 3\n", "system.queue_sizee: unknown key"),
+        ("vio:\n  frontend:\n    bogus: 1\n", "vio.frontend.bogus: unknown key"),
+        ("pgo:\n  method: ransac\n", "pgo.method"),
+        ("mappin: {}\n", "mappin: unknown key"),
+    ],
+)
+def test_config_error_names_the_key(tmp_path: Path, text: str, key: str) -> None:
+    path = tmp_path / "bad.yaml"
+    path.write_text(text)
+    with pytest.raises(ConfigError) as e:
+        load_config(path)
+    assert key in str(e.value)
+    assert str(path) in str(e.value)
+
+
+# -- run folders ------------------------------------------------------------------------
+
+
+def test_run_folders_are_unique_and_latest_follows(tmp_path: Path) -> None:
+    a = create_run_folder(tmp_path / "runs", now=1_700_000_000.0)
+    b = create_run_folder(tmp_path / "runs", now=1_700_000_000.0)
+    assert a.name == "20231114-221320" and b.name == "20231114-221320-2"
+    latest = tmp_path / "runs" / "latest"
+    assert latest.is_symlink() and latest.resolve() == b.resolve()
+    (b / "x.txt").write_text("ok")
+    assert (latest / "x.txt").read_text() == "ok"
+
+
+# -- online pose graph ------------------------------------------------------------------
+
+
+def _circle(n: int) -> np.ndarray:
+    """Ground-truth body poses on a circle of radius 3 m, yawing with the motion."""
+    a = np.linspace(0.0, 2 * np.pi, n, endpoint=False)
+    R = so3_exp(np.stack([np.zeros(n), np.zeros(n), a + np.pi / 2], axis=1))
+    return make_pose(R, np.stack([3 * np.cos(a), 3 * np.sin(a), np.zeros(n)], axis=1))
+
+
+def _loop(query: int, match: int, T_match_query: np.ndarray) -> LoopClosure:
+    cov = np.diag([1e-4] * 3 + [1e-4] * 3)
+    return LoopClosure(query, match, float(query), float(match), T_match_query, cov, 1.0, 50, 40)
+
+
+def test_online_pose_graph_closes_the_loop_and_rejects_an_outlier(tmp_path: Path) -> None:
+    rng = np.random.default_rng(0)
+    gt = _circle(60)
+    # odometry with a constant yaw bias: the VIO chain drifts away from the circle
+    drift = make_pose(so3_exp(np.array([0.0, 0.0, 0.004])), np.array([0.01, 0.0, 0.0]))
+    vio = [gt[0]]
+    for k in range(1, len(gt)):
+        vio.append(vio[-1] @ invert_pose(gt[k - 1]) @ gt[k] @ drift)
+    graph = OnlinePoseGraph(OnlinePgoConfig(odometry_sigma_rot=0.01, odometry_sigma_trans=0.05))
+    for k, T in enumerate(vio):
+        graph.add_keyframe(k, 0.2 * k, T)
+    for q, m in ((58, 1), (59, 2), (57, 0)):  # true loops, from the ground truth
+        graph.add_loop_closure(_loop(q, m, invert_pose(gt[m]) @ gt[q]))
+    wrong = make_pose(so3_exp(rng.normal(size=3)), rng.normal(size=3) * 2)
+    graph.add_loop_closure(_loop(40, 10, wrong))
+    poses = graph.optimize()
+    assert sorted(graph.accepted_loops) == [(0, 57), (1, 58), (2, 59)]
+
+    def ate(P: np.ndarray) -> float:  # both chains start at gt[0], so no alignment is needed
+        return float(np.sqrt(np.mean(np.sum((P[:, :3, 3] - gt[:, :3, 3]) ** 2, axis=1))))
+
+    P = np.array([poses[k] for k in range(60)])
+    before, after = ate(np.array(vio)), ate(P)
+    # biased odometry bends the whole loop; one closure cannot restore its shape, but it
+    # must halve the error and bring the loop's ends together
+    assert after < 0.5 * before
+    end_error = np.linalg.norm(P[57:, :3, 3] - gt[57:, :3, 3], axis=1)
+    assert end_error.max() < 0.05 < np.linalg.norm(vio[59][:3, 3] - gt[59][:3, 3])
+    # a keyframe added after the optimization rides on the correction
+    T_new = vio[-1] @ drift
+    graph.add_keyframe(60, 12.0, T_new)
+    _, chained = graph.poses()
+    np.testing.assert_allclose(chained[60], graph.correction() @ T_new, atol=1e-12)
+    np.testing.assert_allclose(chained[60], P[59] @ drift, atol=1e-12)
+    graph.write_g2o(tmp_path / "pg.g2o")
+    g = read_g2o(tmp_path / "pg.g2o")
+    assert g.num_poses == 61 and g.num_edges == 60 + 4
+    np.testing.assert_allclose(
+        g.translations[:60], np.array([poses[k][:3, 3] for k in range(60)]), atol=1e-9
+    )
+
+
+def test_pose_graph_without_loops_is_the_vio_chain() -> None:
+    graph = OnlinePoseGraph()
+    gt = _circle(5)
+    for k, T in enumerate(gt):
+        graph.add_keyframe(k, float(k), T)
+    _, poses = graph.poses()
+    np.testing.assert_allclose(poses, gt)
+    np.testing.assert_allclose(graph.correction(), np.eye(4))
+    with pytest.raises(ValueError, match="consecutive"):
+        graph.add_keyframe(7, 7.0, gt[0])
+
+
+# -- threaded runner --------------------------------------------------------------------
+
+
+@dataclass
+class _Stats:
+    outputs: list[float] = field(default_factory=list)
+
+
+@dataclass
+class _Vio:
+    stats: _Stats = field(default_factory=_Stats)
+
+
+class _Stage:
+    def __init__(self, delay: float = 0.0, fail_at: int | None = None):
+        self.seen: list[int] = []
+        self.delay, self.fail_at = delay, fail_at
+        self.threads: set[int] = set()
+
+    def handle(self, packet: int) -> None:
+        if packet == self.fail_at:
+            raise RuntimeError(f"stage failed at {packet}")
+        time.sleep(self.delay)
+        self.threads.add(threading.get_ident())
+        self.seen.append(packet)
+
+
+class _System:
+    """Duck-typed SlamSystem: every 3rd frame is a keyframe packet."""
+
+    def __init__(self, stages: list[_Stage]):
+        self.keyframe_stages = stages
+        self.vio = _Vio()
+
+    def step_vio(self, frame: int) -> tuple[None, int | None]:
+        self.vio.stats.outputs.append(float(frame))
+        return None, (frame if frame % 3 == 0 else None)
+
+
+def test_stage_threads_keep_order_under_back_pressure() -> None:
+    slow, fast = _Stage(delay=0.002), _Stage()
+    system = _System([slow, fast])
+    threads = StageThreads(system, queue_size=1)  # type: ignore[arg-type]
+    for k in range(60):
+        threads.put(k)  # type: ignore[arg-type]
+    threads.close()
+    expected = list(range(0, 60, 3))
+    assert slow.seen == expected and fast.seen == expected
+    assert threads.frames_done == 60
+    assert (
+        slow.threads.isdisjoint(fast.threads)
+        and threading.get_ident() not in slow.threads | fast.threads
+    )
+
+
+def test_stage_thread_error_reaches_the_caller() -> None:
+    system = _System([_Stage(fail_at=9), _Stage()])
+    threads = StageThreads(system, queue_size=2)  # type: ignore[arg-type]
+    with pytest.raises(RuntimeError, match="stage failed at 9"):
+        for k in range(1000):
+            threads.put(k)  # type: ignore[arg-type]
+            time.sleep(0.001)
+        threads.close()
+
+
+def test_stage_threads_abort_stops_promptly() -> None:
+    system = _System([_Stage(delay=0.05)])
+    threads = StageThreads(system, queue_size=2)  # type: ignore[arg-type]
+    for k in range(12):
+        threads.put(k)  # type: ignore[arg-type]
+    t0 = time.perf_counter()
+    threads.close(abort=True)
+    assert time.perf_counter() - t0 < 1.0
+    assert len(system.keyframe_stages[0].seen) < 4
+
+
+class _FakeDetector:
+    """Reports a loop back to keyframe 0 at the given query keyframes."""
+
+    def __init__(self, gt: np.ndarray, queries: set[int]):
+        self.gt, self.queries = gt, queries
+
+    def add_keyframe(self, kf_id: int, stamp: float, left, right) -> LoopClosure | None:
+        if kf_id not in self.queries:
+            return None
+        return _loop(kf_id, 0, invert_pose(self.gt[0]) @ self.gt[kf_id])
+
+
+def test_loop_closure_stage_throttles_pgo_and_flushes_at_the_end() -> None:
+    from chimera.pipeline.stages import KeyframePacket, LoopClosureStage, SharedVisualizer
+    from chimera.viz import NullVisualizer
+
+    gt = _circle(40)
+    graph = OnlinePoseGraph()
+    queries = {30, 31, 32, 37}  # keyframes 0.2 s apart: 30-32 within one second, 37 later
+    stage = LoopClosureStage(
+        _FakeDetector(gt, queries), graph, SharedVisualizer(NullVisualizer()), min_period=1.0
+    )  # type: ignore[arg-type]
+    img = np.zeros((4, 4), np.uint8)
+    for k in range(38):
+        packet = KeyframePacket(
+            k, 0.2 * k, gt[k], None, img, img, np.zeros((0, 2)), np.zeros(0, np.int64), {}
+        )  # type: ignore[arg-type]
+        stage.handle(packet)
+    assert len(stage.loops) == 4
+    # kf 30 optimizes at once; 31 and 32 wait until the period has passed (kf 35, no loop of
+    # its own); 37 comes too soon after and waits for the end of the run
+    assert stage.stats.outputs == pytest.approx([6.0, 7.0])
+    assert graph.optimizations == 2 and len(graph.accepted_loops) == 3
+    stage.finish(7.6)
+    assert stage.stats.outputs == pytest.approx([6.0, 7.0, 7.6])
+    assert len(graph.accepted_loops) == 4
+    stage.finish(7.8)
+    assert graph.optimizations == 3  # nothing pending
+    assert len(stage.stats.ms) == 38

@@ -1,0 +1,118 @@
+"""``run_pipeline`` end to end on a short synthetic sequence the project renders itself (slow:
+generating the dataset alone takes ~30-60 s on this machine, so it is made once per session)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from chimera.datasets import generate
+from chimera.io.euroc import EurocDataset
+from chimera.io.g2o import read_g2o
+from chimera.io.ply import read_ply
+from chimera.io.tum import read_tum
+from chimera.pipeline import default_config, run_pipeline
+
+pytestmark = pytest.mark.slow
+
+OUTPUTS = (
+    "trajectory.tum", "trajectory_pgo.tum", "trajectory_frames.tum", "trajectory_imu.tum",
+    "mesh_local.ply", "mesh.ply", "semantic_mesh.ply", "pose_graph.g2o", "config.yaml",
+    "timing.json", "status.json", "metrics.json", "report.md", "report.html", "timing.png",
+)  # fmt: skip
+
+
+@pytest.fixture(scope="session")
+def room(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """4 s of a synthetic room at half resolution (1.5 s still start, then motion)."""
+    path = tmp_path_factory.mktemp("pipeline") / "room"
+    generate(path, scene="room", duration=4.0, seed=5, scale=0.5)
+    return path
+
+
+@pytest.fixture(scope="session")
+def sequential_run(room: Path, tmp_path_factory: pytest.TempPathFactory):
+    cfg = default_config()
+    cfg.system.sequential = True
+    out = tmp_path_factory.mktemp("seq")
+    return run_pipeline(EurocDataset.open(room), cfg, out, progress=False)
+
+
+def test_sequential_run_writes_every_output(sequential_run) -> None:
+    d = sequential_run.run_dir
+    for name in OUTPUTS:
+        assert (d / name).is_file() and (d / name).stat().st_size > 0, name
+    status = json.loads((d / "status.json").read_text())
+    assert status["finished"] and not status["interrupted"]
+    n_kf = status["keyframes"]
+    assert n_kf >= 8  # ~2.5 s of motion at >= 0.2 s per keyframe
+    vio, pgo = read_tum(d / "trajectory.tum"), read_tum(d / "trajectory_pgo.tum")
+    assert len(vio) == len(pgo) == n_kf
+    np.testing.assert_allclose(pgo.stamps, vio.stamps)
+    frames = read_tum(d / "trajectory_frames.tum")
+    imu = read_tum(d / "trajectory_imu.tum")
+    assert len(imu) > 8 * len(frames) > 8 * n_kf  # 200 Hz vs 20 Hz vs keyframes
+    g = read_g2o(d / "pose_graph.g2o")
+    assert g.num_poses == n_kf and g.num_edges >= n_kf - 1
+    local = read_ply(d / "mesh_local.ply")
+    assert len(local.vertices) > 20 and len(local.faces) > 10
+    sem = read_ply(d / "semantic_mesh.ply")
+    assert len(sem.faces) > 1000 and "label" in sem.vertex_properties
+    assert len(read_ply(d / "mesh.ply").vertices) == len(sem.vertices)
+
+
+def test_sequential_run_metrics_and_rates_are_plausible(sequential_run) -> None:
+    d = sequential_run.run_dir
+    m = json.loads((d / "metrics.json").read_text())
+    assert m["vio"]["ate"]["rmse"] < 0.05 and m["pgo"]["ate"]["rmse"] < 0.05
+    assert m["pgo"]["ate"]["rmse"] <= m["vio"]["ate"]["rmse"] + 1e-6
+    assert m["vio"]["rpe"]["pairs"] >= 1
+    assert m["map"]["accuracy_rmse"] < 0.08 and m["map"]["precision"] > 0.7
+    assert m["map"]["miou"] > 0.6 and m["map"]["semantic_accuracy"] > 0.8
+    t = json.loads((d / "timing.json").read_text())
+    rates = t["output_rates_hz"]
+    assert 150 < rates["imu_state"] <= 201 and 19 < rates["frame_state"] <= 21
+    assert rates["local_mesh"] == pytest.approx(rates["keyframe_state"])
+    assert 0.3 < rates["global_mesh"] <= 2.0  # about once per second of data
+    assert t["memory"]["peak_rss_mb"] > 50 and t["real_time_factor"] > 0
+    for stage in ("vio_per_frame", "mesher_per_keyframe", "loop_closure_per_keyframe",
+                  "mapping_per_keyframe", "global_mesh_per_extraction"):  # fmt: skip
+        assert t["stages"][stage]["count"] > 0, stage
+    report = (d / "report.md").read_text()
+    assert "ate_vio.png" in report and "ate_pgo.png" in report and "timing.png" in report
+    assert "miou" in report and (d / "ate_pgo.png").is_file()
+    assert (d / "report.html").read_text().count("data:image/png;base64,") == 5
+
+
+def test_threaded_run_finds_the_same_keyframes(room: Path, sequential_run, tmp_path: Path) -> None:
+    res = run_pipeline(EurocDataset.open(room), default_config(), tmp_path, progress=False)
+    assert res.timing["mode"] == "threaded"
+    seq = read_tum(sequential_run.run_dir / "trajectory.tum")
+    thr = read_tum(tmp_path / "trajectory.tum")
+    assert len(thr) == len(seq)
+    np.testing.assert_allclose(thr.stamps, seq.stamps)
+    np.testing.assert_allclose(thr.positions, seq.positions, atol=1e-9)  # same VIO, other threads
+
+
+def test_interrupt_keeps_the_outputs_so_far(room: Path, tmp_path: Path) -> None:
+    ds = EurocDataset.open(room)
+    frame = ds.frame
+
+    def interrupting(k: int):
+        if k == 60:
+            raise KeyboardInterrupt
+        return frame(k)
+
+    ds.frame = interrupting  # type: ignore[method-assign]
+    cfg = default_config()
+    cfg.system.sequential = True
+    with pytest.raises(KeyboardInterrupt):
+        run_pipeline(ds, cfg, tmp_path, progress=False)
+    status = json.loads((tmp_path / "status.json").read_text())
+    assert status["interrupted"] and not status["finished"]
+    assert status["frames_processed"] == 60
+    assert len(read_tum(tmp_path / "trajectory.tum")) == status["keyframes"] > 0
+    assert json.loads((tmp_path / "timing.json").read_text())["output_counts"]["frame_state"] == 60
