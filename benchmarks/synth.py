@@ -7,9 +7,9 @@ Usage::
 
 Two tables:
 
-1. Per-image ray casting (752x480, cam0 along the patrol trajectory): the grid walk with
-   empty-space skipping (Chimera) against the same grid walk without skipping (baseline:
-   plain Amanatides-Woo), CPU and wall milliseconds per image.
+1. Per-image ray casting (752x480, cam0 along the patrol trajectory): the uniform-grid walk
+   (Chimera) against testing every box for every ray (baseline, same kernel with one grid
+   cell), CPU and wall milliseconds per image.
 2. ``generate`` of a ``--duration`` second sequence per scene (stereo PNGs + depth + labels +
    IMU + ground truth + GT points): wall seconds, CPU seconds, frames per second.
 
@@ -38,19 +38,29 @@ def _cpu() -> float:
     return r.ru_utime + r.ru_stime
 
 
-def bench_render(scene_name: str, frames: int) -> list[tuple[str, float, float]]:
+def bench_render(scene_name: str, frames: int) -> list[tuple[str, int, float, float]]:
     scene = make_scene(scene_name, 0)
     traj = make_trajectory(scene, 30.0, 0)
     table = ray_table(EUROC_CAM0)
     poses = [traj.pose(t) @ EUROC_CAM0.T_BS for t in np.linspace(0.0, 30.0, frames)]
-    baseline = dataclasses.replace(scene, cell_skip=np.zeros_like(scene.cell_skip))
+    # Baseline: one grid cell holding every box, i.e. each ray tests all boxes.
+    brute = dataclasses.replace(
+        scene,
+        grid_cell=float(scene.size.max()) + 1.0,
+        grid_dims=np.ones(3, dtype=np.int64),
+        cell_start=np.array([0, scene.n_boxes], dtype=np.int64),
+        cell_items=np.arange(scene.n_boxes, dtype=np.int64),
+    )
     rows = []
-    for label, s in (("grid walk (baseline)", baseline), ("grid walk + empty-space skip", scene)):
+    for label, s, n in (
+        ("all boxes per ray (baseline)", brute, min(3, frames)),
+        ("uniform grid walk", scene, frames),
+    ):
         render_raw(s, table, poses[0])  # compile / warm up
         c, w = _cpu(), time.perf_counter()
-        for T in poses:
+        for T in poses[:n]:
             render_raw(s, table, T)
-        rows.append((label, (_cpu() - c) / frames * 1e3, (time.perf_counter() - w) / frames * 1e3))
+        rows.append((label, n, (_cpu() - c) / n * 1e3, (time.perf_counter() - w) / n * 1e3))
     return rows
 
 
@@ -63,10 +73,10 @@ def main() -> None:
     args = ap.parse_args()
 
     print("\n1. ray casting one 752x480 image (ms per image; shared machine: noisy)")
-    print(f"{'scene':<10} {'method':<30} {'cpu ms':>8} {'wall ms':>8}")
+    print(f"{'scene':<10} {'method':<30} {'images':>6} {'cpu ms':>8} {'wall ms':>8}")
     for name in args.scenes:
-        for label, cpu_ms, wall_ms in bench_render(name, args.frames):
-            print(f"{name:<10} {label:<30} {cpu_ms:8.1f} {wall_ms:8.1f}")
+        for label, n, cpu_ms, wall_ms in bench_render(name, args.frames):
+            print(f"{name:<10} {label:<30} {n:6d} {cpu_ms:8.1f} {wall_ms:8.1f}")
 
     if args.skip_generate:
         return

@@ -47,7 +47,7 @@ def test_scores_and_database_agree_with_brute_force() -> None:
     for b in bows:
         assert abs(sum(b.values()) - 1.0) < 1e-12
         assert abs(bow_score(b, b) - 1.0) < 1e-12
-    db = BowDatabase()
+    db = BowDatabase(block_size=4)
     for b in bows[:10]:
         db.add(b)
     scores = db.query(bows[10], max_entry=6)

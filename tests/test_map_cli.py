@@ -155,3 +155,30 @@ def test_map_rejects_ambiguous_pose_source(room, tmp_path: Path) -> None:
     r = CliRunner().invoke(app, ["map", str(root), "--output-dir", str(tmp_path)])
     assert r.exit_code != 0
     assert "--ground-truth-poses" in str(r.exception) or "--ground-truth-poses" in r.output
+
+
+def test_map_without_depth0_names_the_problem(tmp_path: Path) -> None:
+    t = write_tiny_euroc(tmp_path / "ds", depth=False)
+    r = CliRunner().invoke(
+        app, ["map", str(t.root), "--ground-truth-poses", "--output-dir", str(tmp_path / "o")]
+    )
+    assert r.exit_code != 0
+    assert "no depth0" in str(r.exception)
+
+
+def test_map_rejects_a_bad_voxel_size(room, tmp_path: Path) -> None:
+    root, _, _ = room
+    r = CliRunner().invoke(
+        app,
+        [
+            "map",
+            str(root),
+            "--ground-truth-poses",
+            "--voxel-size",
+            "-1",
+            "--output-dir",
+            str(tmp_path),
+        ],
+    )
+    assert r.exit_code != 0
+    assert "voxel_size" in str(r.exception)

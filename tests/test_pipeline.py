@@ -1,5 +1,5 @@
-"""The full system's parts that need no dataset: configuration, run folders, the online pose
-graph on a synthetic loop, and the threaded runner's ordering, back-pressure and errors."""
+"""The full system's parts that need no dataset: configuration, run folders, PGO scheduling
+on a synthetic loop, and the threaded runner's ordering, back-pressure and errors."""
 
 from __future__ import annotations
 
@@ -13,11 +13,9 @@ import pytest
 
 from chimera.errors import ConfigError
 from chimera.geometry import invert_pose, make_pose, so3_exp
-from chimera.io.g2o import read_g2o
 from chimera.lcd import LoopClosure
+from chimera.pgo.online import OnlinePoseGraph
 from chimera.pipeline import (
-    OnlinePgoConfig,
-    OnlinePoseGraph,
     StageThreads,
     create_run_folder,
     default_config,
@@ -77,7 +75,7 @@ def test_run_folders_are_unique_and_latest_follows(tmp_path: Path) -> None:
     assert (latest / "x.txt").read_text() == "ok"
 
 
-# -- online pose graph ------------------------------------------------------------------
+# -- loop closure + PGO scheduling -------------------------------------------------------
 
 
 def _circle(n: int) -> np.ndarray:
@@ -90,60 +88,6 @@ def _circle(n: int) -> np.ndarray:
 def _loop(query: int, match: int, T_match_query: np.ndarray) -> LoopClosure:
     cov = np.diag([1e-4] * 3 + [1e-4] * 3)
     return LoopClosure(query, match, float(query), float(match), T_match_query, cov, 1.0, 50, 40)
-
-
-def test_online_pose_graph_closes_the_loop_and_rejects_an_outlier(tmp_path: Path) -> None:
-    rng = np.random.default_rng(0)
-    gt = _circle(60)
-    # odometry with a constant yaw bias: the VIO chain drifts away from the circle
-    drift = make_pose(so3_exp(np.array([0.0, 0.0, 0.004])), np.array([0.01, 0.0, 0.0]))
-    vio = [gt[0]]
-    for k in range(1, len(gt)):
-        vio.append(vio[-1] @ invert_pose(gt[k - 1]) @ gt[k] @ drift)
-    graph = OnlinePoseGraph(OnlinePgoConfig(odometry_sigma_rot=0.01, odometry_sigma_trans=0.05))
-    for k, T in enumerate(vio):
-        graph.add_keyframe(k, 0.2 * k, T)
-    for q, m in ((58, 1), (59, 2), (57, 0)):  # true loops, from the ground truth
-        graph.add_loop_closure(_loop(q, m, invert_pose(gt[m]) @ gt[q]))
-    wrong = make_pose(so3_exp(rng.normal(size=3)), rng.normal(size=3) * 2)
-    graph.add_loop_closure(_loop(40, 10, wrong))
-    poses = graph.optimize()
-    assert sorted(graph.accepted_loops) == [(0, 57), (1, 58), (2, 59)]
-
-    def ate(P: np.ndarray) -> float:  # both chains start at gt[0], so no alignment is needed
-        return float(np.sqrt(np.mean(np.sum((P[:, :3, 3] - gt[:, :3, 3]) ** 2, axis=1))))
-
-    P = np.array([poses[k] for k in range(60)])
-    before, after = ate(np.array(vio)), ate(P)
-    # biased odometry bends the whole loop; one closure cannot restore its shape, but it
-    # must halve the error and bring the loop's ends together
-    assert after < 0.5 * before
-    end_error = np.linalg.norm(P[57:, :3, 3] - gt[57:, :3, 3], axis=1)
-    assert end_error.max() < 0.05 < np.linalg.norm(vio[59][:3, 3] - gt[59][:3, 3])
-    # a keyframe added after the optimization rides on the correction
-    T_new = vio[-1] @ drift
-    graph.add_keyframe(60, 12.0, T_new)
-    _, chained = graph.poses()
-    np.testing.assert_allclose(chained[60], graph.correction() @ T_new, atol=1e-12)
-    np.testing.assert_allclose(chained[60], P[59] @ drift, atol=1e-12)
-    graph.write_g2o(tmp_path / "pg.g2o")
-    g = read_g2o(tmp_path / "pg.g2o")
-    assert g.num_poses == 61 and g.num_edges == 60 + 4
-    np.testing.assert_allclose(
-        g.translations[:60], np.array([poses[k][:3, 3] for k in range(60)]), atol=1e-9
-    )
-
-
-def test_pose_graph_without_loops_is_the_vio_chain() -> None:
-    graph = OnlinePoseGraph()
-    gt = _circle(5)
-    for k, T in enumerate(gt):
-        graph.add_keyframe(k, float(k), T)
-    _, poses = graph.poses()
-    np.testing.assert_allclose(poses, gt)
-    np.testing.assert_allclose(graph.correction(), np.eye(4))
-    with pytest.raises(ValueError, match="consecutive"):
-        graph.add_keyframe(7, 7.0, gt[0])
 
 
 # -- threaded runner --------------------------------------------------------------------
@@ -254,10 +198,10 @@ def test_loop_closure_stage_throttles_pgo_and_flushes_at_the_end() -> None:
     # kf 30 optimizes at once; 31 and 32 wait until the period has passed (kf 35, no loop of
     # its own); 37 comes too soon after and waits for the end of the run
     assert stage.stats.outputs == pytest.approx([6.0, 7.0])
-    assert graph.optimizations == 2 and len(graph.accepted_loops) == 3
+    assert graph.optimizations == 2 and len(graph.accepted) == 3
     stage.finish(7.6)
     assert stage.stats.outputs == pytest.approx([6.0, 7.0, 7.6])
-    assert len(graph.accepted_loops) == 4
+    assert len(graph.accepted) == 4
     stage.finish(7.8)
     assert graph.optimizations == 3  # nothing pending
     assert len(stage.stats.ms) == 38

@@ -27,7 +27,7 @@ SECTIONS: tuple[tuple[str, str, str], ...] = (
     ("vio", "chimera.vio.config", "VioConfig"),
     ("mesher", "chimera.mesher.mesher", "MesherConfig"),
     ("loop_closure", "chimera.lcd.detector", "LoopClosureConfig"),
-    ("pgo", "chimera.pipeline.pose_graph", "OnlinePgoConfig"),
+    ("pgo", "chimera.pgo.online", "OnlinePgoConfig"),
     ("mapping", "chimera.semantics.config", "MappingConfig"),
     ("system", "chimera.pipeline.config", "SystemConfig"),
 )

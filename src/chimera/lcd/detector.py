@@ -103,7 +103,7 @@ class LoopClosureDetector:
             self.vocabulary = vocabulary if vocabulary is not None else default_vocabulary()
         self._orb = cv2.ORB_create(nfeatures=c.orb_features, fastThreshold=c.orb_fast_threshold)
         self._matcher = cv2.BFMatcher(cv2.NORM_HAMMING)
-        self._db = BowDatabase()
+        self._db = BowDatabase(None if self.vocabulary is None else self.vocabulary.num_words)
         self._entries: list[_KeyframeEntry] = []
         self._prev_bow: dict[int, float] | None = None
         self._last_island: tuple[int, int] | None = None
@@ -137,7 +137,7 @@ class LoopClosureDetector:
         step = max(1, len(self._entries) // 200)
         sample = [e.descriptors for e in self._entries[::step]]
         self.vocabulary = Vocabulary.train(sample, branching=10, depth=3, iters=4)
-        self._db = BowDatabase()
+        self._db = BowDatabase(self.vocabulary.num_words)
         for e in self._entries:
             self._db.add(self.vocabulary.transform(e.descriptors))
         if self._prev_bow is not None:

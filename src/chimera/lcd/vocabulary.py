@@ -13,6 +13,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import scipy.sparse as sp
 
 from chimera.errors import DataError
 
@@ -166,11 +167,18 @@ def bow_score(a: dict[int, float], b: dict[int, float]) -> float:
 
 
 class BowDatabase:
-    """Inverted index of keyframe BoW vectors for fast queries."""
+    """Keyframe BoW vectors as sparse blocks: a query costs a few sparse column slices.
 
-    def __init__(self) -> None:
-        self._postings: dict[int, list[tuple[int, float]]] = {}
+    Entries go into sealed CSC blocks of ``block_size`` keyframes (plus one open block rebuilt
+    on demand), so adding is O(1) amortized and memory stays O(words stored).
+    """
+
+    def __init__(self, num_words: int | None = None, block_size: int = 128) -> None:
         self.entries: list[dict[int, float]] = []
+        self._num_words = num_words
+        self._block_size = block_size
+        self._sealed: list[sp.csc_matrix] = []
+        self._open: sp.csc_matrix | None = None
 
     def __len__(self) -> int:
         return len(self.entries)
@@ -178,17 +186,48 @@ class BowDatabase:
     def add(self, bow: dict[int, float]) -> int:
         entry = len(self.entries)
         self.entries.append(bow)
-        for w, v in bow.items():
-            self._postings.setdefault(w, []).append((entry, v))
+        self._open = None
+        if len(self.entries) % self._block_size == 0:
+            self._sealed.append(self._block(len(self.entries) - self._block_size))
         return entry
 
+    def _width(self) -> int:
+        if self._num_words is not None:
+            return self._num_words
+        return 1 + max((max(b) for b in self.entries if b), default=0)
+
+    def _block(self, start: int) -> sp.csc_matrix:
+        rows, cols, vals = [], [], []
+        for r, bow in enumerate(self.entries[start : start + self._block_size]):
+            rows += [r] * len(bow)
+            cols += list(bow)
+            vals += list(bow.values())
+        n = min(self._block_size, len(self.entries) - start)
+        return sp.csc_matrix((vals, (rows, cols)), shape=(n, self._width()))
+
     def query(self, bow: dict[int, float], max_entry: int) -> dict[int, float]:
-        """Scores of every entry with id <= ``max_entry`` sharing at least one word."""
+        """Scores ``sum(min(a, b))`` of every entry with id <= ``max_entry`` sharing a word."""
+        if not bow or max_entry < 0:
+            return {}
+        n_sealed = len(self._sealed) * self._block_size
+        if self._open is None and len(self.entries) > n_sealed:
+            self._open = self._block(n_sealed)
+        blocks = self._sealed + ([self._open] if self._open is not None else [])
+        words = np.fromiter(bow.keys(), np.int64, len(bow))
+        weights = np.fromiter(bow.values(), float, len(bow))
         scores: dict[int, float] = {}
-        for w, v in bow.items():
-            for entry, u in self._postings.get(w, ()):
-                if entry <= max_entry:
-                    scores[entry] = scores.get(entry, 0.0) + min(u, v)
+        for b, block in enumerate(blocks):
+            start = b * self._block_size
+            if start > max_entry:
+                break
+            inside = words < block.shape[1]
+            sub = block[:, words[inside]]
+            cols = np.repeat(np.arange(sub.shape[1]), np.diff(sub.indptr))
+            per_entry = np.bincount(
+                sub.indices, np.minimum(sub.data, weights[inside][cols]), minlength=block.shape[0]
+            )
+            for r in np.flatnonzero(per_entry[: max_entry - start + 1]):
+                scores[start + int(r)] = float(per_entry[r])
         return scores
 
 

@@ -2,7 +2,6 @@
 map, sequential or threaded, writing a timestamped run folder with metrics and a report."""
 
 from chimera.pipeline.config import SystemConfig, default_config, load_config, save_config
-from chimera.pipeline.pose_graph import OnlinePgoConfig, OnlinePoseGraph
 from chimera.pipeline.run import RunResult, run_pipeline
 from chimera.pipeline.run_folder import create_run_folder
 from chimera.pipeline.stages import KeyframePacket
@@ -11,8 +10,6 @@ from chimera.pipeline.threads import StageThreads
 
 __all__ = [
     "KeyframePacket",
-    "OnlinePgoConfig",
-    "OnlinePoseGraph",
     "RunResult",
     "SlamSystem",
     "StageThreads",

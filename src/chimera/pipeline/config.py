@@ -46,9 +46,6 @@ class SystemConfig(Section):
     global_mesh_period_s: float = Field(
         1.0, gt=0.0, description="Extract the global mesh this often [s of sequence time]."
     )
-    vocabulary: Path | None = Field(
-        None, description="ORB vocabulary (.npz) for loop closure; null = the shipped one."
-    )
     checkpoint_period_s: float = Field(
         10.0, gt=0.0, description="Rewrite the outputs this often [s of wall time]."
     )

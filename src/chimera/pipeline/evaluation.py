@@ -33,6 +33,7 @@ def evaluate_run(
     gt = ds.ground_truth.trajectory()
     metrics: dict[str, Any] = {}
     plotted: list[tuple[str, TrajectoryErrors]] = []
+    ate_of: dict[str, TrajectoryErrors] = {}
     for name, est in (("vio", trajs.vio), ("pgo", trajs.pgo)):
         if est is None:
             metrics[name] = {"error": "no trajectory (VIO never initialized)"}
@@ -45,13 +46,14 @@ def evaluate_run(
             metrics[name] = {"error": str(e)}
             continue
         metrics[name] = {kind: r.summary() for kind, r in res.items()}
-        plotted += [(name, res["rpe"]), (name, res["ate"])]
-    aligned = dict(plotted)  # the last ATE per name: pgo (the map's frame) wins over vio
-    alignment = aligned["pgo"].alignment if "pgo" in aligned else None
+        plotted += [(name, res["ate"]), (name, res["rpe"])]
+        ate_of[name] = res["ate"]
+    # the map was fused at PGO-corrected poses: the PGO alignment carries it to the GT frame
+    alignment = ate_of["pgo"].alignment if "pgo" in ate_of else None
     metrics["map"] = _map_metrics(system, alignment)
     metrics["loop_closure"] = {
         "detected": len(system.loop_closure.loops),
-        "accepted": len(system.pose_graph.accepted_loops),
+        "accepted": len(system.pose_graph.accepted),
     }
     metrics["performance"] = {
         "real_time_factor": timing_info["real_time_factor"],

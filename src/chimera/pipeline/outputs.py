@@ -91,8 +91,8 @@ def trajectories(system: SlamSystem) -> RunTrajectories:
     if imu_n:
         imu = _trajectory(np.concatenate(t.imu_stamps[:imu_n]), np.concatenate(t.imu_poses[:imu_n]))
     m = len(t.frame_stamps)
-    _, pg_poses = system.pose_graph.poses()  # keyframes 0..k-1, k <= n while it catches up
-    pgo = _trajectory(t.kf_stamps[: len(pg_poses)], pg_poses)
+    pg = system.pose_graph.trajectory()  # keyframes 0..k-1, k <= n while it catches up
+    pgo = _trajectory(t.kf_stamps[: len(pg)], pg.poses) if len(pg) else None
     return RunTrajectories(
         _trajectory(t.kf_stamps[:n], t.kf_poses[:n]),
         _trajectory(t.frame_stamps[:m], t.frame_poses[:m]),
@@ -182,7 +182,8 @@ def status(system: SlamSystem, finished: bool, interrupted: bool) -> dict[str, A
                 }
                 for lp in lc.loops
             ],
-            "accepted_by_pgo": [list(p) for p in system.pose_graph.accepted_loops],
+            "accepted_by_pgo": [list(p) for p in system.pose_graph.accepted],
+            "rejected_by_pgo": [list(p) for p in system.pose_graph.rejected],
             "optimizations": system.pose_graph.optimizations,
             "detector": None
             if det is None
@@ -218,7 +219,7 @@ def write_outputs(
         mesh = system.mesher.latest
         write_ply(run_dir / "mesh_local.ply", mesh.vertices, mesh.faces)
     if system.vio.keyframes:
-        system.pose_graph.write_g2o(run_dir / "pose_graph.g2o")
+        system.pose_graph.write_g2o(str(run_dir / "pose_graph.g2o"))
     mp = system.mapping
     if mp is not None and mp.latest is not None:
         ds = system.dataset

@@ -18,7 +18,7 @@ import numpy as np
 from chimera.io.euroc import LabelTable, StereoFrame
 from chimera.lcd import LoopClosure, LoopClosureDetector
 from chimera.mesher import Mesh3D, Mesher
-from chimera.pipeline.pose_graph import OnlinePoseGraph
+from chimera.pgo.online import OnlinePoseGraph
 from chimera.semantics import Mesh, RawDepth, StereoDepth, TsdfIntegrator, extract_mesh
 from chimera.vio import Pipeline, State
 from chimera.viz.visualizer import NullVisualizer
@@ -175,17 +175,19 @@ class LoopClosureStage:
                 loop = self.detector.add_keyframe(p.kf_id, p.stamp, p.left_rect, p.right_rect)
             if loop is not None:
                 self.loops.append(loop)
-                self.graph.add_loop_closure(loop)
+                self.graph.add_loop_closure(
+                    loop.match_id, loop.query_id, loop.T_match_query, loop.covariance
+                )
                 self._pending += 1
             due = self._last_opt is None or p.stamp - self._last_opt >= self.min_period
             if not (self._pending and due):
                 return
             self.optimize(p.stamp)
         if self.viz.enabled and loop is not None:
-            _, poses = self.graph.poses()
+            xyz = self.graph.trajectory().positions
             with self.viz.at(p.stamp) as v:
-                v.log_loop_closure(poses[loop.query_id][:3, 3], poses[loop.match_id][:3, 3])
-                v.log_trajectory("trajectory_pgo", poses[:, :3, 3])
+                v.log_loop_closure(xyz[loop.query_id], xyz[loop.match_id])
+                v.log_trajectory("trajectory_pgo", xyz)
 
     def optimize(self, stamp: float) -> None:
         """Robust PGO over every loop so far (the PGO trajectory output)."""
@@ -242,7 +244,7 @@ class MappingStage:
             if df is None:
                 self.skipped += 1
                 return
-            T = self.graph.correction() @ p.T_world_body @ self.T_body_cam0
+            T = self.graph.map_from_odometry() @ p.T_world_body @ self.T_body_cam0
             with self.lock:
                 st = self.integrator.integrate(
                     df.depth, T, rays=df.rays, labels=df.labels, intensity=df.intensity

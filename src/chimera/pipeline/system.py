@@ -14,10 +14,9 @@ import numpy as np
 
 from chimera.errors import ConfigError
 from chimera.io.euroc import EurocDataset, StereoFrame
-from chimera.lcd import LoopClosureDetector, Vocabulary, default_vocabulary
-from chimera.lcd.vocabulary import DEFAULT_VOCABULARY
+from chimera.lcd import LoopClosureDetector
 from chimera.mesher import Mesher
-from chimera.pipeline.pose_graph import OnlinePoseGraph
+from chimera.pgo.online import OnlinePoseGraph
 from chimera.pipeline.stages import (
     KeyframePacket,
     LoopClosureStage,
@@ -84,27 +83,13 @@ class SlamSystem:
         )
         detector = None
         if sys_cfg.loop_closure:
-            vocabulary = self._vocabulary()
-            if vocabulary is not None:
-                detector = LoopClosureDetector(rig, vocabulary, config.loop_closure)
+            detector = LoopClosureDetector(rig, config=config.loop_closure)
         self.loop_closure = LoopClosureStage(
             detector, self.pose_graph, self.viz, sys_cfg.pgo_min_period_s
         )
         self.mapping = self._mapping_stage() if sys_cfg.mapping else None
 
     # -- construction --------------------------------------------------------------------
-
-    def _vocabulary(self) -> Vocabulary | None:
-        path = self.config.system.vocabulary
-        if path is not None:
-            return Vocabulary.load(path)
-        if not DEFAULT_VOCABULARY.is_file():
-            self.notes.append(
-                f"loop closure off: the shipped ORB vocabulary {DEFAULT_VOCABULARY} is missing "
-                "(set system.vocabulary to a vocabulary .npz)"
-            )
-            return None
-        return default_vocabulary()
 
     def _mapping_stage(self) -> MappingStage:
         ds, cfg = self.dataset, self.config

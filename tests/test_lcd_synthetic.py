@@ -1,0 +1,46 @@
+"""Loop closures on a synthetic patrol that revisits its path: every accepted loop is correct."""
+
+import numpy as np
+import pytest
+
+from chimera.geometry import invert_pose, rotation_angle
+
+
+@pytest.fixture(scope="module")
+def patrol():
+    from chimera.datasets import EUROC_CAM0, EUROC_CAM1, make_scene, make_trajectory, render
+    from chimera.vio.camera import StereoRig
+
+    scale = 0.5
+    cam0, cam1 = EUROC_CAM0.scaled(scale), EUROC_CAM1.scaled(scale)
+    scene = make_scene("room", 5)
+    traj = make_trajectory(scene, 45.0, 5)
+    stamps = np.arange(1.0, 45.0, 0.4)
+    body = traj.state(stamps).poses
+    rig = StereoRig.from_calibration(cam0, cam1)
+    views = []
+    for T in body:
+        left, _, _ = render(scene, cam0, T @ cam0.T_BS, noise_sigma=1.0)
+        right, _, _ = render(scene, cam1, T @ cam1.T_BS, noise_sigma=1.0)
+        views.append((rig.rectify_left(left), rig.rectify_right(right)))
+    return rig, stamps, body, views
+
+
+@pytest.mark.slow
+def test_every_accepted_loop_is_geometrically_correct(patrol) -> None:
+    from chimera.lcd import LoopClosureConfig, LoopClosureDetector
+
+    rig, stamps, body, views = patrol
+    det = LoopClosureDetector(rig, config=LoopClosureConfig(orb_features=500))
+    loops = []
+    for k, (left, right) in enumerate(views):
+        loop = det.add_keyframe(k, float(stamps[k]), left, right)
+        if loop is not None:
+            loops.append(loop)
+    assert len(loops) >= 10
+    for lp in loops:
+        assert stamps[lp.query_id] - stamps[lp.match_id] >= 10.0
+        T_true = invert_pose(body[lp.match_id]) @ body[lp.query_id]
+        E = invert_pose(T_true) @ lp.T_match_query
+        assert np.linalg.norm(E[:3, 3]) < 0.15
+        assert np.degrees(rotation_angle(E[:3, :3])) < 2.0
