@@ -3,7 +3,8 @@
 Per file: poses, edges, and for SE-Sync, GTSAM LM / GN from the file's odometry and LM from the
 chordal initialization: the SE-Sync objective F of each estimate, whether it is certified
 optimal, the solver time (parsing excluded; SE-Sync: median of --repeat runs) and its ratio to
-SE-Sync's, next to the reference C++ SE-Sync and the paper's MATLAB times.
+SE-Sync's, next to the reference C++ SE-Sync and the paper's MATLAB times. One small solve runs
+first so that loading numba's cached kernels is not timed.
 
     .venv/bin/python benchmarks/pgo.py [--files sphere2500 torus3D ...] [--repeat 3]
     .venv/bin/python benchmarks/pgo.py --scale 10000 100000     # generated 3D graphs
@@ -55,8 +56,8 @@ def _fmt_result(F: float | None, cert: bool | None, t: float | None, t_ref: floa
 
 def bench_files(names: list[str], repeat: int, baselines: bool) -> None:
     main = Table(title="SE-Sync vs the reference implementations (seconds)", title_justify="left")
-    for col in ["file", "poses", "edges", "F sesync", "cert", "t sesync", "C++", "t / C++",
-                "MATLAB / t"]:
+    for col in ["file", "poses", "edges", "F sesync", "cert", "t sesync", "cpu sesync", "C++",
+                "t / C++", "cpu / C++", "MATLAB / t"]:
         main.add_column(col, justify="left" if col == "file" else "right", no_wrap=True)
     base = Table(title="GTSAM baselines: F, certified, time (ratio to SE-Sync)",
                  title_justify="left")
@@ -73,13 +74,15 @@ def bench_files(names: list[str], repeat: int, baselines: bool) -> None:
         graph = read_g2o(path)
         runs = [solve(graph) for _ in range(repeat)]
         t_se = statistics.median(r.time_s for r in runs)
+        c_se = statistics.median(r.cpu_s for r in runs)
         se = runs[-1]
         cpp, mat, opt = CPP_S.get(name), MATLAB_S.get(name), OPTIMUM.get(name)
         match = "" if opt is None else (" =" if f"{se.objective:.5g}" == f"{opt:.5g}" else " ≠")
         main.add_row(
             name, str(graph.num_poses), str(graph.num_edges), f"{se.objective:.7g}{match}",
-            "[green]yes[/]" if se.certified else "[red]no[/]", f"{t_se:.3f}",
+            "[green]yes[/]" if se.certified else "[red]no[/]", f"{t_se:.3f}", f"{c_se:.3f}",
             "" if cpp is None else f"{cpp:.3f}", "" if cpp is None else f"{t_se / cpp:.2f}",
+            "" if cpp is None else f"{c_se / cpp:.2f}",
             "" if mat is None else f"{mat / t_se:.1f}",
         )
         if baselines:
@@ -93,7 +96,11 @@ def bench_files(names: list[str], repeat: int, baselines: bool) -> None:
             base.add_row(*row)
         console.print(f"done {name}: sesync {t_se:.3f} s {se.times}", style="dim")
     console.print(main)
-    console.print("'=': F equals the published optimum to 5 significant digits.")
+    console.print(
+        "'=': F equals the published optimum to 5 significant digits. t: wall, cpu: process CPU "
+        "time (single-threaded BLAS), median of the runs; the C++ column is wall time measured "
+        "on a quiet machine."
+    )
     if baselines:
         console.print(base)
 
@@ -154,6 +161,9 @@ def main() -> None:
         bench_scale(args.scale)
         return
     names = args.files or sorted(p.stem for p in DATA.glob("*.g2o"))
+    from chimera.pgo.synthetic import synthetic_pose_graph
+
+    solve(synthetic_pose_graph(20, dim=3)[0])  # warm-up
     bench_files(names, args.repeat, not args.no_baselines)
 
 

@@ -27,14 +27,15 @@ def run_cli(*args: str) -> subprocess.CompletedProcess[str]:
     )
 
 
-def run_in_process(capsys: pytest.CaptureFixture[str], *args: str) -> tuple[int, str]:
+def run_in_process(capsys: pytest.CaptureFixture[str], *args: str) -> tuple[int, str, str]:
     """The CLI's own entry point without a new interpreter (faster for the error cases)."""
     try:
         main(["pgo", *args])
         code = 0
     except SystemExit as e:
         code = int(e.code or 0)
-    return code, capsys.readouterr().err
+    captured = capsys.readouterr()
+    return code, captured.out, captured.err
 
 
 @pytest.fixture(scope="module")
@@ -46,10 +47,18 @@ def small_graph(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 @pytest.mark.parametrize("solver", ["sesync", "gtsam-lm"])
-def test_report_and_output_contract(small_graph: Path, tmp_path: Path, solver: str) -> None:
+def test_report_and_output_contract(
+    small_graph: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str], solver: str
+) -> None:
     out, rep = tmp_path / "out.g2o", tmp_path / "report.json"
-    r = run_cli(str(small_graph), "--solver", solver, "--output", str(out), "--report", str(rep))
-    assert r.returncode == 0, r.stderr
+    args = [str(small_graph), "--solver", solver, "--output", str(out), "--report", str(rep)]
+    if solver == "sesync":  # once through a real interpreter, as a user runs it
+        r = run_cli(*args)
+        assert r.returncode == 0, r.stderr
+        stdout = r.stdout
+    else:
+        code, stdout, _ = run_in_process(capsys, *args)
+        assert code == 0
     report = json.loads(rep.read_text())
     assert REPORT_KEYS <= report.keys()
     assert report["solver"] == solver
@@ -64,7 +73,7 @@ def test_report_and_output_contract(small_graph: Path, tmp_path: Path, solver: s
     F = sesync_objective(opt, opt.rotations, opt.translations)
     assert F == pytest.approx(report["objective"], rel=1e-9)
     assert F < sesync_objective(src, src.rotations, src.translations)
-    assert "certified optimal" in r.stdout
+    assert "certified optimal" in stdout
 
 
 @pytest.mark.parametrize(
@@ -86,7 +95,7 @@ def test_bad_input_is_one_line_error(
 ) -> None:
     path = tmp_path / "g.g2o"
     path.write_text(text)
-    code, err = run_in_process(capsys, str(path))
+    code, _, err = run_in_process(capsys, str(path))
     assert code == 1
     lines = [line for line in err.splitlines() if line.startswith("error:")]
     assert len(lines) == 1 and message in lines[0], err

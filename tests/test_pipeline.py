@@ -37,11 +37,11 @@ def test_config_has_a_section_per_stage_and_round_trips(tmp_path: Path) -> None:
         "system",
     }
     cfg.system.queue_size = 7
-    cfg.pgo.method = "pcm"
+    cfg.pgo.robust = "pcm"
     save_config(cfg, tmp_path / "c.yaml")
     back = load_config(tmp_path / "c.yaml")
     assert back == cfg
-    assert back.system.queue_size == 7 and back.pgo.method == "pcm"
+    assert back.system.queue_size == 7 and back.pgo.robust == "pcm"
 
 
 @pytest.mark.parametrize(
@@ -49,7 +49,7 @@ def test_config_has_a_section_per_stage_and_round_trips(tmp_path: Path) -> None:
     [
         ("system:\n  queue_sizee: 3\n", "system.queue_sizee: unknown key"),
         ("vio:\n  frontend:\n    bogus: 1\n", "vio.frontend.bogus: unknown key"),
-        ("pgo:\n  method: ransac\n", "pgo.method"),
+        ("pgo:\n  robust: ransac\n", "pgo.robust"),
         ("mappin: {}\n", "mappin: unknown key"),
     ],
 )
@@ -183,6 +183,11 @@ def test_loop_closure_stage_throttles_pgo_and_flushes_at_the_end() -> None:
     from chimera.viz import NullVisualizer
 
     gt = _circle(40)
+    # odometry with a small yaw and scale bias, so the loops have something to correct
+    drift = make_pose(so3_exp(np.array([0.0, 0.0, 0.002])), np.array([0.005, 0.0, 0.0]))
+    vio = [gt[0]]
+    for k in range(1, len(gt)):
+        vio.append(vio[-1] @ invert_pose(gt[k - 1]) @ gt[k] @ drift)
     graph = OnlinePoseGraph()
     queries = {30, 31, 32, 37}  # keyframes 0.2 s apart: 30-32 within one second, 37 later
     stage = LoopClosureStage(
@@ -191,7 +196,7 @@ def test_loop_closure_stage_throttles_pgo_and_flushes_at_the_end() -> None:
     img = np.zeros((4, 4), np.uint8)
     for k in range(38):
         packet = KeyframePacket(
-            k, 0.2 * k, gt[k], None, img, img, np.zeros((0, 2)), np.zeros(0, np.int64), {}
+            k, 0.2 * k, vio[k], None, img, img, np.zeros((0, 2)), np.zeros(0, np.int64), {}
         )  # type: ignore[arg-type]
         stage.handle(packet)
     assert len(stage.loops) == 4
@@ -204,4 +209,8 @@ def test_loop_closure_stage_throttles_pgo_and_flushes_at_the_end() -> None:
     assert len(graph.accepted) == 4
     stage.finish(7.8)
     assert graph.optimizations == 3  # nothing pending
+    pgo = graph.trajectory().positions
+    err_pgo = np.linalg.norm(pgo - gt[:38, :3, 3], axis=1)
+    err_vio = np.linalg.norm(np.array(vio)[:38, :3, 3] - gt[:38, :3, 3], axis=1)
+    assert err_pgo[30:].max() < 0.5 * err_vio[30:].min()  # the loop pulled the end back
     assert len(stage.stats.ms) == 38

@@ -25,7 +25,7 @@ PUBLISHED = {
     "manhattan": 6431.39139,
     "city10000": 638.6246219,
 }
-SLOW = {"ais2klinik"}  # ~7 s; the rest take < 3 s each
+SLOW = {"ais2klinik", "cubicle", "city10000"}  # 2-7 s each; the rest take < 1.5 s
 ALL = [
     "sphere2500", "torus3D", "parking-garage", "cubicle", "intel", "CSAIL", "manhattan",
     "city10000", "MIT", "kitti_00", "kitti_02", "kitti_05", "ais2klinik", "smallGrid3D",

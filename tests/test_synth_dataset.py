@@ -85,11 +85,13 @@ def test_reader_round_trip(small):
     assert set(np.unique(point_labels)) <= set(ds.labels.ids[1:].tolist())
 
 
-def test_same_seed_gives_identical_files(small, tmp_path):
-    again = generate(tmp_path / "again", "room", duration=3.0, seed=2, scale=SCALE).path
-    assert _digests(again) == _digests(small)
-    other = generate(tmp_path / "other", "room", duration=3.0, seed=3, scale=SCALE).path
-    a, b = _digests(small), _digests(other)
+def test_same_seed_gives_identical_files(tmp_path):
+    def run(name: str, seed: int) -> dict[str, str]:
+        out = generate(tmp_path / name, "room", duration=1.0, seed=seed, scale=0.2).path
+        return _digests(out)
+
+    a, again, b = run("a", 4), run("again", 4), run("b", 5)
+    assert a == again
     assert a.keys() == b.keys()
     differing = [k for k in a if a[k] != b[k]]
     assert any(k.startswith("mav0/cam0/data/") for k in differing)
@@ -116,12 +118,12 @@ def _cli(*args: str) -> int:
 
 
 def test_cli_synth(tmp_path, capsys):
-    out = tmp_path / "wh"
+    out = tmp_path / "room"
     args = (
         "synth",
         str(out),
         "--scene",
-        "warehouse",
+        "room",
         "--duration",
         "0.5",
         "--seed",
@@ -135,3 +137,16 @@ def test_cli_synth(tmp_path, capsys):
     assert _cli(*args, "--overwrite") == 0
     assert _cli(*args) == 1
     assert "not empty" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_full_size_warehouse(tmp_path):
+    report = generate(tmp_path / "wh", "warehouse", duration=2.0, seed=0)
+    ds = EurocDataset.open(report.path)
+    assert ds.problems == [] and len(ds) == 41
+    frame = ds.frame(20)
+    assert frame.left.shape == (480, 752) and frame.right.shape == (480, 752)
+    assert frame.depth.min() > 0.3 and frame.depth.max() < 40.0
+    assert set(np.unique(frame.semantic)) >= {1, 6}  # floor and shelving in view
+    points, labels = ds.gt_points()
+    assert len(points) > 5_000_000 and points.min(axis=0).min() >= 0.0

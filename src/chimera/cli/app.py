@@ -19,11 +19,31 @@ def _version(value: bool) -> None:
         raise typer.Exit()
 
 
+EXAMPLES = "\n\n".join(
+    [
+        "[bold]Worked examples[/]",
+        "chimera demo  [dim]# synthesize a world and run the whole system on it[/]",
+        "chimera synth data/room --scene room --duration 30 --seed 1",
+        "chimera info data/room --json",
+        "chimera vio data/room --output-dir out/vio",
+        "chimera run data/room --output-dir runs --save-rrd runs/room.rrd",
+        "chimera map data/room --ground-truth-poses --depth depth0 --output-dir out/map",
+        "chimera pgo sphere2500.g2o --solver sesync --output out.g2o --report r.json",
+        "chimera pgo graph.g2o --robust pcm+gnc --certify --report robust.json",
+        "chimera register src.ply dst.ply --noise-bound 0.01",
+        "chimera eval ate data/room out/vio/trajectory.tum --align se3",
+        "chimera eval rpe data/room out/vio/trajectory.tum --delta 1 --delta-unit m",
+        "chimera eval map out/map/semantic_mesh.ply gt_labeled_points.npz --labels labels.csv",
+        "chimera config dump chimera.yaml",
+    ]
+)
+
 app = typer.Typer(
     name="chimera",
     help="Metric-semantic visual-inertial SLAM: stereo VIO, mesh, robust loop closures, "
     "certifiable pose-graph optimization and semantic mapping.",
     rich_markup_mode="rich",
+    epilog=EXAMPLES,
     no_args_is_help=True,
     pretty_exceptions_enable=False,
     add_completion=False,

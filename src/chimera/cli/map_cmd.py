@@ -36,6 +36,7 @@ def map_command(
     stride: int | None = typer.Option(None, "--stride", help="Integrate every n-th frame."),
 ) -> None:
     """Fuse depth + labels into a sparse TSDF; write the semantic and grey meshes and stats."""
+    from pydantic import ValidationError
     from rich.progress import (
         BarColumn,
         MofNCompleteColumn,
@@ -44,7 +45,7 @@ def map_command(
         TimeRemainingColumn,
     )
 
-    from chimera.config import dump_yaml, load_section
+    from chimera.config import dump_yaml, format_validation_error, load_section
     from chimera.errors import ConfigError, DataError
     from chimera.io.euroc import EurocDataset, ns_to_seconds
     from chimera.io.tum import read_tum
@@ -68,8 +69,8 @@ def map_command(
         overrides["frame_stride"] = stride
     try:
         cfg = MappingConfig.model_validate({**cfg.model_dump(), **overrides})
-    except ValueError as e:
-        raise ConfigError(f"invalid mapping option: {e}") from None
+    except ValidationError as e:
+        raise ConfigError(format_validation_error(e, "chimera map options")) from None
 
     ds = EurocDataset.open(dataset)
     for p in ds.problems:

@@ -58,6 +58,7 @@ def build_report(
         "iterations": result.iterations,
         "time_s": result.time_s,
         "time_total_s": time_total_s,
+        "cpu_s": result.cpu_s,
         "stage_times_s": dict(result.times),
     }
     report.update(extra)

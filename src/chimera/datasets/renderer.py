@@ -14,7 +14,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit, prange
+from numba import njit, parallel_chunksize, prange
 
 from chimera.datasets.camera_model import CameraModel
 from chimera.datasets.scene import Scene
@@ -94,28 +94,31 @@ def render_raw(
     radiance = np.empty((h, w), dtype=np.float32)
     depth = np.empty((h, w), dtype=np.float32)
     labels = np.empty((h, w), dtype=np.uint8)
-    _render_kernel(
-        table.rays,
-        table.footprint,
-        np.ascontiguousarray(T[:3, :3]),
-        origin.copy(),
-        scene.bounds_min,
-        scene.bounds_max,
-        scene.box_min,
-        scene.box_max,
-        scene.grid_origin,
-        scene.grid_cell,
-        scene.grid_dims,
-        scene.cell_start,
-        scene.cell_items,
-        scene.face_label,
-        scene.face_seed,
-        scene.face_surface,
-        scene.face_layers,
-        radiance,
-        depth,
-        labels,
-    )
+    # Small dynamic chunks of rows: floor and ceiling rows cost differently, and on a shared
+    # machine a descheduled thread must not hold half of the image.
+    with parallel_chunksize(8):
+        _render_kernel(
+            table.rays,
+            table.footprint,
+            np.ascontiguousarray(T[:3, :3]),
+            origin.copy(),
+            scene.bounds_min,
+            scene.bounds_max,
+            scene.box_min,
+            scene.box_max,
+            scene.grid_origin,
+            scene.grid_cell,
+            scene.grid_dims,
+            scene.cell_start,
+            scene.cell_items,
+            scene.face_label,
+            scene.face_seed,
+            scene.face_surface,
+            scene.face_layers,
+            radiance,
+            depth,
+            labels,
+        )
     return radiance, depth, labels
 
 

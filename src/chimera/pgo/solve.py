@@ -53,7 +53,8 @@ class PgoResult:
     lambda_min: float
     rank: int
     iterations: int
-    time_s: float
+    time_s: float  # solver wall time
+    cpu_s: float  # solver CPU time of this process (all threads): steadier on a busy machine
     times: dict[str, float] = field(default_factory=dict)
 
     def to_graph(self, graph: PoseGraph) -> PoseGraph:
@@ -112,11 +113,11 @@ def solve(
         raise ValueError(f"unknown solver {solver!r}: use one of {', '.join(SOLVERS)}")
     if init not in INITS:
         raise ValueError(f"unknown initialization {init!r}: use one of {', '.join(INITS)}")
-    t_start = time.perf_counter()
+    t_start, c_start = time.perf_counter(), time.process_time()
     if solver == "sesync":
         opts = dataclasses.replace(options or SESyncOptions(), init=init)
         out = solve_sesync(graph, opts)
-        elapsed = time.perf_counter() - t_start
+        elapsed, cpu = time.perf_counter() - t_start, time.process_time() - c_start
         objective = sesync_objective(graph, out.rotations, out.translations)
         bound = _bound(out.certificate, objective, graph.num_poses, graph.dim)
         return PgoResult(
@@ -133,6 +134,7 @@ def solve(
             rank=out.rank,
             iterations=out.iterations,
             time_s=elapsed,
+            cpu_s=cpu,
             times=out.times,
         )
 
@@ -147,7 +149,7 @@ def solve(
     out = solve_gtsam(
         graph, R0, t0, method=solver.split("-")[1], noise=noise, max_iterations=max_iterations
     )
-    elapsed = time.perf_counter() - t_start
+    elapsed, cpu = time.perf_counter() - t_start, time.process_time() - c_start
     if not (np.isfinite(out.rotations).all() and np.isfinite(out.translations).all()):
         raise SolverError(f"GTSAM {solver[6:].upper()} diverged to a non-finite estimate")
     objective = sesync_objective(graph, out.rotations, out.translations)
@@ -172,5 +174,6 @@ def solve(
         rank=graph.dim,
         iterations=out.iterations,
         time_s=elapsed,
+        cpu_s=cpu,
         times=times,
     )

@@ -41,7 +41,9 @@ class BackendConfig(Section):
     """Smoother, vision-factor and recovery settings (defaults follow Kimera's EuRoC values)."""
 
     mode: Literal["structureless", "projection"] = "structureless"
-    lag_keyframes: int = Field(25, ge=2, description="smoother horizon in keyframes")
+    lag_keyframes: int = Field(
+        15, ge=2, description="smoother horizon in keyframes (Kimera: 25; 15 measured better)"
+    )
     relinearize_threshold: float = Field(0.01, gt=0.0)
     relinearize_skip: int = Field(1, ge=1)
     extra_iterations: int = Field(0, ge=0, description="extra smoother.update() calls per KF")

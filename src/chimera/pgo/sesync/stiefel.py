@@ -23,10 +23,23 @@ def block_gram(Z: np.ndarray, V: np.ndarray) -> np.ndarray:
     return Z @ np.swapaxes(V, 1, 2)
 
 
-@njit(cache=True)
+# eager signatures: compiled (or loaded from numba's cache) at import, not inside a timed solve
+_SIG = "f8[:, :, ::1](f8[:, :, ::1], f8[:, :, ::1])"
+
+
 def project(V: np.ndarray, Z: np.ndarray) -> np.ndarray:
     """Orthogonal projection of an ambient (n, d, r) array onto the tangent space at V:
     Z_i - sym(Z_i V_i^T) V_i."""
+    return _project(np.ascontiguousarray(V), np.ascontiguousarray(Z))
+
+
+def block_apply(A: np.ndarray, Z: np.ndarray) -> np.ndarray:
+    """A_i Z_i for (n, d, d) blocks A and (n, d, r) blocks Z."""
+    return _block_apply(np.ascontiguousarray(A), np.ascontiguousarray(Z))
+
+
+@njit(_SIG, cache=True)
+def _project(V: np.ndarray, Z: np.ndarray) -> np.ndarray:
     n, d, r = Z.shape
     out = np.empty_like(Z)
     G = np.empty((d, d))
@@ -46,9 +59,8 @@ def project(V: np.ndarray, Z: np.ndarray) -> np.ndarray:
     return out
 
 
-@njit(cache=True)
-def block_apply(A: np.ndarray, Z: np.ndarray) -> np.ndarray:
-    """A_i Z_i for (n, d, d) blocks A and (n, d, r) blocks Z."""
+@njit(_SIG, cache=True)
+def _block_apply(A: np.ndarray, Z: np.ndarray) -> np.ndarray:
     n, d, r = Z.shape
     out = np.zeros_like(Z)
     for i in range(n):
