@@ -87,6 +87,7 @@ def evaluate(path: Path, vocabulary: str) -> dict[str, float]:
             opportunities += 1
     correct_queries = set()
     n_correct = 0
+    correct_pairs = set()
     T_BC = ds.cam0.T_BS
     for lp in loops:
         q, m = lp.query_id, lp.match_id
@@ -100,6 +101,10 @@ def evaluate(path: Path, vocabulary: str) -> dict[str, float]:
         n_correct += ok
         if ok:
             correct_queries.add(q)
+            correct_pairs.add((m, q))
+    false_after_pcm = _false_loops_after_pcm(
+        poses @ invert_pose(T_BC), stamps, loops, correct_pairs
+    )
     return {
         "keyframes": len(frames),
         "loops": len(loops),
@@ -108,7 +113,31 @@ def evaluate(path: Path, vocabulary: str) -> dict[str, float]:
         "recall": len(correct_queries) / opportunities if opportunities else float("nan"),
         "opportunities": opportunities,
         "ms_per_kf": 1e3 * elapsed / len(frames),
+        "false_after_pcm": false_after_pcm,
     }
+
+
+def _false_loops_after_pcm(body_gt, stamps, loops, correct_pairs) -> int:
+    """Feed the loops to the online PCM+GNC pose graph over drifting odometry (ground truth with
+    a 0.2 %/keyframe yaw bias and noise, VIO-like) and count the wrong loops it accepts."""
+    from chimera.geometry import make_pose, so3_exp
+    from chimera.pgo.online import OnlinePoseGraph
+
+    rng = np.random.default_rng(0)
+    pg = OnlinePoseGraph()
+    T = body_gt[0]
+    for k in range(len(body_gt)):
+        if k:
+            noise = make_pose(
+                so3_exp(np.array([0, 0, 2e-4]) + rng.normal(0, 2e-4, 3)), rng.normal(0, 2e-3, 3)
+            )
+            T = T @ invert_pose(body_gt[k - 1]) @ body_gt[k] @ noise
+        pg.add_keyframe(k, float(stamps[k]), T)
+    for lp in loops:
+        pg.add_loop_closure(lp.match_id, lp.query_id, lp.T_match_query, lp.covariance)
+    if loops:
+        pg.optimize()
+    return sum(1 for pair in pg.accepted if pair not in correct_pairs)
 
 
 def main() -> None:

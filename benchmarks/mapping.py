@@ -188,9 +188,10 @@ def run_open3d(o3d, frames, voxel, trunc, depth_max, K, shape) -> Run:
     tsdf = Open3dTsdf(o3d, voxel, trunc, depth_max, K, shape)
     run = Run(tsdf.name)
     for f in frames:
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()  # process CPU: all of its threads
         tsdf.integrate(f["depth_pinhole"], f["T"])
         run.integrate_ms.append((time.perf_counter() - t0) * 1e3)
+        run.cpu_ms.append((time.process_time() - c0) * 1e3)
     t0 = time.perf_counter()
     run.vertices, run.faces = tsdf.mesh()
     run.mesh_s = time.perf_counter() - t0

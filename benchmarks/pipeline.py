@@ -110,7 +110,7 @@ def pipeline_run(ds: EurocDataset, mode: str, mapping: bool, out: Path) -> tuple
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
-    ap.add_argument("--scenes", nargs="+", default=["room"])
+    ap.add_argument("--scenes", nargs="*", default=["room"])
     ap.add_argument("--seeds", nargs="+", type=int, default=[0])
     ap.add_argument("--duration", type=float, default=40.0)
     ap.add_argument("--scale", type=float, default=1.0)

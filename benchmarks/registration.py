@@ -88,7 +88,7 @@ def teaser_cases() -> None:
         )
         print(
             f"  {d.name:<12} {len(src):>4} {outl:>5.2f} | {er:8.4f}° {et * 100:7.3f}cm "
-            f"{abs(res.scale - s):9.2e} {el * 1e3:6.1f}ms |                  {tr:7.4f}° {tt * 100:7.3f}cm"
+            f"{abs(res.scale - s):9.2e} {el * 1e3:6.1f}ms | {'':>16} {tr:7.4f}° {tt * 100:7.3f}cm"
         )
 
 
@@ -101,9 +101,7 @@ def bunny(seeds: int) -> None:
     pts = (pts - pts.mean(axis=0)) / np.ptp(pts, axis=0).max()
     sigma, n = 0.001, 1000
     bound = sigma * np.sqrt(11.34) * 1.5  # 99 % chi(3) radius, with margin
-    print(
-        f"\nbunny, {n} correspondences, sigma {sigma * 1e3:.0f} mm, noise bound {bound * 1e3:.1f} mm"
-    )
+    print(f"\nbunny, {n} correspondences, sigma {sigma * 1e3:.0f} mm, bound {bound * 1e3:.1f} mm")
     print(
         f"  {'outliers':>8} | {'chimera: max rot':>16} {'max t':>9} {'ok':>5} {'ms/1000':>8} | "
         f"{'Open3D RANSAC: max rot':>22} {'max t':>9} {'ok':>5} {'ms/1000':>8}"
@@ -121,7 +119,8 @@ def bunny(seeds: int) -> None:
             tic = time.perf_counter()
             res = register(src, dst, bound)
             ours.append((*errors(res.rotation, res.translation, R, t), time.perf_counter() - tic))
-            o3 = open3d_ransac(src, dst, bound)
+            # RANSAC at 99 % outliers runs its 100k iterations for ~2 min per trial and fails
+            o3 = open3d_ransac(src, dst, bound) if rate <= 0.95 else None
             if o3 is not None:
                 theirs.append((*errors(o3[0], o3[1], R, t), o3[2]))
 
@@ -133,7 +132,7 @@ def bunny(seeds: int) -> None:
                 f"{np.median(a[:, 2]) * 1e3 * 1000 / n:8.1f}"
             )
 
-        right = cells(theirs) if theirs else "(open3d not installed)"
+        right = cells(theirs) if theirs else "(skipped or open3d not installed)"
         print(f"  {rate:>8.2f} | {cells(ours)} | {right:>22}")
 
 

@@ -1,4 +1,5 @@
-"""The demo's perturb + evaluate path (fast), and one short end-to-end ``chimera demo`` run."""
+"""The drift perturbation the evaluation tests use (fast), and one short end-to-end
+``chimera demo`` run (slow: it synthesizes a world and runs the full pipeline on it)."""
 
 from __future__ import annotations
 
@@ -61,20 +62,24 @@ def test_default_perturbation_drifts() -> None:
     assert sim3["rpe"].align == "sim3" and sim3["rpe"].delta_unit == "m"
 
 
+@pytest.mark.slow
 def test_demo_end_to_end(tmp_path: Path) -> None:
+    """The demo synthesizes a world and runs the full pipeline on it (slow: renders ~4 s)."""
     out = tmp_path / "demo"
     res = CliRunner().invoke(
-        app, ["demo", "-o", str(out), "--duration", "3", "--seed", "2", "--image-scale", "0.25"]
+        app, ["demo", "-o", str(out), "--duration", "4", "--seed", "2", "--image-scale", "0.5"]
     )
     assert res.exit_code == 0, res.output
-    metrics = json.loads((out / "metrics.json").read_text())
-    gt, est = read_tum(out / "ground_truth.tum"), read_tum(out / "estimate.tum")
-    assert metrics["ate"]["pairs"] == len(gt) == len(est)
-    assert metrics["ate"]["rmse"] == pytest.approx(ate(gt, est).stats["rmse"], rel=1e-9)
-    assert 0.0 < metrics["ate"]["rmse"] < 0.5
     assert (out / "dataset" / "mav0" / "cam0" / "data.csv").is_file()
-    report = (out / "report.md").read_text()
-    assert f"{metrics['ate']['rmse']:.6g}" in report
-    for png in ("ate_estimate.png", "rpe_estimate.png", "timing.png"):
-        assert f"]({png})" in report and (out / png).is_file()
-    assert (out / "report.html").stat().st_size > 10_000
+    run = out / "runs" / "latest"
+    assert run.is_symlink()
+    metrics = json.loads((run / "metrics.json").read_text())
+    keyframes = read_tum(run / "trajectory.tum")  # the ATE is scored at the keyframes
+    assert metrics["vio"]["ate"]["pairs"] == len(keyframes)
+    assert len(read_tum(run / "trajectory_pgo.tum")) == len(keyframes)
+    assert 0.0 < metrics["pgo"]["ate"]["rmse"] < 0.1
+    report = (run / "report.md").read_text()
+    for png in ("ate_vio.png", "ate_pgo.png", "timing.png"):
+        assert f"]({png})" in report and (run / png).is_file()
+    assert (run / "report.html").stat().st_size > 10_000
+    assert "ATE pgo" in res.output and "report.html" in res.output

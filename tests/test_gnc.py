@@ -104,8 +104,10 @@ def test_robust_rotation_averaging_with_known_odometry():
     edges = np.array(
         [(i, j) for i in range(n) for j in range(i + 1, n) if j == i + 1 or rng.random() < 0.25]
     )
-    rel = np.swapaxes(R[edges[:, 0]], 1, 2) @ R[edges[:, 1]] @ so3_exp(
-        rng.normal(0, 0.005, (len(edges), 3))
+    rel = (
+        np.swapaxes(R[edges[:, 0]], 1, 2)
+        @ R[edges[:, 1]]
+        @ so3_exp(rng.normal(0, 0.005, (len(edges), 3)))
     )
     chain = edges[:, 1] == edges[:, 0] + 1
     out = (rng.random(len(edges)) < 0.4) & ~chain

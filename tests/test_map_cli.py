@@ -182,3 +182,15 @@ def test_map_rejects_a_bad_voxel_size(room, tmp_path: Path) -> None:
     )
     assert r.exit_code != 0
     assert "voxel_size" in str(r.exception)
+
+
+def test_map_from_dense_stereo_runs_end_to_end(room, tmp_path: Path) -> None:
+    """The tiny pair is random noise: only the plumbing (rectify, SGBM, write) is checked."""
+    root, _, _ = room
+    out = tmp_path / "map"
+    args = ["map", str(root), "--ground-truth-poses", "--depth", "stereo", "--output-dir", str(out)]
+    r = CliRunner().invoke(app, [*args, "--voxel-size", "0.1"])
+    assert r.exit_code == 0, r.output
+    stats = json.loads((out / "map_stats.json").read_text())
+    assert stats["frames"] == N_FRAMES
+    assert (out / "semantic_mesh.ply").is_file() and (out / "mesh.ply").is_file()

@@ -97,7 +97,8 @@ def test_threaded_run_finds_the_same_keyframes(room: Path, sequential_run, tmp_p
     np.testing.assert_allclose(thr.positions, seq.positions, atol=1e-9)  # same VIO, other threads
 
 
-def test_interrupt_keeps_the_outputs_so_far(room: Path, tmp_path: Path) -> None:
+@pytest.mark.parametrize("sequential", [True, False], ids=["sequential", "threaded"])
+def test_interrupt_keeps_the_outputs_so_far(room: Path, tmp_path: Path, sequential: bool) -> None:
     ds = EurocDataset.open(room)
     frame = ds.frame
 
@@ -108,11 +109,14 @@ def test_interrupt_keeps_the_outputs_so_far(room: Path, tmp_path: Path) -> None:
 
     ds.frame = interrupting  # type: ignore[method-assign]
     cfg = default_config()
-    cfg.system.sequential = True
+    cfg.system.sequential = sequential
     with pytest.raises(KeyboardInterrupt):
         run_pipeline(ds, cfg, tmp_path, progress=False)
     status = json.loads((tmp_path / "status.json").read_text())
     assert status["interrupted"] and not status["finished"]
-    assert status["frames_processed"] == 60
+    done = status["frames_processed"]
+    assert done == 60 if sequential else 40 < done <= 60  # threads stop at once, queues unread
     assert len(read_tum(tmp_path / "trajectory.tum")) == status["keyframes"] > 0
-    assert json.loads((tmp_path / "timing.json").read_text())["output_counts"]["frame_state"] == 60
+    timing = json.loads((tmp_path / "timing.json").read_text())
+    assert timing["output_counts"]["frame_state"] == done
+    assert read_ply(tmp_path / "mesh_local.ply").vertices.shape[1] == 3

@@ -147,6 +147,6 @@ def test_full_size_warehouse(tmp_path):
     frame = ds.frame(20)
     assert frame.left.shape == (480, 752) and frame.right.shape == (480, 752)
     assert frame.depth.min() > 0.3 and frame.depth.max() < 40.0
-    assert set(np.unique(frame.semantic)) >= {1, 6}  # floor and shelving in view
+    assert 1 in frame.semantic and len(np.unique(frame.semantic)) >= 4  # floor and objects
     points, labels = ds.gt_points()
-    assert len(points) > 5_000_000 and points.min(axis=0).min() >= 0.0
+    assert len(points) == len(labels) > 5_000_000 and points.min() >= 0.0

@@ -96,7 +96,7 @@ def test_gt_points_cover_surfaces_on_a_2cm_grid():
     assert set(np.unique(labels)) <= {i for i, _, _ in LABELS[1:]}
     sample = points[:: max(1, len(points) // 3000)].astype(float)
     assert scene.distance_to_obstacles(sample).max() < 1e-5  # on a surface, not in free space
-    # Not buried: stepping 1 cm off the surface along some axis reaches free space.
+    # Neighbours 2 cm apart: the ~2 cm surface grid.
     spacing, _ = cKDTree(points).query(sample.astype(np.float32), k=2)
     assert 0.015 < np.median(spacing[:, 1]) < 0.025
     # Floor under a cabinet is not a surface anyone can see: it is dropped.
@@ -105,9 +105,20 @@ def test_gt_points_cover_surfaces_on_a_2cm_grid():
     floor = points[labels == LABEL_ID["floor"]]
     inside = np.all((floor[:, :2] > lo[:2] + 0.02) & (floor[:, :2] < hi[:2] - 0.02), axis=1)
     assert not inside.any()
-    # Total area matches the exposed surface area estimate within a few percent.
-    area = len(points) * 0.02**2
-    assert 250 < area < 800
+    assert 250 < len(points) * 0.02**2 < 800  # m^2: plausible for a furnished 10x8x4 m room
+
+
+def test_gt_point_count_matches_exposed_area():
+    """Shell 4x3x2.5 m, a crate on the floor and a floating box: exact exposed areas."""
+    crate = ((1.0, 1.0, 0.0), (1.6, 1.4, 0.5), LABEL_ID["crate"])
+    floating = ((2.5, 1.0, 1.0), (2.9, 1.2, 1.3), LABEL_ID["box"])
+    scene = scene_from_boxes((4.0, 3.0, 2.5), [crate, floating])
+    points, labels = scene.gt_points(spacing=0.02)
+    count = {name: int((labels == LABEL_ID[name]).sum()) for name in ("floor", "crate", "box")}
+    per_m2 = 1 / 0.02**2
+    assert count["floor"] == round((4.0 * 3.0 - 0.6 * 0.4) * per_m2)
+    assert count["crate"] == round((0.6 * 0.4 + 2 * 0.5 * (0.6 + 0.4)) * per_m2)
+    assert count["box"] == round(2 * (0.4 * 0.2 + 0.4 * 0.3 + 0.2 * 0.3) * per_m2)
 
 
 def test_scenes_are_seeded():
@@ -175,3 +186,19 @@ def test_klt_tracks_agree_with_ground_truth_geometry(pair):
     err = np.linalg.norm(tracked.reshape(-1, 2) - predicted, axis=1)[ok]
     assert ok.mean() > 0.9
     assert np.median(err) < 0.2 and np.mean(err < 1.0) > 0.9
+
+
+def test_texture_prefiltering_approximates_supersampling():
+    """A quarter-size render is closer to the box-filtered full-size render than point sampling
+    the full-size render is: the footprint prefilter removes aliasing instead of adding it."""
+    from chimera.datasets.renderer import ray_table, render_raw
+
+    scene = make_scene("warehouse", 0)
+    T = make_trajectory(scene, 10.0, 0).pose(5.0) @ EUROC_CAM0.T_BS
+    big = render_raw(scene, ray_table(EUROC_CAM0), T)[0]
+    small = render_raw(scene, ray_table(SMALL), T)[0]
+    reference = cv2.resize(big, (SMALL.width, SMALL.height), interpolation=cv2.INTER_AREA)
+    prefiltered = np.abs(small - reference).mean()
+    point_sampled = np.abs(big[1::4, 1::4] - reference).mean()
+    assert prefiltered < 0.7 * point_sampled
+    assert abs(small.mean() - reference.mean()) < 1.0  # fading keeps the mean brightness

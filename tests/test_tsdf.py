@@ -72,8 +72,10 @@ def test_plane_mesh_within_a_centimetre() -> None:
     integ = TsdfIntegrator(MappingConfig(voxel_size=0.05))
     for dx in (-0.2, 0.0, 0.2):
         T = look_at(np.array([dx, -0.5, 2.0]), np.array([0.0, 0.0, 0.0]), up=np.array([0, 1.0, 0]))
-        integ.integrate(render_plane(T, point, normal, RAYS), T, rays=RAYS)
+        gray = np.full(RAYS.shape[:2], 77.0, np.float32)
+        integ.integrate(render_plane(T, point, normal, RAYS), T, rays=RAYS, intensity=gray)
     mesh = extract_mesh(integ.grid, integ.class_ids)
+    np.testing.assert_allclose(mesh.intensity, 77.0, atol=1e-3)  # carving adds no intensity
     dist = np.abs((mesh.vertices - point) @ normal)
     assert len(mesh.vertices) > 500
     assert np.median(dist) < 0.003 and np.percentile(dist, 90) < 0.01

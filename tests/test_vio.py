@@ -89,6 +89,7 @@ class SynthSequence:
         self.frame_t = t[::FRAME_EVERY]
         self.gt_poses = self.traj.state(self.frame_t).poses
         self.rig = StereoRig.from_calibration(_Cam(self.cam0), _Cam(self.cam1))
+        self._images: dict[tuple[int, int], np.ndarray] = {}
         self.imu_cal = ImuCalibration(
             np.eye(4),
             200.0,
@@ -99,8 +100,12 @@ class SynthSequence:
         )
 
     def render(self, j: int, cam: int) -> np.ndarray:
-        model = self.cam0 if cam == 0 else self.cam1
-        return render(self.world, model, self.gt_poses[j] @ model.T_BS, 2.0, 2 * j + cam)[0]
+        """Rendered once per (frame, camera): both tests share the images."""
+        if (j, cam) not in self._images:
+            model = self.cam0 if cam == 0 else self.cam1
+            T = self.gt_poses[j] @ model.T_BS
+            self._images[j, cam] = render(self.world, model, T, 2.0, 2 * j + cam)[0]
+        return self._images[j, cam]
 
     def frames(self, imu_drop: tuple[float, float] | None = None) -> list[SynthFrame]:
         """Frames with IMU in (previous, this frame]; ``imu_drop`` removes the [t0, t1) samples."""
@@ -181,6 +186,7 @@ def test_sensor_faults_are_absorbed_and_reported(room):
     assert ate < 0.25, ate
 
 
+@pytest.mark.slow
 def test_cli_on_real_euroc_micro_under_2cm(euroc_micro, tmp_path):
     pytest.importorskip("evo")
     from chimera.cli import main

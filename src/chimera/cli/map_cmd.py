@@ -23,9 +23,11 @@ def map_command(
     ground_truth_poses: bool = typer.Option(
         False, "--ground-truth-poses", help="Use the dataset's ground-truth body poses."
     ),
-    depth: str = typer.Option("depth0", "--depth", help="Depth source: depth0 or stereo (SGBM)."),
+    depth: str | None = typer.Option(
+        None, "--depth", help="Depth source: depth0 (default) or stereo (SGBM on cam0/cam1)."
+    ),
     voxel_size: float | None = typer.Option(
-        None, "--voxel-size", help="Voxel size [m] (default 0.05)."
+        None, "--voxel-size", help="Voxel edge in metres (default 0.05)."
     ),
     output_dir: Path = typer.Option(
         Path("map_output"), "--output-dir", help="Folder for the outputs."
@@ -59,10 +61,12 @@ def map_command(
 
     if (trajectory is None) == (not ground_truth_poses):
         raise ConfigError("give exactly one of --trajectory TRAJ.tum and --ground-truth-poses")
-    if depth not in ("depth0", "stereo"):
+    if depth not in (None, "depth0", "stereo"):
         raise ConfigError(f"--depth must be depth0 or stereo, got {depth!r}")
     cfg = load_section(MappingConfig, config)
-    overrides: dict[str, object] = {"depth_source": depth}
+    overrides: dict[str, object] = {}
+    if depth is not None:
+        overrides["depth_source"] = depth
     if voxel_size is not None:
         overrides["voxel_size"] = voxel_size
     if stride is not None:

@@ -76,6 +76,7 @@ def summary_table(report: dict[str, Any], source: Path) -> Table:
         ("objective F", f"{report['objective']:.10g}"),
         ("certified optimal", cert),
         ("suboptimality bound", f"{report['suboptimality_bound']:.3g}"),
+        ("duality gap", f"{report['duality_gap']:.3g}"),
         ("lambda_min(S)", f"{report['lambda_min']:.3g}"),
         ("rank / iterations", f"{report['rank']} / {report['iterations']}"),
         ("solver time", f"{report['time_s']:.3f} s"),

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 
 import typer
@@ -49,11 +50,16 @@ def synth(
         TimeRemainingColumn(),
     )
     with Progress(*columns, console=console, transient=False) as progress:
-        task = progress.add_task(f"synth {scene}", total=None, fps=0.0)
+        task = progress.add_task(f"{scene}: scene, IMU, GT points", total=None, fps=0.0)
+        first = [0.0]
 
         def on_frame(done: int, total: int) -> None:
-            elapsed = progress.tasks[task].elapsed or 1e-9
-            progress.update(task, completed=done, total=total, fps=done / elapsed)
+            now = time.perf_counter()
+            if done == 1:
+                first[0] = now
+                progress.update(task, description=f"{scene}: rendering")
+            fps = (done - 1) / (now - first[0]) if done > 1 else 0.0
+            progress.update(task, completed=done, total=total, fps=fps)
 
         report = generate(
             out_dir,

@@ -240,7 +240,7 @@ def _cast(
     return best_t, best_f
 
 
-@njit(parallel=True, cache=True, nogil=True)
+@njit(parallel=True, cache=True, nogil=True, fastmath=True)
 def _render_kernel(
     rays,
     footprint,

@@ -85,11 +85,15 @@ class Scene:
         """(N, 3) points → (N,) Euclidean distance to the nearest wall, floor, ceiling or box."""
         p = np.asarray(points, dtype=float).reshape(-1, 3)
         d = np.minimum(p - self.bounds_min, self.bounds_max - p).min(axis=1)
-        for start in range(0, self.n_boxes, 256):
-            lo = self.box_min[start : start + 256]
-            hi = self.box_max[start : start + 256]
-            gap = np.maximum(np.maximum(lo[None] - p[:, None], p[:, None] - hi[None]), 0.0)
-            d = np.minimum(d, np.sqrt((gap * gap).sum(axis=2)).min(axis=1))
+        for i in range(0, len(p), 4096):  # blocks of 4096 points x 256 boxes: ~25 MB at most
+            q = p[i : i + 4096, None]
+            for start in range(0, self.n_boxes, 256):
+                lo = self.box_min[None, start : start + 256]
+                hi = self.box_max[None, start : start + 256]
+                gap = np.maximum(np.maximum(lo - q, q - hi), 0.0)
+                d[i : i + 4096] = np.minimum(
+                    d[i : i + 4096], np.sqrt((gap * gap).sum(axis=2)).min(axis=1)
+                )
         return d
 
     def face_normals(self) -> np.ndarray:

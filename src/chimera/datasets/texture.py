@@ -11,8 +11,13 @@ stack of hashed layers in the surface's own metric (u, v) coordinates:
 
 Nothing is stored: a hit point's value is a pure function of (surface seed, u, v). Each layer is
 band-limited by the pixel footprint ``fw`` (metres covered by one pixel at the hit): shape edges
-are smoothed over one footprint and layers finer than a few pixels fade out, which is the
-prefiltering that keeps distant surfaces free of aliasing.
+are smoothed over one footprint and layers finer than a few pixels fade into their mean effect,
+which is the prefiltering (like a mip-map) that keeps distant surfaces free of aliasing. (The fade
+range, 0.5 to 2 pixels per cell, is where a quarter-size render best matches a box-filtered
+full-size one: half the error of point sampling.)
+
+Note: numba caches the render kernel keyed on ``renderer.py`` only; after editing this module
+delete ``src/chimera/datasets/__pycache__/*.nb[ic]`` or the old texture code keeps running.
 """
 
 from __future__ import annotations
@@ -27,6 +32,9 @@ N_LAYERS = 4
 LAYER_FIELDS = 5
 # Per surface: gain (albedo x shading), contrast.
 SURFACE_FIELDS = 2
+# Mean coverage of one shape layer (measured by Monte Carlo over 4M points): a layer too fine to
+# resolve is replaced by its average effect, so brightness does not change with distance.
+LAYER_COVERAGE = 0.157
 
 _M1 = np.uint64(0xBF58476D1CE4E5B9)
 _M2 = np.uint64(0x94D049BB133111EB)
@@ -124,16 +132,20 @@ def surface_value(seed: np.uint64, layers: np.ndarray, u: float, v: float, fw: f
     val = 0.3 + 0.4 * value_noise(seed ^ _M1, u * 0.8, v * 0.8)
     for k in range(N_LAYERS):
         scale = layers[k, 0]
-        fade = (scale / fw - 3.0) / 5.0
+        fade = (scale / fw - 0.5) / 1.5
+        # What the layer does on average (the mip-map limit): pull towards mid grey.
+        mean = val + LAYER_COVERAGE * (0.5 - val)
         if fade <= 0.0:
+            val = mean
             continue
         c = layers[k, 1]
         s = layers[k, 2]
         x = (c * u - s * v) / scale + layers[k, 3]
         y = (s * u + c * v) / scale + layers[k, 4]
-        val = _shape_layer(seed + np.uint64(k + 1) * _GOLDEN, x, y, scale, fw, val, min(fade, 1.0))
+        shaped = _shape_layer(seed + np.uint64(k + 1) * _GOLDEN, x, y, scale, fw, val, 1.0)
+        val = shaped if fade >= 1.0 else mean + fade * (shaped - mean)
     grain = 0.012
-    fade = (grain / fw - 1.5) / 2.0
+    fade = (grain / fw - 1.0) / 2.0
     if fade > 0.0:
         val += 0.14 * min(fade, 1.0) * (value_noise(seed ^ _M2, u / grain, v / grain) - 0.5)
     return val

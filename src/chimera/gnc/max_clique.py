@@ -45,8 +45,7 @@ def _as_adjacency(adjacency: np.ndarray) -> np.ndarray:
     A = np.asarray(adjacency, dtype=bool)
     if A.ndim != 2 or A.shape[0] != A.shape[1]:
         raise ValueError(f"adjacency must be square, got shape {A.shape}")
-    A = A | A.T
-    A = A.copy()
+    A = A | A.T  # a new array: the caller's matrix is left alone
     np.fill_diagonal(A, False)
     return A
 

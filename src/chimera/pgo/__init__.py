@@ -2,7 +2,8 @@
 
 ``solve(graph, solver="sesync")`` returns a :class:`PgoResult` whose ``objective`` is the SE-Sync
 objective F of the estimate, with its global-optimality certificate; ``sesync_objective`` scores
-and ``certify`` checks any estimate on the same scale.
+and ``certify`` checks any estimate on the same scale. ``robust_pgo`` first rejects outlier loop
+closures (PCM, GNC or both) and ``certify_inliers`` certifies the accepted graph.
 """
 
 from chimera.pgo.objective import edge_residuals, sesync_objective

@@ -35,7 +35,11 @@ from chimera.gnc.max_clique import max_clique
 
 class PcmConfig(Section):
     """PCM thresholds. A raw ``*_threshold`` (Mahalanobis distance) overrides the probability;
-    a negative threshold disables that test, as in Kimera-RPGO."""
+    a negative threshold disables that test, as in Kimera-RPGO.
+
+    The probabilities are high on purpose: a clique needs *every* pair of true loops to pass, and
+    at probability p about (1 - p) n^2 / 2 of the n true loops' pairs fail by chance.
+    """
 
     odom_probability: float = Field(0.999999, gt=0.0, lt=1.0)
     loop_probability: float = Field(0.999999, gt=0.0, lt=1.0)

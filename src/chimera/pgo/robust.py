@@ -7,7 +7,9 @@ is a loop-closure candidate. Methods:
 - ``pcm``: the maximum pairwise-consistent set (:mod:`chimera.pgo.pcm`);
 - ``gnc``: GTSAM's GNC-TLS over all candidates, odometry and the gauge prior as known inliers;
 - ``pcm+gnc``: GNC over the PCM survivors — PCM removes mutually inconsistent clusters that GNC
-  alone can lock onto, GNC removes what slips through PCM's per-pair thresholds.
+  alone can lock onto, GNC removes what slips through PCM's per-pair thresholds — followed by a
+  cluster check on the truncated-least-squares cost (:func:`prune_clusters`) for outlier clusters
+  that are consistent with the true loops within the odometry drift.
 
 The accepted graph is finally solved with Levenberg-Marquardt (GTSAM); :func:`certify_inliers`
 re-solves it with SE-Sync and reports the optimality certificate.

@@ -7,6 +7,7 @@ from chimera.semantics.label_fusion import class_index_table, measurement_gain, 
 from chimera.semantics.mapper import MapResult, build_map, write_map
 from chimera.semantics.marching_cubes import Mesh, extract_mesh
 from chimera.semantics.poses import interpolate_poses
+from chimera.semantics.rgbd_folder import RgbdFolder, RgbdFrame
 from chimera.semantics.voxel_grid import VoxelGrid
 
 __all__ = [
@@ -16,6 +17,8 @@ __all__ = [
     "MappingConfig",
     "Mesh",
     "RawDepth",
+    "RgbdFolder",
+    "RgbdFrame",
     "StereoDepth",
     "TsdfIntegrator",
     "VoxelGrid",

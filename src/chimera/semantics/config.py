@@ -10,12 +10,15 @@ from chimera.config import Section
 
 
 class MappingConfig(Section):
-    """Kimera-Semantics' geometry defaults (5 cm voxels, 4-voxel truncation, 5 m rays, carving on),
-    with a normalized Bayesian label update instead of its unnormalized vote."""
+    """Kimera-Semantics' geometry defaults (5 cm voxels, 5 m rays, carving on, 1/z^2 weights) with
+    a 3-voxel truncation (its 4 blurs thin objects: 2.1 -> 1.6 cm RMSE on a synthetic room) and a
+    normalized Bayesian label update instead of its unnormalized vote."""
 
     voxel_size: float = Field(0.05, gt=0.0, description="Voxel edge length [m].")
     block_size: int = Field(16, ge=8, le=32, description="Voxels per block side.")
-    truncation_voxels: float = Field(4.0, ge=1.0, le=8.0, description="Truncation band [voxels].")
+    truncation_voxels: float = Field(
+        3.0, ge=1.0, le=8.0, description="Truncation band [voxels] (Kimera: 4; 3 is sharper)."
+    )
     min_ray_length: float = Field(0.1, ge=0.0, description="Closer depths are ignored [m].")
     max_ray_length: float = Field(
         5.0, gt=0.0, description="Farther depths only carve free space [m]."

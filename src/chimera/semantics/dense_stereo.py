@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from chimera.errors import DataError
 from chimera.geometry import invert_pose
 from chimera.io.sensor_yaml import CameraCalibration
 from chimera.semantics.config import MappingConfig
@@ -77,7 +78,7 @@ class StereoDepth:
         self._map1 = cv2.initUndistortRectifyMap(cam1.K, d1, R2, P2, (w, h), cv2.CV_32FC1)
         self.focal_baseline = float(-P2[0, 3])  # fx_rect * baseline
         if self.focal_baseline <= 0:
-            raise ValueError("cam1 is not to the right of cam0 after rectification")
+            raise DataError("cam1 is not to the right of cam0: cannot match the pair as left/right")
         K_rect = P1[:, :3]
         u, v = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
         rect = np.stack([(u - K_rect[0, 2]) / K_rect[0, 0], (v - K_rect[1, 2]) / K_rect[1, 1]], -1)
@@ -87,8 +88,12 @@ class StereoDepth:
         inside &= (self._map0[1] >= 0) & (self._map0[1] <= h - 1)
         self._inside = inside
         b = config.stereo_block_size
+        # SGBM needs width - disparities > block / 2: narrow images search a shorter range
+        num_disp = min(config.stereo_num_disparities, 16 * ((w - b // 2 - 1) // 16))
+        if num_disp < 16:
+            raise DataError(f"cam0 images are {w} px wide: too narrow for stereo matching")
         self._sgbm = cv2.StereoSGBM_create(
-            minDisparity=0, numDisparities=config.stereo_num_disparities, blockSize=b,
+            minDisparity=0, numDisparities=num_disp, blockSize=b,
             P1=8 * b * b, P2=32 * b * b, disp12MaxDiff=1, uniquenessRatio=10,
             speckleWindowSize=100, speckleRange=2, mode=cv2.STEREO_SGBM_MODE_SGBM,
         )  # fmt: skip

@@ -88,8 +88,10 @@ def _bundle_points(
 ):  # fmt: skip
     """Group pixels by end voxel; returns surface bundles and clearing rays (world frame).
 
-    Pass 1 assigns every pixel its group (neighbouring pixels mostly end in the same voxel, so
-    the previous pixel's group is tried before the hash table); pass 2 accumulates.
+    Pass 1 counts the valid pixels (to size the hash table); pass 2 assigns every pixel its
+    group (neighbouring pixels mostly end in the same voxel, so the previous pixel's group is
+    tried before the hash table); pass 3 accumulates. Recomputing the points is cheaper than
+    storing them.
     """
     h, w = depth.shape
     inv_vs = 1.0 / voxel_size
@@ -404,6 +406,8 @@ class TsdfIntegrator:
         c = self.config
         g = self.grid
         T = np.asarray(T_world_cam, dtype=np.float64)
+        if T.shape != (4, 4) or not np.isfinite(T).all():
+            raise ValueError(f"T_world_cam must be a finite 4x4 pose, got shape {T.shape}")
         lab = (
             np.ascontiguousarray(labels, np.uint8)
             if labels is not None

@@ -20,7 +20,6 @@ smoother is rebuilt from the last good estimate with priors and the run continue
 
 from __future__ import annotations
 
-import time
 from dataclasses import dataclass, field
 from itertools import chain
 from typing import Literal, Protocol
@@ -35,6 +34,7 @@ from chimera.config import Section
 from chimera.vio.imu import ImuBuffer, ImuNoise
 
 GTSAM_FAILURES = (RuntimeError, IndexError, ValueError)
+MAX_LISTED_FAILURES = 20
 
 
 class BackendConfig(Section):
@@ -132,7 +132,6 @@ class BackendStats:
     rejected_observations: int = 0
     active_vision_factors: int = 0
     max_active_vision_factors: int = 0
-    update_ms: list[float] = field(default_factory=list)
     failure_reasons: list[str] = field(default_factory=list)
 
     def as_dict(self) -> dict[str, int | list[str]]:
@@ -300,7 +299,7 @@ class VioBackend:
             kf.stamp_ns, predicted.pose().matrix(), np.asarray(predicted.velocity()), prev.bias
         )
         self.stats.keyframes += 1
-        t0 = time.perf_counter()
+        k_before = self._k
         try:
             self._update(kf, pim, guess)
             self._read_estimate(kf.stamp_ns)
@@ -309,12 +308,12 @@ class VioBackend:
                 raise RuntimeError("estimate diverged")
         except GTSAM_FAILURES as e:
             self.stats.failures += 1
-            if len(self.stats.failure_reasons) < 20:
+            self._k = k_before  # the failed keyframe is re-added by the recovery
+            if len(self.stats.failure_reasons) < MAX_LISTED_FAILURES:
                 self.stats.failure_reasons.append(
-                    f"KF {self._k + 1}: {type(e).__name__}: {str(e).strip()[:200]}"
+                    f"KF {k_before + 1}: {type(e).__name__}: {str(e).strip()[:200]}"
                 )
             self._recover(kf, pim, prev, guess)
-        self.stats.update_ms.append((time.perf_counter() - t0) * 1e3)
         return self.latest
 
     # -- smoother plumbing ---------------------------------------------------------------

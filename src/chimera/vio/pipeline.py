@@ -78,6 +78,11 @@ class State:
     def initialized(self) -> bool:
         return self.status is not Status.INITIALIZING
 
+    @property
+    def t(self) -> float:
+        """Stamp in seconds."""
+        return self.stamp_ns * 1e-9
+
 
 @dataclass
 class PipelineReport:

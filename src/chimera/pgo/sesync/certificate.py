@@ -17,7 +17,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from chimera.pgo.sesync import stiefel
-from chimera.pgo.sesync.problem import SESyncProblem, factor_spd
+from chimera.pgo.sesync.problem import SESyncProblem, SymmetricFactor
 
 
 @dataclass
@@ -29,23 +29,16 @@ class Certificate:
     dual_value: float  # tr(Lambda): the SDP's value, a lower bound on the optimum when S >= 0
 
 
-def _negative_pivots(lu) -> int:
-    """Eigenvalues below zero of the factored matrix (Sylvester), -1 if pivoting broke symmetry."""
-    if not np.array_equal(lu.perm_r, lu.perm_c):
-        return -1
-    return int(np.sum(lu.U.diagonal() <= 0))
-
-
 def _minimum_eigenpair(
-    S: sp.csc_matrix, eta: float, rng: np.random.Generator
+    S: sp.csc_matrix, perm: np.ndarray, eta: float, rng: np.random.Generator
 ) -> tuple[float, np.ndarray]:
     """Bracket lambda_min from below by inertia (S - sigma I positive definite), then Lanczos."""
     N = S.shape[0]
     identity = sp.identity(N, format="csc")
     sigma = -10.0 * eta
     for _ in range(15):
-        lu = factor_spd((S - sigma * identity).tocsc())
-        if _negative_pivots(lu) == 0:
+        lu = SymmetricFactor(S - sigma * identity, perm)
+        if lu.negative_pivots() == 0:
             break
         sigma *= 10.0
     return _nearest_eigenpair(lu.solve, N, sigma, rng)
@@ -106,14 +99,15 @@ def verify(problem: SESyncProblem, V: np.ndarray, QV: np.ndarray, eta: float = 1
     S = (problem.M_full - Lam).tocsc()
     N = S.shape[0]
     shifted = (S + eta * sp.identity(N, format="csc")).tocsc()
-    lu = factor_spd(shifted)
-    negatives = _negative_pivots(lu)
+    perm = problem.full_order()
+    lu = SymmetricFactor(shifted, perm)
+    negatives = lu.negative_pivots()
 
     rng = np.random.default_rng(0)
     lam_min, vec = _nearest_eigenpair(lu.solve, N, -eta, rng)
     if negatives != 0 and lam_min > -eta:
         # the eigenvalues nearest -eta are the near-zero ones: the negative ones lie far below
-        lam_min, vec = _minimum_eigenpair(S, eta, rng)
+        lam_min, vec = _minimum_eigenpair(S, perm, eta, rng)
     certified = (negatives == 0) if negatives >= 0 else lam_min > -eta
     direction = None if certified else vec[n:].reshape(n, d)
     return Certificate(
