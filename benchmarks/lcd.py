@@ -152,6 +152,12 @@ def main() -> None:
         default=[],
         help="EuRoC datasets with depth0 and ground truth instead of generating",
     )
+    parser.add_argument(
+        "--workdir",
+        type=Path,
+        default=None,
+        help="keep generated datasets here (default: a temporary folder)",
+    )
     args = parser.parse_args()
     console = Console()
     table = Table(title="Loop-closure detection vs ground-truth overlap")
@@ -163,16 +169,19 @@ def main() -> None:
         "precision",
         "recall",
         "opport.",
+        "false after PCM",
         "ms/KF",
     ):
         table.add_column(col, justify="right")
     with tempfile.TemporaryDirectory() as tmp:
+        tmp = args.workdir or tmp
         paths = list(args.datasets)
         for scene in [] if paths else args.scenes:
             for seed in args.seeds:
                 out = Path(tmp) / f"{scene}_{seed}"
-                console.print(f"generating {scene} seed {seed} ({args.duration:.0f} s)...")
-                generate(out, scene=scene, duration=args.duration, seed=seed)
+                if not (out / "mav0").is_dir():
+                    console.print(f"generating {scene} seed {seed} ({args.duration:.0f} s)...")
+                    generate(out, scene=scene, duration=args.duration, seed=seed)
                 paths.append(out)
         for path in paths:
             for vocabulary in ("shipped", "incremental"):
@@ -185,6 +194,7 @@ def main() -> None:
                     f"{r['precision']:.3f}",
                     f"{r['recall']:.3f}",
                     str(r["opportunities"]),
+                    str(r["false_after_pcm"]),
                     f"{r['ms_per_kf']:.1f}",
                 )
     console.print(table)

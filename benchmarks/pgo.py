@@ -20,7 +20,6 @@ import resource
 import statistics
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 from rich.console import Console
@@ -28,7 +27,7 @@ from rich.table import Table
 
 from chimera.errors import ChimeraError
 from chimera.io import read_g2o
-from chimera.pgo import solve
+from chimera.pgo import PgoResult, solve
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "se-sync"
 # reference C++ SE-Sync on this machine, median of 3, solve only (shared/design/sesync.md)
@@ -47,11 +46,13 @@ BASELINES = [("gtsam-lm", "odometry"), ("gtsam-gn", "odometry"), ("gtsam-lm", "c
 console = Console(width=180)
 
 
-def _fmt_result(F: float | None, cert: bool | None, t: float | None, t_ref: float) -> list[str]:
-    if F is None:
+def _fmt_result(r: PgoResult | None, t_ref: float) -> list[str]:
+    """F, the certificate with the proven relative suboptimality bound, and the time."""
+    if r is None:
         return ["failed", "", ""]
-    mark = "[green]yes[/]" if cert else "[red]no[/]"
-    return [f"{F:.7g}", mark, f"{t:.3f} ({t / t_ref:.1f}x)"]
+    rel = r.suboptimality_bound / abs(r.objective) if r.objective else r.suboptimality_bound
+    mark = f"[green]yes[/] ({max(rel, 0.0):.0e})" if r.certified else "[red]no[/]"
+    return [f"{r.objective:.7g}", mark, f"{r.time_s:.3f} ({r.time_s / t_ref:.1f}x)"]
 
 
 def bench_files(names: list[str], repeat: int, baselines: bool) -> None:
@@ -89,10 +90,9 @@ def bench_files(names: list[str], repeat: int, baselines: bool) -> None:
             row = [name]
             for solver, init in BASELINES:
                 try:
-                    r = solve(graph, solver=solver, init=init)
-                    row += _fmt_result(r.objective, r.certified, r.time_s, t_se)
+                    row += _fmt_result(solve(graph, solver=solver, init=init), t_se)
                 except ChimeraError:
-                    row += _fmt_result(None, None, None, t_se)
+                    row += _fmt_result(None, t_se)
             base.add_row(*row)
         console.print(f"done {name}: sesync {t_se:.3f} s {se.times}", style="dim")
     console.print(main)
@@ -103,6 +103,10 @@ def bench_files(names: list[str], repeat: int, baselines: bool) -> None:
     )
     if baselines:
         console.print(base)
+        console.print(
+            "cert: S = Q - Lambda >= -eta I at the estimate, with the proven bound "
+            "(F - F*) / F in brackets (GTSAM minimises a geodesic cost, so its F can exceed F*)."
+        )
 
 
 def _scale_child(n: int) -> None:
@@ -110,10 +114,9 @@ def _scale_child(n: int) -> None:
     from chimera.pgo.synthetic import synthetic_pose_graph
 
     graph, _, _ = synthetic_pose_graph(n, dim=3, rot_sigma=0.02, trans_sigma=0.05, seed=0)
-    t0 = time.perf_counter()
     r = solve(graph)
     out = {
-        "poses": graph.num_poses, "edges": graph.num_edges, "time_s": time.perf_counter() - t0,
+        "poses": graph.num_poses, "edges": graph.num_edges, "time_s": r.time_s, "cpu_s": r.cpu_s,
         "objective": r.objective, "certified": bool(r.certified), "rank": r.rank,
         "peak_rss_gb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20,
         "stages": r.times,
@@ -123,7 +126,8 @@ def _scale_child(n: int) -> None:
 
 def bench_scale(sizes: list[int]) -> None:
     table = Table(title="SE-Sync on generated 3D sphere graphs", title_justify="left")
-    for col in ["poses", "edges", "F", "certified", "time s", "growth", "peak RSS GB"]:
+    for col in ["poses", "edges", "F", "certified", "time s", "cpu s", "growth (cpu)",
+                "peak RSS GB"]:
         table.add_column(col, justify="right")
     prev = None
     for n in sizes:
@@ -134,14 +138,14 @@ def bench_scale(sizes: list[int]) -> None:
             console.print(f"[red]{n} poses failed:[/] {proc.stderr.strip().splitlines()[-1]}")
             continue
         r = json.loads(proc.stdout.strip().splitlines()[-1])
-        growth = "" if prev is None else f"{r['time_s'] / prev[1]:.1f}x for {n / prev[0]:.0f}x"
+        growth = "" if prev is None else f"{r['cpu_s'] / prev[1]:.1f}x for {n / prev[0]:.0f}x"
         table.add_row(
             str(r["poses"]), str(r["edges"]), f"{r['objective']:.7g}",
-            "yes" if r["certified"] else "no", f"{r['time_s']:.2f}", growth,
+            "yes" if r["certified"] else "no", f"{r['time_s']:.2f}", f"{r['cpu_s']:.2f}", growth,
             f"{r['peak_rss_gb']:.2f}",
         )
         console.print(f"done {n}: {r['stages']}", style="dim")
-        prev = (n, r["time_s"])
+        prev = (n, r["cpu_s"])
     console.print(table)
 
 

@@ -210,18 +210,21 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--seeds", type=int, default=3)
     ap.add_argument("--skip-real", action="store_true", help="skip the iSAM graphs")
+    ap.add_argument("--skip-synthetic", action="store_true", help="skip the generated graphs")
     ap.add_argument("--quick", action="store_true", help="clustered outliers only, one seed")
     args = ap.parse_args()
     seeds = 1 if args.quick else args.seeds
     rows: list[dict] = []
-    print("generated 2000-pose 3D graphs, 200 loop candidates")
-    for clustered in (True,) if args.quick else (True, False):
-        for frac in LEVELS:
-            for seed in range(seeds):
-                og = make_outlier_graph(2000, 200, frac, clustered, seed=100 + seed)
-                label = f"{'clustered' if clustered else 'random'} {int(frac * 100)}% s{seed}"
-                evaluate(og.graph, og.is_inlier_loop, og.gt_translations, label, rows)
-    summary(rows)
+    if not args.skip_synthetic:
+        print("generated 2000-pose 3D graphs, 200 loop candidates")
+        for clustered in (True,) if args.quick else (True, False):
+            for frac in LEVELS:
+                for seed in range(seeds):
+                    og = make_outlier_graph(2000, 200, frac, clustered, seed=100 + seed)
+                    kind = "clustered" if clustered else "random"
+                    label = f"{kind} {int(frac * 100)}% s{seed}"
+                    evaluate(og.graph, og.is_inlier_loop, og.gt_translations, label, rows)
+        summary(rows)
     if not args.skip_real and (DATA / "isam_with_groundtruth").exists():
         real: list[dict] = []
         print("\niSAM graphs with ground truth, 200 candidates incl. injected clustered outliers")

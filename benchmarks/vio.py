@@ -229,10 +229,7 @@ def main() -> None:
         row["VO ATE"], row["VO RPE"] = f"{a:.4f}", f"{rp:.4f}"
         row["VO gaps"] = str(misses)
         acc_rows.append(row)
-        print_table(
-            "accuracy so far [m] (ATE: SE(3)-aligned RMSE; RPE: 1 s translation RMSE)",
-            acc_rows[-1:],
-        )
+        print_table(f"{name} [m]", acc_rows[-1:])
 
     print_table(
         "accuracy [m]: ATE after SE(3) alignment (keyframes/frames), RPE over 1 s", acc_rows

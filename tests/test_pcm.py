@@ -120,3 +120,15 @@ def test_odometry_must_be_consecutive():
         pcm.add_odometry(0, 2, np.eye(3), np.zeros(3), np.eye(6))
     with pytest.raises(ValueError, match="unknown vertex"):
         pcm.add_loop(0, 5, np.eye(3), np.zeros(3), np.eye(6))
+
+
+@pytest.mark.parametrize(("probability", "weight_sum"), [(0.01, 0.0), (0.99, 3.0)])
+def test_robot_a_gnc_thresholds_like_kimera(shared_data, probability, weight_sum):
+    """Kimera-RPGO: GNC at alpha 0.01 gives the 3 loops of robot_a weight 0, at 0.99 weight 1."""
+    from chimera.pgo import RobustPgoConfig, robust_pgo
+    from chimera.pgo.robust import GncPgoConfig
+
+    graph = read_g2o(shared_data("pose_graphs", "kimera_rpgo", "robot_a.g2o"))
+    cfg = RobustPgoConfig(gnc=GncPgoConfig(inlier_probability=probability))
+    res = robust_pgo(graph, "gnc", cfg)
+    assert res.gnc_weights.sum() == pytest.approx(weight_sum, abs=1e-6)

@@ -119,6 +119,11 @@ def test_gt_point_count_matches_exposed_area():
     assert count["floor"] == round((4.0 * 3.0 - 0.6 * 0.4) * per_m2)
     assert count["crate"] == round((0.6 * 0.4 + 2 * 0.5 * (0.6 + 0.4)) * per_m2)
     assert count["box"] == round(2 * (0.4 * 0.2 + 0.4 * 0.3 + 0.2 * 0.3) * per_m2)
+    on_box = points[labels == LABEL_ID["box"]]
+    lo, hi = np.array(floating[0], np.float32), np.array(floating[1], np.float32)
+    assert np.all((on_box >= lo) & (on_box <= hi))
+    on_face = np.isclose(on_box, lo, atol=1e-6) | np.isclose(on_box, hi, atol=1e-6)
+    assert np.all(on_face.sum(axis=1) == 1)  # exactly one coordinate on a face plane
 
 
 def test_scenes_are_seeded():
@@ -202,3 +207,27 @@ def test_texture_prefiltering_approximates_supersampling():
     point_sampled = np.abs(big[1::4, 1::4] - reference).mean()
     assert prefiltered < 0.7 * point_sampled
     assert abs(small.mean() - reference.mean()) < 1.0  # fading keeps the mean brightness
+
+
+def test_revisited_places_look_alike_and_other_places_do_not():
+    """Loop closures exist: after one lap, ORB matches the first view; a view 7 s later doesn't."""
+    scene = make_scene("room", 0)
+    traj = make_trajectory(scene, 40.0, 0)
+    t = np.arange(0.0, 40.0, 0.05)
+    pos = traj.state(t).position
+    t1 = 6.0
+    later = np.flatnonzero(t > t1 + 15.0)
+    t2 = t[later[np.argmin(np.linalg.norm(pos[later] - traj.state(t1).position, axis=1))]]
+    orb = cv2.ORB_create(1000)
+    matcher = cv2.BFMatcher(cv2.NORM_HAMMING)
+
+    def descriptors(tt: float) -> np.ndarray:
+        gray = render(scene, EUROC_CAM0, traj.pose(tt) @ EUROC_CAM0.T_BS, 1.5, round(tt * 20))[0]
+        return orb.detectAndCompute(gray, None)[1]
+
+    def good(a: np.ndarray, b: np.ndarray) -> int:
+        return sum(m.distance < 0.8 * n.distance for m, n in matcher.knnMatch(a, b, k=2))
+
+    first = descriptors(t1)
+    assert good(first, descriptors(t2)) > 300
+    assert good(first, descriptors(t1 + 7.0)) < 60

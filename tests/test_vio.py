@@ -164,7 +164,6 @@ def test_end_to_end_on_a_short_synthetic_sequence(room):
     assert pipe.report.init_method == "static"
     assert n >= 60 and pipe.report.keyframes >= 8
     assert pipe.backend.stats.failures == 0
-    print("ATE clean", ate)
     assert ate < 0.03, ate
 
 
@@ -175,14 +174,15 @@ def test_sensor_faults_are_absorbed_and_reported(room):
         f.blank = True
     for f in frames[20:26]:
         f.no_right = True
+    frames.insert(30, frames[28])  # a stale frame arriving again: skipped
     pipe, ate, n = run(room, frames)
     r = pipe.report
     assert r.imu_gaps == 1 and 0.45 < r.longest_imu_gap_s < 0.6
     assert r.dropped_frames == 3
     assert r.blank_frames == 20
     assert r.frames_without_right == 6
-    assert n >= len(frames) - 11  # every frame after initialization (~0.5 s) has a state
-    print("ATE with faults", ate, pipe.backend.stats, r)
+    assert any(e["kind"] == "out_of_order_frame" for e in r.events)
+    assert n >= len(frames) - 12  # every frame after initialization (~0.5 s) has a state
     assert ate < 0.25, ate
 
 

@@ -74,4 +74,4 @@ def demo(
         ("report", run_dir / "report.md"),
         ("", run_dir / "report.html"),
     ):
-        console.print(f"  {what:<24} {path}", highlight=False)
+        console.print(f"  {what:<24} {path}", highlight=False, soft_wrap=True)

@@ -52,14 +52,14 @@ def run(
         console.print(f"[yellow]warning:[/] {line}", highlight=False, soft_wrap=True)
     visualizer = make_visualizer(viz, save_rrd)
     run_dir = create_run_folder(output_dir)
-    console.print(f"run folder {run_dir}", highlight=False)
+    console.print(f"run folder {run_dir}", highlight=False, soft_wrap=True)
     try:
         res = run_pipeline(ds, cfg, run_dir, visualizer, progress=progress, max_frames=max_frames)
     except KeyboardInterrupt:
-        console.print(f"interrupted: partial outputs in {run_dir}", highlight=False)
+        console.print(f"interrupted: partial outputs in {run_dir}", highlight=False, soft_wrap=True)
         raise
     for note in res.notes:
-        console.print(f"note: {note}", highlight=False)
+        console.print(f"note: {note}", highlight=False, soft_wrap=True)
     print_summary(res)
     if res.trajectories.vio is None:
         raise SolverError(
@@ -78,6 +78,7 @@ def print_summary(res) -> None:
         f"{t['real_time_factor'] or 0:.2f} ({t['mode']}), "
         f"peak RSS {t['memory']['peak_rss_mb']:.0f} MB",
         highlight=False,
+        soft_wrap=True,
     )
     m = res.metrics
     if m:
@@ -89,5 +90,5 @@ def print_summary(res) -> None:
             parts.append(f"map RMSE {m['map']['accuracy_rmse']:.3f} m")
             if m["map"].get("miou") is not None:
                 parts.append(f"mIoU {m['map']['miou']:.3f}")
-        console.print(", ".join(parts), highlight=False)
-    console.print(f"outputs in {res.run_dir}", highlight=False)
+        console.print(", ".join(parts), highlight=False, soft_wrap=True)
+    console.print(f"outputs in {res.run_dir}", highlight=False, soft_wrap=True)

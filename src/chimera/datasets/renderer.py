@@ -5,7 +5,7 @@ camera frame; its hit parameter is then exactly the depth along the optical axis
 uniform grid (Amanatides-Woo traversal) testing only the boxes listed in the cells they cross,
 and end at the shell (walls, floor, ceiling) at the latest. The hit surface's procedural texture
 is evaluated with the pixel footprint for prefiltering; a light optical blur smooths silhouette
-edges and seeded Gaussian sensor noise is added last.
+edges and seeded, near-Gaussian sensor noise is added last.
 """
 
 from __future__ import annotations
@@ -240,6 +240,7 @@ def _cast(
     return best_t, best_f
 
 
+# fastmath: ~13% faster, and safe here: no NaN or inf ever occurs (1e30 stands for infinity).
 @njit(parallel=True, cache=True, nogil=True, fastmath=True)
 def _render_kernel(
     rays,

@@ -12,9 +12,9 @@ stack of hashed layers in the surface's own metric (u, v) coordinates:
 Nothing is stored: a hit point's value is a pure function of (surface seed, u, v). Each layer is
 band-limited by the pixel footprint ``fw`` (metres covered by one pixel at the hit): shape edges
 are smoothed over one footprint and layers finer than a few pixels fade into their mean effect,
-which is the prefiltering (like a mip-map) that keeps distant surfaces free of aliasing. (The fade
-range, 0.5 to 2 pixels per cell, is where a quarter-size render best matches a box-filtered
-full-size one: half the error of point sampling.)
+which is the prefiltering (like a mip-map) that keeps distant surfaces free of aliasing. Layers
+fade between 1 and 3 pixels per cell: a quarter-size render then matches a box-filtered
+full-size one with about half the error of point sampling.
 
 Note: numba caches the render kernel keyed on ``renderer.py`` only; after editing this module
 delete ``src/chimera/datasets/__pycache__/*.nb[ic]`` or the old texture code keeps running.
@@ -132,7 +132,7 @@ def surface_value(seed: np.uint64, layers: np.ndarray, u: float, v: float, fw: f
     val = 0.3 + 0.4 * value_noise(seed ^ _M1, u * 0.8, v * 0.8)
     for k in range(N_LAYERS):
         scale = layers[k, 0]
-        fade = (scale / fw - 0.5) / 1.5
+        fade = (scale / fw - 1.0) / 2.0
         # What the layer does on average (the mip-map limit): pull towards mid grey.
         mean = val + LAYER_COVERAGE * (0.5 - val)
         if fade <= 0.0:

@@ -146,8 +146,11 @@ def _gtsam_problem(
     rotations: np.ndarray,
     translations: np.ndarray,
     prior_sigma: float,
-) -> tuple[Any, Any]:
-    """NonlinearFactorGraph (prior on vertex 0 first, then ``edges`` in order) and Values."""
+) -> tuple[Any, Any, int]:
+    """NonlinearFactorGraph (priors first, then ``edges`` in order), Values and the number of
+    priors. The first vertex gets a tight gauge prior; the first vertex of every further run of
+    consecutive ids (another robot) a loose one, which keeps the problem solvable when no loop
+    joins that robot and changes nothing measurable when one does."""
     import gtsam
 
     g = gtsam.NonlinearFactorGraph()
@@ -173,13 +176,17 @@ def _gtsam_problem(
     for key, R, t in zip(keys, rotations, translations, strict=True):
         values.insert(key, pose(R, t))
     k = 3 if d == 2 else 6
-    g.add(
-        prior(
-            keys[0],
-            pose(rotations[0], translations[0]),
-            gtsam.noiseModel.Isotropic.Sigma(k, prior_sigma),
+    ids = graph.vertex_ids
+    starts = np.flatnonzero(np.r_[True, ids[1:] != ids[:-1] + 1])
+    for n in starts:
+        sigma = prior_sigma if n == 0 else 1e3
+        g.add(
+            prior(
+                keys[n],
+                pose(rotations[n], translations[n]),
+                gtsam.noiseModel.Isotropic.Sigma(k, sigma),
+            )
         )
-    )
     for e in edges:
         info = graph.information[e][np.ix_(perm, perm)]
         noise = gtsam.noiseModel.Gaussian.Information(0.5 * (info + info.T))
@@ -191,7 +198,7 @@ def _gtsam_problem(
                 noise,
             )
         )
-    return g, values
+    return g, values, len(starts)
 
 
 def _values_to_arrays(graph: PoseGraph, values: Any) -> tuple[np.ndarray, np.ndarray]:
@@ -218,7 +225,7 @@ def optimize_lm(
     """Levenberg-Marquardt on the given edges from the given initial estimate."""
     import gtsam
 
-    g, values = _gtsam_problem(graph, edges, rotations, translations, prior_sigma)
+    g, values, _ = _gtsam_problem(graph, edges, rotations, translations, prior_sigma)
     params = gtsam.LevenbergMarquardtParams()
     params.setMaxIterations(200)
     try:
@@ -236,11 +243,12 @@ def optimize_gnc(
     translations: np.ndarray,
     config: RobustPgoConfig,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """GTSAM GNC with the prior and odometry as known inliers; returns (R, t, candidate weights)."""
+    """GTSAM GNC with the priors and odometry as known inliers; returns (R, t, candidate
+    weights)."""
     import gtsam
 
     edges = np.concatenate([odometry, candidates])
-    g, values = _gtsam_problem(graph, edges, rotations, translations, config.prior_sigma)
+    g, values, n_priors = _gtsam_problem(graph, edges, rotations, translations, config.prior_sigma)
     cfg = config.gnc
     lm = gtsam.LevenbergMarquardtParams()
     lm.setMaxIterations(100)
@@ -248,14 +256,14 @@ def optimize_gnc(
     params.setLossType(gtsam.GncLossType.TLS if cfg.loss == "tls" else gtsam.GncLossType.GM)
     params.setRelativeCostTol(cfg.relative_cost_tol)
     params.setWeightsTol(cfg.weights_tol)
-    params.setKnownInliers(list(range(1 + len(odometry))))  # prior + odometry
+    params.setKnownInliers(list(range(n_priors + len(odometry))))  # priors + odometry
     optimizer = gtsam.GncLMOptimizer(g, values, params)
     optimizer.setInlierCostThresholdsAtProbability(cfg.inlier_probability)
     try:
         result = optimizer.optimize()
     except RuntimeError as e:
         raise SolverError(f"GNC failed: {e}") from None
-    weights = np.asarray(optimizer.getWeights(), dtype=float)[1 + len(odometry) :]
+    weights = np.asarray(optimizer.getWeights(), dtype=float)[n_priors + len(odometry) :]
     R, t = _values_to_arrays(graph, result)
     return R, t, weights
 

@@ -39,7 +39,12 @@ class OptimalityBound:
 
 @dataclass
 class PgoResult:
-    """An optimised estimate with its SE-Sync objective and optimality certificate."""
+    """An optimised estimate with its SE-Sync objective and optimality certificate.
+
+    ``certified`` is the certificate's test (S = Q - Lambda + eta I positive definite at the
+    estimate, eta = 1e-3 as in the reference); what it proves is ``suboptimality_bound``:
+    F(estimate) - F* <= suboptimality_bound, with F* the global optimum.
+    """
 
     solver: str
     init: str

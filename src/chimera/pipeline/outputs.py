@@ -6,6 +6,7 @@ the interrupt's) consistent set of trajectories, meshes, pose graph, timing and 
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import resource
 import time
@@ -85,12 +86,13 @@ class RunTrajectories:
 
 def trajectories(system: SlamSystem) -> RunTrajectories:
     t = system.trajectories
-    n = len(t.kf_stamps)  # snapshot lengths: the VIO thread may be appending
-    imu_n = len(t.imu_stamps)
+    # snapshot lengths: the VIO thread may be appending (stamp first, then pose)
+    n = min(len(t.kf_stamps), len(t.kf_poses))
+    m = min(len(t.frame_stamps), len(t.frame_poses))
+    imu_n = min(len(t.imu_stamps), len(t.imu_poses))
     imu = None
     if imu_n:
         imu = _trajectory(np.concatenate(t.imu_stamps[:imu_n]), np.concatenate(t.imu_poses[:imu_n]))
-    m = len(t.frame_stamps)
     pg = system.pose_graph.trajectory()  # keyframes 0..k-1, k <= n while it catches up
     pgo = _trajectory(t.kf_stamps[: len(pg)], pg.poses) if len(pg) else None
     return RunTrajectories(
@@ -155,7 +157,7 @@ def timing(
 def status(system: SlamSystem, finished: bool, interrupted: bool) -> dict[str, Any]:
     """status.json: what happened (VIO incidents, loops found and kept, map coverage, notes)."""
     pipe = system.vio.pipeline
-    report = dataclasses.asdict(pipe.report)
+    report = _snapshot(pipe.report)
     lc = system.loop_closure
     det = lc.detector
     out: dict[str, Any] = {
@@ -185,9 +187,7 @@ def status(system: SlamSystem, finished: bool, interrupted: bool) -> dict[str, A
             "accepted_by_pgo": [list(p) for p in system.pose_graph.accepted],
             "rejected_by_pgo": [list(p) for p in system.pose_graph.rejected],
             "optimizations": system.pose_graph.optimizations,
-            "detector": None
-            if det is None
-            else {k: v for k, v in dataclasses.asdict(det.stats).items() if k != "timing_ms"},
+            "detector": None if det is None else _snapshot(det.stats, skip=("timing_ms",)),
         },
     }
     if system.mapping is not None:
@@ -196,6 +196,16 @@ def status(system: SlamSystem, finished: bool, interrupted: bool) -> dict[str, A
             "skipped_keyframes": system.mapping.skipped,
         }
     return out
+
+
+def _snapshot(obj: Any, skip: tuple[str, ...] = ()) -> dict[str, Any]:
+    """A dataclass's fields, each copied in one C-level call: another thread may be updating
+    them (``dataclasses.asdict`` iterates in Python and can see a dict change size)."""
+    return {
+        f.name: copy.copy(getattr(obj, f.name))
+        for f in dataclasses.fields(obj)
+        if f.name not in skip
+    }
 
 
 def write_outputs(

@@ -40,6 +40,7 @@ MIN_VISION_OBSERVATIONS = 10
 
 class Status(enum.StrEnum):
     INITIALIZING = "initializing"
+    SKIPPED = "skipped"  # out-of-order frame: ignored
     TRACKING = "tracking"
     STATIONARY = "stationary"
     VISION_LOST = "vision_lost"
@@ -76,7 +77,8 @@ class State:
 
     @property
     def initialized(self) -> bool:
-        return self.status is not Status.INITIALIZING
+        """The state carries an estimate (the pipeline is initialized, the frame was used)."""
+        return self.status not in (Status.INITIALIZING, Status.SKIPPED)
 
     @property
     def t(self) -> float:
@@ -167,7 +169,7 @@ class Pipeline:
         self.report.frames += 1
         if self._prev_stamp is not None and stamp <= self._prev_stamp:
             self.report.event(stamp, "out_of_order_frame")
-            return self._predicted_state(stamp, False, None, np.empty(0, np.int64))
+            return self._no_estimate(stamp, None, Status.SKIPPED)
         self._check_frame_gap(stamp)
         new_imu = self._add_imu(frame, stamp)
         left, right = self._images(frame, stamp)
@@ -367,6 +369,10 @@ class Pipeline:
         return T_BC @ T_c @ np.linalg.inv(T_BC)
 
     def _uninitialized(self, stamp: int, out: FrontendOutput | None) -> State:
+        return self._no_estimate(stamp, out, Status.INITIALIZING)
+
+    @staticmethod
+    def _no_estimate(stamp: int, out: FrontendOutput | None, status: Status) -> State:
         nan = np.full(3, np.nan)
         return State(
             stamp,
@@ -374,7 +380,7 @@ class Pipeline:
             nan,
             np.full(6, np.nan),
             False,
-            Status.INITIALIZING,
+            status,
             np.empty(0, np.int64),
             np.empty((0, 4, 4)),
             out,

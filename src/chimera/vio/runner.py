@@ -99,9 +99,9 @@ class _Recorder:
     def _trajectory(stamps: np.ndarray, poses: np.ndarray) -> Trajectory | None:
         if len(stamps) == 0:
             return None
-        keep = np.r_[True, np.diff(stamps) > 0] & np.all(
-            np.isfinite(poses.reshape(len(poses), -1)), axis=1
-        )
+        # strictly increasing stamps (a TUM file requires them) and finite poses only
+        later = np.r_[True, stamps[1:] > np.maximum.accumulate(stamps)[:-1]]
+        keep = later & np.all(np.isfinite(poses.reshape(len(poses), -1)), axis=1)
         return Trajectory.from_poses(stamps[keep] * 1e-9, poses[keep])
 
     def result(self, finished: bool, interrupted: bool) -> VioResult:
