@@ -32,7 +32,7 @@ def _load_config(path: Path | None) -> VioConfig:
 
 
 @app.command(
-    epilog="Example: [bold]chimera vio data/room --output-dir runs/room[/]  "
+    epilog="Example: [bold]chimera vio data/room --output-dir runs/room --mesh[/]  "
     "(writes trajectory.tum, trajectory_frames.tum, trajectory_imu.tum, timing.json, "
     "config.yaml, status.json)",
 )
@@ -53,6 +53,12 @@ def vio(
         help="auto: static start or visual-inertial alignment; ground-truth: experiments only.",
     ),
     progress: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar."),
+    mesh: bool = typer.Option(
+        False, "--mesh", help="Build the local 3D mesh per keyframe: DIR/mesh_local.ply."
+    ),
+    mesh_per_keyframe: bool = typer.Option(
+        False, "--mesh-per-keyframe", help="With --mesh, also keep DIR/meshes/mesh_<stamp>.ply."
+    ),
 ) -> None:
     """Track stereo features, fuse them with the IMU in a fixed-lag smoother, write trajectories."""
     from chimera.errors import SolverError
@@ -64,7 +70,16 @@ def vio(
     ds = EurocDataset.open(dataset)
     for line in ds.problems:
         console.print(f"[yellow]warning:[/] {line}", highlight=False, soft_wrap=True)
-    res = run_vio(ds, cfg, output_dir, progress=progress)
+    mesher = None
+    if mesh or mesh_per_keyframe:
+        from chimera.mesher.writer import KeyframeMeshWriter
+
+        mesher = KeyframeMeshWriter(output_dir, per_keyframe=mesh_per_keyframe)
+    try:
+        res = run_vio(ds, cfg, output_dir, progress=progress, on_state=mesher)
+    finally:
+        if mesher is not None:
+            mesher.write_summary()
     t, s = res.timing, res.status
     inc = {k: v for k, v in s["incidents"].items() if v}
     console.print(
@@ -75,6 +90,13 @@ def vio(
         + (f"; incidents {inc}" if inc else ""),
         highlight=False,
     )
+    if mesher is not None:
+        m = mesher.summary()
+        console.print(
+            f"local mesh: {m['vertices']} vertices, {m['faces']} faces; mesher "
+            f"{m['mesher_per_keyframe'].get('mean_ms', 0):.1f} ms/KF (mesh_stats.json)",
+            highlight=False,
+        )
     console.print(f"outputs in {output_dir}", highlight=False)
     if res.keyframes is None:
         raise SolverError(

@@ -9,6 +9,7 @@ from __future__ import annotations
 import contextlib
 import time
 from collections import deque
+from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
@@ -193,9 +194,11 @@ def run_vio(
     progress: bool = True,
     max_frames: int | None = None,
     start_frame: int = 0,
+    on_state: Callable[[State, Pipeline], None] | None = None,
 ) -> VioResult:
     """Process the frames of ``ds`` (from ``start_frame``, at most ``max_frames``); write the
-    outputs to ``output_dir`` (if given) as it goes."""
+    outputs to ``output_dir`` (if given) as it goes. ``on_state`` sees every state (later
+    stages such as the mesher hook in there)."""
     pipeline = Pipeline.from_dataset(ds, config)
     rec = _Recorder(pipeline, ds, None if output_dir is None else Path(output_dir))
     first = min(max(start_frame, 0), len(ds))
@@ -220,6 +223,8 @@ def run_vio(
                 t0 = time.perf_counter()
                 state = pipeline.process(frame)
                 rec.add(state, (time.perf_counter() - t0) * 1e3)
+                if on_state is not None:
+                    on_state(state, pipeline)
                 if state.is_keyframe or k % 10 == 0:
                     bar.update(task, info=f"KF {pipeline.report.keyframes} {state.status.value}")
                 bar.advance(task)
