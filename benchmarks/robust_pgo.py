@@ -211,6 +211,9 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, default=3)
     ap.add_argument("--skip-real", action="store_true", help="skip the iSAM graphs")
     ap.add_argument("--skip-synthetic", action="store_true", help="skip the generated graphs")
+    ap.add_argument(
+        "--real-candidates", type=int, default=200, help="loop candidates per iSAM graph"
+    )
     ap.add_argument("--quick", action="store_true", help="clustered outliers only, one seed")
     args = ap.parse_args()
     seeds = 1 if args.quick else args.seeds
@@ -227,7 +230,10 @@ def main() -> None:
         summary(rows)
     if not args.skip_real and (DATA / "isam_with_groundtruth").exists():
         real: list[dict] = []
-        print("\niSAM graphs with ground truth, 200 candidates incl. injected clustered outliers")
+        print(
+            f"\niSAM graphs with ground truth, {args.real_candidates} candidates incl. injected "
+            "clustered outliers"
+        )
         names = (
             ("sphere2500", "manhattanOlson3500")
             if args.quick
@@ -235,7 +241,7 @@ def main() -> None:
         )
         for name in names:
             for frac in LEVELS:
-                graph, is_in, gt_t = isam_with_outliers(name, frac, seed=1)
+                graph, is_in, gt_t = isam_with_outliers(name, frac, 1, args.real_candidates)
                 evaluate(graph, is_in, gt_t, f"{name} {int(frac * 100)}%", real)
         summary(real)
     kimera_graphs()

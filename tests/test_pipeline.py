@@ -178,34 +178,61 @@ class _FakeDetector:
         return _loop(kf_id, 0, invert_pose(self.gt[0]) @ self.gt[kf_id])
 
 
-def test_loop_closure_stage_throttles_pgo_and_flushes_at_the_end() -> None:
-    from chimera.pipeline.stages import KeyframePacket, LoopClosureStage, SharedVisualizer
-    from chimera.viz import NullVisualizer
-
+def _drifting_circle() -> tuple[np.ndarray, list[np.ndarray]]:
+    """Ground truth and an odometry chain with a small yaw and scale bias (something to fix)."""
     gt = _circle(40)
-    # odometry with a small yaw and scale bias, so the loops have something to correct
     drift = make_pose(so3_exp(np.array([0.0, 0.0, 0.002])), np.array([0.005, 0.0, 0.0]))
     vio = [gt[0]]
     for k in range(1, len(gt)):
         vio.append(vio[-1] @ invert_pose(gt[k - 1]) @ gt[k] @ drift)
+    return gt, vio
+
+
+def _feed(stage, vio: list[np.ndarray], n: int) -> None:
+    from chimera.pipeline.stages import KeyframePacket
+
+    img = np.zeros((4, 4), np.uint8)
+    for k in range(n):
+        packet = KeyframePacket(
+            k, 0.2 * k, vio[k], None, img, img, np.zeros((0, 2)), np.zeros(0, np.int64), {}
+        )  # type: ignore[arg-type]
+        stage.handle(packet)
+
+
+def test_background_pgo_never_blocks_detection_and_covers_every_loop() -> None:
+    from chimera.pipeline.stages import LoopClosureStage, SharedVisualizer
+    from chimera.viz import NullVisualizer
+
+    gt, vio = _drifting_circle()
+    graph = OnlinePoseGraph()
+    detector = _FakeDetector(gt, {30, 31, 32, 33, 34, 35, 36, 37})
+    stage = LoopClosureStage(
+        detector, graph, SharedVisualizer(NullVisualizer()), min_period=0.0, background=True
+    )  # type: ignore[arg-type]
+    _feed(stage, vio, 38)
+    stage.finish(7.6)  # waits for the last optimization
+    assert 1 <= graph.optimizations <= 8 and len(graph.accepted) == 8
+    assert stage.pgo_stats.outputs[-1] == pytest.approx(7.4)  # the request of the last loop
+
+
+def test_loop_closure_stage_throttles_pgo_and_flushes_at_the_end() -> None:
+    from chimera.pipeline.stages import LoopClosureStage, SharedVisualizer
+    from chimera.viz import NullVisualizer
+
+    gt, vio = _drifting_circle()
     graph = OnlinePoseGraph()
     queries = {30, 31, 32, 37}  # keyframes 0.2 s apart: 30-32 within one second, 37 later
     stage = LoopClosureStage(
         _FakeDetector(gt, queries), graph, SharedVisualizer(NullVisualizer()), min_period=1.0
     )  # type: ignore[arg-type]
-    img = np.zeros((4, 4), np.uint8)
-    for k in range(38):
-        packet = KeyframePacket(
-            k, 0.2 * k, vio[k], None, img, img, np.zeros((0, 2)), np.zeros(0, np.int64), {}
-        )  # type: ignore[arg-type]
-        stage.handle(packet)
+    _feed(stage, vio, 38)
     assert len(stage.loops) == 4
     # kf 30 optimizes at once; 31 and 32 wait until the period has passed (kf 35, no loop of
     # its own); 37 comes too soon after and waits for the end of the run
-    assert stage.stats.outputs == pytest.approx([6.0, 7.0])
+    assert stage.pgo_stats.outputs == pytest.approx([6.0, 7.0])
     assert graph.optimizations == 2 and len(graph.accepted) == 3
     stage.finish(7.6)
-    assert stage.stats.outputs == pytest.approx([6.0, 7.0, 7.6])
+    assert stage.pgo_stats.outputs == pytest.approx([6.0, 7.0, 7.6])
     assert len(graph.accepted) == 4
     stage.finish(7.8)
     assert graph.optimizations == 3  # nothing pending

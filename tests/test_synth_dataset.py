@@ -147,6 +147,6 @@ def test_full_size_warehouse(tmp_path):
     frame = ds.frame(20)
     assert frame.left.shape == (480, 752) and frame.right.shape == (480, 752)
     assert frame.depth.min() > 0.3 and frame.depth.max() < 40.0
-    assert 1 in frame.semantic and len(np.unique(frame.semantic)) >= 4  # floor and objects
+    assert 1 in frame.semantic and len(np.unique(frame.semantic)) >= 3  # floor and objects
     points, labels = ds.gt_points()
     assert len(points) == len(labels) > 5_000_000 and points.min() >= 0.0

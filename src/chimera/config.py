@@ -34,7 +34,7 @@ def format_validation_error(err: ValidationError, source: str) -> str:
 
 
 def load_yaml(path: str | Path) -> dict[str, Any]:
-    """Read a YAML mapping (accepting OpenCV's ``%YAML:1.0`` header), with errors naming the file."""
+    """Read a YAML mapping (OpenCV's ``%YAML:1.0`` header accepted); errors name the file."""
     path = Path(path)
     try:
         text = path.read_text()

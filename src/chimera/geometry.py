@@ -17,7 +17,7 @@ def quat_wxyz_to_matrix(q: np.ndarray) -> np.ndarray:
     return (
         Rotation.from_quat(q[..., [1, 2, 3, 0]].reshape(-1, 4))
         .as_matrix()
-        .reshape(q.shape[:-1] + (3, 3))
+        .reshape((*q.shape[:-1], 3, 3))
     )
 
 
@@ -26,14 +26,14 @@ def matrix_to_quat_wxyz(R: np.ndarray) -> np.ndarray:
     R = np.asarray(R, dtype=float)
     xyzw = Rotation.from_matrix(R.reshape(-1, 3, 3)).as_quat()
     xyzw *= np.where(xyzw[:, 3:4] < 0.0, -1.0, 1.0)
-    return xyzw[:, [3, 0, 1, 2]].reshape(R.shape[:-2] + (4,))
+    return xyzw[:, [3, 0, 1, 2]].reshape((*R.shape[:-2], 4))
 
 
 def make_pose(R: np.ndarray, t: np.ndarray) -> np.ndarray:
     """Stack rotations (..., 3, 3) and translations (..., 3) into (..., 4, 4) poses."""
     R = np.asarray(R, dtype=float)
     t = np.asarray(t, dtype=float)
-    T = np.zeros(R.shape[:-2] + (4, 4))
+    T = np.zeros((*R.shape[:-2], 4, 4))
     T[..., :3, :3] = R
     T[..., :3, 3] = t
     T[..., 3, 3] = 1.0
@@ -49,7 +49,7 @@ def invert_pose(T: np.ndarray) -> np.ndarray:
 def skew(v: np.ndarray) -> np.ndarray:
     """(..., 3) vectors → (..., 3, 3) cross-product matrices."""
     v = np.asarray(v, dtype=float)
-    S = np.zeros(v.shape[:-1] + (3, 3))
+    S = np.zeros((*v.shape[:-1], 3, 3))
     S[..., 0, 1], S[..., 0, 2] = -v[..., 2], v[..., 1]
     S[..., 1, 0], S[..., 1, 2] = v[..., 2], -v[..., 0]
     S[..., 2, 0], S[..., 2, 1] = -v[..., 1], v[..., 0]
@@ -59,13 +59,13 @@ def skew(v: np.ndarray) -> np.ndarray:
 def so3_exp(w: np.ndarray) -> np.ndarray:
     """Rodrigues' formula for (..., 3) rotation vectors."""
     w = np.asarray(w, dtype=float)
-    return Rotation.from_rotvec(w.reshape(-1, 3)).as_matrix().reshape(w.shape[:-1] + (3, 3))
+    return Rotation.from_rotvec(w.reshape(-1, 3)).as_matrix().reshape((*w.shape[:-1], 3, 3))
 
 
 def so3_log(R: np.ndarray) -> np.ndarray:
     """(..., 3, 3) rotations → (..., 3) rotation vectors."""
     R = np.asarray(R, dtype=float)
-    return Rotation.from_matrix(R.reshape(-1, 3, 3)).as_rotvec().reshape(R.shape[:-2] + (3,))
+    return Rotation.from_matrix(R.reshape(-1, 3, 3)).as_rotvec().reshape((*R.shape[:-2], 3))
 
 
 def project_to_so(M: np.ndarray) -> np.ndarray:

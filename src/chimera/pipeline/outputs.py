@@ -127,10 +127,11 @@ def timing(
         outputs["local_mesh"] = len(system.mesher.stats.outputs)
     lc = system.loop_closure
     stages["loop_closure_per_keyframe"] = timing_stats(lc.stats.ms)
-    stages["pgo_per_optimization"] = timing_stats(lc.pgo_ms)
-    seconds["loop_closure_and_pgo"] = sum(lc.stats.ms) / 1e3
+    stages["pgo_per_optimization"] = timing_stats(lc.pgo_stats.ms)
+    seconds["loop_closure"] = sum(lc.stats.ms) / 1e3
+    seconds["pgo"] = sum(lc.pgo_stats.ms) / 1e3
     outputs["loop_closures"] = len(lc.loops)
-    outputs["pgo_trajectory"] = len(lc.stats.outputs)
+    outputs["pgo_trajectory"] = len(lc.pgo_stats.outputs)
     if system.mapping is not None:
         mp = system.mapping
         stages["mapping_per_keyframe"] = timing_stats(mp.stats.ms)

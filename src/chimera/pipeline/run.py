@@ -96,16 +96,16 @@ def run_pipeline(
         system.finish()
         trajs, info = write(finished=True, interrupted=False)
         metrics = evaluate_run(run_dir, system, trajs, info)
-    except KeyboardInterrupt:
+    except BaseException as e:
+        # Ctrl-C or an error: stop every thread at once, keep what was processed
         if threads is not None:
             with contextlib.suppress(Exception):
                 threads.close(abort=True)
-            threads = None
-        write(finished=False, interrupted=True)
+        with contextlib.suppress(Exception):
+            system.close(abort=True)
+        interrupted = isinstance(e, KeyboardInterrupt)
+        with contextlib.suppress(Exception) if not interrupted else contextlib.nullcontext():
+            write(finished=False, interrupted=interrupted)
         raise
-    finally:
-        if threads is not None:  # an error: stop the stage threads before leaving
-            with contextlib.suppress(Exception):
-                threads.close(abort=True)
-        system.close()
+    system.close()
     return RunResult(run_dir, trajs, info, metrics, system.notes)

@@ -9,7 +9,7 @@ from __future__ import annotations
 import contextlib
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -146,9 +146,54 @@ class MesherStage:
                 v.log_mesh("mesh_local", mesh.vertices, mesh.faces)
 
 
+class BackgroundOptimizer:
+    """Runs ``optimize(stamp)`` in its own thread on request. Requests made while it is busy
+    merge into one, so loop detection never waits for PGO and PGO runs as often as it can."""
+
+    def __init__(self, optimize: Callable[[float], None]):
+        self._optimize = optimize
+        self._cv = threading.Condition()
+        self._request: float | None = None
+        self._closed = False
+        self._error: BaseException | None = None
+        self._thread = threading.Thread(target=self._loop, name="chimera-pgo", daemon=True)
+        self._thread.start()
+
+    def request(self, stamp: float) -> None:
+        with self._cv:
+            self._request = stamp
+            self._cv.notify()
+
+    def close(self, abort: bool = False) -> None:
+        """Finish the pending request (unless ``abort``) and stop; re-raise a failure."""
+        with self._cv:
+            if abort:
+                self._request = None
+            self._closed = True
+            self._cv.notify()
+        self._thread.join()
+        if self._error is not None:
+            raise self._error
+
+    def _loop(self) -> None:
+        while True:
+            with self._cv:
+                while self._request is None and not self._closed:
+                    self._cv.wait()
+                if self._request is None:
+                    return
+                stamp, self._request = self._request, None
+            try:
+                self._optimize(stamp)
+            except BaseException as e:  # re-raised by close()
+                self._error = e
+                return
+
+
 class LoopClosureStage:
     """Loop detection per keyframe; verified loops trigger a robust PGO of the graph, at most
-    every ``min_period`` seconds (each optimization covers every loop found so far)."""
+    every ``min_period`` seconds (each optimization covers every loop found so far), inline or
+    (``background``) in a thread of its own."""
 
     def __init__(
         self,
@@ -156,16 +201,18 @@ class LoopClosureStage:
         graph: OnlinePoseGraph,
         viz: SharedVisualizer,
         min_period: float = 0.0,
+        background: bool = False,
     ):
         self.detector = detector
         self.graph = graph
         self.viz = viz
         self.min_period = min_period
-        self.stats = StageStats()  # per keyframe: detection (+ optimization); outputs = PGO runs
-        self.pgo_ms: list[float] = []
+        self.stats = StageStats()  # per keyframe: detection (+ inline optimization)
+        self.pgo_stats = StageStats()  # per optimization; outputs = PGO trajectory updates
         self.loops: list[LoopClosure] = []
-        self._pending = 0  # loops not yet optimized
-        self._last_opt: float | None = None
+        self._pending = 0  # loops not yet handed to an optimization
+        self._last_request: float | None = None
+        self._background = BackgroundOptimizer(self._optimize) if background else None
 
     def handle(self, p: KeyframePacket) -> None:
         with self.stats.timed():
@@ -179,29 +226,40 @@ class LoopClosureStage:
                     loop.match_id, loop.query_id, loop.T_match_query, loop.covariance
                 )
                 self._pending += 1
-            due = self._last_opt is None or p.stamp - self._last_opt >= self.min_period
+            due = self._last_request is None or p.stamp - self._last_request >= self.min_period
             if not (self._pending and due):
                 return
-            self.optimize(p.stamp)
+            self._request(p.stamp)
         if self.viz.enabled and loop is not None:
             xyz = self.graph.trajectory().positions
             with self.viz.at(p.stamp) as v:
                 v.log_loop_closure(xyz[loop.query_id], xyz[loop.match_id])
                 v.log_trajectory("trajectory_pgo", xyz)
 
-    def optimize(self, stamp: float) -> None:
-        """Robust PGO over every loop so far (the PGO trajectory output)."""
-        t0 = time.perf_counter()
-        self.graph.optimize()
-        self.pgo_ms.append((time.perf_counter() - t0) * 1e3)
+    def _request(self, stamp: float) -> None:
         self._pending = 0
-        self._last_opt = stamp
-        self.stats.outputs.append(stamp)
+        self._last_request = stamp
+        if self._background is not None:
+            self._background.request(stamp)
+        else:
+            self._optimize(stamp)
+
+    def _optimize(self, stamp: float) -> None:
+        """Robust PGO over every loop so far (the PGO trajectory output)."""
+        with self.pgo_stats.timed():
+            self.graph.optimize()
+        self.pgo_stats.outputs.append(stamp)
 
     def finish(self, stamp: float) -> None:
-        """Optimize the loops that arrived since the last optimization."""
+        """Optimize the loops that arrived since the last optimization; wait for it."""
         if self._pending:
-            self.optimize(stamp)
+            self._request(stamp)
+        self.close()
+
+    def close(self, abort: bool = False) -> None:
+        if self._background is not None:
+            background, self._background = self._background, None
+            background.close(abort)
 
 
 class MappingStage:

@@ -85,8 +85,9 @@ class SlamSystem:
         if sys_cfg.loop_closure:
             detector = LoopClosureDetector(rig, config=config.loop_closure)
         self.loop_closure = LoopClosureStage(
-            detector, self.pose_graph, self.viz, sys_cfg.pgo_min_period_s
-        )
+            detector, self.pose_graph, self.viz, sys_cfg.pgo_min_period_s,
+            background=not sys_cfg.sequential,
+        )  # fmt: skip
         self.mapping = self._mapping_stage() if sys_cfg.mapping else None
 
     # -- construction --------------------------------------------------------------------
@@ -144,5 +145,9 @@ class SlamSystem:
         if self.mapping is not None and self.mapping.frames:
             self.mapping.extract()
 
-    def close(self) -> None:
-        self.viz.close()
+    def close(self, abort: bool = False) -> None:
+        """Stop the background PGO (``abort``: without its pending work), close the viewer."""
+        try:
+            self.loop_closure.close(abort)
+        finally:
+            self.viz.close()

@@ -1,5 +1,6 @@
-"""The threaded runner: the VIO in one thread, each keyframe stage (mesher, loop closure + PGO,
-mapping) in its own, joined by bounded queues as in Kimera.
+"""The threaded runner: the VIO in one thread, each keyframe stage (mesher, loop closure,
+mapping) in its own, joined by bounded queues as in Kimera; the robust PGO runs in one more
+thread owned by the loop-closure stage, so a long optimization never holds up detection.
 
 Queues block when full (back-pressure), so no frame or keyframe is ever dropped: the threaded
 run computes the same VIO and keyframes as the sequential one, only concurrently. The stages
