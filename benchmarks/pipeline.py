@@ -11,7 +11,8 @@ Sequences are synthesized with ``chimera.datasets.generate`` and cached in ``--w
 ``--euroc``. Per sequence, in the same run:
 
 * baseline: the VIO alone (``chimera.vio.run_vio``) — its ATE and real-time factor;
-* the full pipeline (VIO → mesher → loop closure + PCM/GNC PGO → TSDF map) in each ``--modes``.
+* the full pipeline (VIO → mesher → loop closure + PCM/GNC PGO → TSDF map) in each ``--modes``
+  (after one short warm-up run, so numba compilation is not timed).
 
 Printed: keyframes, loops detected / kept by PGO, ATE RMSE of the VIO keyframes and of the PGO
 trajectory (target: PGO no worse, better where loops exist), map accuracy and mIoU, real-time
@@ -120,8 +121,11 @@ def main() -> None:
     ap.add_argument("--no-mapping", action="store_true")
     args = ap.parse_args()
     rows, stage_rows, rate_rows = [], [], []
-    for name, path in sequences(args):
+    for i, (name, path) in enumerate(sequences(args)):
         ds = EurocDataset.open(path)
+        if i == 0:  # compile the numba kernels and load the vocabulary outside the timings
+            with tempfile.TemporaryDirectory() as tmp:
+                run_pipeline(ds, default_config(), Path(tmp), progress=False, max_frames=60)
         rows.append({"sequence": name, "run": "VIO only (baseline)", **vio_baseline(ds)})
         for mode in args.modes:
             with tempfile.TemporaryDirectory() as tmp:
