@@ -1,7 +1,7 @@
 import numpy as np
 
 from chimera.geometry import invert_pose, make_pose, so3_exp
-from chimera.pgo.online import OnlinePoseGraph
+from chimera.pgo.online import OnlinePgoConfig, OnlinePoseGraph
 
 
 def _circle(n: int, radius: float = 5.0) -> np.ndarray:
@@ -16,8 +16,9 @@ def _drifting_odometry(gt: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     out = [gt[0]]
     for k in range(1, len(gt)):
         rel = invert_pose(gt[k - 1]) @ gt[k]
-        noise = make_pose(so3_exp(np.array([0, 0, 0.002]) + rng.normal(0, 0.001, 3)),
-                          rng.normal(0, 0.005, 3))
+        noise = make_pose(
+            so3_exp(np.array([0, 0, 0.002]) + rng.normal(0, 0.001, 3)), rng.normal(0, 0.005, 3)
+        )
         out.append(out[-1] @ rel @ noise)
     return np.array(out)
 
@@ -27,7 +28,7 @@ def test_true_loops_fix_drift_and_false_cluster_is_rejected() -> None:
     n = 120
     gt = _circle(n)
     vio = _drifting_odometry(gt, rng)
-    pg = OnlinePoseGraph()
+    pg = OnlinePoseGraph(OnlinePgoConfig(min_loop_spacing=0))
     for k in range(n):
         pg.add_keyframe(k, 0.2 * k, vio[k])
     cov = np.diag([1e-4] * 3 + [1e-3] * 3)
@@ -62,3 +63,16 @@ def test_new_keyframes_follow_the_last_correction() -> None:
     np.testing.assert_allclose(T, pg.map_from_odometry() @ gt[30] @ shift)
     g = pg.graph()
     assert g.num_poses == 31 and g.num_edges == 31
+
+
+def test_loops_closer_than_the_spacing_are_skipped() -> None:
+    gt = _circle(60)
+    pg = OnlinePoseGraph(OnlinePgoConfig(min_loop_spacing=5))
+    for k in range(60):
+        pg.add_keyframe(k, float(k), gt[k])
+    kept = [
+        pg.add_loop_closure(k - 30, k, invert_pose(gt[k - 30]) @ gt[k], np.eye(6) * 1e-4)
+        for k in range(35, 60)
+    ]
+    assert sum(kept) == 5 and pg.num_loops == 5 and pg.redundant_loops == 20
+    assert kept[0] and kept[5] and not any(kept[1:5])

@@ -14,7 +14,7 @@ import pytest
 from chimera.errors import ConfigError
 from chimera.geometry import invert_pose, make_pose, so3_exp
 from chimera.lcd import LoopClosure
-from chimera.pgo.online import OnlinePoseGraph
+from chimera.pgo.online import OnlinePgoConfig, OnlinePoseGraph
 from chimera.pipeline import (
     StageThreads,
     create_run_folder,
@@ -204,7 +204,7 @@ def test_background_pgo_never_blocks_detection_and_covers_every_loop() -> None:
     from chimera.viz import NullVisualizer
 
     gt, vio = _drifting_circle()
-    graph = OnlinePoseGraph()
+    graph = OnlinePoseGraph(OnlinePgoConfig(min_loop_spacing=0))
     detector = _FakeDetector(gt, {30, 31, 32, 33, 34, 35, 36, 37})
     stage = LoopClosureStage(
         detector, graph, SharedVisualizer(NullVisualizer()), min_period=0.0, background=True
@@ -220,7 +220,7 @@ def test_loop_closure_stage_throttles_pgo_and_flushes_at_the_end() -> None:
     from chimera.viz import NullVisualizer
 
     gt, vio = _drifting_circle()
-    graph = OnlinePoseGraph()
+    graph = OnlinePoseGraph(OnlinePgoConfig(min_loop_spacing=0))
     queries = {30, 31, 32, 37}  # keyframes 0.2 s apart: 30-32 within one second, 37 later
     stage = LoopClosureStage(
         _FakeDetector(gt, queries), graph, SharedVisualizer(NullVisualizer()), min_period=1.0

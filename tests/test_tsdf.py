@@ -216,3 +216,33 @@ def test_each_ray_updates_exactly_the_voxels_it_crosses() -> None:
                 touched.add(tuple(g.block_coords[slot] * b + np.array([lx, ly, lz])))
         assert vox - touched == set()
         assert len(touched - vox) <= 2  # corners clipped by less than the sampling step
+
+
+def test_incremental_extraction_equals_full_and_remeshes_only_changed_blocks() -> None:
+    from chimera.semantics import MeshExtractor
+
+    lo, hi = np.array([-2.0, -1.5, 0.0]), np.array([2.0, 1.5, 2.5])
+    integ = TsdfIntegrator(MappingConfig(voxel_size=0.05, block_size=8))
+    extractor = MeshExtractor()
+    center = np.array([0.0, 0.0, 1.2])
+    poses = [
+        look_at(center, center + np.array([np.cos(a), np.sin(a), -0.2]))
+        for a in np.linspace(0, 2 * np.pi, 8, endpoint=False)
+    ]
+    for T in poses:
+        integ.integrate(render_box_inside(T, lo, hi, RAYS)[0], T, rays=RAYS)
+        incremental = extractor.extract(integ.grid, integ.class_ids)
+    full = extract_mesh(integ.grid, integ.class_ids)
+    assert len(full.faces) > 1000
+    assert len(incremental.faces) == len(full.faces)
+    order_i = np.lexsort(incremental.vertices.T)
+    order_f = np.lexsort(full.vertices.T)
+    np.testing.assert_allclose(incremental.vertices[order_i], full.vertices[order_f], atol=1e-9)
+    np.testing.assert_allclose(incremental.intensity[order_i], full.intensity[order_f])
+    # Nothing changed since the last call: no block is meshed again.
+    again = extractor.extract(integ.grid, integ.class_ids)
+    assert extractor.remeshed == 0 and len(again.faces) == len(full.faces)
+    # One more view of one wall re-meshes only the blocks it touched and their neighbours.
+    integ.integrate(render_box_inside(poses[0], lo, hi, RAYS)[0], poses[0], rays=RAYS)
+    extractor.extract(integ.grid, integ.class_ids)
+    assert 0 < extractor.remeshed < 0.6 * integ.grid.num_blocks

@@ -32,6 +32,11 @@ class OnlinePgoConfig(Section):
     odometry_sigma_r: float = Field(0.005, gt=0.0)  # radians per keyframe edge
     loop_min_sigma_t: float = Field(0.02, gt=0.0)  # floor on a loop's reported uncertainty
     loop_min_sigma_r: float = Field(0.005, gt=0.0)
+    min_loop_spacing: int = Field(
+        5, ge=0, description="Keyframes between the queries of two loops kept in the graph: "
+        "consecutive queries revisiting one place add little, and PCM's cost grows with the "
+        "square of the number of loops.",
+    )  # fmt: skip
     solver: RobustPgoConfig = Field(default_factory=RobustPgoConfig)
 
 
@@ -56,6 +61,7 @@ class OnlinePoseGraph:
         self.accepted: list[tuple[int, int]] = []
         self.rejected: list[tuple[int, int]] = []
         self.optimizations = 0
+        self.redundant_loops = 0
 
     @property
     def num_keyframes(self) -> int:
@@ -75,14 +81,22 @@ class OnlinePoseGraph:
 
     def add_loop_closure(
         self, match_id: int, query_id: int, T_match_query: np.ndarray, covariance: np.ndarray
-    ) -> None:
-        """A verified loop; ``covariance`` is (6, 6) in (rotation, translation) tangent order."""
+    ) -> bool:
+        """A verified loop; ``covariance`` is (6, 6) in (rotation, translation) tangent order.
+
+        Returns False (and keeps nothing) when a loop was kept fewer than ``min_loop_spacing``
+        keyframes before this one.
+        """
         c = self.config
+        if self._loops and abs(query_id - self._loops[-1].query_id) < c.min_loop_spacing:
+            self.redundant_loops += 1
+            return False
         floor = np.r_[np.full(3, c.loop_min_sigma_r**2), np.full(3, c.loop_min_sigma_t**2)]
         cov = np.asarray(covariance, dtype=float) + np.diag(floor)
         info = np.linalg.inv(cov)[np.ix_(_RT_TO_TR, _RT_TO_TR)]
         with self._lock:
             self._loops.append(_Loop(int(match_id), int(query_id), np.asarray(T_match_query), info))
+        return True
 
     def graph(self) -> PoseGraph:
         """The current graph with the best estimate (optimized where available)."""

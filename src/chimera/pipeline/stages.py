@@ -19,7 +19,7 @@ from chimera.io.euroc import LabelTable, StereoFrame
 from chimera.lcd import LoopClosure, LoopClosureDetector
 from chimera.mesher import Mesh3D, Mesher
 from chimera.pgo.online import OnlinePoseGraph
-from chimera.semantics import Mesh, RawDepth, StereoDepth, TsdfIntegrator, extract_mesh
+from chimera.semantics import Mesh, MeshExtractor, RawDepth, StereoDepth, TsdfIntegrator
 from chimera.vio import Pipeline, State
 from chimera.viz.visualizer import NullVisualizer
 
@@ -222,10 +222,9 @@ class LoopClosureStage:
                 loop = self.detector.add_keyframe(p.kf_id, p.stamp, p.left_rect, p.right_rect)
             if loop is not None:
                 self.loops.append(loop)
-                self.graph.add_loop_closure(
+                self._pending += self.graph.add_loop_closure(
                     loop.match_id, loop.query_id, loop.T_match_query, loop.covariance
                 )
-                self._pending += 1
             due = self._last_request is None or p.stamp - self._last_request >= self.min_period
             if not (self._pending and due):
                 return
@@ -293,6 +292,7 @@ class MappingStage:
         self.lock = threading.Lock()  # held while the map changes
         self._last_mesh_stamp: float | None = None
         self._last_stamp = 0.0
+        self._extractor = MeshExtractor(integrator.config.mesh_min_weight)
 
     def handle(self, p: KeyframePacket) -> None:
         if p.kf_id % self.every:
@@ -323,10 +323,7 @@ class MappingStage:
         """Mesh the whole map now (the global mesh output)."""
         stamp = self._last_stamp if stamp is None else stamp
         with self.mesh_stats.timed(), self.lock:
-            mesh = extract_mesh(
-                self.integrator.grid, self.integrator.class_ids,
-                self.integrator.config.mesh_min_weight,
-            )  # fmt: skip
+            mesh = self._extractor.extract(self.integrator.grid, self.integrator.class_ids)
         self.latest = mesh
         self._last_mesh_stamp = stamp
         self.mesh_stats.outputs.append(stamp)

@@ -5,7 +5,7 @@ from chimera.semantics.dense_stereo import DepthFrame, RawDepth, StereoDepth, un
 from chimera.semantics.integrator import FrameStats, TsdfIntegrator, pinhole_rays
 from chimera.semantics.label_fusion import class_index_table, measurement_gain, posterior
 from chimera.semantics.mapper import MapResult, build_map, write_map
-from chimera.semantics.marching_cubes import Mesh, extract_mesh
+from chimera.semantics.marching_cubes import Mesh, MeshExtractor, extract_mesh
 from chimera.semantics.poses import interpolate_poses
 from chimera.semantics.rgbd_folder import RgbdFolder, RgbdFrame
 from chimera.semantics.voxel_grid import VoxelGrid
@@ -16,6 +16,7 @@ __all__ = [
     "MapResult",
     "MappingConfig",
     "Mesh",
+    "MeshExtractor",
     "RawDepth",
     "RgbdFolder",
     "RgbdFrame",

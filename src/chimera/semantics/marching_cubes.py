@@ -103,9 +103,19 @@ def _mesh_block(
 
 
 def _weld(verts: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Merge vertices at the same position (to 1e-5 voxel), drop degenerate and unused ones."""
-    q = np.round(verts * 1e5).astype(np.int64)
-    _, first, inverse = np.unique(q, axis=0, return_index=True, return_inverse=True)
+    """Merge vertices at the same position (to 1/1024 voxel), drop degenerate and unused ones.
+
+    Returns the index of each kept vertex in ``verts`` and the re-indexed faces.
+    """
+    q = np.round(verts * 1024.0).astype(np.int64)
+    lo = q.min(axis=0) if len(q) else np.zeros(3, np.int64)
+    span = q.max(axis=0) - lo if len(q) else np.zeros(3, np.int64)
+    if np.all(span < 1 << 21):  # one int64 key per vertex: a 1-D unique is ~10x faster
+        r = q - lo
+        key = (r[:, 0] << 42) | (r[:, 1] << 21) | r[:, 2]
+        _, first, inverse = np.unique(key, return_index=True, return_inverse=True)
+    else:
+        _, first, inverse = np.unique(q, axis=0, return_index=True, return_inverse=True)
     faces = inverse.reshape(-1)[faces]
     keep = (
         (faces[:, 0] != faces[:, 1]) & (faces[:, 1] != faces[:, 2]) & (faces[:, 0] != faces[:, 2])
@@ -114,7 +124,7 @@ def _weld(verts: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]
     used = np.zeros(len(first), bool)
     used[faces.ravel()] = True
     remap = np.cumsum(used) - 1
-    return verts[first[used]], remap[faces]
+    return first[used], remap[faces]
 
 
 def _vertex_attributes(
@@ -158,23 +168,71 @@ def _vertex_attributes(
 
 def extract_mesh(grid: VoxelGrid, class_ids: np.ndarray, min_weight: float = 1e-4) -> Mesh:
     """Marching-cubes mesh of the whole grid with per-vertex intensity and labels."""
-    all_v, all_f = [], []
-    offset = 0
-    for slot in range(grid.num_blocks):
-        out = _mesh_block(grid, slot, min_weight)
-        if out is None:
-            continue
-        v, f = out
-        all_v.append(v)
-        all_f.append(f + offset)
-        offset += len(v)
-    if not all_v:
-        empty = np.zeros(0, np.float32)
-        return Mesh(
-            np.zeros((0, 3)), np.zeros((0, 3), np.int64), empty, np.zeros(0, np.uint8), empty
+    return MeshExtractor(min_weight).extract(grid, class_ids)
+
+
+class MeshExtractor:
+    """Incremental extraction: only blocks whose voxels (or whose +x/+y/+z neighbours, which
+    pad them) changed since the previous call are meshed again; the rest come from a cache.
+
+    A block counts as changed when a fingerprint of its fields (sums of TSDF, weights, intensity
+    weights and label counts) differs: every fused observation adds weight, and a TSDF change
+    at capped weight moves the TSDF sum.
+    """
+
+    def __init__(self, min_weight: float = 1e-4):
+        self.min_weight = float(min_weight)
+        self._fingerprint = np.zeros(0)
+        self._blocks: dict[int, tuple[np.ndarray, ...]] = {}
+        self.remeshed = 0  # blocks meshed by the last call
+
+    def _fingerprints(self, grid: VoxelGrid) -> np.ndarray:
+        n = grid.num_blocks
+        fp = grid.weight[:n].sum(axis=1, dtype=np.float64)
+        for field in (grid.tsdf, grid.intensity_weight, grid.label_count):
+            fp = fp * 1.000001 + field[:n].sum(axis=1, dtype=np.float64)
+        return fp
+
+    def _dirty_slots(self, grid: VoxelGrid, fp: np.ndarray) -> np.ndarray:
+        old = len(self._fingerprint)
+        changed = np.ones(len(fp), bool)
+        changed[:old] = fp[:old] != self._fingerprint
+        slots = set(np.flatnonzero(changed).tolist())
+        for slot in np.flatnonzero(changed):  # blocks whose padding reads this one
+            bx, by, bz = (int(c) for c in grid.block_coords[slot])
+            for ox in (0, 1):
+                for oy in (0, 1):
+                    for oz in (0, 1):
+                        if ox or oy or oz:
+                            other = grid.find_block(bx - ox, by - oy, bz - oz)
+                            if other >= 0:
+                                slots.add(other)
+        return np.array(sorted(slots), dtype=np.int64)
+
+    def extract(self, grid: VoxelGrid, class_ids: np.ndarray) -> Mesh:
+        class_ids = np.asarray(class_ids, np.int64)
+        fp = self._fingerprints(grid)
+        dirty = self._dirty_slots(grid, fp)
+        for slot in dirty.tolist():
+            out = _mesh_block(grid, slot, self.min_weight)
+            if out is None:
+                self._blocks.pop(slot, None)
+                continue
+            v, f = out
+            self._blocks[slot] = (v, f, *_vertex_attributes(grid, v, class_ids, self.min_weight))
+        self._fingerprint = fp
+        self.remeshed = len(dirty)
+        if not self._blocks:
+            empty = np.zeros(0, np.float32)
+            return Mesh(
+                np.zeros((0, 3)), np.zeros((0, 3), np.int64), empty, np.zeros(0, np.uint8), empty
+            )
+        parts = [self._blocks[k] for k in sorted(self._blocks)]
+        sizes = np.cumsum([0] + [len(p[0]) for p in parts])
+        verts = np.concatenate([p[0] for p in parts])
+        faces = np.concatenate([p[1] + o for p, o in zip(parts, sizes[:-1], strict=True)])
+        idx, faces = _weld(verts, faces.astype(np.int64))
+        intensity, labels, label_prob = (
+            np.concatenate([p[i] for p in parts])[idx] for i in (2, 3, 4)
         )
-    verts, faces = _weld(np.concatenate(all_v), np.concatenate(all_f).astype(np.int64))
-    intensity, labels, label_prob = _vertex_attributes(
-        grid, verts, np.asarray(class_ids, np.int64), min_weight
-    )
-    return Mesh((verts + 0.5) * grid.voxel_size, faces, intensity, labels, label_prob)
+        return Mesh((verts[idx] + 0.5) * grid.voxel_size, faces, intensity, labels, label_prob)
