@@ -38,21 +38,12 @@ from chimera.vio.camera import StereoRig
 from chimera.vio.frontend import FrontendOutput, StereoFrontend, TrackingStatus
 from chimera.vio.frontend_config import FrontendConfig
 from chimera.vio.stereo_matching import match_stereo
+from tables import print_table
 
 REPO = Path(__file__).resolve().parents[1]
 DEFAULT_EUROC = REPO.parent / "shared" / "data" / "euroc_v101_micro"
 
 
-def print_table(title: str, rows: list[dict[str, str]]) -> None:
-    print(f"\n{title}")
-    if not rows:
-        print("  (nothing to report)")
-        return
-    keys = list(rows[0])
-    width = {k: max(len(k), *(len(r[k]) for r in rows)) for k in keys}
-    print("  " + "  ".join(k.rjust(width[k]) for k in keys))
-    for r in rows:
-        print("  " + "  ".join(r[k].rjust(width[k]) for k in keys))
 
 
 # ---------------------------------------------------------------------------- rendered data

@@ -35,18 +35,7 @@ from chimera.eval import ate
 from chimera.io.euroc import EurocDataset
 from chimera.pipeline import default_config, run_pipeline
 from chimera.vio import run_vio
-
-
-def print_table(title: str, rows: list[dict[str, str]]) -> None:
-    print(f"\n{title}")
-    if not rows:
-        print("  (nothing to report)")
-        return
-    keys = list(rows[0])
-    width = {k: max(len(k), *(len(r[k]) for r in rows)) for k in keys}
-    print("  " + "  ".join(k.rjust(width[k]) for k in keys))
-    for r in rows:
-        print("  " + "  ".join(r[k].rjust(width[k]) for k in keys))
+from tables import print_table
 
 
 def _f(x: Any, fmt: str = ".3f") -> str:

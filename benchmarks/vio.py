@@ -37,21 +37,12 @@ from chimera.eval import ate, rpe
 from chimera.io.euroc import EurocDataset
 from chimera.io.trajectory import Trajectory
 from chimera.vio import NavEstimate, Pipeline, VioConfig
+from tables import print_table
 
 REPO = Path(__file__).resolve().parents[1]
 DEFAULT_EUROC = REPO.parent / "shared" / "data" / "euroc_v101_micro"
 
 
-def print_table(title: str, rows: list[dict[str, str]]) -> None:
-    print(f"\n{title}")
-    if not rows:
-        print("  (nothing to report)")
-        return
-    keys = list(rows[0])
-    width = {k: max(len(k), *(len(r[k]) for r in rows)) for k in keys}
-    print("  " + "  ".join(k.rjust(width[k]) for k in keys))
-    for r in rows:
-        print("  " + "  ".join(r[k].rjust(width[k]) for k in keys))
 
 
 def rss_mb() -> float:
