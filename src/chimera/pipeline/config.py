@@ -36,9 +36,10 @@ class SystemConfig(Section):
         "auto", description="Map depth: the dataset's depth0 when present (auto), or dense stereo."
     )
     pgo_min_period_s: float = Field(
-        1.0, ge=0.0,
+        5.0, ge=0.0,
         description="Optimize the pose graph at most this often [s of sequence time]; loops "
-        "arriving in between join the next optimization (and the final one).",
+        "arriving in between join the next optimization (and the final one). Each whole-graph "
+        "PCM + GNC solve costs ~1 s on a 5-minute graph, so batching keeps the run real-time.",
     )  # fmt: skip
     map_every_keyframes: int = Field(
         1, ge=1, description="Integrate the depth of every n-th keyframe into the map."
