@@ -160,7 +160,8 @@ class LoopClosureDetector:
                 left, right, pts, min_disparity=fb / c.max_depth_m, max_disparity=fb / c.min_depth_m
             )
             uR = np.where(status == StereoStatus.VALID, uR, np.nan)
-        return _KeyframeEntry(kf_id, stamp, pts, desc, uR)
+        # float32 storage: sub-millipixel precision at half the memory of a growing database
+        return _KeyframeEntry(kf_id, stamp, pts.astype(np.float32), desc, uR.astype(np.float32))
 
     def _detect(self, entry: _KeyframeEntry, bow: dict[int, float]) -> LoopClosure | None:
         c = self.config

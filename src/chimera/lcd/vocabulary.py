@@ -170,48 +170,51 @@ class BowDatabase:
     """Keyframe BoW vectors as sparse blocks: a query costs a few sparse column slices.
 
     Entries go into sealed CSC blocks of ``block_size`` keyframes (plus one open block rebuilt
-    on demand), so adding is O(1) amortized and memory stays O(words stored).
+    on demand), so adding is O(1) amortized and memory is ~16 bytes per stored word: only the
+    open block keeps its vectors as dictionaries.
     """
 
     def __init__(self, num_words: int | None = None, block_size: int = 128) -> None:
-        self.entries: list[dict[int, float]] = []
         self._num_words = num_words
+        self._max_word = -1
         self._block_size = block_size
+        self._count = 0
         self._sealed: list[sp.csc_matrix] = []
+        self._pending: list[dict[int, float]] = []  # the open block's vectors
         self._open: sp.csc_matrix | None = None
 
     def __len__(self) -> int:
-        return len(self.entries)
+        return self._count
 
     def add(self, bow: dict[int, float]) -> int:
-        entry = len(self.entries)
-        self.entries.append(bow)
+        entry = self._count
+        self._count += 1
+        self._pending.append(bow)
+        if bow:
+            self._max_word = max(self._max_word, max(bow))
         self._open = None
-        if len(self.entries) % self._block_size == 0:
-            self._sealed.append(self._block(len(self.entries) - self._block_size))
+        if len(self._pending) == self._block_size:
+            self._sealed.append(self._block())
+            self._pending = []
         return entry
 
-    def _width(self) -> int:
-        if self._num_words is not None:
-            return self._num_words
-        return 1 + max((max(b) for b in self.entries if b), default=0)
-
-    def _block(self, start: int) -> sp.csc_matrix:
+    def _block(self) -> sp.csc_matrix:
         rows, cols, vals = [], [], []
-        for r, bow in enumerate(self.entries[start : start + self._block_size]):
+        for r, bow in enumerate(self._pending):
             rows += [r] * len(bow)
             cols += list(bow)
             vals += list(bow.values())
-        n = min(self._block_size, len(self.entries) - start)
-        return sp.csc_matrix((vals, (rows, cols)), shape=(n, self._width()))
+        width = self._num_words if self._num_words is not None else self._max_word + 1
+        return sp.csc_matrix(
+            (np.asarray(vals, float), (rows, cols)), shape=(len(self._pending), width)
+        )
 
     def query(self, bow: dict[int, float], max_entry: int) -> dict[int, float]:
         """Scores ``sum(min(a, b))`` of every entry with id <= ``max_entry`` sharing a word."""
         if not bow or max_entry < 0:
             return {}
-        n_sealed = len(self._sealed) * self._block_size
-        if self._open is None and len(self.entries) > n_sealed:
-            self._open = self._block(n_sealed)
+        if self._open is None and self._pending:
+            self._open = self._block()
         blocks = self._sealed + ([self._open] if self._open is not None else [])
         words = np.fromiter(bow.keys(), np.int64, len(bow))
         weights = np.fromiter(bow.values(), float, len(bow))
