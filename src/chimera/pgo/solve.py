@@ -62,6 +62,27 @@ class PgoResult:
     cpu_s: float  # solver CPU time of this process (all threads): steadier on a busy machine
     times: dict[str, float] = field(default_factory=dict)
 
+    @classmethod
+    def from_bound(
+        cls,
+        solver: str,
+        init: str,
+        rotations: np.ndarray,
+        translations: np.ndarray,
+        objective: float,
+        bound: OptimalityBound,
+        rank: int,
+        iterations: int,
+        time_s: float,
+        cpu_s: float,
+        times: dict[str, float],
+    ) -> PgoResult:
+        return cls(
+            solver, init, rotations, translations, objective, bound.certified,
+            bound.suboptimality_bound, bound.duality_gap, bound.lower_bound, bound.lambda_min,
+            rank, iterations, time_s, cpu_s, times,
+        )  # fmt: skip
+
     def to_graph(self, graph: PoseGraph) -> PoseGraph:
         """The input graph with this estimate as its vertices."""
         return graph.with_estimate(self.rotations, self.translations)
@@ -125,23 +146,10 @@ def solve(
         elapsed, cpu = time.perf_counter() - t_start, time.process_time() - c_start
         objective = sesync_objective(graph, out.rotations, out.translations)
         bound = _bound(out.certificate, objective, graph.num_poses, graph.dim)
-        return PgoResult(
-            solver=solver,
-            init=init,
-            rotations=out.rotations,
-            translations=out.translations,
-            objective=objective,
-            certified=bound.certified,
-            suboptimality_bound=bound.suboptimality_bound,
-            duality_gap=bound.duality_gap,
-            lower_bound=bound.lower_bound,
-            lambda_min=bound.lambda_min,
-            rank=out.rank,
-            iterations=out.iterations,
-            time_s=elapsed,
-            cpu_s=cpu,
-            times=out.times,
-        )
+        return PgoResult.from_bound(
+            solver, init, out.rotations, out.translations, objective, bound, out.rank,
+            out.iterations, elapsed, cpu, out.times,
+        )  # fmt: skip
 
     problem = None
     if init == "chordal":
@@ -165,20 +173,7 @@ def solve(
         t_c = time.perf_counter()
         bound = certify(graph, out.rotations, out.translations, problem=problem)
         times["certify"] = time.perf_counter() - t_c
-    return PgoResult(
-        solver=solver,
-        init=init,
-        rotations=out.rotations,
-        translations=out.translations,
-        objective=objective,
-        certified=bound.certified,
-        suboptimality_bound=bound.suboptimality_bound,
-        duality_gap=bound.duality_gap,
-        lower_bound=bound.lower_bound,
-        lambda_min=bound.lambda_min,
-        rank=graph.dim,
-        iterations=out.iterations,
-        time_s=elapsed,
-        cpu_s=cpu,
-        times=times,
-    )
+    return PgoResult.from_bound(
+        solver, init, out.rotations, out.translations, objective, bound, graph.dim,
+        out.iterations, elapsed, cpu, times,
+    )  # fmt: skip
