@@ -11,6 +11,8 @@ with the 5-point one. Precision is what matters: each test can only reject.
 
 from __future__ import annotations
 
+import bisect
+import time
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -105,6 +107,7 @@ class LoopClosureDetector:
         self._matcher = cv2.BFMatcher(cv2.NORM_HAMMING)
         self._db = BowDatabase(None if self.vocabulary is None else self.vocabulary.num_words)
         self._entries: list[_KeyframeEntry] = []
+        self._stamps: list[float] = []  # of the entries, increasing
         self._prev_bow: dict[int, float] | None = None
         self._last_island: tuple[int, int] | None = None
         self._last_query: int | None = None
@@ -115,8 +118,6 @@ class LoopClosureDetector:
         self, kf_id: int, stamp: float, left_rect: np.ndarray, right_rect: np.ndarray | None
     ) -> LoopClosure | None:
         """Describe, query and store one keyframe; a verified loop to an older one, or None."""
-        import time
-
         t0 = time.perf_counter()
         entry = self._describe(kf_id, stamp, left_rect, right_rect)
         c = self.config
@@ -126,6 +127,7 @@ class LoopClosureDetector:
         loop = self._detect(entry, bow)
         self._db.add(bow)
         self._entries.append(entry)
+        self._stamps.append(entry.stamp)
         self._prev_bow = bow
         self.stats.timing_ms.append((time.perf_counter() - t0) * 1e3)
         return loop
@@ -165,8 +167,7 @@ class LoopClosureDetector:
 
     def _detect(self, entry: _KeyframeEntry, bow: dict[int, float]) -> LoopClosure | None:
         c = self.config
-        old = [e.stamp < entry.stamp - c.exclude_recent_s for e in self._entries]
-        n_old = int(np.sum(old))
+        n_old = bisect.bisect_left(self._stamps, entry.stamp - c.exclude_recent_s)
         if n_old == 0 or not bow or self._prev_bow is None:
             return None
         self.stats.queries += 1
