@@ -44,7 +44,7 @@ class LoopClosureConfig(Section):
     mono_threshold_px: float = 1.0
     min_mono_inliers: int = 20
     stereo_threshold: float = 7.8  # chi2(3) at 95 %
-    min_stereo_inliers: int = 15
+    min_stereo_inliers: int = 20
     max_rotation_disagreement_deg: float = 3.0
     pixel_sigma: float = 1.0
     min_depth_m: float = 0.3
