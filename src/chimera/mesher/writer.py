@@ -48,7 +48,7 @@ class KeyframeMeshWriter:
         self.mesh = self.mesher.update(
             np.asarray(out.stereo_meas, dtype=float)[:, [0, 2]],
             np.asarray(out.landmark_ids, dtype=np.int64),
-            pipeline.backend.landmarks(),
+            pipeline.backend.landmarks(self.mesher.config.min_observations),
             T_world_cam,
         )
         self.keyframes += 1

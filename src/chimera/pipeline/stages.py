@@ -84,9 +84,10 @@ class KeyframePacket:
 class VioStage:
     """Stereo VIO per frame; on keyframes, packs what the other stages need."""
 
-    def __init__(self, pipeline: Pipeline, viz: SharedVisualizer):
+    def __init__(self, pipeline: Pipeline, viz: SharedVisualizer, min_observations: int = 0):
         self.pipeline = pipeline
         self.viz = viz
+        self.min_observations = min_observations  # of the landmarks handed to the mesher
         self.stats = StageStats()
         self.imu_states = 0
         self.keyframes = 0
@@ -105,7 +106,7 @@ class VioStage:
                     v.log_pose(state.pose, state.is_keyframe)
         if not (state.is_keyframe and state.initialized) or out is None or out.left_rect is None:
             return state, None
-        landmarks = self.pipeline.backend.landmarks()
+        landmarks = self.pipeline.backend.landmarks(self.min_observations)
         packet = KeyframePacket(
             kf_id=self.keyframes,
             stamp=stamp,

@@ -74,7 +74,9 @@ class SlamSystem:
         self.notes: list[str] = []  # decisions worth telling the user (stage off, fallback)
         sys_cfg = config.system
         self.viz = SharedVisualizer(viz or NullVisualizer())
-        self.vio = VioStage(Pipeline.from_dataset(dataset, config.vio), self.viz)
+        self.vio = VioStage(
+            Pipeline.from_dataset(dataset, config.vio), self.viz, config.mesher.min_observations
+        )
         rig = self.vio.pipeline.rig
         self.trajectories = Trajectories()
         self.pose_graph = OnlinePoseGraph(config.pgo)

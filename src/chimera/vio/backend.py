@@ -235,19 +235,22 @@ class VioBackend:
         """Smoothed states of the keyframes still in the window, by keyframe index."""
         return dict(self._window)
 
-    def landmarks(self) -> dict[int, np.ndarray]:
-        """World points of the live landmarks (for the mesher and visualization)."""
+    def landmarks(self, min_observations: int = 0) -> dict[int, np.ndarray]:
+        """World points of the live landmarks seen in at least ``min_observations`` keyframes
+        (for the mesher, which wants well-constrained vertices, and visualization)."""
         out: dict[int, np.ndarray] = {}
         if self._smoother is None:
             return out
         if self.cfg.mode == "projection":
             est = self._smoother.calculateEstimate()
             for lid, tr in self._tracks.items():
+                if len(tr.kfs) < min_observations:
+                    continue
                 if tr.var is not None and est.exists(L(tr.var)):
                     out[lid] = est.atPoint3(L(tr.var))
             return out
         for lid, tr in self._tracks.items():
-            if tr.factor is not None:
+            if tr.factor is not None and len(tr.kfs) >= min_observations:
                 res = tr.factor.point()
                 if res.valid():
                     out[lid] = res.get()
