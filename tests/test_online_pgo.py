@@ -76,3 +76,15 @@ def test_loops_closer_than_the_spacing_are_skipped() -> None:
     ]
     assert sum(kept) == 5 and pg.num_loops == 5 and pg.redundant_loops == 20
     assert kept[0] and kept[5] and not any(kept[1:5])
+
+
+def test_exact_odometry_keeps_a_single_consistent_cluster_of_true_loops() -> None:
+    gt = _circle(80)
+    pg = OnlinePoseGraph(OnlinePgoConfig(min_loop_spacing=0))
+    for k in range(80):
+        pg.add_keyframe(k, float(k), gt[k])
+    loops = [(k - 40, k) for k in range(50, 60, 2)]
+    for i, j in loops:
+        pg.add_loop_closure(i, j, invert_pose(gt[i]) @ gt[j], np.eye(6) * 1e-4)
+    pg.optimize()
+    assert set(pg.accepted) == set(loops) and not pg.rejected
