@@ -33,7 +33,6 @@ import cv2
 import numpy as np
 
 from chimera.geometry import invert_pose, so3_exp
-from chimera.io.sensor_yaml import CameraCalibration
 from chimera.vio.camera import StereoRig
 from chimera.vio.frontend import FrontendOutput, StereoFrontend, TrackingStatus
 from chimera.vio.frontend_config import FrontendConfig
@@ -47,16 +46,6 @@ DEFAULT_EUROC = REPO.parent / "shared" / "data" / "euroc_v101_micro"
 
 
 # ---------------------------------------------------------------------------- rendered data
-def _calibration(cam) -> CameraCalibration:
-    return CameraCalibration(
-        np.asarray(cam.T_BS),
-        np.array(cam.intrinsics),
-        np.array(cam.distortion),
-        (cam.width, cam.height),
-        cam.rate_hz,
-    )
-
-
 class Rendered:
     """Full-resolution stereo frames along a synthetic trajectory, with depth and poses."""
 
@@ -68,7 +57,7 @@ class Rendered:
 
         scene = make_scene(scene_name, seed)
         traj = make_trajectory(scene, max(40.0, float(times[-1]) + 1), seed)
-        self.rig = StereoRig.from_calibration(_calibration(EUROC_CAM0), _calibration(EUROC_CAM1))
+        self.rig = StereoRig.from_calibration(EUROC_CAM0, EUROC_CAM1)
         self.stamps_ns = np.rint(times * 1e9).astype(np.int64)
         self.T_W_B = traj.pose(times)
         self.left, self.right, self.depth = [], [], []

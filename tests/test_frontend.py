@@ -11,7 +11,6 @@ import pytest
 
 from chimera.errors import DataError
 from chimera.geometry import invert_pose, rotation_angle, so3_exp
-from chimera.io.sensor_yaml import CameraCalibration
 from chimera.vio.camera import StereoRig
 from chimera.vio.frontend import FrontendOutput, StereoFrontend, TrackingStatus
 from chimera.vio.frontend_config import FrontendConfig
@@ -38,16 +37,6 @@ class Sequence:
         return self.T_W_B[k] @ self.rig.T_B_Lrect
 
 
-def _calibration(cam) -> CameraCalibration:
-    return CameraCalibration(
-        np.asarray(cam.T_BS),
-        np.array(cam.intrinsics),
-        np.array(cam.distortion),
-        (cam.width, cam.height),
-        cam.rate_hz,
-    )
-
-
 def _render_sequence(times: np.ndarray, static: bool = False) -> Sequence:
     renderer = pytest.importorskip("chimera.datasets.renderer")
     from chimera.datasets.camera_model import EUROC_CAM0, EUROC_CAM1
@@ -55,7 +44,7 @@ def _render_sequence(times: np.ndarray, static: bool = False) -> Sequence:
     from chimera.datasets.trajectory import make_trajectory
 
     cam0, cam1 = EUROC_CAM0.scaled(SCALE), EUROC_CAM1.scaled(SCALE)
-    rig = StereoRig.from_calibration(_calibration(cam0), _calibration(cam1))
+    rig = StereoRig.from_calibration(cam0, cam1)
     scene = make_scene("room", 0)
     traj = make_trajectory(scene, 40.0, 0)
     poses = traj.pose(times)
