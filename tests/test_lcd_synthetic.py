@@ -26,18 +26,37 @@ def patrol():
     return rig, stamps, body, views
 
 
-@pytest.mark.slow
-def test_every_accepted_loop_is_geometrically_correct(patrol) -> None:
+def detect(patrol, **config):
     from chimera.lcd import LoopClosureConfig, LoopClosureDetector
 
-    rig, stamps, body, views = patrol
-    det = LoopClosureDetector(rig, config=LoopClosureConfig(orb_features=500))
+    rig, stamps, _, views = patrol
+    det = LoopClosureDetector(rig, config=LoopClosureConfig(orb_features=500, **config))
     loops = []
     for k, (left, right) in enumerate(views):
         loop = det.add_keyframe(k, float(stamps[k]), left, right)
         if loop is not None:
             loops.append(loop)
+    return det, loops
+
+
+@pytest.mark.slow
+def test_every_accepted_loop_is_geometrically_correct(patrol) -> None:
+    _, stamps, body, views = patrol
+    det, loops = detect(patrol)
     assert len(loops) >= 10
+    # keyframes that closed a loop to a view from about their own pose were not stored, and
+    # no loop matches one of them; storing every keyframe would find no more loops
+    c = det.config
+    revisits = {
+        lp.query_id
+        for lp in loops
+        if np.linalg.norm(lp.T_match_query[:3, 3]) <= c.revisit_max_distance_m
+        and np.degrees(rotation_angle(lp.T_match_query[:3, :3])) <= c.revisit_max_angle_deg
+    }
+    assert det.stats.places == len(views) - len(revisits) < 0.7 * len(views)
+    assert not {lp.match_id for lp in loops} & revisits
+    _, all_loops = detect(patrol, skip_revisited=False)
+    assert len(loops) >= len(all_loops)
     for lp in loops:
         assert stamps[lp.query_id] - stamps[lp.match_id] >= 10.0
         T_true = invert_pose(body[lp.match_id]) @ body[lp.query_id]

@@ -123,8 +123,16 @@ class _System:
     def __init__(self, stages: list[_Stage]):
         self.keyframe_stages = stages
         self.vio = _Vio()
+        self.step_threads: dict[str, set[int]] = {"track": set(), "complete": set()}
+        self.completed: list[int] = []
 
-    def step_vio(self, frame: int) -> tuple[None, int | None]:
+    def track(self, frame: int) -> int:
+        self.step_threads["track"].add(threading.get_ident())
+        return frame
+
+    def complete(self, frame: int) -> tuple[None, int | None]:
+        self.step_threads["complete"].add(threading.get_ident())
+        self.completed.append(frame)
         self.vio.stats.outputs.append(float(frame))
         return None, (frame if frame % 3 == 0 else None)
 
@@ -138,11 +146,11 @@ def test_stage_threads_keep_order_under_back_pressure() -> None:
     threads.close()
     expected = list(range(0, 60, 3))
     assert slow.seen == expected and fast.seen == expected
-    assert threads.frames_done == 60
-    assert (
-        slow.threads.isdisjoint(fast.threads)
-        and threading.get_ident() not in slow.threads | fast.threads
-    )
+    assert threads.frames_done == 60 and system.completed == list(range(60))
+    frontend, backend = system.step_threads["track"], system.step_threads["complete"]
+    assert len(frontend) == len(backend) == 1 and frontend.isdisjoint(backend)
+    everyone = [slow.threads, fast.threads, frontend, backend, {threading.get_ident()}]
+    assert len(set().union(*everyone)) == 5  # frontend, backend, 2 stages, caller
 
 
 def test_stage_thread_error_reaches_the_caller() -> None:
@@ -241,3 +249,14 @@ def test_loop_closure_stage_throttles_pgo_and_flushes_at_the_end() -> None:
     err_vio = np.linalg.norm(np.array(vio)[:38, :3, 3] - gt[:38, :3, 3], axis=1)
     assert err_pgo[30:].max() < 0.5 * err_vio[30:].min()  # the loop pulled the end back
     assert len(stage.stats.ms) == 38
+
+
+def test_heap_tuning_is_glibc_only_and_harmless() -> None:
+    import platform
+
+    from chimera.pipeline.heap import limit_arenas, release_free_memory
+
+    assert not limit_arenas(0)  # 0 keeps the C library's default
+    if platform.system() == "Linux" and platform.libc_ver()[0] == "glibc":
+        assert limit_arenas(8)
+    release_free_memory()

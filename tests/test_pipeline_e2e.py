@@ -87,14 +87,24 @@ def test_sequential_run_metrics_and_rates_are_plausible(sequential_run) -> None:
     assert (d / "report.html").read_text().count("data:image/png;base64,") == 5
 
 
-def test_threaded_run_finds_the_same_keyframes(room: Path, sequential_run, tmp_path: Path) -> None:
+def test_threaded_run_tracks_as_well_as_the_sequential_one(
+    room: Path, sequential_run, tmp_path: Path
+) -> None:
+    """The frontend runs ahead of the backend in its own thread, predicting from the newest
+    estimate published, so keyframes may differ by one or two; accuracy may not."""
     res = run_pipeline(EurocDataset.open(room), default_config(), tmp_path, progress=False)
     assert res.timing["mode"] == "threaded"
     seq = read_tum(sequential_run.run_dir / "trajectory.tum")
     thr = read_tum(tmp_path / "trajectory.tum")
-    assert len(thr) == len(seq)
-    np.testing.assert_allclose(thr.stamps, seq.stamps)
-    np.testing.assert_allclose(thr.positions, seq.positions, atol=1e-9)  # same VIO, other threads
+    assert abs(len(thr) - len(seq)) <= 2
+    status = json.loads((tmp_path / "status.json").read_text())
+    assert status["frames_processed"] == len(EurocDataset.open(room))
+    m_seq = json.loads((sequential_run.run_dir / "metrics.json").read_text())
+    m_thr = json.loads((tmp_path / "metrics.json").read_text())
+    for key in ("vio", "pgo"):
+        ate_seq, ate_thr = m_seq[key]["ate"]["rmse"], m_thr[key]["ate"]["rmse"]
+        assert ate_thr < max(1.5 * ate_seq, ate_seq + 0.005), (key, ate_seq, ate_thr)
+    assert m_thr["map"]["miou"] > 0.6
 
 
 @pytest.mark.parametrize("sequential", [True, False], ids=["sequential", "threaded"])

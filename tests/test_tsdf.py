@@ -183,6 +183,25 @@ def test_grid_hash_survives_growth() -> None:
     assert g.find_block(10_000, 0, 0) == -1
 
 
+def test_blocks_start_fresh_and_keep_their_data_across_growth() -> None:
+    """Spare capacity is never written (no resident memory); a block is initialized when it is
+    allocated, and what earlier blocks hold survives the arrays' doubling."""
+    g = VoxelGrid(0.05, 4, 3, 0.15)
+    from chimera.semantics.voxel_grid import pack_key
+
+    keys = np.array([pack_key(k, 0, 0) for k in range(300)])
+    g.ensure_blocks(keys[:10])
+    g.tsdf[:10] = -0.05
+    g.label_prob[:10] = [0.8, 0.1, 0.1]
+    g.ensure_blocks(keys)  # grows 64 -> 300 slots
+    assert g.tsdf.shape[0] >= 300 and g.num_blocks == 300
+    np.testing.assert_array_equal(g.tsdf[:10], np.float32(-0.05))
+    np.testing.assert_allclose(g.label_prob[:10], np.broadcast_to([0.8, 0.1, 0.1], (10, 64, 3)))
+    np.testing.assert_array_equal(g.tsdf[10:300], np.float32(0.15))
+    np.testing.assert_array_equal(g.weight[10:300], 0.0)
+    np.testing.assert_allclose(g.label_prob[10:300], 1 / 3)
+
+
 def test_each_ray_updates_exactly_the_voxels_it_crosses() -> None:
     """The two-level (block, voxel) traversal against dense sampling of the ray."""
     from chimera.semantics.voxel_grid import pack_key

@@ -4,6 +4,8 @@ images, a few seconds), with and without injected sensor faults, the CLI, and re
 from __future__ import annotations
 
 import json
+import queue
+import threading
 from dataclasses import dataclass
 from functools import cached_property
 
@@ -21,7 +23,7 @@ from chimera.datasets import (
 )
 from chimera.io.sensor_yaml import ImuCalibration
 from chimera.io.trajectory import Trajectory
-from chimera.vio import Pipeline, StereoRig, VioConfig
+from chimera.vio import Pipeline, State, StereoRig, VioConfig
 
 SCALE = 0.5
 FRAME_EVERY = 10  # 200 Hz IMU, 20 Hz cameras
@@ -165,6 +167,38 @@ def test_end_to_end_on_a_short_synthetic_sequence(room):
     assert n >= 60 and pipe.report.keyframes >= 8
     assert pipe.backend.stats.failures == 0
     assert ate < 0.03, ate
+    # both IMU buffers forget what no later step reads (the still start: 1.5 s of 4 s)
+    held_s = pipe.config.init.static_window_s + 0.5 + 0.5
+    assert len(pipe.imu) <= held_s * 200 and len(pipe._backend_imu) <= 0.5 * 200
+
+
+def test_frontend_and_backend_steps_in_two_threads(room):
+    """Kimera's split: ``track`` in one thread, ``estimate`` in another, joined by a queue; the
+    frontend then predicts from whatever estimate the backend has published so far."""
+    pipe = Pipeline(room.rig, room.imu_cal, VioConfig())
+    jobs: queue.Queue = queue.Queue(4)
+    threads: set[int] = set()
+
+    def frontend() -> None:
+        for f in room.frames():
+            jobs.put((f.j, pipe.track(f)))
+        jobs.put(None)
+
+    worker = threading.Thread(target=frontend)
+    worker.start()
+    est, idx = [], []
+    while (item := jobs.get()) is not None:
+        j, result = item
+        state = result if isinstance(result, State) else pipe.estimate(result)
+        threads.add(threading.get_ident())
+        if state.initialized:
+            est.append(state.pose[:3, 3])
+            idx.append(j)
+    worker.join()
+    assert threads == {threading.get_ident()} and worker.ident not in threads
+    assert pipe.report.init_method == "static" and pipe.report.keyframes >= 8
+    assert idx == sorted(idx) and len(idx) >= 60
+    assert umeyama_ate(room.gt_poses[np.array(idx), :3, 3], np.array(est)) < 0.03
 
 
 def test_sensor_faults_are_absorbed_and_reported(room):

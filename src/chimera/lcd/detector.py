@@ -7,6 +7,10 @@ window. Candidates pass, in order: a score normalized by the similarity to the p
 island's best entry, not the global best hit as Kimera takes), temporal consistency over several
 consecutive queries, 5-point essential RANSAC, and stereo 3D-3D RANSAC whose rotation must agree
 with the 5-point one. Precision is what matters: each test can only reject.
+
+A keyframe that closes a verified loop to a view taken from about the same pose is not stored:
+its place is in the database already, so the database grows with the space explored rather than
+with the time spent in it (a robot circling a room for an hour keeps about its first lap).
 """
 
 from __future__ import annotations
@@ -49,6 +53,11 @@ class LoopClosureConfig(Section):
     pixel_sigma: float = 1.0
     min_depth_m: float = 0.3
     max_depth_m: float = 12.0
+    # a keyframe that closed a verified loop to a view this near is not stored: its place is
+    # in the database already, so the database grows with the space explored, not with time
+    skip_revisited: bool = True
+    revisit_max_distance_m: float = 0.75
+    revisit_max_angle_deg: float = 15.0
 
 
 @dataclass
@@ -83,6 +92,7 @@ class LcdStats:
     verified: int = 0
     rejected_mono: int = 0
     rejected_stereo: int = 0
+    places: int = 0  # keyframes stored in the database
     timing_ms: list[float] = field(default_factory=list)
 
 
@@ -109,6 +119,7 @@ class LoopClosureDetector:
         self._entries: list[_KeyframeEntry] = []
         self._stamps: list[float] = []  # of the entries, increasing
         self._prev_bow: dict[int, float] | None = None
+        self._queries = 0  # keyframes seen, stored or not
         self._last_island: tuple[int, int] | None = None
         self._last_query: int | None = None
         self._consistent = 0
@@ -121,29 +132,39 @@ class LoopClosureDetector:
         t0 = time.perf_counter()
         entry = self._describe(kf_id, stamp, left_rect, right_rect)
         c = self.config
-        if c.vocabulary == "incremental" and len(self._entries) % c.incremental_rebuild_every == 0:
-            self._rebuild_vocabulary()
         bow = {} if self.vocabulary is None else self.vocabulary.transform(entry.descriptors)
         loop = self._detect(entry, bow)
-        self._db.add(bow)
-        self._entries.append(entry)
-        self._stamps.append(entry.stamp)
+        self._queries += 1
         self._prev_bow = bow
+        if not (c.skip_revisited and loop is not None and self._duplicates(loop)):
+            self._db.add(bow)
+            self._entries.append(entry)
+            self._stamps.append(entry.stamp)
+            self.stats.places = n = len(self._entries)
+            if c.vocabulary == "incremental" and n % c.incremental_rebuild_every == 0:
+                self._rebuild_vocabulary()
         self.stats.timing_ms.append((time.perf_counter() - t0) * 1e3)
         return loop
 
+    def _duplicates(self, loop: LoopClosure) -> bool:
+        """The query sees the place from about where the matched keyframe did."""
+        T = loop.T_match_query
+        c = self.config
+        return bool(
+            np.linalg.norm(T[:3, 3]) <= c.revisit_max_distance_m
+            and np.degrees(rotation_angle(T[:3, :3])) <= c.revisit_max_angle_deg
+        )
+
     def _rebuild_vocabulary(self) -> None:
-        """Retrain on every stored keyframe and re-index them (incremental vocabulary mode)."""
-        if not self._entries:
-            return
+        """Retrain on every stored keyframe and re-index them (incremental vocabulary mode;
+        called right after storing the latest keyframe, the next query's previous one)."""
         step = max(1, len(self._entries) // 200)
         sample = [e.descriptors for e in self._entries[::step]]
         self.vocabulary = Vocabulary.train(sample, branching=10, depth=3, iters=4)
         self._db = BowDatabase(self.vocabulary.num_words)
         for e in self._entries:
             self._db.add(self.vocabulary.transform(e.descriptors))
-        if self._prev_bow is not None:
-            self._prev_bow = self.vocabulary.transform(self._entries[-1].descriptors)
+        self._prev_bow = self.vocabulary.transform(self._entries[-1].descriptors)
 
     def _describe(
         self, kf_id: int, stamp: float, left: np.ndarray, right: np.ndarray | None
@@ -184,7 +205,7 @@ class LoopClosureDetector:
             ((i, s) for i, s in hits if island[0] <= i <= island[1]), key=lambda h: h[1]
         )
         self.stats.candidates += 1
-        self._update_consistency(len(self._entries), island)
+        self._update_consistency(self._queries, island)
         if self._consistent < c.temporal_consistency:
             return None
         self.stats.consistent += 1

@@ -53,6 +53,12 @@ class SystemConfig(Section):
     memory_sample_period_s: float = Field(
         1.0, gt=0.0, description="Sample the resident memory this often [s of wall time]."
     )
+    malloc_arenas: int = Field(
+        2, ge=0,
+        description="glibc heap arenas for the stage threads (0: glibc's default of 8 per "
+        "core). Each arena keeps the pages its thread freed, so many arenas grow the resident "
+        "memory by fragmentation alone; ignored off glibc.",
+    )  # fmt: skip
 
 
 def default_config() -> Any:

@@ -13,8 +13,6 @@ import time
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from chimera.io.atomic import atomic_write_json
 from chimera.io.ply import write_ply
 from chimera.io.trajectory import Trajectory
@@ -65,17 +63,6 @@ def peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # KiB on Linux
 
 
-def _trajectory(
-    stamps_ns: list[int] | np.ndarray, poses: list[np.ndarray] | np.ndarray
-) -> Trajectory | None:
-    stamps = np.asarray(stamps_ns, dtype=np.int64)
-    if len(stamps) == 0:
-        return None
-    P = np.asarray(poses, dtype=float).reshape(-1, 4, 4)
-    keep = np.r_[True, np.diff(stamps) > 0] & np.isfinite(P.reshape(len(P), -1)).all(axis=1)
-    return Trajectory.from_poses(stamps[keep] * 1e-9, P[keep]) if keep.any() else None
-
-
 @dataclasses.dataclass
 class RunTrajectories:
     vio: Trajectory | None  # keyframes
@@ -86,21 +73,12 @@ class RunTrajectories:
 
 def trajectories(system: SlamSystem) -> RunTrajectories:
     t = system.trajectories
-    # snapshot lengths: the VIO thread may be appending (stamp first, then pose)
-    n = min(len(t.kf_stamps), len(t.kf_poses))
-    m = min(len(t.frame_stamps), len(t.frame_poses))
-    imu_n = min(len(t.imu_stamps), len(t.imu_poses))
-    imu = None
-    if imu_n:
-        imu = _trajectory(np.concatenate(t.imu_stamps[:imu_n]), np.concatenate(t.imu_poses[:imu_n]))
-    pg = system.pose_graph.trajectory()  # keyframes 0..k-1, k <= n while it catches up
-    pgo = _trajectory(t.kf_stamps[: len(pg)], pg.poses) if len(pg) else None
-    return RunTrajectories(
-        _trajectory(t.kf_stamps[:n], t.kf_poses[:n]),
-        _trajectory(t.frame_stamps[:m], t.frame_poses[:m]),
-        imu,
-        pgo,
-    )
+    pg = system.pose_graph.trajectory()  # keyframes 0..k-1, k <= recorded while it catches up
+    kf_stamps = t.keyframes.stamps_ns()
+    pgo = None
+    if len(pg) and len(kf_stamps) >= len(pg):
+        pgo = Trajectory.from_poses(kf_stamps[: len(pg)] * 1e-9, pg.poses)
+    return RunTrajectories(t.keyframes.trajectory(), t.frames.trajectory(), t.imu.trajectory(), pgo)
 
 
 def timing(

@@ -20,6 +20,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from chimera.io.euroc import EurocDataset, StereoFrame
 from chimera.pipeline.config import save_config
 from chimera.pipeline.evaluation import evaluate_run
+from chimera.pipeline.heap import limit_arenas, release_free_memory
 from chimera.pipeline.outputs import MemoryMonitor, RunTrajectories, timing, write_outputs
 from chimera.pipeline.system import SlamSystem
 from chimera.pipeline.threads import StageThreads
@@ -65,6 +66,7 @@ def run_pipeline(
         info = timing(system, time.perf_counter() - wall0, time.process_time() - cpu0, memory)
         return write_outputs(run_dir, system, info, finished, interrupted), info
 
+    limit_arenas(sc.malloc_arenas)
     threads = None if sc.sequential else StageThreads(system, sc.queue_size)
     columns = (
         TextColumn("run"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[info]}"),
@@ -88,6 +90,7 @@ def run_pipeline(
                 memory.maybe_sample()
                 if time.perf_counter() - last_checkpoint > sc.checkpoint_period_s:
                     write(finished=False, interrupted=False)
+                    release_free_memory()
                     last_checkpoint = time.perf_counter()
             if threads is not None:
                 threads.close()

@@ -1,7 +1,8 @@
 """The stages of the full system, each a step object that the sequential system and the
-threaded runner drive the same way: VIO per frame; mesher, loop closure + PGO and mapping per
-keyframe. A stage keeps its own timing and output counts; stages share data only through the
-:class:`KeyframePacket` the VIO emits and the pose graph's correction (which mapping reads).
+threaded runner drive the same way: VIO per frame (frontend, then backend); mesher, loop
+closure + PGO and mapping per keyframe. A stage keeps its own timing and output counts; stages
+share data only through the :class:`KeyframePacket` the VIO emits and the pose graph's
+correction (which mapping reads).
 """
 
 from __future__ import annotations
@@ -20,7 +21,7 @@ from chimera.lcd import LoopClosure, LoopClosureDetector
 from chimera.mesher import Mesh3D, Mesher
 from chimera.pgo.online import OnlinePoseGraph
 from chimera.semantics import Mesh, MeshExtractor, RawDepth, StereoDepth, TsdfIntegrator
-from chimera.vio import Pipeline, State
+from chimera.vio import KeyframeJob, Pipeline, State
 from chimera.viz.visualizer import NullVisualizer
 
 
@@ -81,20 +82,41 @@ class KeyframePacket:
     landmarks: dict[int, np.ndarray]  # world points of the landmarks in the smoother horizon
 
 
+@dataclass
+class TrackedFrame:
+    """A frame after the VIO's frontend step, on its way to the backend step."""
+
+    frame: StereoFrame
+    result: State | KeyframeJob  # the frame's state, or the keyframe's backend job
+    ms: float  # frontend step wall time
+
+
 class VioStage:
-    """Stereo VIO per frame; on keyframes, packs what the other stages need."""
+    """Stereo VIO per frame in two steps (frontend ``track``, backend ``complete``, which may
+    run in two threads); on keyframes, packs what the other stages need."""
 
     def __init__(self, pipeline: Pipeline, viz: SharedVisualizer, min_observations: int = 0):
         self.pipeline = pipeline
         self.viz = viz
         self.min_observations = min_observations  # of the landmarks handed to the mesher
-        self.stats = StageStats()
+        self.stats = StageStats()  # per frame: both steps
         self.imu_states = 0
         self.keyframes = 0
 
     def handle(self, frame: StereoFrame) -> tuple[State, KeyframePacket | None]:
-        with self.stats.timed():
-            state = self.pipeline.process(frame)
+        return self.complete(self.track(frame))
+
+    def track(self, frame: StereoFrame) -> TrackedFrame:
+        t0 = time.perf_counter()
+        result = self.pipeline.track(frame)
+        return TrackedFrame(frame, result, (time.perf_counter() - t0) * 1e3)
+
+    def complete(self, tracked: TrackedFrame) -> tuple[State, KeyframePacket | None]:
+        t0 = time.perf_counter()
+        state = tracked.result
+        if isinstance(state, KeyframeJob):
+            state = self.pipeline.estimate(state)
+        self.stats.ms.append(tracked.ms + (time.perf_counter() - t0) * 1e3)
         stamp = state.stamp_ns * 1e-9
         self.imu_states += len(state.imu_stamps_ns)
         self.stats.outputs.append(stamp)
@@ -111,7 +133,7 @@ class VioStage:
             kf_id=self.keyframes,
             stamp=stamp,
             T_world_body=state.pose.copy(),
-            frame=frame,
+            frame=tracked.frame,
             left_rect=out.left_rect,
             right_rect=out.right_rect,
             keypoints_rect=np.asarray(out.stereo_meas, dtype=float)[:, [0, 2]],

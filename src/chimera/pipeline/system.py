@@ -1,13 +1,13 @@
 """The whole system as one step object: ``SlamSystem.process(frame)`` runs every stage in order.
 
 The same stage objects serve the threaded runner (:mod:`chimera.pipeline.threads`), so the
-sequential mode is not a second implementation but the same code without threads: what tests
-check in it is what the threaded run computes.
+sequential mode is not a second implementation but the same code without threads; the one
+difference is timing: a threaded frontend predicts from the newest estimate its backend has
+published, not always the previous keyframe's.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -23,46 +23,13 @@ from chimera.pipeline.stages import (
     MappingStage,
     MesherStage,
     SharedVisualizer,
+    TrackedFrame,
     VioStage,
 )
 from chimera.semantics import RawDepth, StereoDepth, TsdfIntegrator
 from chimera.vio import Pipeline, State
+from chimera.vio.recording import StateRecorder
 from chimera.viz.visualizer import NullVisualizer
-
-
-@dataclass
-class Trajectories:
-    """The VIO's outputs as they arrive: body poses at keyframes, frames and IMU rate."""
-
-    kf_stamps: list[int] = field(default_factory=list)
-    kf_poses: list[np.ndarray] = field(default_factory=list)
-    frame_stamps: list[int] = field(default_factory=list)
-    frame_poses: list[np.ndarray] = field(default_factory=list)
-    imu_stamps: list[np.ndarray] = field(default_factory=list)
-    imu_poses: list[np.ndarray] = field(default_factory=list)
-    first_stamp: int | None = None
-    last_stamp: int | None = None
-
-    def add(self, state: State) -> None:
-        if self.first_stamp is None:
-            self.first_stamp = state.stamp_ns
-        self.last_stamp = state.stamp_ns
-        if not state.initialized:
-            return
-        self.frame_stamps.append(state.stamp_ns)
-        self.frame_poses.append(state.pose)
-        if state.is_keyframe:
-            self.kf_stamps.append(state.stamp_ns)
-            self.kf_poses.append(state.pose)
-        if len(state.imu_stamps_ns):
-            self.imu_stamps.append(state.imu_stamps_ns)
-            self.imu_poses.append(state.imu_poses)
-
-    @property
-    def duration_s(self) -> float:
-        if self.first_stamp is None or self.last_stamp is None:
-            return 0.0
-        return (self.last_stamp - self.first_stamp) * 1e-9
 
 
 class SlamSystem:
@@ -78,7 +45,7 @@ class SlamSystem:
             Pipeline.from_dataset(dataset, config.vio), self.viz, config.mesher.min_observations
         )
         rig = self.vio.pipeline.rig
-        self.trajectories = Trajectories()
+        self.trajectories = StateRecorder()
         self.pose_graph = OnlinePoseGraph(config.pgo)
         self.mesher = (
             MesherStage(Mesher(config.mesher), rig.T_B_Lrect, self.viz) if sys_cfg.mesher else None
@@ -127,14 +94,19 @@ class SlamSystem:
         stages: list[Any] = [self.mesher, self.loop_closure, self.mapping]
         return [s for s in stages if s is not None]
 
-    def step_vio(self, frame: StereoFrame) -> tuple[State, KeyframePacket | None]:
-        state, packet = self.vio.handle(frame)
+    def track(self, frame: StereoFrame) -> TrackedFrame:
+        """The VIO frontend step (the frontend thread)."""
+        return self.vio.track(frame)
+
+    def complete(self, tracked: TrackedFrame) -> tuple[State, KeyframePacket | None]:
+        """The VIO backend step (the backend thread): the frame's state, a keyframe's packet."""
+        state, packet = self.vio.complete(tracked)
         self.trajectories.add(state)
         return state, packet
 
     def process(self, frame: StereoFrame) -> State:
         """One frame through every stage, in order (the sequential, deterministic mode)."""
-        state, packet = self.step_vio(frame)
+        state, packet = self.complete(self.track(frame))
         if packet is not None:
             for stage in self.keyframe_stages:
                 stage.handle(packet)

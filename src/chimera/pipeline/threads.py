@@ -1,11 +1,15 @@
-"""The threaded runner: the VIO in one thread, each keyframe stage (mesher, loop closure,
-mapping) in its own, joined by bounded queues as in Kimera; the robust PGO runs in one more
-thread owned by the loop-closure stage, so a long optimization never holds up detection.
+"""The threaded runner, as in Kimera: the VIO frontend in one thread, its backend in another,
+each keyframe stage (mesher, loop closure, mapping) in its own, joined by bounded queues; the
+robust PGO runs in one more thread owned by the loop-closure stage, so a long optimization never
+holds up detection.
 
-Queues block when full (back-pressure), so no frame or keyframe is ever dropped: the threaded
-run computes the same VIO and keyframes as the sequential one, only concurrently. The stages
-spend their time in OpenCV, numba and GTSAM, much of which releases the GIL. The first error in
-any thread stops all of them and is re-raised by :meth:`StageThreads.close`.
+Queues block when full (back-pressure), so no frame or keyframe is ever dropped. The frontend
+runs ahead of the backend by up to a queue of frames and predicts with the newest estimate the
+backend has published (for KLT rotation priors, IMU-rate states, the start of initialization),
+so a threaded run's VIO differs slightly from the sequential one, which always predicts from the
+estimate of the previous keyframe. The stages spend their time in OpenCV, numba and GTSAM, much
+of which releases the GIL (GTSAM's Python bindings do not). The first error in any thread stops
+all of them and is re-raised by :meth:`StageThreads.close`.
 """
 
 from __future__ import annotations
@@ -29,9 +33,14 @@ class StageThreads:
         self._stop = threading.Event()
         self._errors: list[BaseException] = []
         self._frames: queue.Queue[Any] = queue.Queue(queue_size)
+        # every frame passes the backend in order; it waits there while a keyframe optimizes
+        self._tracked: queue.Queue[Any] = queue.Queue(2 * queue_size)
         stages = system.keyframe_stages
         self._queues: list[queue.Queue[Any]] = [queue.Queue(queue_size) for _ in stages]
-        self._threads = [threading.Thread(target=self._run_vio, name="chimera-vio", daemon=True)]
+        self._threads = [
+            threading.Thread(target=self._run_frontend, name="chimera-frontend", daemon=True),
+            threading.Thread(target=self._run_backend, name="chimera-backend", daemon=True),
+        ]
         for stage, q in zip(stages, self._queues, strict=True):
             name = f"chimera-{type(stage).__name__.removesuffix('Stage').lower()}"
             self._threads.append(
@@ -41,7 +50,7 @@ class StageThreads:
             t.start()
 
     def put(self, frame: StereoFrame) -> None:
-        """Queue one frame for the VIO thread (blocks while the queue is full)."""
+        """Queue one frame for the frontend thread (blocks while the queue is full)."""
         if not self._put(self._frames, frame):
             self._raise()
 
@@ -79,10 +88,19 @@ class StageThreads:
                 continue
         return _END
 
-    def _run_vio(self) -> None:
+    def _run_frontend(self) -> None:
         try:
             while (frame := self._get(self._frames)) is not _END:
-                _, packet = self.system.step_vio(frame)
+                self._put(self._tracked, self.system.track(frame))
+        except BaseException as e:
+            self._fail(e)
+        finally:
+            self._put(self._tracked, _END)
+
+    def _run_backend(self) -> None:
+        try:
+            while (tracked := self._get(self._tracked)) is not _END:
+                _, packet = self.system.complete(tracked)
                 if packet is not None:
                     for q in self._queues:
                         self._put(q, packet)

@@ -97,27 +97,30 @@ class VoxelGrid:
         self._slots = np.full(1024, -1, np.int32)
         self._alloc(64)
 
-    def _alloc(self, capacity: int) -> None:
+    def _fields(self) -> dict[str, tuple[type, tuple[int, ...], float]]:
+        """Per-block voxel fields: dtype, shape per block, value of a fresh voxel."""
         b3 = self.block_size**3
-        old = self.num_blocks
-        fields = {
+        prior = 1.0 / self.num_classes if self.num_classes else 0.0
+        return {
             "tsdf": (np.float32, (b3,), self.truncation),
             "weight": (np.float32, (b3,), 0.0),
             "intensity": (np.float32, (b3,), 0.0),
             "intensity_weight": (np.float32, (b3,), 0.0),
             "label_count": (np.float32, (b3,), 0.0),
-            "label_prob": (
-                np.float32,
-                (b3, self.num_classes),
-                1.0 / self.num_classes if self.num_classes else 0.0,
-            ),
+            "label_prob": (np.float32, (b3, self.num_classes), prior),
         }
-        for name, (dtype, shape, fill) in fields.items():
-            arr = np.full((capacity, *shape), fill, dtype)
+
+    def _alloc(self, capacity: int) -> None:
+        """Grow the block arrays. Spare capacity is left unwritten (``np.empty``), so it costs
+        address space but no resident memory until :meth:`ensure_blocks` initializes a block:
+        the map's memory follows the blocks in use, not the capacity doubling."""
+        old = self.num_blocks
+        for name, (dtype, shape, _) in self._fields().items():
+            arr = np.empty((capacity, *shape), dtype)
             if old:
                 arr[:old] = getattr(self, name)[:old]
             setattr(self, name, arr)
-        coords = np.zeros((capacity, 3), np.int32)
+        coords = np.empty((capacity, 3), np.int32)
         if old:
             coords[:old] = self.block_coords[:old]
         self.block_coords = coords
@@ -141,6 +144,9 @@ class VoxelGrid:
             self._alloc(max(2 * self.tsdf.shape[0], worst))
         added = _hash_insert_new(self._keys, self._slots, keys.astype(np.int64), self.num_blocks)
         if added:
+            new = slice(self.num_blocks, self.num_blocks + added)
+            for name, (_, _, fill) in self._fields().items():
+                getattr(self, name)[new] = fill
             occupied = self._keys != EMPTY
             fresh = self._slots >= self.num_blocks
             sel = occupied & fresh

@@ -8,7 +8,7 @@ from chimera.vio.frontend import FrontendOutput, StereoFrontend, TrackingStatus
 from chimera.vio.frontend_config import FrontendConfig
 from chimera.vio.imu import ImuBuffer, ImuConfig, ImuNoise
 from chimera.vio.initialization import InitConfig, VisualInertialAligner, static_initialization
-from chimera.vio.pipeline import Pipeline, PipelineReport, State, Status
+from chimera.vio.pipeline import KeyframeJob, Pipeline, PipelineReport, State, Status
 from chimera.vio.runner import VioResult, run_vio
 
 __all__ = [
@@ -19,6 +19,7 @@ __all__ = [
     "ImuConfig",
     "ImuNoise",
     "InitConfig",
+    "KeyframeJob",
     "KeyframeMeasurements",
     "NavEstimate",
     "Pipeline",

@@ -124,6 +124,12 @@ class ImuBuffer:
         self._gyro = np.vstack([self._gyro, np.asarray(gyro, float)[keep]])
         return np.diff(np.r_[prev, stamps_ns[keep]]) * 1e-9
 
+    def samples_after(self, t_ns: int | None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Copies of (stamps, acc, gyro) of the samples stamped after ``t_ns`` (all if None),
+        to hand to another buffer (the backend's) without sharing this one."""
+        i = 0 if t_ns is None else int(np.searchsorted(self._stamps, t_ns, side="right"))
+        return self._stamps[i:].copy(), self._acc[i:].copy(), self._gyro[i:].copy()
+
     def segments(self, t0_ns: int, t1_ns: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Piecewise-constant (acc, gyro, dt) covering [t0, t1] under zero-order hold.
 

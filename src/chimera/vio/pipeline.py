@@ -1,14 +1,23 @@
 """The per-frame VIO step: IMU buffering, frontend, initialization, backend, IMU-rate propagation.
 
 ``Pipeline.process(frame) -> State`` is the whole system for one stereo frame, independent of
-how frames arrive (the CLI runner, a notebook, a test). It never raises on bad sensor data:
-dropped frames, IMU gaps, blank images and missing right images are absorbed (IMU prediction,
-mono-only observations, down-weighted IMU factors, smoother restarts) and counted in ``report``.
+how frames arrive (the CLI runner, a notebook, a test). It is two steps that may run in two
+threads, as Kimera's frontend and backend do: :meth:`Pipeline.track` (IMU buffering, feature
+tracking, IMU-rate prediction) returns the frame's state, or on a keyframe a
+:class:`KeyframeJob` for :meth:`Pipeline.estimate` (initialization, the smoother). The job
+carries everything the backend reads, its IMU samples included, and the backend publishes each
+estimate as one immutable object, so the steps share no mutable state; with both steps in one
+thread the result is the sequential, deterministic one.
+
+It never raises on bad sensor data: dropped frames, IMU gaps, blank images and missing right
+images are absorbed (IMU prediction, mono-only observations, down-weighted IMU factors,
+smoother restarts) and counted in ``report``.
 """
 
 from __future__ import annotations
 
 import enum
+import threading
 import time
 from dataclasses import dataclass, field
 from typing import Any, Protocol
@@ -36,6 +45,8 @@ from chimera.vio.initialization import (
 MAX_LISTED_EVENTS = 200
 #: Keyframes with fewer stereo/mono observations than this are reported as vision lost.
 MIN_VISION_OBSERVATIONS = 10
+#: The frontend and backend threads both record events.
+_EVENT_LOCK = threading.Lock()
 
 
 class Status(enum.StrEnum):
@@ -112,13 +123,33 @@ class PipelineReport:
     n_events: int = 0
 
     def event(self, stamp_ns: int, kind: str, **detail: Any) -> None:
-        self.n_events += 1
-        if len(self.events) < MAX_LISTED_EVENTS:
-            self.events.append({"t": stamp_ns * 1e-9, "kind": kind, **detail})
+        with _EVENT_LOCK:
+            self.n_events += 1
+            if len(self.events) < MAX_LISTED_EVENTS:
+                self.events.append({"t": stamp_ns * 1e-9, "kind": kind, **detail})
+
+
+@dataclass
+class KeyframeJob:
+    """A keyframe from :meth:`Pipeline.track` to :meth:`Pipeline.estimate`."""
+
+    out: FrontendOutput
+    imu: tuple[np.ndarray, np.ndarray, np.ndarray]  # (stamps, acc, gyro) since the last job
+    initializing: bool  # the frontend had no estimate yet when it made the job
+    init_state: NavEstimate | None  # a start state found at this frame (still / ground truth)
+    init_method: str | None
+    imu_gap_s: float  # longest IMU gap since the previous keyframe
+    reinit_guess: NavEstimate | None  # propagated state: the gap broke the IMU chain
+    imu_stamps_ns: np.ndarray  # IMU-rate propagation over this frame's samples
+    imu_poses: np.ndarray
+
+    @property
+    def stamp_ns(self) -> int:
+        return self.out.stamp_ns
 
 
 class Pipeline:
-    """Stereo-inertial odometry, one frame at a time."""
+    """Stereo-inertial odometry, one frame at a time (``process``), or as two steps."""
 
     def __init__(
         self,
@@ -138,45 +169,57 @@ class Pipeline:
         self.rig = rig
         self.imu_rate_hz = float(imu_calibration.rate_hz)
         self.noise = ImuNoise.from_calibration(imu_calibration, c.imu)
-        self.frontend = StereoFrontend(rig, c.frontend)
-        self.backend = VioBackend(rig, self.noise, c.backend)
-        self.aligner = VisualInertialAligner(self.noise, c.init)
-        self.ground_truth = ground_truth
-        self.imu = ImuBuffer()
         self.report = PipelineReport()
         self.frontend_ms: list[float] = []
         self.backend_ms: list[float] = []
         self._pim_params = self.noise.preintegration_params()
+        self._latest: NavEstimate | None = None  # the backend's newest estimate, never mutated
+        # -- frontend step (track) --
+        self.frontend = StereoFrontend(rig, c.frontend)
+        self.ground_truth = ground_truth
+        self.imu = ImuBuffer()
         self._prev_stamp: int | None = None
         self._first_stamp: int | None = None
         self._frame_period_ns: int | None = None
         self._gap_since_kf = 0.0  # longest IMU gap since the last keyframe (s)
-        self._base: NavEstimate | None = None  # last keyframe estimate, propagation origin
+        self._forwarded_ns: int | None = None  # IMU samples up to here went into a job
+        self._base: NavEstimate | None = None  # propagation origin: the newest estimate seen
         self._prop_pim: gtsam.PreintegratedImuMeasurements | None = None
         self._prop_t: int = 0
-        self._recoveries_seen = 0
         self._fallback = False  # initialized from gravity alone (start neither still nor aligned)
+        # -- backend step (estimate) --
+        self.backend = VioBackend(rig, self.noise, c.backend)
+        self.aligner = VisualInertialAligner(self.noise, c.init)
+        self._backend_imu = ImuBuffer()
+        self._recoveries_seen = 0
 
     @classmethod
     def from_dataset(cls, ds: EurocDataset, config: VioConfig | None = None) -> Pipeline:
         rig = StereoRig.from_calibration(ds.cam0, ds.cam1)
         return cls(rig, ds.imu, config, ds.ground_truth)
 
-    # -- the step ------------------------------------------------------------------------
-
     def process(self, frame: FrameLike) -> State:
+        """Both steps for one frame."""
+        result = self.track(frame)
+        return result if isinstance(result, State) else self.estimate(result)
+
+    # -- frontend step -------------------------------------------------------------------
+
+    def track(self, frame: FrameLike) -> State | KeyframeJob:
+        """Buffer the IMU and track features: the frame's state, or a keyframe's job."""
         stamp = int(frame.stamp_ns)
         self.report.frames += 1
         if self._prev_stamp is not None and stamp <= self._prev_stamp:
             self.report.event(stamp, "out_of_order_frame")
             return self._no_estimate(stamp, None, Status.SKIPPED)
+        latest = self._latest
+        if latest is not None and latest is not self._base:
+            self._reset_propagation(latest)
         self._check_frame_gap(stamp)
         new_imu = self._add_imu(frame, stamp)
         left, right = self._images(frame, stamp)
         if left is None:  # unreadable: behave as a dropped frame, keep propagating
-            state = self._predicted_state(stamp, False, None, new_imu)
-            self._prev_stamp = stamp
-            return state
+            return self._tracked(stamp, self._predicted_state(stamp, None, new_imu))
 
         bias_g = self._current_bias()[3:]
         R_pred = None
@@ -184,7 +227,7 @@ class Pipeline:
             R_pred = gyro_rotation(self.imu, self._prev_stamp, stamp, bias_g)
 
         init_state = None
-        if not self.backend.initialized:
+        if self._base is None:
             init_state = self._initial_state_before_frontend(stamp)
             if init_state is not None:
                 self.frontend.force_keyframe()
@@ -193,21 +236,38 @@ class Pipeline:
         except DataError as e:  # wrong image size/type for this frame only
             self.report.frames_without_left += 1
             self.report.event(stamp, "bad_image", detail=str(e))
-            state = self._predicted_state(stamp, False, None, new_imu)
-            self._prev_stamp = stamp
-            return state
+            return self._tracked(stamp, self._predicted_state(stamp, None, new_imu))
         self.frontend_ms.append(out.timing_ms)
         self._count_frontend(out)
+        if out.is_keyframe:
+            return self._tracked(stamp, self._keyframe_job(out, stamp, init_state, new_imu))
+        return self._tracked(stamp, self._predicted_state(stamp, out, new_imu))
 
-        if not self.backend.initialized:
-            state = self._initialize(out, stamp, init_state, new_imu)
-        elif out.is_keyframe:
-            state = self._keyframe(out, stamp, new_imu)
-        else:
-            state = self._predicted_state(stamp, False, out, new_imu)
+    def _tracked(self, stamp: int, result: State | KeyframeJob) -> State | KeyframeJob:
         self._prev_stamp = stamp
         self._prune_imu(stamp)
-        return state
+        return result
+
+    def _keyframe_job(
+        self, out: FrontendOutput, stamp: int, init_state: NavEstimate | None, new_imu: np.ndarray
+    ) -> KeyframeJob:
+        imu_stamps, imu_poses = self._propagate_samples(new_imu)
+        initializing = self._base is None
+        gap, guess = self._gap_since_kf, None
+        if not initializing:
+            if gap > self.config.pipeline.reinit_imu_gap_s:
+                guess = self._propagate(stamp)
+            self._gap_since_kf = 0.0
+        method = None
+        if init_state is not None:
+            method = "ground-truth" if self.config.init.method == "ground-truth" else "static"
+            if self._fallback:
+                method = "gravity-only"
+        samples = self.imu.samples_after(self._forwarded_ns)
+        self._forwarded_ns = self.imu.last_stamp_ns
+        return KeyframeJob(
+            out, samples, initializing, init_state, method, gap, guess, imu_stamps, imu_poses
+        )
 
     # -- sensors -------------------------------------------------------------------------
 
@@ -265,11 +325,12 @@ class Pipeline:
         return left, right
 
     def _prune_imu(self, stamp: int) -> None:
+        """Keep the static-init window, the propagation origin and what no job carried yet."""
         keep_from = stamp - int((self.config.init.static_window_s + 0.5) * 1e9)
         if self._base is not None:
             keep_from = min(keep_from, self._base.stamp_ns)
-        if self.aligner.stamps_ns:
-            keep_from = min(keep_from, self.aligner.stamps_ns[0])
+        if self._forwarded_ns is not None:
+            keep_from = min(keep_from, self._forwarded_ns)
         self.imu.prune_before(keep_from)
 
     def _count_frontend(self, out: FrontendOutput) -> None:
@@ -285,7 +346,7 @@ class Pipeline:
     def _current_bias(self) -> np.ndarray:
         return self._base.bias if self._base is not None else np.zeros(6)
 
-    # -- initialization ------------------------------------------------------------------
+    # -- initialization (frontend step: is this frame a start?) --------------------------
 
     def _initial_state_before_frontend(self, stamp: int) -> NavEstimate | None:
         """A state at this frame if it can start the backend now (static or ground truth)."""
@@ -324,37 +385,6 @@ class Pipeline:
         self._fallback = True
         return NavEstimate(stamp, T, np.zeros(3), np.r_[np.zeros(3), gyro])
 
-    def _initialize(
-        self, out: FrontendOutput, stamp: int, init_state: NavEstimate | None, new_imu: np.ndarray
-    ) -> State:
-        c = self.config
-        if not out.is_keyframe:
-            return self._uninitialized(stamp, out)
-        method = None
-        if init_state is not None:
-            if c.init.method == "ground-truth":
-                method = "ground-truth"
-            else:
-                method = "gravity-only" if self._fallback else "static"
-        elif c.init.method == "auto":
-            self.aligner.add_keyframe(stamp, self.vo_body_motion(out))
-            if self.aligner.ready:
-                res = self.aligner.solve(self.imu)
-                if res is not None:
-                    init_state, method = res.state, "visual-inertial-alignment"
-        if init_state is None:
-            return self._uninitialized(stamp, out)
-        init_state.stamp_ns = stamp
-        est = self.backend.initialize(self._measurements(out), init_state)
-        self.report.init_method = method
-        self.report.init_stamp_ns = stamp
-        self.report.event(stamp, "initialized", method=method)
-        self.report.keyframes += 1
-        self._reset_propagation(est)
-        return self._state(
-            est, True, Status.TRACKING, out, np.empty(0, np.int64), np.empty((0, 4, 4))
-        )
-
     def vo_body_motion(self, out: FrontendOutput) -> np.ndarray | None:
         """Stereo-VO body motion last KF <- this KF, if the frontend estimated it."""
         if (
@@ -386,7 +416,54 @@ class Pipeline:
             out,
         )
 
-    # -- tracking ------------------------------------------------------------------------
+    # -- backend step --------------------------------------------------------------------
+
+    def estimate(self, job: KeyframeJob) -> State:
+        """Initialize, or add the keyframe to the smoother; publish the new estimate."""
+        imu_stamps, acc, gyro = job.imu
+        self._backend_imu.append(imu_stamps, acc, gyro)
+        if self.backend.initialized:
+            state = self._keyframe(job)
+        else:
+            state = self._initialize(job)
+        # keep what the next keyframe integrates from: the newest estimate, or while
+        # initializing, the alignment window
+        keep_from = job.stamp_ns
+        if self.backend.initialized:
+            keep_from = min(keep_from, self.backend.latest.stamp_ns)
+        elif self.aligner.stamps_ns:
+            keep_from = min(keep_from, self.aligner.stamps_ns[0])
+        self._backend_imu.prune_before(keep_from)
+        return state
+
+    def _publish(self, est: NavEstimate) -> None:
+        self._latest = NavEstimate(
+            est.stamp_ns, est.pose.copy(), est.velocity.copy(), est.bias.copy()
+        )
+
+    def _initialize(self, job: KeyframeJob) -> State:
+        out, stamp, init_state = job.out, job.stamp_ns, job.init_state
+        method = job.init_method
+        if init_state is None and self.config.init.method == "auto":
+            self.aligner.add_keyframe(stamp, self.vo_body_motion(out))
+            if self.aligner.ready:
+                res = self.aligner.solve(self._backend_imu)
+                if res is not None:
+                    init_state, method = res.state, "visual-inertial-alignment"
+        if init_state is None:
+            return self._uninitialized(stamp, out)
+        init_state.stamp_ns = stamp
+        est = self.backend.initialize(self._measurements(out), init_state)
+        self.report.init_method = method
+        self.report.init_stamp_ns = stamp
+        self.report.event(stamp, "initialized", method=method)
+        self.report.keyframes += 1
+        self._publish(est)
+        return self._state(
+            est, True, Status.TRACKING, out, np.empty(0, np.int64), np.empty((0, 4, 4))
+        )
+
+    # -- keyframes in the smoother ------------------------------------------------------
 
     def _measurements(self, out: FrontendOutput) -> KeyframeMeasurements:
         return KeyframeMeasurements(
@@ -396,22 +473,20 @@ class Pipeline:
             stationary=out.mono_status is TrackingStatus.LOW_DISPARITY,
         )
 
-    def _keyframe(self, out: FrontendOutput, stamp: int, new_imu: np.ndarray) -> State:
-        imu_stamps, imu_poses = self._propagate_samples(new_imu)
+    def _keyframe(self, job: KeyframeJob) -> State:
+        out, stamp = job.out, job.stamp_ns
         kf = self._measurements(out)
         t0 = time.perf_counter()
         status = Status.TRACKING
-        if self._gap_since_kf > self.config.pipeline.reinit_imu_gap_s:
+        if job.reinit_guess is not None:
             # the IMU chain is broken: restart the smoother at the propagated state
-            guess = self._propagate(stamp)
-            self.backend.initialize_at(kf, guess)
+            self.backend.initialize_at(kf, job.reinit_guess)
             self.report.reinitializations += 1
-            self.report.event(stamp, "reinitialized", reason="imu_gap", seconds=self._gap_since_kf)
+            self.report.event(stamp, "reinitialized", reason="imu_gap", seconds=job.imu_gap_s)
             est, status = self.backend.latest, Status.RECOVERED
         else:
-            est = self.backend.add_keyframe(kf, self.imu, imu_gap=self._gap_since_kf > 0.0)
+            est = self.backend.add_keyframe(kf, self._backend_imu, imu_gap=job.imu_gap_s > 0.0)
         self.backend_ms.append((time.perf_counter() - t0) * 1e3)
-        self._gap_since_kf = 0.0
         self.report.keyframes += 1
         if self.backend.stats.recoveries > self._recoveries_seen:
             self._recoveries_seen = self.backend.stats.recoveries
@@ -424,15 +499,13 @@ class Pipeline:
         elif int(np.isfinite(kf.stereo_meas[:, 0]).sum()) < MIN_VISION_OBSERVATIONS:
             status = Status.VISION_LOST
             self.report.vision_lost_keyframes += 1
-        self._reset_propagation(est)
-        return self._state(est, True, status, out, imu_stamps, imu_poses)
+        self._publish(est)
+        return self._state(est, True, status, out, job.imu_stamps_ns, job.imu_poses)
 
     # -- IMU-rate propagation from the last keyframe estimate ----------------------------
 
     def _reset_propagation(self, est: NavEstimate) -> None:
-        self._base = NavEstimate(
-            est.stamp_ns, est.pose.copy(), est.velocity.copy(), est.bias.copy()
-        )
+        self._base = est
         self._prop_pim = gtsam.PreintegratedImuMeasurements(self._pim_params, est.imu_bias())
         self._prop_t = est.stamp_ns
 
@@ -452,13 +525,13 @@ class Pipeline:
         return stamps, poses
 
     def _predicted_state(
-        self, stamp: int, is_kf: bool, out: FrontendOutput | None, new_imu: np.ndarray
+        self, stamp: int, out: FrontendOutput | None, new_imu: np.ndarray
     ) -> State:
         if self._base is None:
             return self._uninitialized(stamp, out)
         imu_stamps, imu_poses = self._propagate_samples(new_imu)
         est = self._propagate(stamp)
-        return self._state(est, is_kf, Status.TRACKING, out, imu_stamps, imu_poses)
+        return self._state(est, False, Status.TRACKING, out, imu_stamps, imu_poses)
 
     @staticmethod
     def _state(

@@ -26,6 +26,7 @@ from chimera.io.trajectory import Trajectory
 from chimera.io.tum import write_tum
 from chimera.vio.config import VioConfig
 from chimera.vio.pipeline import Pipeline, State
+from chimera.vio.recording import StateRecorder
 
 CHECKPOINT_EVERY_S = 5.0
 #: Frames whose PNGs are decoded ahead in a worker thread (cv2.imread releases the GIL).
@@ -69,10 +70,7 @@ class _Recorder:
         self.pipeline = pipeline
         self.ds = ds
         self.output_dir = output_dir
-        self.kf: list[tuple[int, np.ndarray]] = []
-        self.frames: list[tuple[int, np.ndarray]] = []
-        self.imu_stamps: list[np.ndarray] = []
-        self.imu_poses: list[np.ndarray] = []
+        self.states = StateRecorder()
         self.frame_ms: list[float] = []
         self.t_start = time.perf_counter()
         self.cpu_start = time.process_time()
@@ -84,41 +82,12 @@ class _Recorder:
 
     def add(self, state: State, ms: float) -> None:
         self.frame_ms.append(ms)
-        if self.first_stamp is None:
-            self.first_stamp = state.stamp_ns
-        self.last_stamp = state.stamp_ns
-        if not state.initialized:
-            return
-        self.frames.append((state.stamp_ns, state.pose))
-        if state.is_keyframe:
-            self.kf.append((state.stamp_ns, state.pose))
-        if len(state.imu_stamps_ns):
-            self.imu_stamps.append(state.imu_stamps_ns)
-            self.imu_poses.append(state.imu_poses)
-
-    @staticmethod
-    def _trajectory(stamps: np.ndarray, poses: np.ndarray) -> Trajectory | None:
-        if len(stamps) == 0:
-            return None
-        # strictly increasing stamps (a TUM file requires them) and finite poses only
-        later = np.r_[True, stamps[1:] > np.maximum.accumulate(stamps)[:-1]]
-        keep = later & np.all(np.isfinite(poses.reshape(len(poses), -1)), axis=1)
-        return Trajectory.from_poses(stamps[keep] * 1e-9, poses[keep])
+        self.states.add(state)
 
     def result(self, finished: bool, interrupted: bool) -> VioResult:
-        def traj(items: list[tuple[int, np.ndarray]]) -> Trajectory | None:
-            if not items:
-                return None
-            return self._trajectory(
-                np.array([s for s, _ in items], np.int64), np.array([p for _, p in items])
-            )
-
-        imu = None
-        if self.imu_stamps:
-            imu = self._trajectory(np.concatenate(self.imu_stamps), np.concatenate(self.imu_poses))
         wall = time.perf_counter() - self.t_start
         cpu = time.process_time() - self.cpu_start
-        duration = 0.0 if self.first_stamp is None else (self.last_stamp - self.first_stamp) * 1e-9
+        duration = self.states.duration_s
         p = self.pipeline
         timing = {
             "frontend_per_frame": timing_stats(p.frontend_ms),
@@ -168,7 +137,10 @@ class _Recorder:
             "events": r.events,
             "events_total": r.n_events,
         }
-        return VioResult(traj(self.kf), traj(self.frames), imu, timing, status)
+        st = self.states
+        return VioResult(
+            st.keyframes.trajectory(), st.frames.trajectory(), st.imu.trajectory(), timing, status
+        )
 
     def write(self, finished: bool, interrupted: bool) -> VioResult:
         res = self.result(finished, interrupted)
