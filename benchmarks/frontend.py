@@ -43,8 +43,6 @@ REPO = Path(__file__).resolve().parents[1]
 DEFAULT_EUROC = REPO.parent / "shared" / "data" / "euroc_v101_micro"
 
 
-
-
 # ---------------------------------------------------------------------------- rendered data
 class Rendered:
     """Full-resolution stereo frames along a synthetic trajectory, with depth and poses."""

@@ -34,13 +34,13 @@ DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "se-sync
 CPP_S = {
     "sphere2500": 0.489, "torus3D": 0.849, "parking-garage": 0.524, "cubicle": 1.241,
     "intel": 0.068, "CSAIL": 0.018, "manhattan": 0.145, "city10000": 1.005,
-}
+}  # fmt: skip
 MATLAB_S = {"sphere2500": 2.81, "torus3D": 5.67, "parking-garage": 5.33, "cubicle": 13.08}
 OPTIMUM = {
     "sphere2500": 1687.005678, "torus3D": 24227.04155, "parking-garage": 1.262485535,
     "cubicle": 717.1340433, "intel": 52.34822759, "CSAIL": 31.70371599, "manhattan": 6431.39139,
     "city10000": 638.6246219,
-}
+}  # fmt: skip
 BASELINES = [("gtsam-lm", "odometry"), ("gtsam-gn", "odometry"), ("gtsam-lm", "chordal")]
 
 console = Console(width=180)
@@ -57,11 +57,13 @@ def _fmt_result(r: PgoResult | None, t_ref: float) -> list[str]:
 
 def bench_files(names: list[str], repeat: int, baselines: bool) -> None:
     main = Table(title="SE-Sync vs the reference implementations (seconds)", title_justify="left")
-    for col in ["file", "poses", "edges", "F sesync", "cert", "t sesync", "cpu sesync", "C++",
-                "t / C++", "cpu / C++", "MATLAB / t"]:
+    columns = ["file", "poses", "edges", "F sesync", "cert", "t sesync", "cpu sesync", "C++",
+               "t / C++", "cpu / C++", "MATLAB / t"]  # fmt: skip
+    for col in columns:
         main.add_column(col, justify="left" if col == "file" else "right", no_wrap=True)
-    base = Table(title="GTSAM baselines: F, certified, time (ratio to SE-Sync)",
-                 title_justify="left")
+    base = Table(
+        title="GTSAM baselines: F, certified, time (ratio to SE-Sync)", title_justify="left"
+    )
     base.add_column("file", no_wrap=True)
     for solver, init in BASELINES:
         tag = f"{solver[6:].upper()} {init}"
@@ -80,9 +82,15 @@ def bench_files(names: list[str], repeat: int, baselines: bool) -> None:
         cpp, mat, opt = CPP_S.get(name), MATLAB_S.get(name), OPTIMUM.get(name)
         match = "" if opt is None else (" =" if f"{se.objective:.5g}" == f"{opt:.5g}" else " ≠")
         main.add_row(
-            name, str(graph.num_poses), str(graph.num_edges), f"{se.objective:.7g}{match}",
-            "[green]yes[/]" if se.certified else "[red]no[/]", f"{t_se:.3f}", f"{c_se:.3f}",
-            "" if cpp is None else f"{cpp:.3f}", "" if cpp is None else f"{t_se / cpp:.2f}",
+            name,
+            str(graph.num_poses),
+            str(graph.num_edges),
+            f"{se.objective:.7g}{match}",
+            "[green]yes[/]" if se.certified else "[red]no[/]",
+            f"{t_se:.3f}",
+            f"{c_se:.3f}",
+            "" if cpp is None else f"{cpp:.3f}",
+            "" if cpp is None else f"{t_se / cpp:.2f}",
             "" if cpp is None else f"{c_se / cpp:.2f}",
             "" if mat is None else f"{mat / t_se:.1f}",
         )
@@ -116,8 +124,13 @@ def _scale_child(n: int) -> None:
     graph, _, _ = synthetic_pose_graph(n, dim=3, rot_sigma=0.02, trans_sigma=0.05, seed=0)
     r = solve(graph)
     out = {
-        "poses": graph.num_poses, "edges": graph.num_edges, "time_s": r.time_s, "cpu_s": r.cpu_s,
-        "objective": r.objective, "certified": bool(r.certified), "rank": r.rank,
+        "poses": graph.num_poses,
+        "edges": graph.num_edges,
+        "time_s": r.time_s,
+        "cpu_s": r.cpu_s,
+        "objective": r.objective,
+        "certified": bool(r.certified),
+        "rank": r.rank,
         "peak_rss_gb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20,
         "stages": r.times,
     }
@@ -126,8 +139,16 @@ def _scale_child(n: int) -> None:
 
 def bench_scale(sizes: list[int]) -> None:
     table = Table(title="SE-Sync on generated 3D sphere graphs", title_justify="left")
-    for col in ["poses", "edges", "F", "certified", "time s", "cpu s", "growth (cpu)",
-                "peak RSS GB"]:
+    for col in [
+        "poses",
+        "edges",
+        "F",
+        "certified",
+        "time s",
+        "cpu s",
+        "growth (cpu)",
+        "peak RSS GB",
+    ]:
         table.add_column(col, justify="right")
     prev = None
     for n in sizes:
@@ -140,8 +161,13 @@ def bench_scale(sizes: list[int]) -> None:
         r = json.loads(proc.stdout.strip().splitlines()[-1])
         growth = "" if prev is None else f"{r['cpu_s'] / prev[1]:.1f}x for {n / prev[0]:.0f}x"
         table.add_row(
-            str(r["poses"]), str(r["edges"]), f"{r['objective']:.7g}",
-            "yes" if r["certified"] else "no", f"{r['time_s']:.2f}", f"{r['cpu_s']:.2f}", growth,
+            str(r["poses"]),
+            str(r["edges"]),
+            f"{r['objective']:.7g}",
+            "yes" if r["certified"] else "no",
+            f"{r['time_s']:.2f}",
+            f"{r['cpu_s']:.2f}",
+            growth,
             f"{r['peak_rss_gb']:.2f}",
         )
         console.print(f"done {n}: {r['stages']}", style="dim")

@@ -43,8 +43,6 @@ REPO = Path(__file__).resolve().parents[1]
 DEFAULT_EUROC = REPO.parent / "shared" / "data" / "euroc_v101_micro"
 
 
-
-
 def rss_mb() -> float:
     with open("/proc/self/statm") as f:
         return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20

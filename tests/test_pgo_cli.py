@@ -18,7 +18,7 @@ from chimera.pgo.synthetic import synthetic_pose_graph
 REPORT_KEYS = {
     "solver", "poses", "edges", "dimension", "objective", "certified", "suboptimality_bound",
     "lambda_min", "rank", "iterations", "time_s", "time_total_s",
-}
+}  # fmt: skip
 
 
 def run_cli(*args: str) -> subprocess.CompletedProcess[str]:
@@ -89,7 +89,7 @@ def test_report_and_output_contract(
          "not positive definite"),
         ("VERTEX_SE2 0 0 0 0\nVERTEX_SE3:QUAT 1 0 0 0 0 0 0 1\n", "mixed 2D and 3D"),
     ],
-)
+)  # fmt: skip
 def test_bad_input_is_one_line_error(
     tmp_path: Path, capsys: pytest.CaptureFixture[str], text: str, message: str
 ) -> None:

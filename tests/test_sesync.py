@@ -137,8 +137,9 @@ def test_rounding_is_a_valid_rotation_set_for_a_lifted_point() -> None:
     rng = np.random.default_rng(2)
     V = stiefel.retract(stiefel.lift(graph.rotations, 5), 0.1 * rng.standard_normal((50, 3, 5)))
     R = round_solution(problem, V)
-    np.testing.assert_allclose(R @ np.swapaxes(R, 1, 2), np.broadcast_to(np.eye(3), R.shape),
-                               atol=1e-12)
+    np.testing.assert_allclose(
+        R @ np.swapaxes(R, 1, 2), np.broadcast_to(np.eye(3), R.shape), atol=1e-12
+    )
     np.testing.assert_allclose(np.linalg.det(R), 1.0)
 
 

@@ -30,7 +30,7 @@ ALL = [
     "sphere2500", "torus3D", "parking-garage", "cubicle", "intel", "CSAIL", "manhattan",
     "city10000", "MIT", "kitti_00", "kitti_02", "kitti_05", "ais2klinik", "smallGrid3D",
     "tinyGrid3D", "sphere_bignoise_vertex3",
-]
+]  # fmt: skip
 
 
 def _params() -> list:

@@ -88,7 +88,6 @@ def test_real_tum_rgbd_ground_truth(shared_data: Callable[..., Path]) -> None:
     np.testing.assert_allclose(t.quats_wxyz[0], q / np.linalg.norm(q))
 
 
-
 def test_repeated_stamps_of_real_ground_truth(shared_data: Callable[..., Path]) -> None:
     """fr2_desk prints stamps at 4 decimals, so one repeats: strict by default, skippable."""
     path = shared_data("tum_rgbd_groundtruth", "freiburg2_desk-groundtruth.txt")

@@ -23,7 +23,7 @@ def test_local_mesh_vertices_lie_on_scene_surfaces(tmp_path) -> None:
         [sys.executable, "-m", "chimera", "vio", str(data), "--output-dir", str(out), "--mesh",
          "--no-progress"],
         capture_output=True, text=True, timeout=600,
-    )
+    )  # fmt: skip
     assert r.returncode == 0, r.stderr
     mesh = read_ply(out / "mesh_local.ply")
     stats = json.loads((out / "mesh_stats.json").read_text())
