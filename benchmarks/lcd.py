@@ -62,10 +62,10 @@ def _overlap(ds: EurocDataset, depth_q: np.ndarray, depth_m: np.ndarray, T_wq, T
     return float(consistent.sum() / len(P))
 
 
-def evaluate(path: Path, vocabulary: str) -> dict[str, float]:
+def evaluate(path: Path, vocabulary: str, skip_revisited: bool = True) -> dict[str, float]:
     ds = EurocDataset.open(path)
     rig = StereoRig.from_calibration(ds.cam0, ds.cam1)
-    config = LoopClosureConfig(vocabulary=vocabulary)
+    config = LoopClosureConfig(vocabulary=vocabulary, skip_revisited=skip_revisited)
     det = LoopClosureDetector(rig, default_vocabulary(), config)
     kf_idx = list(range(0, len(ds), 4))
     frames = [ds.frame(k) for k in kf_idx]
@@ -107,6 +107,7 @@ def evaluate(path: Path, vocabulary: str) -> dict[str, float]:
     )
     return {
         "keyframes": len(frames),
+        "stored": det.stats.places,
         "loops": len(loops),
         "correct": n_correct,
         "precision": n_correct / len(loops) if loops else float("nan"),
@@ -140,6 +141,10 @@ def _false_loops_after_pcm(body_gt, stamps, loops, correct_pairs) -> int:
     return sum(1 for pair in pg.accepted if pair not in correct_pairs)
 
 
+# the default (revisits not stored), the same storing every keyframe, the run-time vocabulary
+VARIANTS = (("shipped", True), ("shipped", False), ("incremental", True))
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--duration", type=float, default=40.0)
@@ -165,6 +170,7 @@ def main() -> None:
         "sequence",
         "vocabulary",
         "KFs",
+        "stored",
         "loops",
         "precision",
         "recall",
@@ -184,12 +190,13 @@ def main() -> None:
                     generate(out, scene=scene, duration=args.duration, seed=seed)
                 paths.append(out)
         for path in paths:
-            for vocabulary in ("shipped", "incremental"):
-                r = evaluate(path, vocabulary)
+            for vocabulary, skip in VARIANTS:
+                r = evaluate(path, vocabulary, skip)
                 table.add_row(
                     path.name,
-                    vocabulary,
+                    vocabulary if skip else f"{vocabulary}, every KF stored",
                     str(r["keyframes"]),
+                    str(r["stored"]),
                     str(r["loops"]),
                     f"{r['precision']:.3f}",
                     f"{r['recall']:.3f}",

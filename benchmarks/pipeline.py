@@ -17,9 +17,9 @@ Sequences are synthesized with ``chimera.datasets.generate`` and cached in ``--w
 Printed: keyframes, loops detected / kept by PGO, ATE RMSE of the VIO keyframes and of the PGO
 trajectory (target: PGO no worse, better where loops exist), map accuracy and mIoU, real-time
 factor on wall and CPU time (target >= 1.5 with mapping on; CPU time is the load-independent
-figure on a shared machine), peak RSS and RSS growth over the second half of the run (flat
-memory), and the output rates (IMU-rate state, local mesh per keyframe, PGO updates, global
-mesh ~1 Hz).
+figure on a shared machine), peak RSS and its growth after warm-up (median RSS of the last
+quarter of the run minus that of the second: ~0 when memory is flat), and the output rates
+(IMU-rate state, local mesh per keyframe, PGO updates, global mesh ~1 Hz).
 """
 
 from __future__ import annotations
@@ -67,7 +67,7 @@ def vio_baseline(ds: EurocDataset) -> dict[str, str]:
     return {
         "KFs": str(res.status["keyframes"]), "loops det/kept": "-", "ATE vio": _f(err),
         "ATE pgo": "-", "map RMSE": "-", "mIoU": "-", "RTF wall": _f(dur / wall, ".2f"),
-        "RTF cpu": _f(dur / cpu, ".2f"), "peak RSS MB": "-", "RSS +2nd half MB": "-",
+        "RTF cpu": _f(dur / cpu, ".2f"), "peak RSS MB": "-", "RSS growth MB": "-",
     }  # fmt: skip
 
 
@@ -93,7 +93,7 @@ def pipeline_run(ds: EurocDataset, mode: str, mapping: bool, out: Path) -> tuple
         "RTF wall": _f(t["real_time_factor"], ".2f"),
         "RTF cpu": _f(t["real_time_factor_cpu"], ".2f"),
         "peak RSS MB": _f(mem["peak_rss_mb"], ".0f"),
-        "RSS +2nd half MB": _f(mem["rss_growth_second_half_mb"], ".1f"),
+        "RSS growth MB": _f(mem["rss_growth_after_warmup_mb"], ".1f"),
     }
     return row, t
 

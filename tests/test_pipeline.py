@@ -254,9 +254,27 @@ def test_loop_closure_stage_throttles_pgo_and_flushes_at_the_end() -> None:
 def test_heap_tuning_is_glibc_only_and_harmless() -> None:
     import platform
 
-    from chimera.pipeline.heap import limit_arenas, release_free_memory
+    from chimera.pipeline.heap import release_free_memory, tune_heap
 
-    assert not limit_arenas(0)  # 0 keeps the C library's default
+    assert not tune_heap(0, 0)  # 0 keeps the C library's defaults
     if platform.system() == "Linux" and platform.libc_ver()[0] == "glibc":
-        assert limit_arenas(8)
+        assert tune_heap(8, 4096)
     release_free_memory()
+
+
+def test_memory_monitor_samples_in_the_background() -> None:
+    from chimera.pipeline.outputs import MemoryMonitor
+
+    monitor = MemoryMonitor(0.02)
+    monitor.start()
+    ballast = bytearray(64 * 2**20)  # touched: 64 MB more resident memory
+    ballast[::4096] = b"x" * len(ballast[::4096])
+    deadline = time.perf_counter() + 5.0
+    while len(monitor.samples) < 12 and time.perf_counter() < deadline:
+        time.sleep(0.02)  # the caller busy elsewhere: samples still arrive
+    monitor.stop()
+    s = monitor.summary()
+    assert len(s["rss_mb_samples"]) >= 12 and len(s["rss_mb_median_by_quarter"]) == 4
+    assert s["rss_mb_last"] - s["rss_mb_first"] > 50
+    assert s["peak_rss_mb"] >= s["rss_mb_last"] - 1
+    assert len(ballast) == 64 * 2**20

@@ -170,8 +170,8 @@ class BowDatabase:
     """Keyframe BoW vectors as sparse blocks: a query costs a few sparse column slices.
 
     Entries go into sealed CSC blocks of ``block_size`` keyframes (plus one open block rebuilt
-    on demand), so adding is O(1) amortized and memory is ~16 bytes per stored word: only the
-    open block keeps its vectors as dictionaries.
+    on demand from its vectors, kept as word and weight arrays), so adding is O(1) amortized
+    and memory is ~12 bytes per stored word.
     """
 
     def __init__(self, num_words: int | None = None, block_size: int = 128) -> None:
@@ -180,7 +180,7 @@ class BowDatabase:
         self._block_size = block_size
         self._count = 0
         self._sealed: list[sp.csc_matrix] = []
-        self._pending: list[dict[int, float]] = []  # the open block's vectors
+        self._pending: list[tuple[np.ndarray, np.ndarray]] = []  # the open block's vectors
         self._open: sp.csc_matrix | None = None
 
     def __len__(self) -> int:
@@ -189,9 +189,10 @@ class BowDatabase:
     def add(self, bow: dict[int, float]) -> int:
         entry = self._count
         self._count += 1
-        self._pending.append(bow)
+        words = np.fromiter(bow.keys(), np.int64, len(bow))
+        self._pending.append((words, np.fromiter(bow.values(), float, len(bow))))
         if bow:
-            self._max_word = max(self._max_word, max(bow))
+            self._max_word = max(self._max_word, int(words.max()))
         self._open = None
         if len(self._pending) == self._block_size:
             self._sealed.append(self._block())
@@ -199,15 +200,11 @@ class BowDatabase:
         return entry
 
     def _block(self) -> sp.csc_matrix:
-        rows, cols, vals = [], [], []
-        for r, bow in enumerate(self._pending):
-            rows += [r] * len(bow)
-            cols += list(bow)
-            vals += list(bow.values())
+        rows = np.repeat(np.arange(len(self._pending)), [len(w) for w, _ in self._pending])
+        cols = np.concatenate([w for w, _ in self._pending])
+        vals = np.concatenate([v for _, v in self._pending])
         width = self._num_words if self._num_words is not None else self._max_word + 1
-        return sp.csc_matrix(
-            (np.asarray(vals, float), (rows, cols)), shape=(len(self._pending), width)
-        )
+        return sp.csc_matrix((vals, (rows, cols)), shape=(len(self._pending), width))
 
     def query(self, bow: dict[int, float], max_entry: int) -> dict[int, float]:
         """Scores ``sum(min(a, b))`` of every entry with id <= ``max_entry`` sharing a word."""

@@ -27,8 +27,10 @@ class SystemConfig(Section):
         False, description="Run every stage in the calling thread, in order (deterministic)."
     )
     queue_size: int = Field(
-        4, ge=1, description="Capacity of each queue between stage threads (back-pressure)."
-    )
+        4, ge=1,
+        description="Capacity of each queue between stage threads (back-pressure); the one "
+        "from the VIO frontend to its backend holds twice as many frames.",
+    )  # fmt: skip
     mesher: bool = Field(True, description="Build the local 3D mesh per keyframe.")
     loop_closure: bool = Field(True, description="Detect loops and run robust PGO.")
     mapping: bool = Field(True, description="Fuse the metric-semantic TSDF map.")
@@ -58,6 +60,11 @@ class SystemConfig(Section):
         description="glibc heap arenas for the stage threads (0: glibc's default of 8 per "
         "core). Each arena keeps the pages its thread freed, so many arenas grow the resident "
         "memory by fragmentation alone; ignored off glibc.",
+    )  # fmt: skip
+    malloc_mmap_threshold_kb: int = Field(
+        256, ge=0,
+        description="Blocks from this size [KiB] get their own mapping, returned on free (0: "
+        "glibc's adaptive threshold, which lets freed images and meshes fragment the heaps).",
     )  # fmt: skip
 
 

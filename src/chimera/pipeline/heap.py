@@ -1,10 +1,17 @@
-"""glibc heap tuning for a long multi-threaded run: fewer arenas, free pages handed back.
+"""glibc heap tuning for a long multi-threaded run: fewer arenas, large blocks mapped, free pages
+handed back.
 
-glibc gives each thread that allocates its own heap arena (up to 8 per core) and returns an
-arena's free pages to the system only at its top. The stage threads allocate and free images,
-point clouds and meshes all run long, so with one arena each the resident memory creeps up by
-fragmentation alone (a 5-minute room run: +90 MB after warm-up with the default, +50 MB with two
-arenas and flat over its last minute). Elsewhere than glibc these calls are skipped.
+glibc serves each allocating thread from its own heap arena (up to 8 per core) and returns an
+arena's free memory to the system only at its top. Worse, its mmap threshold adapts upwards:
+once a large block (an image, a point cloud, a mesh) is freed, later blocks of that size come
+from the heaps instead of their own mappings, and freeing them leaves holes. With the stage
+threads allocating such blocks all run long, resident memory creeps up by fragmentation alone
+while the memory in use stays flat. A fixed threshold keeps large blocks in mappings that are
+unmapped on free; fewer arenas keep the holes few. Elsewhere than glibc these calls are skipped.
+
+Measured on a 5-minute room (half-size images), median RSS of the second and the last quarter
+of the run: glibc defaults 697 → 748 MB (peak 782); two arenas and a 256 KiB threshold 608 → 626
+MB (peak 700), while the memory in use grew 4 MB (place database and trajectories).
 """
 
 from __future__ import annotations
@@ -14,7 +21,8 @@ import ctypes.util
 import functools
 from collections.abc import Callable
 
-M_ARENA_MAX = -8  # mallopt parameter (malloc.h)
+M_MMAP_THRESHOLD = -3  # mallopt parameters (malloc.h)
+M_ARENA_MAX = -8
 
 
 @functools.cache
@@ -27,10 +35,19 @@ def _glibc() -> tuple[Callable[..., int], Callable[..., int]] | None:
         return None
 
 
-def limit_arenas(n: int) -> bool:
-    """Cap the arenas of threads started from now on (0 leaves glibc's default)."""
+def tune_heap(arenas: int, mmap_threshold_kb: int) -> bool:
+    """Cap the arenas of threads started from now on and fix the mmap threshold (a value of 0
+    leaves glibc's default). True when the C library took every setting asked for."""
     calls = _glibc()
-    return bool(n > 0 and calls is not None and calls[0](M_ARENA_MAX, n) == 1)
+    if calls is None:
+        return False
+    mallopt = calls[0]
+    ok = True
+    if arenas > 0:
+        ok &= mallopt(M_ARENA_MAX, arenas) == 1
+    if mmap_threshold_kb > 0:
+        ok &= mallopt(M_MMAP_THRESHOLD, mmap_threshold_kb * 1024) == 1
+    return bool(ok and (arenas > 0 or mmap_threshold_kb > 0))
 
 
 def release_free_memory() -> None:

@@ -9,9 +9,12 @@ from __future__ import annotations
 import copy
 import dataclasses
 import resource
+import threading
 import time
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 from chimera.io.atomic import atomic_write_json
 from chimera.io.ply import write_ply
@@ -23,30 +26,42 @@ from chimera.vio.runner import timing_stats
 
 
 class MemoryMonitor:
-    """Resident memory over the run (samples) and its peak, to show it stays flat."""
+    """Resident memory over the run, sampled by a thread of its own (the calling thread blocks
+    on full queues, and would miss the busiest moments), with its peak and trend."""
 
     def __init__(self, period_s: float):
         self.period_s = period_s
         self.t0 = time.perf_counter()
         self.samples: list[tuple[float, float]] = []
-        self._next = 0.0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="chimera-memory", daemon=True)
 
-    def maybe_sample(self) -> None:
-        now = time.perf_counter() - self.t0
-        if now >= self._next:
-            self.samples.append((now, current_rss_mb()))
-            self._next = now + self.period_s
+    def start(self) -> None:
+        self.samples.append((time.perf_counter() - self.t0, current_rss_mb()))
+        self._thread.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join()
+
+    def _run(self) -> None:
+        while not self._stop.wait(self.period_s):
+            self.samples.append((time.perf_counter() - self.t0, current_rss_mb()))
 
     def summary(self) -> dict[str, Any]:
-        mb = [m for _, m in self.samples]
-        half = mb[len(mb) // 2 :]
+        samples = list(self.samples)
+        mb = np.array([m for _, m in samples])
+        # medians per quarter of the run: robust to the short peaks of a mesh or PGO solve
+        quarters = [float(np.median(q)) for q in np.array_split(mb, 4) if len(q)]
         return {
             "peak_rss_mb": peak_rss_mb(),
-            "rss_mb_first": mb[0] if mb else None,
-            "rss_mb_last": mb[-1] if mb else None,
-            # growth over the second half of the run: ~0 when memory is flat
-            "rss_growth_second_half_mb": (half[-1] - half[0]) if len(half) > 1 else None,
-            "rss_mb_samples": [[round(t, 3), round(m, 2)] for t, m in self.samples],
+            "rss_mb_first": float(mb[0]) if len(mb) else None,
+            "rss_mb_last": float(mb[-1]) if len(mb) else None,
+            "rss_mb_median_by_quarter": quarters,
+            # last quarter against the second (the first is warm-up): ~0 when memory is flat
+            "rss_growth_after_warmup_mb": quarters[3] - quarters[1] if len(quarters) == 4 else None,
+            "rss_mb_samples": [[round(t, 3), round(m, 2)] for t, m in samples],
         }
 
 

@@ -20,7 +20,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from chimera.io.euroc import EurocDataset, StereoFrame
 from chimera.pipeline.config import save_config
 from chimera.pipeline.evaluation import evaluate_run
-from chimera.pipeline.heap import limit_arenas, release_free_memory
+from chimera.pipeline.heap import release_free_memory, tune_heap
 from chimera.pipeline.outputs import MemoryMonitor, RunTrajectories, timing, write_outputs
 from chimera.pipeline.system import SlamSystem
 from chimera.pipeline.threads import StageThreads
@@ -59,14 +59,14 @@ def run_pipeline(
     sc = config.system
     n = len(dataset) if max_frames is None else min(len(dataset), max_frames)
     memory = MemoryMonitor(sc.memory_sample_period_s)
+    memory.start()
     wall0, cpu0 = time.perf_counter(), time.process_time()
 
     def write(finished: bool, interrupted: bool) -> tuple[RunTrajectories, dict[str, Any]]:
-        memory.maybe_sample()
         info = timing(system, time.perf_counter() - wall0, time.process_time() - cpu0, memory)
         return write_outputs(run_dir, system, info, finished, interrupted), info
 
-    limit_arenas(sc.malloc_arenas)
+    tune_heap(sc.malloc_arenas, sc.malloc_mmap_threshold_kb)
     threads = None if sc.sequential else StageThreads(system, sc.queue_size)
     columns = (
         TextColumn("run"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[info]}"),
@@ -87,7 +87,6 @@ def run_pipeline(
                 bar.update(
                     task, completed=done, info=f"KF {system.vio.keyframes} loops {len(lc.loops)}"
                 )
-                memory.maybe_sample()
                 if time.perf_counter() - last_checkpoint > sc.checkpoint_period_s:
                     write(finished=False, interrupted=False)
                     release_free_memory()
@@ -110,5 +109,7 @@ def run_pipeline(
         with contextlib.suppress(Exception) if not interrupted else contextlib.nullcontext():
             write(finished=False, interrupted=interrupted)
         raise
+    finally:
+        memory.stop()
     system.close()
     return RunResult(run_dir, trajs, info, metrics, system.notes)
