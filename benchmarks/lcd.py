@@ -164,7 +164,7 @@ def main() -> None:
         help="keep generated datasets here (default: a temporary folder)",
     )
     args = parser.parse_args()
-    console = Console()
+    console = Console(width=160)
     table = Table(title="Loop-closure detection vs ground-truth overlap")
     for col in (
         "sequence",

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from chimera.geometry import invert_pose, rotation_angle
-from chimera.lcd import LoopClosureDetector, Vocabulary
+from chimera.lcd import LoopClosureConfig, LoopClosureDetector, Vocabulary
 from chimera.lcd.vocabulary import orb_descriptors
 
 
@@ -40,6 +40,24 @@ def test_verified_relative_pose_matches_ground_truth(micro) -> None:
     assert loop.stereo_inliers >= 100
     sigma = np.sqrt(np.diag(loop.covariance))
     assert np.all(sigma > 0) and np.all(sigma[3:] < 0.02)
+
+
+def test_a_loop_located_worse_than_the_bound_is_rejected(micro) -> None:
+    ds, rig = micro
+    fa, fb = ds.frame(40), ds.frame(90)
+    imgs = [(rig.rectify_left(f.left), rig.rectify_right(f.right)) for f in (fa, fb)]
+    voc = Vocabulary.train(orb_descriptors([i[0] for i in imgs]), branching=8, depth=2)
+
+    def verify(config: LoopClosureConfig) -> tuple[object, int]:
+        det = LoopClosureDetector(rig, voc, config)
+        ea = det._describe(0, fa.t, *imgs[0])
+        eb = det._describe(1, fb.t, *imgs[1])
+        return det._verify(eb, ea, score=1.0), det.stats.rejected_uncertain
+
+    loop, rejected = verify(LoopClosureConfig())
+    assert loop is not None and rejected == 0
+    sigma = float(np.sqrt(np.linalg.eigvalsh(loop.covariance[3:, 3:]).max()))
+    assert verify(LoopClosureConfig(max_translation_sigma_m=0.5 * sigma)) == (None, 1)
 
 
 def test_unrelated_views_are_rejected(micro) -> None:

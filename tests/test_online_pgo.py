@@ -28,7 +28,10 @@ def test_true_loops_fix_drift_and_false_cluster_is_rejected() -> None:
     n = 120
     gt = _circle(n)
     vio = _drifting_odometry(gt, rng)
-    pg = OnlinePoseGraph(OnlinePgoConfig(min_loop_spacing=0))
+    # this odometry drifts 0.17 degrees and 9 mm per keyframe, far more than the VIO the
+    # defaults assume: the graph is told so
+    config = OnlinePgoConfig(min_loop_spacing=0, odometry_sigma_t=0.02, odometry_sigma_r=0.005)
+    pg = OnlinePoseGraph(config)
     for k in range(n):
         pg.add_keyframe(k, 0.2 * k, vio[k])
     cov = np.diag([1e-4] * 3 + [1e-3] * 3)
@@ -60,7 +63,7 @@ def test_new_keyframes_follow_the_last_correction() -> None:
     pg.optimize()
     pg.add_keyframe(30, 30.0, gt[30] @ shift)
     T = pg.trajectory().poses[30]
-    np.testing.assert_allclose(T, pg.map_from_odometry() @ gt[30] @ shift)
+    np.testing.assert_allclose(T, pg.map_from_odometry() @ gt[30] @ shift, atol=1e-12)
     g = pg.graph()
     assert g.num_poses == 31 and g.num_edges == 31
 

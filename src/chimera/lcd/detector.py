@@ -5,8 +5,9 @@ match needs no images), a TF-IDF bag of words queried against keyframes older th
 window. Candidates pass, in order: a score normalized by the similarity to the previous keyframe
 (how alike two views of one place look *here*), island grouping of neighbouring hits (the best
 island's best entry, not the global best hit as Kimera takes), temporal consistency over several
-consecutive queries, 5-point essential RANSAC, and stereo 3D-3D RANSAC whose rotation must agree
-with the 5-point one. Precision is what matters: each test can only reject.
+consecutive queries, 5-point essential RANSAC, stereo 3D-3D RANSAC whose rotation must agree
+with the 5-point one, and a bound on the uncertainty of the loop's translation (few, distant
+inliers locate a loop poorly). Precision is what matters: each test can only reject.
 
 A keyframe that closes a verified loop to a view taken from about the same pose is not stored:
 its place is in the database already, so the database grows with the space explored rather than
@@ -50,6 +51,9 @@ class LoopClosureConfig(Section):
     stereo_threshold: float = 7.8  # chi2(3) at 95 %
     min_stereo_inliers: int = 20
     max_rotation_disagreement_deg: float = 3.0
+    # a loop located worse than this (1-sigma, largest axis) is not worth the risk: the few
+    # distant stereo points that pass the tests can leave it off by several sigma
+    max_translation_sigma_m: float = 0.2
     pixel_sigma: float = 1.0
     min_depth_m: float = 0.3
     max_depth_m: float = 12.0
@@ -92,6 +96,7 @@ class LcdStats:
     verified: int = 0
     rejected_mono: int = 0
     rejected_stereo: int = 0
+    rejected_uncertain: int = 0
     places: int = 0  # keyframes stored in the database
     timing_ms: list[float] = field(default_factory=list)
 
@@ -297,13 +302,17 @@ class LoopClosureDetector:
             cov_cam = np.linalg.inv(info_cam)
         except np.linalg.LinAlgError:
             return None
+        cov = Ad @ cov_cam @ Ad.T
+        if np.sqrt(max(np.linalg.eigvalsh(cov[3:, 3:]).max(), 0.0)) > c.max_translation_sigma_m:
+            self.stats.rejected_uncertain += 1
+            return None
         return LoopClosure(
             query_id=query.kf_id,
             match_id=match.kf_id,
             query_stamp=query.stamp,
             match_stamp=match.stamp,
             T_match_query=T_body,
-            covariance=Ad @ cov_cam @ Ad.T,
+            covariance=cov,
             score=score,
             mono_inliers=int(mono.inliers.sum()),
             stereo_inliers=int(inl.sum()),

@@ -28,8 +28,12 @@ _RT_TO_TR = np.array([3, 4, 5, 0, 1, 2])  # tangent (rotation, translation) -> g
 
 class OnlinePgoConfig(Section):
     robust: Literal["none", "pcm", "gnc", "pcm+gnc"] = "pcm+gnc"
-    odometry_sigma_t: float = Field(0.02, gt=0.0)  # metres per keyframe edge
-    odometry_sigma_r: float = Field(0.005, gt=0.0)  # radians per keyframe edge
+    # per keyframe edge: set them to the odometry's drift. Our VIO drifts ~1 mm and well under
+    # 0.1 degree between keyframes; looser odometry lets the loops' few-cm errors into the
+    # trajectory (40 s room: PGO ATE 1.07 cm with 2 cm / 0.005 rad, 0.56 cm with these, VIO
+    # 0.76 cm), tighter makes PCM reject true loops after a drift the sigmas do not allow
+    odometry_sigma_t: float = Field(0.005, gt=0.0)  # metres
+    odometry_sigma_r: float = Field(0.002, gt=0.0)  # radians
     loop_min_sigma_t: float = Field(0.02, gt=0.0)  # floor on a loop's reported uncertainty
     loop_min_sigma_r: float = Field(0.005, gt=0.0)
     min_loop_spacing: int = Field(
