@@ -103,9 +103,6 @@ class VioStage:
         self.imu_states = 0
         self.keyframes = 0
 
-    def handle(self, frame: StereoFrame) -> tuple[State, KeyframePacket | None]:
-        return self.complete(self.track(frame))
-
     def track(self, frame: StereoFrame) -> TrackedFrame:
         t0 = time.perf_counter()
         result = self.pipeline.track(frame)
