@@ -7,9 +7,9 @@ Queues block when full (back-pressure), so no frame or keyframe is ever dropped.
 runs ahead of the backend by up to a queue of frames and predicts with the newest estimate the
 backend has published (for KLT rotation priors, IMU-rate states, the start of initialization),
 so a threaded run's VIO differs slightly from the sequential one, which always predicts from the
-estimate of the previous keyframe. The stages spend their time in OpenCV, numba and GTSAM, much
-of which releases the GIL (GTSAM's Python bindings do not). The first error in any thread stops
-all of them and is re-raised by :meth:`StageThreads.close`.
+estimate of the previous keyframe. The stages spend their time in OpenCV, numba and GTSAM:
+OpenCV and our numba kernels (``nogil=True``) release the GIL, GTSAM's Python bindings do not.
+The first error in any thread stops all of them and is re-raised by :meth:`StageThreads.close`.
 """
 
 from __future__ import annotations

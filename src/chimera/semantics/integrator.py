@@ -50,7 +50,7 @@ class FrameStats:
     cpu_seconds: float  # this thread's CPU time: the one-core cost, whatever else runs
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _voxel_key(p: np.ndarray, inv_vs: float) -> int:
     return pack_key(
         int(np.floor(p[0] * inv_vs)), int(np.floor(p[1] * inv_vs)), int(np.floor(p[2] * inv_vs))
@@ -81,7 +81,7 @@ def _pixel_point(depth, rays, R, t, v, u, min_range, max_range, pw):
     return kind, zc
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _bundle_points(
     depth, rays, labels, class_of_id, intensity, R, t, voxel_size, min_range, max_range,
     const_weight, bundle, num_classes,
@@ -189,7 +189,7 @@ def _bundle_points(
     return spt, sw, sint, shist, cpt, cw, n_valid
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _band_block_keys(points, origin, truncation, voxel_size, block_size):
     """Packed keys of the blocks touched by each point's truncation band (with duplicates)."""
     n = points.shape[0]
@@ -252,7 +252,7 @@ def _dda_axis(t_next):
     return 1 if t_next[1] < t_next[2] else 2
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _cast_rays(
     points, weights, intens, hists, clearing, clear_weights, origin, carve,
     hkeys, hslots, tsdf, weight, intensity, intensity_weight, label_prob, label_count,

@@ -46,7 +46,7 @@ def class_index_table(label_ids: np.ndarray) -> np.ndarray:
 MAX_LOG_FACTOR = 600.0
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def likelihood_factors(counts: np.ndarray, gain: float) -> np.ndarray:
     """Per-class likelihood ratio ``exp(gain * n_c)`` (K,) of a label histogram; 1 if unobserved."""
     out = np.ones(counts.shape[0])
@@ -75,7 +75,7 @@ def fuse_factors(prob: np.ndarray, factors: np.ndarray, floor: float) -> None:
         prob[c] = v if v > floor else floor
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def fuse_histogram(prob: np.ndarray, counts: np.ndarray, gain: float, floor: float) -> None:
     """In-place Bayesian update of a voxel's class probabilities (K,) by a label histogram (K,)."""
     fuse_factors(prob, likelihood_factors(counts, gain), floor)

@@ -38,7 +38,7 @@ class Mesh:
         return float(0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1).sum())
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _padded_block(hkeys, hslots, tsdf, weight, bc, block_size):
     """(B+1)^3 TSDF and weight of a block plus the first layer of its +x/+y/+z neighbours."""
     b = block_size
@@ -60,7 +60,7 @@ def _padded_block(hkeys, hslots, tsdf, weight, bc, block_size):
     return vol, wvol
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _locate(hkeys, hslots, idx, block_size):
     """Slot and local index of global voxel indices (N, 3); slot -1 when the block is absent."""
     n = idx.shape[0]

@@ -32,7 +32,7 @@ def _hash(key: int, mask: int) -> int:
     return np.int64(h >> np.uint64(20)) & mask
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def hash_find(keys: np.ndarray, slots: np.ndarray, key: int) -> int:
     """Slot of ``key``, or -1 when the block does not exist."""
     mask = keys.shape[0] - 1
@@ -46,7 +46,7 @@ def hash_find(keys: np.ndarray, slots: np.ndarray, key: int) -> int:
         i = (i + 1) & mask
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _hash_insert_new(
     keys: np.ndarray, slots: np.ndarray, new_keys: np.ndarray, first_slot: int
 ) -> int:
@@ -69,7 +69,7 @@ def _hash_insert_new(
     return n
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _unpack_keys(keys: np.ndarray) -> np.ndarray:
     out = np.empty((keys.shape[0], 3), np.int32)
     for j in range(keys.shape[0]):

@@ -132,7 +132,7 @@ def stereo_covariances(J: np.ndarray, pixel_sigma: float) -> np.ndarray:
     return pixel_sigma**2 * J @ np.transpose(J, (0, 2, 1))
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _compatibility_counts(t: np.ndarray, cov: np.ndarray, threshold: float) -> np.ndarray:
     """counts[i] = #{j : (t_i - t_j)^T (S_i + S_j)^-1 (t_i - t_j) < threshold}, incl. i."""
     n = t.shape[0]

@@ -34,7 +34,7 @@ class StereoStatus(enum.IntEnum):
     OUT_OF_DEPTH_RANGE = 6
 
 
-@numba.njit(cache=True, fastmath=True)
+@numba.njit(cache=True, fastmath=True, nogil=True)
 def _sample_rows(img, x0, y0, n_rows, n_cols, out):
     """Bilinear samples img(x0 + c, y0 + r); the caller guarantees the support is inside img."""
     ix = int(np.floor(x0))
@@ -55,7 +55,7 @@ def _sample_rows(img, x0, y0, n_rows, n_cols, out):
             )
 
 
-@numba.njit(cache=True, fastmath=True)
+@numba.njit(cache=True, fastmath=True, nogil=True)
 def _zncc_scan(patch, strip, n_disp, scores):
     """scores[k] = ZNCC(patch, strip[:, k:k+w]); patch must already be zero-mean, unit-norm.
 
@@ -88,7 +88,7 @@ def _zncc_scan(patch, strip, n_disp, scores):
         scores[k] = cross / np.sqrt(var) if var > 1e-6 * n else 0.0
 
 
-@numba.njit(cache=True, fastmath=True)
+@numba.njit(cache=True, fastmath=True, nogil=True)
 def _normalise(patch, min_std):
     """Zero-mean, unit-norm in place; returns False for a textureless patch."""
     h, w = patch.shape
@@ -108,7 +108,7 @@ def _normalise(patch, min_std):
     return True
 
 
-@numba.njit(cache=True, fastmath=True)
+@numba.njit(cache=True, fastmath=True, nogil=True)
 def _best_peak(scores, lo, hi):
     """Index of the maximum in scores[lo:hi+1] and the best other local maximum's score."""
     best = lo
@@ -126,7 +126,7 @@ def _best_peak(scores, lo, hi):
     return best, second
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _match_kernel(
     left,
     right,
