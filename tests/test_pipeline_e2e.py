@@ -72,6 +72,7 @@ def test_sequential_run_metrics_and_rates_are_plausible(sequential_run) -> None:
     assert m["vio"]["rpe"]["pairs"] >= 1
     assert m["map"]["accuracy_rmse"] < 0.08 and m["map"]["precision"] > 0.7
     assert m["map"]["miou"] > 0.6 and m["map"]["semantic_accuracy"] > 0.8
+    assert m["performance"]["peak_rss_mb"] > 50 and "rss_growth_after_warmup_mb" in m["performance"]
     t = json.loads((d / "timing.json").read_text())
     rates = t["output_rates_hz"]
     assert 150 < rates["imu_state"] <= 201 and 19 < rates["frame_state"] <= 21

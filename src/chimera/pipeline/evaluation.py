@@ -59,6 +59,7 @@ def evaluate_run(
         "real_time_factor": timing_info["real_time_factor"],
         "real_time_factor_cpu": timing_info["real_time_factor_cpu"],
         "peak_rss_mb": timing_info["memory"]["peak_rss_mb"],
+        "rss_growth_after_warmup_mb": timing_info["memory"]["rss_growth_after_warmup_mb"],
         "sequence_duration_s": timing_info["sequence_duration_s"],
         "total_wall_s": timing_info["total_wall_s"],
     }
