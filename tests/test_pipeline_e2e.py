@@ -88,6 +88,15 @@ def test_sequential_run_metrics_and_rates_are_plausible(sequential_run) -> None:
     assert (d / "report.html").read_text().count("data:image/png;base64,") == 5
 
 
+def test_sequential_runs_are_deterministic(room: Path, sequential_run, tmp_path: Path) -> None:
+    cfg = default_config()
+    cfg.system.sequential = True
+    run_pipeline(EurocDataset.open(room), cfg, tmp_path, progress=False)
+    for name in ("trajectory.tum", "trajectory_imu.tum", "trajectory_pgo.tum", "pose_graph.g2o",
+                 "mesh_local.ply", "semantic_mesh.ply"):  # fmt: skip
+        assert (tmp_path / name).read_bytes() == (sequential_run.run_dir / name).read_bytes(), name
+
+
 def test_threaded_run_tracks_as_well_as_the_sequential_one(
     room: Path, sequential_run, tmp_path: Path
 ) -> None:
