@@ -32,10 +32,10 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from chimera.geometry import invert_pose, so3_exp
+from chimera.core.geometry import invert_pose, so3_exp
 from chimera.vio.camera import StereoRig
+from chimera.vio.config import FrontendConfig
 from chimera.vio.frontend import FrontendOutput, StereoFrontend, TrackingStatus
-from chimera.vio.frontend_config import FrontendConfig
 from chimera.vio.stereo_matching import match_stereo
 from tables import print_table
 

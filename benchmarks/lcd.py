@@ -23,8 +23,8 @@ import numpy as np
 from rich.console import Console
 from rich.table import Table
 
+from chimera.core.geometry import invert_pose, rotation_angle
 from chimera.datasets import generate
-from chimera.geometry import invert_pose, rotation_angle
 from chimera.io.euroc import EurocDataset
 from chimera.lcd import LoopClosureConfig, LoopClosureDetector, default_vocabulary
 from chimera.vio.camera import StereoRig
@@ -121,7 +121,7 @@ def evaluate(path: Path, vocabulary: str, skip_revisited: bool = True) -> dict[s
 def _false_loops_after_pcm(body_gt, stamps, loops, correct_pairs) -> int:
     """Feed the loops to the online PCM+GNC pose graph over drifting odometry (ground truth with
     a 0.2 %/keyframe yaw bias and noise, VIO-like) and count the wrong loops it accepts."""
-    from chimera.geometry import make_pose, so3_exp
+    from chimera.core.geometry import make_pose, so3_exp
     from chimera.pgo.online import OnlinePoseGraph
 
     rng = np.random.default_rng(0)

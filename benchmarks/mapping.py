@@ -248,8 +248,8 @@ def aligned_estimate(gt, path: Path):
 
     The estimate lives in its own world frame; the map is scored in the ground-truth frame.
     """
+    from chimera.core.trajectory import Trajectory
     from chimera.eval.trajectory_metrics import ate
-    from chimera.io.trajectory import Trajectory
     from chimera.io.tum import read_tum
 
     est = read_tum(path)

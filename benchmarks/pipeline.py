@@ -33,7 +33,7 @@ from typing import Any
 from chimera.datasets import generate
 from chimera.eval import ate
 from chimera.io.euroc import EurocDataset
-from chimera.pipeline import default_config, run_pipeline
+from chimera.system import ChimeraConfig, run_pipeline
 from chimera.vio import run_vio
 from tables import print_table
 
@@ -72,7 +72,7 @@ def vio_baseline(ds: EurocDataset) -> dict[str, str]:
 
 
 def pipeline_run(ds: EurocDataset, mode: str, mapping: bool, out: Path) -> tuple[dict, dict]:
-    cfg = default_config()
+    cfg = ChimeraConfig()
     cfg.system.sequential = mode == "sequential"
     cfg.system.mapping = mapping
     res = run_pipeline(ds, cfg, out, progress=False)
@@ -114,7 +114,7 @@ def main() -> None:
         ds = EurocDataset.open(path)
         if i == 0:  # compile the numba kernels and load the vocabulary outside the timings
             with tempfile.TemporaryDirectory() as tmp:
-                run_pipeline(ds, default_config(), Path(tmp), progress=False, max_frames=60)
+                run_pipeline(ds, ChimeraConfig(), Path(tmp), progress=False, max_frames=60)
         rows.append({"sequence": name, "run": "VIO only (baseline)", **vio_baseline(ds)})
         for mode in args.modes:
             with tempfile.TemporaryDirectory() as tmp:

@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from chimera.geometry import rotation_angle
+from chimera.core.geometry import rotation_angle
 from chimera.gnc import register
 from chimera.io.ply import read_ply
 

@@ -26,8 +26,9 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from chimera.core.pose_graph import PoseGraph
 from chimera.gnc import weighted_umeyama
-from chimera.io.g2o import PoseGraph, read_g2o
+from chimera.io.g2o import read_g2o
 from chimera.pgo import PcmConfig, robust_pgo
 from chimera.pgo.outliers import make_outlier_graph, outlier_loops
 from chimera.pgo.robust import build_pcm, classify_edges, dead_reckoning, optimize_lm

@@ -33,10 +33,10 @@ from pathlib import Path
 import gtsam
 import numpy as np
 
+from chimera.core.trajectory import Trajectory
 from chimera.eval import ate, rpe
 from chimera.io.euroc import EurocDataset
-from chimera.io.trajectory import Trajectory
-from chimera.vio import NavEstimate, Pipeline, VioConfig
+from chimera.vio import NavEstimate, StereoVio, VioConfig
 from tables import print_table
 
 REPO = Path(__file__).resolve().parents[1]
@@ -67,7 +67,7 @@ class Run:
 
 
 def run_vio(ds: EurocDataset, cfg: VioConfig, start: int) -> Run:
-    pipe = Pipeline.from_dataset(ds, cfg)
+    pipe = StereoVio.from_dataset(ds, cfg)
     out = Run()
     n = len(ds) - start
     rss_half = None

@@ -9,10 +9,11 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
-from chimera.geometry import so3_exp
+from chimera.core.geometry import so3_exp
 from chimera.io.sensor_yaml import ImuCalibration
-from chimera.vio.backend import BackendConfig, KeyframeMeasurements, NavEstimate, VioBackend
-from chimera.vio.imu import ImuBuffer, ImuConfig, ImuNoise
+from chimera.vio.backend import KeyframeMeasurements, NavEstimate, VioBackend
+from chimera.vio.config import BackendConfig, ImuConfig
+from chimera.vio.imu import ImuBuffer, ImuNoise
 
 G = np.array([0.0, 0.0, -9.81])
 DT_NS = 5_000_000  # 200 Hz

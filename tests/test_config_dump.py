@@ -11,25 +11,16 @@ import yaml
 from pydantic import BaseModel
 from typer.testing import CliRunner
 
-from chimera import pipeline_config
 from chimera.cli import app, main
-from chimera.config import Section
 from chimera.errors import ConfigError
-from chimera.pipeline_config import (
-    default_pipeline_config,
-    load_pipeline_config,
-    missing_sections,
-    pipeline_config_model,
-)
+from chimera.system.config import ChimeraConfig, load_config
 
 
 def a_leaf() -> tuple[list[str], Any]:
-    """The path to some scalar setting and its default (whichever stages exist today)."""
-    node: BaseModel = default_pipeline_config()
+    """The path to the first scalar setting and its default."""
+    node: BaseModel = ChimeraConfig()
     path: list[str] = []
     while isinstance(node, BaseModel):
-        if not type(node).model_fields:
-            pytest.skip("no stage has a config section yet")
         path.append(next(iter(type(node).model_fields)))
         node = getattr(node, path[-1])
     return path, node
@@ -42,8 +33,8 @@ def nested(path: list[str], value: Any) -> dict[str, Any]:
 def test_dump_round_trips_to_the_defaults(tmp_path: Path) -> None:
     res = CliRunner().invoke(app, ["config", "dump", str(tmp_path / "c.yaml")])
     assert res.exit_code == 0, res.output
-    loaded = load_pipeline_config(tmp_path / "c.yaml")
-    assert loaded == default_pipeline_config()
+    loaded = load_config(tmp_path / "c.yaml")
+    assert loaded == ChimeraConfig()
     stdout = CliRunner().invoke(app, ["config", "dump"]).stdout
     assert yaml.safe_load(stdout) == yaml.safe_load((tmp_path / "c.yaml").read_text())
 
@@ -52,14 +43,14 @@ def test_override_and_typo(tmp_path: Path) -> None:
     keys, value = a_leaf()
     path = tmp_path / "c.yaml"
     path.write_text(yaml.safe_dump(nested(keys, value)))
-    assert load_pipeline_config(path) == default_pipeline_config()
+    assert load_config(path) == ChimeraConfig()
     typo = [*keys[:-1], keys[-1] + "_typo"]
     path.write_text(yaml.safe_dump(nested(typo, value)))
     with pytest.raises(ConfigError, match=re.escape(".".join(typo)) + ": unknown key"):
-        load_pipeline_config(path)
+        load_config(path)
     path.write_text("no_such_stage: {}\n")
     with pytest.raises(ConfigError, match="no_such_stage: unknown key"):
-        load_pipeline_config(path)
+        load_config(path)
 
 
 def test_cli_check_reports_bad_keys_as_one_line(tmp_path: Path, capsys) -> None:
@@ -72,25 +63,7 @@ def test_cli_check_reports_bad_keys_as_one_line(tmp_path: Path, capsys) -> None:
     assert "no_such_stage: unknown key" in err and "Traceback" not in err
 
 
-class _NotASection:
-    pass
-
-
-def test_registry_skips_unwritten_stages_but_not_broken_ones(monkeypatch) -> None:
-    monkeypatch.setattr(
-        pipeline_config,
-        "SECTIONS",
-        (("later", "chimera.no_such_stage.config", "LaterConfig"),),
-    )
-    pipeline_config_model.cache_clear()
-    try:
-        assert pipeline_config_model().model_fields == {}
-        assert missing_sections() == ["later (chimera.no_such_stage.config.LaterConfig)"]
-        monkeypatch.setattr(pipeline_config, "SECTIONS", (("x", __name__, "_NotASection"),))
-        pipeline_config_model.cache_clear()
-        with pytest.raises(TypeError, match=r"not a chimera\.config\.Section"):
-            pipeline_config_model()
-    finally:
-        monkeypatch.undo()
-        pipeline_config_model.cache_clear()
-    assert issubclass(pipeline_config_model(), Section)
+def test_old_vio_pipeline_key_is_read_as_incidents(tmp_path: Path) -> None:
+    path = tmp_path / "old.yaml"
+    path.write_text("vio:\n  pipeline:\n    max_init_wait_s: 7.5\n")
+    assert load_config(path).vio.incidents.max_init_wait_s == 7.5

@@ -11,9 +11,10 @@ import pytest
 from typer.testing import CliRunner
 
 from chimera.cli import app
+from chimera.core.geometry import make_pose, so3_exp
+from chimera.core.trajectory import Trajectory
 from chimera.eval import ate, evaluate_trajectory, perturb_trajectory, rpe
-from chimera.geometry import make_pose, so3_exp
-from chimera.io import Trajectory, read_tum
+from chimera.io import read_tum
 
 QUIET = {
     "position_walk": 0.0,

@@ -8,10 +8,10 @@ from pathlib import Path
 
 import numpy as np
 
+from chimera.core.geometry import make_pose, so3_exp
+from chimera.core.trajectory import Trajectory
 from chimera.eval import ate, evaluate_map, perturb_trajectory, rpe
 from chimera.eval.report import write_report
-from chimera.geometry import make_pose, so3_exp
-from chimera.io import Trajectory
 
 
 def test_report_markdown_and_html(tmp_path: Path) -> None:

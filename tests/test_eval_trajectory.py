@@ -13,10 +13,11 @@ import pytest
 from typer.testing import CliRunner
 
 from chimera.cli import app, main
+from chimera.core.geometry import make_pose, rotation_angle, so3_exp
+from chimera.core.trajectory import Trajectory
 from chimera.errors import ChimeraError, DataError
 from chimera.eval import ate, load_trajectory, rpe
-from chimera.geometry import make_pose, rotation_angle, so3_exp
-from chimera.io import Trajectory, read_tum, write_tum
+from chimera.io import read_tum, write_tum
 
 
 def synthetic_gt(seconds: float = 30.0, rate: float = 20.0) -> Trajectory:

@@ -9,11 +9,11 @@ import cv2
 import numpy as np
 import pytest
 
+from chimera.core.geometry import invert_pose, rotation_angle, so3_exp
 from chimera.errors import DataError
-from chimera.geometry import invert_pose, rotation_angle, so3_exp
 from chimera.vio.camera import StereoRig
+from chimera.vio.config import FrontendConfig
 from chimera.vio.frontend import FrontendOutput, StereoFrontend, TrackingStatus
-from chimera.vio.frontend_config import FrontendConfig
 
 SCALE = 0.5  # half-resolution EuRoC rig keeps rendering fast
 HALF_RES = FrontendConfig(max_features=200, min_distance_px=10, klt_window=15, klt_max_level=2)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from chimera.geometry import so3_exp
+from chimera.core.geometry import so3_exp
 from chimera.vio.feature_tracking import KltTracker, detect_features, predict_with_rotation
 from test_stereo_matching import _texture, _u8
 

@@ -8,8 +8,9 @@ import numpy as np
 import pytest
 from tests.conftest import SHARED_DATA
 
+from chimera.core.pose_graph import PoseGraph
 from chimera.errors import DataError
-from chimera.io import PoseGraph, read_g2o, write_g2o
+from chimera.io import read_g2o, write_g2o
 from chimera.io.g2o import spanning_tree_estimate
 
 SE3_INFO = "10 0 0 0 0 0 10 0 0 0 0 10 0 0 0 400 0 0 400 0 400"

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from chimera.geometry import rotation_angle, so3_exp
+from chimera.core.geometry import rotation_angle, so3_exp
 from chimera.gnc import (
     gm_weights,
     gnc,

@@ -6,7 +6,7 @@ from __future__ import annotations
 import gtsam
 import numpy as np
 
-from chimera.geometry import so3_log
+from chimera.core.geometry import so3_log
 from chimera.vio.imu import ImuBuffer, gyro_rotation
 from test_backend import BIAS, euroc_imu, simulate
 

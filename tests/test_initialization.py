@@ -5,11 +5,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from chimera.geometry import quat_wxyz_to_matrix, rotation_angle
+from chimera.core.geometry import quat_wxyz_to_matrix, rotation_angle
 from chimera.io.euroc import read_euroc_ground_truth, read_euroc_imu
+from chimera.vio.config import InitConfig
 from chimera.vio.imu import ImuBuffer
 from chimera.vio.initialization import (
-    InitConfig,
     VisualInertialAligner,
     gravity_aligned_rotation,
     is_still,

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from chimera.geometry import invert_pose, rotation_angle
+from chimera.core.geometry import invert_pose, rotation_angle
 
 
 @pytest.fixture(scope="module")

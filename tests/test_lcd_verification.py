@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from chimera.geometry import invert_pose, rotation_angle
+from chimera.core.geometry import invert_pose, rotation_angle
 from chimera.lcd import LoopClosureConfig, LoopClosureDetector, Vocabulary
 from chimera.lcd.vocabulary import orb_descriptors
 

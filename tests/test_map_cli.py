@@ -11,9 +11,9 @@ import pytest
 from typer.testing import CliRunner
 
 from chimera.cli import app
-from chimera.geometry import matrix_to_quat_wxyz
+from chimera.core.geometry import matrix_to_quat_wxyz
+from chimera.core.trajectory import Trajectory
 from chimera.io.ply import read_ply
-from chimera.io.trajectory import Trajectory
 from chimera.io.tum import write_tum
 from semantics_scenes import box_distance, look_at, render_box_inside
 from tiny_euroc import CAM0_T_BS, D0, HEIGHT, K0, WIDTH, write_tiny_euroc

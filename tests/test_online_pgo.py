@@ -1,7 +1,8 @@
 import numpy as np
 
-from chimera.geometry import invert_pose, make_pose, so3_exp
-from chimera.pgo.online import OnlinePgoConfig, OnlinePoseGraph
+from chimera.core.geometry import invert_pose, make_pose, so3_exp
+from chimera.pgo.config import OnlinePgoConfig
+from chimera.pgo.online import OnlinePoseGraph
 
 
 def _circle(n: int, radius: float = 5.0) -> np.ndarray:

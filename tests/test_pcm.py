@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy.stats import chi2
 
-from chimera.geometry import so3_exp
+from chimera.core.geometry import so3_exp
 from chimera.io.g2o import read_g2o
 from chimera.pgo import Pcm, PcmConfig
 from chimera.pgo.outliers import make_outlier_graph
@@ -126,7 +126,7 @@ def test_odometry_must_be_consecutive():
 def test_robot_a_gnc_thresholds_like_kimera(shared_data, probability, weight_sum):
     """Kimera-RPGO: GNC at alpha 0.01 gives the 3 loops of robot_a weight 0, at 0.99 weight 1."""
     from chimera.pgo import RobustPgoConfig, robust_pgo
-    from chimera.pgo.robust import GncPgoConfig
+    from chimera.pgo.config import GncPgoConfig
 
     graph = read_g2o(shared_data("pose_graphs", "kimera_rpgo", "robot_a.g2o"))
     cfg = RobustPgoConfig(gnc=GncPgoConfig(inlier_probability=probability))

@@ -11,14 +11,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from chimera.core.geometry import invert_pose, make_pose, so3_exp
 from chimera.errors import ConfigError
-from chimera.geometry import invert_pose, make_pose, so3_exp
 from chimera.lcd import LoopClosure
-from chimera.pgo.online import OnlinePgoConfig, OnlinePoseGraph
-from chimera.pipeline import (
+from chimera.pgo.config import OnlinePgoConfig
+from chimera.pgo.online import OnlinePoseGraph
+from chimera.system import (
+    ChimeraConfig,
     StageThreads,
     create_run_folder,
-    default_config,
     load_config,
     save_config,
 )
@@ -27,7 +28,7 @@ from chimera.pipeline import (
 
 
 def test_config_has_a_section_per_stage_and_round_trips(tmp_path: Path) -> None:
-    cfg = default_config()
+    cfg = ChimeraConfig()
     assert set(type(cfg).model_fields) >= {
         "vio",
         "mesher",
@@ -197,7 +198,7 @@ def _drifting_circle() -> tuple[np.ndarray, list[np.ndarray]]:
 
 
 def _feed(stage, vio: list[np.ndarray], n: int) -> None:
-    from chimera.pipeline.stages import KeyframePacket
+    from chimera.system.stages import KeyframePacket
 
     img = np.zeros((4, 4), np.uint8)
     for k in range(n):
@@ -208,7 +209,7 @@ def _feed(stage, vio: list[np.ndarray], n: int) -> None:
 
 
 def test_background_pgo_never_blocks_detection_and_covers_every_loop() -> None:
-    from chimera.pipeline.stages import LoopClosureStage, SharedVisualizer
+    from chimera.system.stages import LoopClosureStage, SharedVisualizer
     from chimera.viz import NullVisualizer
 
     gt, vio = _drifting_circle()
@@ -224,7 +225,7 @@ def test_background_pgo_never_blocks_detection_and_covers_every_loop() -> None:
 
 
 def test_loop_closure_stage_throttles_pgo_and_flushes_at_the_end() -> None:
-    from chimera.pipeline.stages import LoopClosureStage, SharedVisualizer
+    from chimera.system.stages import LoopClosureStage, SharedVisualizer
     from chimera.viz import NullVisualizer
 
     gt, vio = _drifting_circle()
@@ -254,7 +255,7 @@ def test_loop_closure_stage_throttles_pgo_and_flushes_at_the_end() -> None:
 def test_heap_tuning_is_glibc_only_and_harmless() -> None:
     import platform
 
-    from chimera.pipeline.heap import release_free_memory, tune_heap
+    from chimera.system.heap import release_free_memory, tune_heap
 
     assert not tune_heap(0, 0)  # 0 keeps the C library's defaults
     if platform.system() == "Linux" and platform.libc_ver()[0] == "glibc":
@@ -263,7 +264,7 @@ def test_heap_tuning_is_glibc_only_and_harmless() -> None:
 
 
 def test_memory_monitor_samples_in_the_background() -> None:
-    from chimera.pipeline.outputs import MemoryMonitor
+    from chimera.system.outputs import MemoryMonitor
 
     monitor = MemoryMonitor(0.02)
     monitor.start()

@@ -14,7 +14,7 @@ from chimera.io.euroc import EurocDataset
 from chimera.io.g2o import read_g2o
 from chimera.io.ply import read_ply
 from chimera.io.tum import read_tum
-from chimera.pipeline import default_config, run_pipeline
+from chimera.system import ChimeraConfig, run_pipeline
 
 pytestmark = pytest.mark.slow
 
@@ -35,7 +35,7 @@ def room(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 @pytest.fixture(scope="session")
 def sequential_run(room: Path, tmp_path_factory: pytest.TempPathFactory):
-    cfg = default_config()
+    cfg = ChimeraConfig()
     cfg.system.sequential = True
     out = tmp_path_factory.mktemp("seq")
     return run_pipeline(EurocDataset.open(room), cfg, out, progress=False)
@@ -89,7 +89,7 @@ def test_sequential_run_metrics_and_rates_are_plausible(sequential_run) -> None:
 
 
 def test_sequential_runs_are_deterministic(room: Path, sequential_run, tmp_path: Path) -> None:
-    cfg = default_config()
+    cfg = ChimeraConfig()
     cfg.system.sequential = True
     run_pipeline(EurocDataset.open(room), cfg, tmp_path, progress=False)
     for name in ("trajectory.tum", "trajectory_imu.tum", "trajectory_pgo.tum", "pose_graph.g2o",
@@ -102,7 +102,7 @@ def test_threaded_run_tracks_as_well_as_the_sequential_one(
 ) -> None:
     """The frontend runs ahead of the backend in its own thread, predicting from the newest
     estimate published, so keyframes may differ by one or two; accuracy may not."""
-    res = run_pipeline(EurocDataset.open(room), default_config(), tmp_path, progress=False)
+    res = run_pipeline(EurocDataset.open(room), ChimeraConfig(), tmp_path, progress=False)
     assert res.timing["mode"] == "threaded"
     seq = read_tum(sequential_run.run_dir / "trajectory.tum")
     thr = read_tum(tmp_path / "trajectory.tum")
@@ -128,7 +128,7 @@ def test_interrupt_keeps_the_outputs_so_far(room: Path, tmp_path: Path, sequenti
         return frame(k)
 
     ds.frame = interrupting  # type: ignore[method-assign]
-    cfg = default_config()
+    cfg = ChimeraConfig()
     cfg.system.sequential = sequential
     with pytest.raises(KeyboardInterrupt):
         run_pipeline(ds, cfg, tmp_path, progress=False)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from chimera.geometry import rotation_angle, so3_exp
+from chimera.core.geometry import rotation_angle, so3_exp
 from chimera.vio.camera import StereoRig
 from chimera.vio.ransac import (
     mono_ransac_5point,

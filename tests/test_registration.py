@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from chimera.geometry import rotation_angle
+from chimera.core.geometry import rotation_angle
 from chimera.gnc import interval_voting, register, weighted_umeyama
 
 TEASER_CASES = [f"benchmark_{k}" for k in range(1, 7)]

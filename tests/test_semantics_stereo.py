@@ -5,7 +5,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from chimera.geometry import so3_exp
+from chimera.core.geometry import so3_exp
 from chimera.io.sensor_yaml import CameraCalibration
 from chimera.semantics import MappingConfig, StereoDepth, undistorted_rays
 

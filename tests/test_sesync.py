@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from chimera.core.pose_graph import PoseGraph
 from chimera.errors import DataError
-from chimera.io.g2o import PoseGraph
 from chimera.pgo import SESyncOptions, SESyncProblem, certify, sesync_objective, solve
 from chimera.pgo.sesync import stiefel
 from chimera.pgo.synthetic import synthetic_pose_graph
@@ -73,7 +73,7 @@ def test_certificate_rejects_a_non_optimal_estimate() -> None:
     graph, _, _ = synthetic_pose_graph(150, dim=3, rot_sigma=0.05, trans_sigma=0.1, seed=4)
     opt = solve(graph)
     rng = np.random.default_rng(1)
-    from chimera.geometry import so3_exp
+    from chimera.core.geometry import so3_exp
 
     R_bad = opt.rotations @ so3_exp(0.3 * rng.standard_normal((graph.num_poses, 3)))
     problem = SESyncProblem.from_graph(graph)

@@ -10,11 +10,11 @@ import numpy as np
 import pytest
 
 from chimera.cli import main
+from chimera.core.geometry import quat_wxyz_to_matrix
 from chimera.datasets import EUROC_CAM0, EUROC_CAM1, EUROC_IMU, generate, make_scene, render
 from chimera.datasets.generate import INFO_NAME
 from chimera.datasets.trajectory import make_trajectory
 from chimera.errors import ConfigError
-from chimera.geometry import quat_wxyz_to_matrix
 from chimera.io.euroc import EurocDataset
 
 SCALE = 0.25

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from chimera.core.geometry import so3_exp, so3_log
 from chimera.datasets import (
     EUROC_CAM0,
     EUROC_IMU,
@@ -13,7 +14,6 @@ from chimera.datasets import (
     make_trajectory,
     simulate_imu,
 )
-from chimera.geometry import so3_exp, so3_log
 
 
 @pytest.fixture(scope="module", params=["room", "warehouse"])

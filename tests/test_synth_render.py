@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
+from chimera.core.geometry import make_pose
 from chimera.datasets import (
     EUROC_CAM0,
     EUROC_CAM1,
@@ -17,7 +18,6 @@ from chimera.datasets import (
     render,
     scene_from_boxes,
 )
-from chimera.geometry import make_pose
 
 SMALL = EUROC_CAM0.scaled(0.25)
 # cam0 looking along +x with its image x axis along -y and image y axis down (-z).

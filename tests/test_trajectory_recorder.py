@@ -7,10 +7,10 @@ import threading
 import numpy as np
 import pytest
 
-from chimera.geometry import make_pose
-from chimera.io.trajectory import Trajectory, TrajectoryRecorder
-from chimera.vio.pipeline import State, Status
+from chimera.core.geometry import make_pose
+from chimera.core.trajectory import Trajectory, TrajectoryRecorder
 from chimera.vio.recording import StateRecorder
+from chimera.vio.stereo_vio import State, Status
 
 
 def random_poses(n: int, rng: np.random.Generator) -> np.ndarray:

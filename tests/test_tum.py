@@ -8,8 +8,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from chimera.core.trajectory import Trajectory
 from chimera.errors import DataError
-from chimera.io import Trajectory, read_tum, write_tum
+from chimera.io import read_tum, write_tum
 
 
 def _random_trajectory(n: int = 50, seed: int = 1) -> Trajectory:

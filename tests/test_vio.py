@@ -12,6 +12,7 @@ from functools import cached_property
 import numpy as np
 import pytest
 
+from chimera.core.trajectory import Trajectory
 from chimera.datasets import (
     EUROC_CAM0,
     EUROC_CAM1,
@@ -22,8 +23,7 @@ from chimera.datasets import (
     simulate_imu,
 )
 from chimera.io.sensor_yaml import ImuCalibration
-from chimera.io.trajectory import Trajectory
-from chimera.vio import Pipeline, State, StereoRig, VioConfig
+from chimera.vio import State, StereoRig, StereoVio, VioConfig
 
 SCALE = 0.5
 FRAME_EVERY = 10  # 200 Hz IMU, 20 Hz cameras
@@ -144,7 +144,7 @@ def umeyama_ate(gt: np.ndarray, est: np.ndarray) -> float:
 
 
 def run(seq: SynthSequence, frames: list[SynthFrame], config: VioConfig | None = None):
-    pipe = Pipeline(seq.rig, seq.imu_cal, config or VioConfig())
+    pipe = StereoVio(seq.rig, seq.imu_cal, config or VioConfig())
     est, idx = [], []
     for _j, f in enumerate(frames):
         s = pipe.process(f)
@@ -175,7 +175,7 @@ def test_end_to_end_on_a_short_synthetic_sequence(room):
 def test_frontend_and_backend_steps_in_two_threads(room):
     """Kimera's split: ``track`` in one thread, ``estimate`` in another, joined by a queue; the
     frontend then predicts from whatever estimate the backend has published so far."""
-    pipe = Pipeline(room.rig, room.imu_cal, VioConfig())
+    pipe = StereoVio(room.rig, room.imu_cal, VioConfig())
     jobs: queue.Queue = queue.Queue(4)
     threads: set[int] = set()
 

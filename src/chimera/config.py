@@ -68,3 +68,30 @@ def dump_yaml(config: BaseModel, path: str | Path) -> None:
     from chimera.io.atomic import atomic_write_text
 
     atomic_write_text(path, yaml.safe_dump(config.model_dump(mode="json"), sort_keys=False))
+
+
+def save_commented(config: BaseModel, path: str | Path) -> None:
+    """Write ``config`` as commented YAML (atomically); it loads back to an equal config."""
+    from chimera.io.atomic import atomic_write_text
+
+    atomic_write_text(path, commented_yaml(config))
+
+
+def commented_yaml(config: BaseModel) -> str:
+    """YAML of ``config`` with every field's description as a comment above its key."""
+    lines: list[str] = []
+    _emit(config, config.model_dump(mode="json"), 0, lines)
+    return "\n".join(lines) + "\n" if lines else "{}\n"
+
+
+def _emit(model: BaseModel, data: dict[str, Any], depth: int, lines: list[str]) -> None:
+    pad = "  " * depth
+    for name, info in type(model).model_fields.items():
+        lines += [f"{pad}# {c.strip()}" for c in (info.description or "").strip().splitlines()]
+        value = getattr(model, name)
+        if isinstance(value, BaseModel) and type(value).model_fields:
+            lines.append(f"{pad}{name}:")
+            _emit(value, data[name], depth + 1, lines)
+        else:
+            text = yaml.safe_dump(data[name], default_flow_style=True, width=1 << 30).strip()
+            lines.append(f"{pad}{name}: {text.removesuffix('...').strip()}")

@@ -19,29 +19,22 @@ def dump(
     ),
 ) -> None:
     """Write the default configuration of every stage as YAML."""
-    from chimera.pipeline_config import (
-        commented_yaml,
-        default_pipeline_config,
-        missing_sections,
-        save_pipeline_config,
-    )
+    from chimera.config import commented_yaml
+    from chimera.system.config import ChimeraConfig, save_config
 
-    config = default_pipeline_config()
+    config = ChimeraConfig()
     if file is None:
         typer.echo(commented_yaml(config), nl=False)
     else:
-        save_pipeline_config(config, file)
+        save_config(config, file)
         console.print(f"wrote {file}")
-    missing = missing_sections()
-    if missing:
-        console.print(f"note: not available yet, so not included: {', '.join(missing)}")
 
 
 @config_app.command(epilog="Example: [bold]chimera config check my_config.yaml[/]")
 def check(file: Path = typer.Argument(..., help="A YAML configuration to validate.")) -> None:
     """Validate a configuration file: every unknown key or bad value is named, one per line."""
-    from chimera.pipeline_config import load_pipeline_config
+    from chimera.system.config import load_config
 
-    config = load_pipeline_config(file)
+    config = load_config(file)
     sections = ", ".join(type(config).model_fields) or "none"
     console.print(f"{file}: valid (sections: {sections})")

@@ -36,7 +36,7 @@ def demo(
     from chimera.cli.run_cmd import print_summary
     from chimera.datasets import generate
     from chimera.io.euroc import EurocDataset
-    from chimera.pipeline import create_run_folder, default_config, run_pipeline
+    from chimera.system import ChimeraConfig, create_run_folder, run_pipeline
 
     dataset = output_dir / "dataset"
     start = time.perf_counter()
@@ -56,7 +56,7 @@ def demo(
 
     runs = output_dir / "runs"
     run_dir = create_run_folder(runs)
-    res = run_pipeline(EurocDataset.open(dataset), default_config(), run_dir)
+    res = run_pipeline(EurocDataset.open(dataset), ChimeraConfig(), run_dir)
     print_summary(res)
     console.print(
         f"[bold]demo done[/] in {time.perf_counter() - start:.1f} s "

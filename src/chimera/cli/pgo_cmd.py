@@ -14,7 +14,7 @@ from rich.table import Table
 from chimera.cli.app import app, console
 
 if TYPE_CHECKING:
-    from chimera.io.g2o import PoseGraph
+    from chimera.core.pose_graph import PoseGraph
     from chimera.pgo import PgoResult
 
 stdout = Console()

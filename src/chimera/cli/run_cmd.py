@@ -41,7 +41,7 @@ def run(
     """VIO, local mesh, loop closures with robust PGO and the metric-semantic map, evaluated."""
     from chimera.errors import SolverError
     from chimera.io.euroc import EurocDataset
-    from chimera.pipeline import create_run_folder, load_config, run_pipeline
+    from chimera.system import create_run_folder, load_config, run_pipeline
     from chimera.viz import make_visualizer
 
     cfg = load_config(config)

@@ -25,9 +25,9 @@ def _load_config(path: Path | None) -> VioConfig:
     from chimera.vio.config import VioConfig
 
     if path is not None and "vio" in load_yaml(path):
-        from chimera.pipeline_config import load_pipeline_config
+        from chimera.system.config import load_config
 
-        return load_pipeline_config(path).vio  # type: ignore[attr-defined]
+        return load_config(path).vio
     return load_section(VioConfig, path)
 
 

@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from chimera import __version__
+from chimera.core.geometry import matrix_to_quat_wxyz
 from chimera.datasets import euroc_writer as ew
 from chimera.datasets.camera_model import EUROC_CAM0, EUROC_CAM1, EUROC_IMU, CameraModel
 from chimera.datasets.imu import simulate_imu
@@ -25,7 +26,6 @@ from chimera.datasets.renderer import render
 from chimera.datasets.scene import LABELS, SCENES, make_scene
 from chimera.datasets.trajectory import make_trajectory
 from chimera.errors import ConfigError
-from chimera.geometry import matrix_to_quat_wxyz
 from chimera.io.atomic import atomic_write_json, atomic_write_text
 
 #: First timestamp of every synthetic dataset (2017-07-14T02:40:00Z, in EuRoC's epoch range).

@@ -16,9 +16,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from chimera.core.geometry import make_pose
 from chimera.datasets.camera_model import EUROC_CAM0
 from chimera.datasets.scene import Scene
-from chimera.geometry import make_pose
 
 # Level frame L (x forward, y left, z up) → camera axes (x right, y down, z forward).
 _R_L_CAM = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])

@@ -11,8 +11,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from chimera.geometry import make_pose, so3_exp
-from chimera.io.trajectory import Trajectory
+from chimera.core.geometry import make_pose, so3_exp
+from chimera.core.trajectory import Trajectory
 
 
 def perturb_trajectory(

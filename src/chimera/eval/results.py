@@ -5,10 +5,10 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
+from chimera.core.trajectory import Trajectory
 from chimera.eval.plots import plot_trajectory_errors
 from chimera.eval.trajectory_metrics import Align, DeltaUnit, TrajectoryErrors, ate, rpe
 from chimera.io.atomic import atomic_write_json
-from chimera.io.trajectory import Trajectory
 
 
 def save_trajectory_result(

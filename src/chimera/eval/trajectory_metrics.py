@@ -20,9 +20,9 @@ from evo.core import metrics, sync
 from evo.core.filters import filter_pairs_by_index, filter_pairs_by_path
 from evo.core.trajectory import PoseTrajectory3D
 
+from chimera.core.geometry import quat_wxyz_to_matrix, so3_log
+from chimera.core.trajectory import Trajectory
 from chimera.errors import ChimeraError, DataError
-from chimera.geometry import quat_wxyz_to_matrix, so3_log
-from chimera.io.trajectory import Trajectory
 from chimera.io.tum import read_tum
 
 Align = Literal["se3", "sim3", "none"]

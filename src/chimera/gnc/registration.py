@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial.distance import pdist
 
-from chimera.geometry import project_to_so
+from chimera.core.geometry import project_to_so
 from chimera.gnc.core import gnc
 from chimera.gnc.max_clique import max_clique
 

@@ -11,7 +11,7 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from chimera.geometry import project_to_so
+from chimera.core.geometry import project_to_so
 from chimera.gnc.core import GncResult, gnc
 
 

@@ -1,5 +1,7 @@
 """File formats with strict validation: EuRoC ASL datasets, TUM and g2o files, PLY meshes."""
 
+from chimera.core.pose_graph import PoseGraph
+from chimera.core.trajectory import Trajectory
 from chimera.io.euroc import (
     CameraCalibration,
     EurocDataset,
@@ -11,10 +13,9 @@ from chimera.io.euroc import (
     read_euroc_imu,
     read_labels_csv,
 )
-from chimera.io.g2o import PoseGraph, read_g2o, write_g2o
+from chimera.io.g2o import read_g2o, write_g2o
 from chimera.io.ply import PlyData, read_ply, write_ply
 from chimera.io.sensor_yaml import read_camera_yaml, read_imu_yaml
-from chimera.io.trajectory import Trajectory
 from chimera.io.tum import read_tum, write_tum
 
 __all__ = [

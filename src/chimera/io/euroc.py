@@ -22,6 +22,7 @@ from typing import TypeVar
 
 import numpy as np
 
+from chimera.core.trajectory import Trajectory
 from chimera.errors import DataError
 from chimera.io.csv_table import CsvTable, read_filename_csv, read_numeric_csv
 from chimera.io.sensor_yaml import (
@@ -30,7 +31,6 @@ from chimera.io.sensor_yaml import (
     read_camera_yaml,
     read_imu_yaml,
 )
-from chimera.io.trajectory import Trajectory
 
 __all__ = [
     "CameraCalibration",

@@ -7,9 +7,9 @@ from pathlib import Path
 
 import numpy as np
 
+from chimera.core.trajectory import Trajectory
 from chimera.errors import DataError
 from chimera.io.atomic import atomic_open
-from chimera.io.trajectory import Trajectory
 
 
 def read_tum(path: str | Path, skip_duplicate_stamps: bool = False) -> Trajectory:

@@ -14,15 +14,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial import Delaunay, QhullError
 
-from chimera.config import Section
-from chimera.geometry import invert_pose
-
-
-class MesherConfig(Section):
-    min_side_ratio: float = 0.2  # min side / max side of a 3D triangle
-    max_side_m: float = 2.0
-    min_elongation: float = 0.2  # lateral extent at the nearest depth / depth range
-    min_observations: int = 3  # landmark observations before it may become a vertex
+from chimera.core.geometry import invert_pose
+from chimera.mesher.config import MesherConfig
 
 
 @dataclass

@@ -9,10 +9,11 @@ import numpy as np
 
 from chimera.io.atomic import atomic_write_json
 from chimera.io.ply import write_ply
-from chimera.mesher.mesher import Mesh3D, Mesher, MesherConfig
+from chimera.mesher.config import MesherConfig
+from chimera.mesher.mesher import Mesh3D, Mesher
 
 if TYPE_CHECKING:
-    from chimera.vio import Pipeline, State
+    from chimera.vio import State, StereoVio
 
 
 def _stats(ms: list[float]) -> dict[str, float]:
@@ -40,7 +41,7 @@ class KeyframeMeshWriter:
         self.mesh = Mesh3D.empty()
         self.keyframes = 0
 
-    def __call__(self, state: State, pipeline: Pipeline) -> None:
+    def __call__(self, state: State, pipeline: StereoVio) -> None:
         out = state.frontend
         if not (state.is_keyframe and state.initialized) or out is None:
             return

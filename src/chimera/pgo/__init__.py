@@ -6,11 +6,11 @@ and ``certify`` checks any estimate on the same scale. ``robust_pgo`` first reje
 closures (PCM, GNC or both) and ``certify_inliers`` certifies the accepted graph.
 """
 
+from chimera.pgo.config import PcmConfig, RobustPgoConfig
 from chimera.pgo.objective import edge_residuals, sesync_objective
-from chimera.pgo.pcm import Pcm, PcmConfig, PcmSolution
+from chimera.pgo.pcm import Pcm, PcmSolution
 from chimera.pgo.robust import (
     ROBUST_METHODS,
-    RobustPgoConfig,
     RobustPgoResult,
     certify_inliers,
     classify_edges,

@@ -12,8 +12,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from chimera.core.pose_graph import PoseGraph
 from chimera.errors import SolverError
-from chimera.io.g2o import PoseGraph
 
 PRIOR_SIGMA = 1e-6  # gauge: pin the first pose at its initial value
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from chimera.io.g2o import PoseGraph
+from chimera.core.pose_graph import PoseGraph
 
 
 def edge_residuals(

@@ -12,36 +12,17 @@ from __future__ import annotations
 
 import threading
 from dataclasses import dataclass
-from typing import Literal
 
 import numpy as np
-from pydantic import Field
 
-from chimera.config import Section
-from chimera.geometry import invert_pose, make_pose
-from chimera.io.g2o import PoseGraph, write_g2o
-from chimera.io.trajectory import Trajectory
-from chimera.pgo.robust import RobustPgoConfig, robust_pgo
+from chimera.core.geometry import invert_pose, make_pose
+from chimera.core.pose_graph import PoseGraph
+from chimera.core.trajectory import Trajectory
+from chimera.io.g2o import write_g2o
+from chimera.pgo.config import OnlinePgoConfig
+from chimera.pgo.robust import robust_pgo
 
 _RT_TO_TR = np.array([3, 4, 5, 0, 1, 2])  # tangent (rotation, translation) -> g2o (t, r)
-
-
-class OnlinePgoConfig(Section):
-    robust: Literal["none", "pcm", "gnc", "pcm+gnc"] = "pcm+gnc"
-    # per keyframe edge: set them to the odometry's drift. Our VIO drifts ~1 mm and well under
-    # 0.1 degree between keyframes; looser odometry lets the loops' few-cm errors into the
-    # trajectory (40 s room: PGO ATE 1.07 cm with 2 cm / 0.005 rad, 0.56 cm with these, VIO
-    # 0.76 cm), tighter makes PCM reject true loops after a drift the sigmas do not allow
-    odometry_sigma_t: float = Field(0.005, gt=0.0)  # metres
-    odometry_sigma_r: float = Field(0.002, gt=0.0)  # radians
-    loop_min_sigma_t: float = Field(0.02, gt=0.0)  # floor on a loop's reported uncertainty
-    loop_min_sigma_r: float = Field(0.005, gt=0.0)
-    min_loop_spacing: int = Field(
-        5, ge=0, description="Keyframes between the queries of two loops kept in the graph: "
-        "consecutive queries revisiting one place add little, and PCM's cost grows with the "
-        "square of the number of loops.",
-    )  # fmt: skip
-    solver: RobustPgoConfig = Field(default_factory=RobustPgoConfig)
 
 
 @dataclass

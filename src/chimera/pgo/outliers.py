@@ -17,8 +17,8 @@ import numpy as np
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
-from chimera.geometry import so3_exp
-from chimera.io.g2o import PoseGraph
+from chimera.core.geometry import so3_exp
+from chimera.core.pose_graph import PoseGraph
 
 
 @dataclass

@@ -25,42 +25,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from pydantic import Field
-from scipy.stats import chi2
 
-from chimera.config import Section
-from chimera.geometry import skew
+from chimera.core.geometry import skew
 from chimera.gnc.max_clique import max_clique
-
-
-class PcmConfig(Section):
-    """PCM thresholds. A raw ``*_threshold`` (Mahalanobis distance) overrides the probability;
-    a negative threshold disables that test, as in Kimera-RPGO.
-
-    The probabilities are high on purpose: a clique needs *every* pair of true loops to pass, and
-    at probability p about (1 - p) n^2 / 2 of the n true loops' pairs fail by chance.
-    """
-
-    odom_probability: float = Field(0.999999, gt=0.0, lt=1.0)
-    loop_probability: float = Field(0.999999, gt=0.0, lt=1.0)
-    odom_threshold: float | None = None
-    loop_threshold: float | None = None
-    clique_method: str = Field("exact", pattern="^(exact|heuristic)$")
-    clique_time_limit: float = Field(10.0, gt=0.0)
-
-    def squared_thresholds(self, dim: int) -> tuple[float, float]:
-        """(odometry, loop) thresholds on the squared Mahalanobis distance; inf disables."""
-        dof = 3 if dim == 2 else 6
-
-        def one(raw: float | None, prob: float) -> float:
-            if raw is None:
-                return float(chi2.ppf(prob, dof))
-            return np.inf if raw < 0 else float(raw) ** 2
-
-        return one(self.odom_threshold, self.odom_probability), one(
-            self.loop_threshold, self.loop_probability
-        )
-
+from chimera.pgo.config import PcmConfig
 
 # --- Lie-group helpers (homogeneous matrices, tangent [v, omega]) -----------------------------
 

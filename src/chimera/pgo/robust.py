@@ -22,37 +22,17 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
-from pydantic import Field
 
-from chimera.config import Section
+from chimera.core.pose_graph import PoseGraph
 from chimera.errors import ConfigError, SolverError
-from chimera.io.g2o import PoseGraph
-from chimera.pgo.pcm import Pcm, PcmConfig, PcmSolution, adjoint, to_homogeneous
+from chimera.pgo.config import PcmConfig, RobustPgoConfig
+from chimera.pgo.pcm import Pcm, PcmSolution, adjoint, to_homogeneous
 
 if TYPE_CHECKING:
     from chimera.pgo.solve import PgoResult
 
 ROBUST_METHODS = ("none", "pcm", "gnc", "pcm+gnc")
 _G2O_TO_GTSAM_3D = np.array([3, 4, 5, 0, 1, 2])  # [t, r] -> GTSAM Pose3 tangent [r, t]
-
-
-class GncPgoConfig(Section):
-    """GTSAM GNC settings; the inlier threshold is 0.5 chi2^-1(probability, dof) on each factor's
-    error (GTSAM's ``setInlierCostThresholdsAtProbability``)."""
-
-    inlier_probability: float = Field(0.999, gt=0.0, lt=1.0)
-    loss: str = Field("tls", pattern="^(tls|gm)$")
-    relative_cost_tol: float = Field(1e-5, gt=0.0)
-    weights_tol: float = Field(1e-4, gt=0.0)
-
-
-class RobustPgoConfig(Section):
-    pcm: PcmConfig = Field(default_factory=PcmConfig)
-    gnc: GncPgoConfig = Field(default_factory=GncPgoConfig)
-    prior_sigma: float = Field(1e-4, gt=0.0)  # gauge prior on the first vertex (m and rad)
-    # pcm+gnc: re-test clusters of accepted loops against the TLS cost (see prune_clusters)
-    cluster_check: bool = True
-    cluster_window: int = Field(30, ge=1)
 
 
 @dataclass

@@ -8,8 +8,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from chimera.core.pose_graph import PoseGraph
 from chimera.errors import SolverError
-from chimera.io.g2o import PoseGraph
 from chimera.pgo.gtsam_solvers import solve_gtsam
 from chimera.pgo.objective import sesync_objective
 from chimera.pgo.sesync import stiefel

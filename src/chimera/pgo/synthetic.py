@@ -10,8 +10,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from chimera.geometry import so3_exp
-from chimera.io.g2o import PoseGraph
+from chimera.core.geometry import so3_exp
+from chimera.core.pose_graph import PoseGraph
 
 
 def _rot2(theta: np.ndarray) -> np.ndarray:

@@ -12,8 +12,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from chimera.core.geometry import invert_pose
 from chimera.errors import DataError
-from chimera.geometry import invert_pose
 from chimera.io.sensor_yaml import CameraCalibration
 from chimera.semantics.config import MappingConfig
 

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from chimera.geometry import so3_exp, so3_log
-from chimera.io.trajectory import Trajectory
+from chimera.core.geometry import so3_exp, so3_log
+from chimera.core.trajectory import Trajectory
 
 
 def _left_jacobian(w: np.ndarray) -> np.ndarray:

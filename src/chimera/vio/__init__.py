@@ -1,15 +1,21 @@
 """Stereo visual-inertial odometry in the Kimera-VIO design: OpenCV frontend, GTSAM fixed-lag
 smoother backend with structureless (smart) stereo factors, automatic initialization."""
 
-from chimera.vio.backend import BackendConfig, KeyframeMeasurements, NavEstimate, VioBackend
+from chimera.vio.backend import KeyframeMeasurements, NavEstimate, VioBackend
 from chimera.vio.camera import StereoRig
-from chimera.vio.config import PipelineConfig, VioConfig
+from chimera.vio.config import (
+    BackendConfig,
+    FrontendConfig,
+    ImuConfig,
+    IncidentConfig,
+    InitConfig,
+    VioConfig,
+)
 from chimera.vio.frontend import FrontendOutput, StereoFrontend, TrackingStatus
-from chimera.vio.frontend_config import FrontendConfig
-from chimera.vio.imu import ImuBuffer, ImuConfig, ImuNoise
-from chimera.vio.initialization import InitConfig, VisualInertialAligner, static_initialization
-from chimera.vio.pipeline import KeyframeJob, Pipeline, PipelineReport, State, Status
+from chimera.vio.imu import ImuBuffer, ImuNoise
+from chimera.vio.initialization import VisualInertialAligner, static_initialization
 from chimera.vio.runner import VioResult, run_vio
+from chimera.vio.stereo_vio import KeyframeJob, State, Status, StereoVio, VioReport
 
 __all__ = [
     "BackendConfig",
@@ -18,20 +24,20 @@ __all__ = [
     "ImuBuffer",
     "ImuConfig",
     "ImuNoise",
+    "IncidentConfig",
     "InitConfig",
     "KeyframeJob",
     "KeyframeMeasurements",
     "NavEstimate",
-    "Pipeline",
-    "PipelineConfig",
-    "PipelineReport",
     "State",
     "Status",
     "StereoFrontend",
     "StereoRig",
+    "StereoVio",
     "TrackingStatus",
     "VioBackend",
     "VioConfig",
+    "VioReport",
     "VioResult",
     "VisualInertialAligner",
     "run_vio",

@@ -22,64 +22,18 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from itertools import chain
-from typing import Literal, Protocol
+from typing import Protocol
 
 import gtsam
 import gtsam_unstable
 import numpy as np
 from gtsam.symbol_shorthand import B, L, V, X
-from pydantic import Field
 
-from chimera.config import Section
+from chimera.vio.config import BackendConfig
 from chimera.vio.imu import ImuBuffer, ImuNoise
 
 GTSAM_FAILURES = (RuntimeError, IndexError, ValueError)
 MAX_LISTED_FAILURES = 20
-
-
-class BackendConfig(Section):
-    """Smoother, vision-factor and recovery settings (defaults follow Kimera's EuRoC values)."""
-
-    mode: Literal["structureless", "projection"] = "structureless"
-    lag_keyframes: int = Field(
-        15, ge=2, description="smoother horizon in keyframes (Kimera: 25; 15 measured better)"
-    )
-    relinearize_threshold: float = Field(0.01, gt=0.0)
-    relinearize_skip: int = Field(1, ge=1)
-    extra_iterations: int = Field(0, ge=0, description="extra smoother.update() calls per KF")
-    # vision
-    smart_noise_sigma_px: float = Field(2.0, gt=0.0, description="isotropic (uL, uR, v) sigma")
-    projection_noise_sigma_px: float = Field(1.5, gt=0.0, description="projection-mode sigma")
-    projection_huber_k: float = Field(1.345, gt=0.0)
-    min_track_length: int = Field(2, ge=2, description="keyframes seeing a landmark to add it")
-    rank_tolerance: float = Field(1.0, gt=0.0)
-    landmark_distance_threshold_m: float = Field(25.0, gt=0.0)
-    dynamic_outlier_threshold_px: float = Field(
-        8.0, gt=0.0, description="GTSAM's own rejection: max reprojection error of a track"
-    )
-    retriangulation_threshold: float = Field(1e-3, gt=0.0)
-    max_reprojection_error_px: float = Field(
-        4.0, gt=0.0, description="our check after each update: observations above are dropped"
-    )
-    min_disparity_px: float = Field(0.5, ge=0.0, description="projection mode: nearer points only")
-    # stationary periods (frontend LOW_DISPARITY)
-    zero_velocity_sigma: float = Field(0.03, gt=0.0)
-    no_motion_rotation_sigma: float = Field(0.01, gt=0.0)
-    no_motion_position_sigma: float = Field(0.03, gt=0.0)
-    # priors at initialization (world frame: roll/pitch loose, yaw and position fix the gauge)
-    prior_roll_pitch_sigma: float = Field(0.1745, gt=0.0)
-    prior_yaw_sigma: float = Field(0.001745, gt=0.0)
-    prior_position_sigma: float = Field(1e-5, gt=0.0)
-    prior_velocity_sigma: float = Field(1e-3, gt=0.0)
-    prior_acc_bias_sigma: float = Field(0.1, gt=0.0)
-    prior_gyro_bias_sigma: float = Field(0.01, gt=0.0)
-    # recovery (priors at the last good estimate)
-    recovery_rotation_sigma: float = Field(1e-3, gt=0.0)
-    recovery_position_sigma: float = Field(1e-3, gt=0.0)
-    recovery_velocity_sigma: float = Field(0.05, gt=0.0)
-    max_speed: float = Field(30.0, gt=0.0, description="faster estimates count as divergence")
-    max_acc_bias: float = Field(2.0, gt=0.0)
-    max_gyro_bias: float = Field(0.3, gt=0.0)
 
 
 class RectifiedStereo(Protocol):

@@ -1,18 +1,178 @@
-"""Root VIO configuration: one section per stage, saved resolved next to every run's output."""
+"""Every section of the VIO's configuration, importable without GTSAM (``--help`` stays fast).
+
+``VioConfig`` is what ``chimera vio --config`` reads; its sections configure the frontend, the
+smoother backend, the IMU model, initialization and the handling of data incidents.
+"""
 
 from __future__ import annotations
 
-from pydantic import Field
+from typing import Literal
+
+from pydantic import AliasChoices, Field, model_validator
 
 from chimera.config import Section
-from chimera.vio.backend import BackendConfig
-from chimera.vio.frontend_config import FrontendConfig
-from chimera.vio.imu import ImuConfig
-from chimera.vio.initialization import InitConfig
+
+GRAVITY = 9.81
 
 
-class PipelineConfig(Section):
-    """Per-frame glue: what counts as a blank frame, when to give up on initialization."""
+class FrontendConfig(Section):
+    """Detection, tracking, stereo matching, RANSAC and keyframe policy."""
+
+    # Detection (keyframes only): GFTT + grid binning + cornerSubPix.
+    max_features: int = Field(300, ge=1, description="live tracks targeted after detection")
+    quality_level: float = Field(0.001, gt=0, lt=1)
+    min_distance_px: float = Field(20.0, gt=0, description="corner spacing and track mask radius")
+    block_size: int = Field(3, ge=3)
+    grid_cols: int = Field(7, ge=1)
+    grid_rows: int = Field(5, ge=1)
+    subpix_half_window: int = Field(5, ge=0, description="0 disables cornerSubPix")
+    max_track_age_keyframes: int = Field(
+        25, ge=2, description="tracks older than this many keyframes are dropped (refresh)"
+    )
+    max_expired_tracks_per_keyframe: int = Field(
+        30, ge=1, description="age-expired tracks dropped per keyframe, oldest first"
+    )
+
+    # KLT tracking on the rectified left image.
+    klt_window: int = Field(21, ge=5)
+    klt_max_level: int = Field(3, ge=0, description="pyramid levels above the base")
+    klt_iterations: int = Field(30, ge=1)
+    klt_epsilon: float = Field(0.01, gt=0)
+    klt_fb_threshold_px: float = Field(1.0, gt=0, description="forward-backward check")
+
+    # Sparse stereo matching (ZNCC along rectified rows).
+    min_depth_m: float = Field(0.3, gt=0)
+    max_depth_m: float = Field(15.0, gt=0)
+    stereo_patch_half_width: int = Field(10, ge=1)
+    stereo_patch_half_height: int = Field(3, ge=0)
+    stereo_min_ncc: float = Field(0.85, gt=-1, lt=1)
+    stereo_uniqueness_margin: float = Field(
+        0.05, ge=0, description="second ZNCC peak must be this much below the best"
+    )
+    stereo_left_right_check: bool = True
+    stereo_lr_tolerance_px: float = Field(1.0, ge=0)
+    stereo_min_texture_std: float = Field(2.0, ge=0, description="grey levels")
+
+    # Outlier rejection (keyframe to keyframe).
+    mono_ransac_threshold_px: float = Field(1.0, gt=0)
+    mono_ransac_iterations: int = Field(100, ge=1)
+    min_mono_inliers: int = Field(10, ge=2)
+    mono_imu_check_inlier_ratio: float = Field(
+        0.7, ge=0, le=1, description="below this 2-point inlier ratio 5-point is tried as well"
+    )
+    stereo_ransac_pixel_sigma: float = Field(1.0, gt=0)
+    stereo_ransac_threshold: float = Field(
+        1.0, gt=0, description="squared Mahalanobis compatibility (Kimera's 1-point voting)"
+    )
+    stereo_ransac_chi2: float = Field(
+        7.8, gt=0, description="final inlier test on a point's residual (chi2, 3 dof)"
+    )
+    stereo_ransac_iterations: int = Field(100, ge=1)
+    min_stereo_inliers: int = Field(5, ge=3)
+    ransac_seed: int = 0
+
+    # Keyframe policy.
+    min_keyframe_interval_s: float = Field(0.2, ge=0)
+    max_keyframe_interval_s: float = Field(5.0, gt=0)
+    low_disparity_px: float = Field(
+        0.5, ge=0, description="median track displacement below which the camera is static"
+    )
+    min_tracks_for_keyframe: int = Field(
+        50, ge=0, description="a keyframe is made as soon as live tracks drop below this"
+    )
+
+    @model_validator(mode="after")
+    def _check_ranges(self) -> FrontendConfig:
+        if self.max_depth_m <= self.min_depth_m:
+            raise ValueError(
+                f"max_depth_m ({self.max_depth_m}) must exceed min_depth_m ({self.min_depth_m})"
+            )
+        if self.max_keyframe_interval_s < self.min_keyframe_interval_s:
+            raise ValueError("max_keyframe_interval_s must be >= min_keyframe_interval_s")
+        return self
+
+
+class BackendConfig(Section):
+    """Smoother, vision-factor and recovery settings (defaults follow Kimera's EuRoC values)."""
+
+    mode: Literal["structureless", "projection"] = "structureless"
+    lag_keyframes: int = Field(
+        15, ge=2, description="smoother horizon in keyframes (Kimera: 25; 15 measured better)"
+    )
+    relinearize_threshold: float = Field(0.01, gt=0.0)
+    relinearize_skip: int = Field(1, ge=1)
+    extra_iterations: int = Field(0, ge=0, description="extra smoother.update() calls per KF")
+    # vision
+    smart_noise_sigma_px: float = Field(2.0, gt=0.0, description="isotropic (uL, uR, v) sigma")
+    projection_noise_sigma_px: float = Field(1.5, gt=0.0, description="projection-mode sigma")
+    projection_huber_k: float = Field(1.345, gt=0.0)
+    min_track_length: int = Field(2, ge=2, description="keyframes seeing a landmark to add it")
+    rank_tolerance: float = Field(1.0, gt=0.0)
+    landmark_distance_threshold_m: float = Field(25.0, gt=0.0)
+    dynamic_outlier_threshold_px: float = Field(
+        8.0, gt=0.0, description="GTSAM's own rejection: max reprojection error of a track"
+    )
+    retriangulation_threshold: float = Field(1e-3, gt=0.0)
+    max_reprojection_error_px: float = Field(
+        4.0, gt=0.0, description="our check after each update: observations above are dropped"
+    )
+    min_disparity_px: float = Field(0.5, ge=0.0, description="projection mode: nearer points only")
+    # stationary periods (frontend LOW_DISPARITY)
+    zero_velocity_sigma: float = Field(0.03, gt=0.0)
+    no_motion_rotation_sigma: float = Field(0.01, gt=0.0)
+    no_motion_position_sigma: float = Field(0.03, gt=0.0)
+    # priors at initialization (world frame: roll/pitch loose, yaw and position fix the gauge)
+    prior_roll_pitch_sigma: float = Field(0.1745, gt=0.0)
+    prior_yaw_sigma: float = Field(0.001745, gt=0.0)
+    prior_position_sigma: float = Field(1e-5, gt=0.0)
+    prior_velocity_sigma: float = Field(1e-3, gt=0.0)
+    prior_acc_bias_sigma: float = Field(0.1, gt=0.0)
+    prior_gyro_bias_sigma: float = Field(0.01, gt=0.0)
+    # recovery (priors at the last good estimate)
+    recovery_rotation_sigma: float = Field(1e-3, gt=0.0)
+    recovery_position_sigma: float = Field(1e-3, gt=0.0)
+    recovery_velocity_sigma: float = Field(0.05, gt=0.0)
+    max_speed: float = Field(30.0, gt=0.0, description="faster estimates count as divergence")
+    max_acc_bias: float = Field(2.0, gt=0.0)
+    max_gyro_bias: float = Field(0.3, gt=0.0)
+
+
+class ImuConfig(Section):
+    """IMU noise model, scaled from the dataset's sensor.yaml densities."""
+
+    gravity: float = Field(GRAVITY, gt=0.0, description="magnitude of gravity (m/s^2)")
+    gyro_noise_scale: float = Field(1.0, gt=0.0, description="multiplies the gyro noise density")
+    acc_noise_scale: float = Field(1.0, gt=0.0, description="multiplies the acc noise density")
+    gyro_random_walk_scale: float = Field(1.0, gt=0.0)
+    acc_random_walk_scale: float = Field(
+        10.0, gt=0.0, description="Kimera inflates the acc random walk 10x on EuRoC"
+    )
+    integration_sigma: float = Field(1e-8, gt=0.0, description="position integration noise")
+    max_gap_s: float = Field(
+        0.05, gt=0.0, description="a larger gap between IMU samples is recorded as an IMU gap"
+    )
+    gap_noise_inflation: float = Field(
+        100.0, ge=1.0, description="IMU noise sigmas are multiplied by this across an IMU gap"
+    )
+
+
+class InitConfig(Section):
+    """How the first state is found."""
+
+    method: Literal["auto", "ground-truth"] = "auto"
+    static_window_s: float = Field(0.5, gt=0.0, description="IMU span tested for stillness")
+    still_chunk_s: float = Field(0.1, gt=0.0, description="IMU is averaged over such chunks")
+    max_acc_std: float = Field(0.15, gt=0.0, description="spread of chunk means, m/s^2 per axis")
+    max_gyro_std: float = Field(0.01, gt=0.0, description="spread of chunk means, rad/s per axis")
+    alignment_keyframes: int = Field(8, ge=4, description="keyframes of stereo VO to align")
+    max_alignment_gravity_error: float = Field(
+        0.8, gt=0.0, description="accept the unconstrained |g| within this of 9.81 (m/s^2)"
+    )
+    max_alignment_gyro_residual: float = Field(0.05, gt=0.0, description="rad, per interval")
+
+
+class IncidentConfig(Section):
+    """Data incidents: what counts as a blank frame or a drop, when to give up on initialization."""
 
     blank_image_std: float = Field(
         2.0, ge=0.0, description="a left image with less grey-level spread is a blank frame"
@@ -35,4 +195,7 @@ class VioConfig(Section):
     backend: BackendConfig = Field(default_factory=BackendConfig)
     imu: ImuConfig = Field(default_factory=ImuConfig)
     init: InitConfig = Field(default_factory=InitConfig)
-    pipeline: PipelineConfig = Field(default_factory=PipelineConfig)
+    # was ``pipeline`` before 0.2; the old key is still read
+    incidents: IncidentConfig = Field(
+        default_factory=IncidentConfig, validation_alias=AliasChoices("incidents", "pipeline")
+    )

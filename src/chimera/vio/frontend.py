@@ -20,8 +20,8 @@ import numpy as np
 
 from chimera.errors import DataError
 from chimera.vio.camera import StereoRig
+from chimera.vio.config import FrontendConfig
 from chimera.vio.feature_tracking import KltTracker, detect_features, predict_with_rotation
-from chimera.vio.frontend_config import FrontendConfig
 from chimera.vio.ransac import (
     mono_ransac_5point,
     mono_ransac_known_rotation,

@@ -12,34 +12,13 @@ from dataclasses import dataclass, replace
 
 import gtsam
 import numpy as np
-from pydantic import Field
 
-from chimera.config import Section
-from chimera.geometry import so3_exp
+from chimera.core.geometry import so3_exp
 from chimera.io.sensor_yaml import ImuCalibration
+from chimera.vio.config import ImuConfig
 
-GRAVITY = 9.81
 #: Longest single integration step (s); longer held segments (IMU gaps) are subdivided.
 MAX_STEP_S = 0.0101
-
-
-class ImuConfig(Section):
-    """IMU noise model, scaled from the dataset's sensor.yaml densities."""
-
-    gravity: float = Field(GRAVITY, gt=0.0, description="magnitude of gravity (m/s^2)")
-    gyro_noise_scale: float = Field(1.0, gt=0.0, description="multiplies the gyro noise density")
-    acc_noise_scale: float = Field(1.0, gt=0.0, description="multiplies the acc noise density")
-    gyro_random_walk_scale: float = Field(1.0, gt=0.0)
-    acc_random_walk_scale: float = Field(
-        10.0, gt=0.0, description="Kimera inflates the acc random walk 10x on EuRoC"
-    )
-    integration_sigma: float = Field(1e-8, gt=0.0, description="position integration noise")
-    max_gap_s: float = Field(
-        0.05, gt=0.0, description="a larger gap between IMU samples is recorded as an IMU gap"
-    )
-    gap_noise_inflation: float = Field(
-        100.0, ge=1.0, description="IMU noise sigmas are multiplied by this across an IMU gap"
-    )
 
 
 @dataclass(frozen=True)

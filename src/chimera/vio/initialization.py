@@ -13,32 +13,15 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Literal
 
 import gtsam
 import numpy as np
-from pydantic import Field
 
-from chimera.config import Section
-from chimera.geometry import quat_wxyz_to_matrix, skew, so3_exp, so3_log
+from chimera.core.geometry import quat_wxyz_to_matrix, skew, so3_exp, so3_log
 from chimera.io.euroc import GroundTruth
 from chimera.vio.backend import NavEstimate
+from chimera.vio.config import InitConfig
 from chimera.vio.imu import ImuBuffer, ImuNoise
-
-
-class InitConfig(Section):
-    """How the first state is found."""
-
-    method: Literal["auto", "ground-truth"] = "auto"
-    static_window_s: float = Field(0.5, gt=0.0, description="IMU span tested for stillness")
-    still_chunk_s: float = Field(0.1, gt=0.0, description="IMU is averaged over such chunks")
-    max_acc_std: float = Field(0.15, gt=0.0, description="spread of chunk means, m/s^2 per axis")
-    max_gyro_std: float = Field(0.01, gt=0.0, description="spread of chunk means, rad/s per axis")
-    alignment_keyframes: int = Field(8, ge=4, description="keyframes of stereo VO to align")
-    max_alignment_gravity_error: float = Field(
-        0.8, gt=0.0, description="accept the unconstrained |g| within this of 9.81 (m/s^2)"
-    )
-    max_alignment_gyro_residual: float = Field(0.05, gt=0.0, description="rad, per interval")
 
 
 def gravity_aligned_rotation(f_body: np.ndarray) -> np.ndarray:

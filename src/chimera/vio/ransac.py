@@ -14,7 +14,7 @@ import cv2
 import numba
 import numpy as np
 
-from chimera.geometry import skew, so3_exp
+from chimera.core.geometry import skew, so3_exp
 
 
 @dataclass

@@ -1,13 +1,13 @@
 """The VIO's trajectory outputs as its states arrive: keyframe, frame and IMU rate.
 
 Shared by ``chimera vio`` and the full pipeline; compact storage (see
-:class:`~chimera.io.trajectory.TrajectoryRecorder`) keeps a long run's memory to 64 bytes a pose.
+:class:`~chimera.core.trajectory.TrajectoryRecorder`) keeps a long run's memory to 64 bytes a pose.
 """
 
 from __future__ import annotations
 
-from chimera.io.trajectory import TrajectoryRecorder
-from chimera.vio.pipeline import State
+from chimera.core.trajectory import TrajectoryRecorder
+from chimera.vio.stereo_vio import State
 
 
 class StateRecorder:

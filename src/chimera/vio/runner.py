@@ -20,13 +20,13 @@ from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
 from chimera.config import dump_yaml
+from chimera.core.trajectory import Trajectory
 from chimera.io.atomic import atomic_write_json
 from chimera.io.euroc import EurocDataset, StereoFrame
-from chimera.io.trajectory import Trajectory
 from chimera.io.tum import write_tum
 from chimera.vio.config import VioConfig
-from chimera.vio.pipeline import Pipeline, State
 from chimera.vio.recording import StateRecorder
+from chimera.vio.stereo_vio import State, StereoVio
 
 CHECKPOINT_EVERY_S = 5.0
 #: Frames whose PNGs are decoded ahead in a worker thread (cv2.imread releases the GIL).
@@ -66,7 +66,7 @@ class VioResult:
 class _Recorder:
     """Accumulates states and writes the output files."""
 
-    def __init__(self, pipeline: Pipeline, ds: EurocDataset, output_dir: Path | None):
+    def __init__(self, pipeline: StereoVio, ds: EurocDataset, output_dir: Path | None):
         self.pipeline = pipeline
         self.ds = ds
         self.output_dir = output_dir
@@ -166,12 +166,12 @@ def run_vio(
     progress: bool = True,
     max_frames: int | None = None,
     start_frame: int = 0,
-    on_state: Callable[[State, Pipeline], None] | None = None,
+    on_state: Callable[[State, StereoVio], None] | None = None,
 ) -> VioResult:
     """Process the frames of ``ds`` (from ``start_frame``, at most ``max_frames``); write the
     outputs to ``output_dir`` (if given) as it goes. ``on_state`` sees every state (later
     stages such as the mesher hook in there)."""
-    pipeline = Pipeline.from_dataset(ds, config)
+    pipeline = StereoVio.from_dataset(ds, config)
     rec = _Recorder(pipeline, ds, None if output_dir is None else Path(output_dir))
     first = min(max(start_frame, 0), len(ds))
     n = len(ds) - first if max_frames is None else min(len(ds) - first, max_frames)

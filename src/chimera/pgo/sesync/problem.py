@@ -21,8 +21,8 @@ import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 from scipy.sparse.linalg import splu
 
+from chimera.core.pose_graph import PoseGraph
 from chimera.errors import DataError
-from chimera.io.g2o import PoseGraph
 
 PRECONDITIONER_MAX_CONDITION = 1e6
 _SPD_LU = {

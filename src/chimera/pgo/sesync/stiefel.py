@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from chimera.geometry import project_to_so
+from chimera.core.geometry import project_to_so
 
 
 def sym_blocks(A: np.ndarray) -> np.ndarray:

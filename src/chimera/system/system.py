@@ -1,6 +1,6 @@
 """The whole system as one step object: ``SlamSystem.process(frame)`` runs every stage in order.
 
-The same stage objects serve the threaded runner (:mod:`chimera.pipeline.threads`), so the
+The same stage objects serve the threaded runner (:mod:`chimera.system.threads`), so the
 sequential mode is not a second implementation but the same code without threads; the one
 difference is timing: a threaded frontend predicts from the newest estimate its backend has
 published, not always the previous keyframe's.
@@ -17,7 +17,8 @@ from chimera.io.euroc import EurocDataset, StereoFrame
 from chimera.lcd import LoopClosureDetector
 from chimera.mesher import Mesher
 from chimera.pgo.online import OnlinePoseGraph
-from chimera.pipeline.stages import (
+from chimera.semantics import RawDepth, StereoDepth, TsdfIntegrator
+from chimera.system.stages import (
     KeyframePacket,
     LoopClosureStage,
     MappingStage,
@@ -26,8 +27,7 @@ from chimera.pipeline.stages import (
     TrackedFrame,
     VioStage,
 )
-from chimera.semantics import RawDepth, StereoDepth, TsdfIntegrator
-from chimera.vio import Pipeline, State
+from chimera.vio import State, StereoVio
 from chimera.vio.recording import StateRecorder
 from chimera.viz.visualizer import NullVisualizer
 
@@ -42,7 +42,7 @@ class SlamSystem:
         sys_cfg = config.system
         self.viz = SharedVisualizer(viz or NullVisualizer())
         self.vio = VioStage(
-            Pipeline.from_dataset(dataset, config.vio), self.viz, config.mesher.min_observations
+            StereoVio.from_dataset(dataset, config.vio), self.viz, config.mesher.min_observations
         )
         rig = self.vio.pipeline.rig
         self.trajectories = StateRecorder()

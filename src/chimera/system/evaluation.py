@@ -17,8 +17,8 @@ from chimera.errors import ChimeraError
 from chimera.eval import evaluate_map, evaluate_trajectory, write_report
 from chimera.eval.trajectory_metrics import TrajectoryErrors
 from chimera.io.atomic import atomic_write_json
-from chimera.pipeline.outputs import RunTrajectories
-from chimera.pipeline.system import SlamSystem
+from chimera.system.outputs import RunTrajectories
+from chimera.system.system import SlamSystem
 
 RPE_DELTA_S = 1.0
 

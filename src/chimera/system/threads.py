@@ -19,7 +19,7 @@ import threading
 from typing import Any
 
 from chimera.io.euroc import StereoFrame
-from chimera.pipeline.system import SlamSystem
+from chimera.system.system import SlamSystem
 
 _END = object()
 _POLL_S = 0.1

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from chimera.geometry import make_pose, matrix_to_quat_wxyz, quat_wxyz_to_matrix
+from chimera.core.geometry import make_pose, matrix_to_quat_wxyz, quat_wxyz_to_matrix
 
 
 @dataclass(frozen=True)

@@ -21,7 +21,7 @@ from chimera.lcd import LoopClosure, LoopClosureDetector
 from chimera.mesher import Mesh3D, Mesher
 from chimera.pgo.online import OnlinePoseGraph
 from chimera.semantics import Mesh, MeshExtractor, RawDepth, StereoDepth, TsdfIntegrator
-from chimera.vio import KeyframeJob, Pipeline, State
+from chimera.vio import KeyframeJob, State, StereoVio
 from chimera.viz.visualizer import NullVisualizer
 
 
@@ -95,7 +95,7 @@ class VioStage:
     """Stereo VIO per frame in two steps (frontend ``track``, backend ``complete``, which may
     run in two threads); on keyframes, packs what the other stages need."""
 
-    def __init__(self, pipeline: Pipeline, viz: SharedVisualizer, min_observations: int = 0):
+    def __init__(self, pipeline: StereoVio, viz: SharedVisualizer, min_observations: int = 0):
         self.pipeline = pipeline
         self.viz = viz
         self.min_observations = min_observations  # of the landmarks handed to the mesher

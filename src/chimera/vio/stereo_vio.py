@@ -1,10 +1,10 @@
 """The per-frame VIO step: IMU buffering, frontend, initialization, backend, IMU-rate propagation.
 
-``Pipeline.process(frame) -> State`` is the whole system for one stereo frame, independent of
+``StereoVio.process(frame) -> State`` is the whole system for one stereo frame, independent of
 how frames arrive (the CLI runner, a notebook, a test). It is two steps that may run in two
-threads, as Kimera's frontend and backend do: :meth:`Pipeline.track` (IMU buffering, feature
+threads, as Kimera's frontend and backend do: :meth:`StereoVio.track` (IMU buffering, feature
 tracking, IMU-rate prediction) returns the frame's state, or on a keyframe a
-:class:`KeyframeJob` for :meth:`Pipeline.estimate` (initialization, the smoother). The job
+:class:`KeyframeJob` for :meth:`StereoVio.estimate` (initialization, the smoother). The job
 carries everything the backend reads, its IMU samples included, and the backend publishes each
 estimate as one immutable object, so the steps share no mutable state; with both steps in one
 thread the result is the sequential, deterministic one.
@@ -98,7 +98,7 @@ class State:
 
 
 @dataclass
-class PipelineReport:
+class VioReport:
     """What happened, for status.json."""
 
     frames: int = 0
@@ -131,7 +131,7 @@ class PipelineReport:
 
 @dataclass
 class KeyframeJob:
-    """A keyframe from :meth:`Pipeline.track` to :meth:`Pipeline.estimate`."""
+    """A keyframe from :meth:`StereoVio.track` to :meth:`StereoVio.estimate`."""
 
     out: FrontendOutput
     imu: tuple[np.ndarray, np.ndarray, np.ndarray]  # (stamps, acc, gyro) since the last job
@@ -148,7 +148,7 @@ class KeyframeJob:
         return self.out.stamp_ns
 
 
-class Pipeline:
+class StereoVio:
     """Stereo-inertial odometry, one frame at a time (``process``), or as two steps."""
 
     def __init__(
@@ -169,7 +169,7 @@ class Pipeline:
         self.rig = rig
         self.imu_rate_hz = float(imu_calibration.rate_hz)
         self.noise = ImuNoise.from_calibration(imu_calibration, c.imu)
-        self.report = PipelineReport()
+        self.report = VioReport()
         self.frontend_ms: list[float] = []
         self.backend_ms: list[float] = []
         self._pim_params = self.noise.preintegration_params()
@@ -194,7 +194,7 @@ class Pipeline:
         self._recoveries_seen = 0
 
     @classmethod
-    def from_dataset(cls, ds: EurocDataset, config: VioConfig | None = None) -> Pipeline:
+    def from_dataset(cls, ds: EurocDataset, config: VioConfig | None = None) -> StereoVio:
         rig = StereoRig.from_calibration(ds.cam0, ds.cam1)
         return cls(rig, ds.imu, config, ds.ground_truth)
 
@@ -255,7 +255,7 @@ class Pipeline:
         initializing = self._base is None
         gap, guess = self._gap_since_kf, None
         if not initializing:
-            if gap > self.config.pipeline.reinit_imu_gap_s:
+            if gap > self.config.incidents.reinit_imu_gap_s:
                 guess = self._propagate(stamp)
             self._gap_since_kf = 0.0
         method = None
@@ -279,7 +279,7 @@ class Pipeline:
         gap = stamp - self._prev_stamp
         if self._frame_period_ns is None or gap < self._frame_period_ns:
             self._frame_period_ns = gap
-        if gap > self.config.pipeline.dropped_frame_factor * self._frame_period_ns:
+        if gap > self.config.incidents.dropped_frame_factor * self._frame_period_ns:
             missed = round(gap / self._frame_period_ns) - 1
             self.report.dropped_frames += missed
             self.report.event(stamp, "dropped_frames", count=missed, gap_s=gap * 1e-9)
@@ -317,7 +317,7 @@ class Pipeline:
             self.report.frames_without_right += 1
             self.report.event(stamp, "no_right_image")
         # every 4th pixel in each direction: a blank frame is blank everywhere
-        blank_std = self.config.pipeline.blank_image_std
+        blank_std = self.config.incidents.blank_image_std
         if left is not None and float(np.std(left[::4, ::4])) < blank_std:
             self.report.blank_frames += 1
             if self.report.blank_frames <= MAX_LISTED_EVENTS // 4:
@@ -360,7 +360,7 @@ class Pipeline:
         if is_still(self.imu, stamp, c.init, self.imu_rate_hz):
             return static_initialization(self.imu, stamp, c.init, self.noise.gravity)
         assert self._first_stamp is not None
-        if (stamp - self._first_stamp) * 1e-9 > c.pipeline.max_init_wait_s:
+        if (stamp - self._first_stamp) * 1e-9 > c.incidents.max_init_wait_s:
             return self._gravity_only_state(stamp)
         return None
 

@@ -1,23 +1,25 @@
-"""Configuration of the full system: the ``system`` section, and the root model's entry points.
+"""The root configuration of a run, written out in code: one section per stage, each defined
+in its stage's ``config.py`` (none imports GTSAM or OpenCV, so ``--help`` stays fast), plus the
+``system`` section that belongs to no single stage: threading, stage switches, output rates and
+checkpoints.
 
-The root model (one section per stage) is assembled by :mod:`chimera.pipeline_config` from its
-registry; this module owns only what belongs to no single stage: threading, stage switches,
-output rates and checkpoints. ``load_config`` / ``default_config`` are the pipeline's way in.
+To add a stage, give it a ``config.py`` with its section and add a field to :class:`ChimeraConfig`;
+``chimera config dump`` and every run's saved ``config.yaml`` then include it.
 """
 
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any, Literal
+from typing import Literal
 
 from pydantic import Field
 
-from chimera.config import Section
-from chimera.pipeline_config import (
-    default_pipeline_config,
-    load_pipeline_config,
-    save_pipeline_config,
-)
+from chimera.config import Section, load_section, save_commented
+from chimera.lcd.config import LoopClosureConfig
+from chimera.mesher.config import MesherConfig
+from chimera.pgo.config import OnlinePgoConfig
+from chimera.semantics.config import MappingConfig
+from chimera.vio.config import VioConfig
 
 
 class SystemConfig(Section):
@@ -68,15 +70,26 @@ class SystemConfig(Section):
     )  # fmt: skip
 
 
-def default_config() -> Any:
-    """Every stage's defaults (the root ``PipelineConfig`` model)."""
-    return default_pipeline_config()
+class ChimeraConfig(Section):
+    """Every stage's configuration, in data-flow order (what ``chimera config dump`` writes)."""
+
+    vio: VioConfig = Field(default_factory=VioConfig, description=VioConfig.__doc__)
+    mesher: MesherConfig = Field(default_factory=MesherConfig, description=MesherConfig.__doc__)
+    loop_closure: LoopClosureConfig = Field(
+        default_factory=LoopClosureConfig, description=LoopClosureConfig.__doc__
+    )
+    pgo: OnlinePgoConfig = Field(
+        default_factory=OnlinePgoConfig, description=OnlinePgoConfig.__doc__
+    )
+    mapping: MappingConfig = Field(default_factory=MappingConfig, description=MappingConfig.__doc__)
+    system: SystemConfig = Field(default_factory=SystemConfig, description=SystemConfig.__doc__)
 
 
-def load_config(path: str | Path | None) -> Any:
+def load_config(path: str | Path | None) -> ChimeraConfig:
     """Defaults overridden by a YAML file; an unknown or bad key fails naming the key."""
-    return load_pipeline_config(path)
+    return load_section(ChimeraConfig, path)
 
 
-def save_config(config: Any, path: str | Path) -> None:
-    save_pipeline_config(config, path)
+def save_config(config: ChimeraConfig, path: str | Path) -> None:
+    """Write ``config`` as commented YAML (atomically); it loads back to an equal config."""
+    save_commented(config, path)

@@ -18,12 +18,12 @@ from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
 from chimera.io.euroc import EurocDataset, StereoFrame
-from chimera.pipeline.config import save_config
-from chimera.pipeline.evaluation import evaluate_run
-from chimera.pipeline.heap import release_free_memory, tune_heap
-from chimera.pipeline.outputs import MemoryMonitor, RunTrajectories, timing, write_outputs
-from chimera.pipeline.system import SlamSystem
-from chimera.pipeline.threads import StageThreads
+from chimera.system.config import save_config
+from chimera.system.evaluation import evaluate_run
+from chimera.system.heap import release_free_memory, tune_heap
+from chimera.system.outputs import MemoryMonitor, RunTrajectories, timing, write_outputs
+from chimera.system.system import SlamSystem
+from chimera.system.threads import StageThreads
 from chimera.viz.visualizer import NullVisualizer
 
 

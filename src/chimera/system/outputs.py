@@ -16,12 +16,12 @@ from typing import Any
 
 import numpy as np
 
+from chimera.core.trajectory import Trajectory
 from chimera.io.atomic import atomic_write_json
 from chimera.io.ply import write_ply
-from chimera.io.trajectory import Trajectory
 from chimera.io.tum import write_tum
-from chimera.pipeline.system import SlamSystem
 from chimera.semantics import MapResult, write_map
+from chimera.system.system import SlamSystem
 from chimera.vio.runner import timing_stats
 
 
