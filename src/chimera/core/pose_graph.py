@@ -14,6 +14,20 @@ import numpy as np
 
 from chimera.errors import DataError
 
+G2O_TO_GTSAM_3D = np.array([3, 4, 5, 0, 1, 2])
+"""SE(3) tangent permutation between g2o's ``[t, r]`` and GTSAM's Pose3 ``[r, t]`` (its own
+inverse). SE(2) needs none: g2o and GTSAM's Pose2 both use ``[x, y, theta]``."""
+
+
+def swap_tangent(M: np.ndarray) -> np.ndarray:
+    """Reorder the rows and columns of (..., 6, 6) SE(3) tangent matrices (information,
+    covariance, adjoint) between g2o's ``[t, r]`` and GTSAM's ``[r, t]``, either way; (..., 3, 3)
+    SE(2) matrices come back as a copy, as the two orders agree in 2D."""
+    M = np.asarray(M, dtype=float)
+    if M.shape[-1] == 3:
+        return M.copy()
+    return M[..., G2O_TO_GTSAM_3D[:, None], G2O_TO_GTSAM_3D]
+
 
 @dataclass
 class PoseGraph:

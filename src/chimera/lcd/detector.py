@@ -23,7 +23,8 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from chimera.core.geometry import invert_pose, make_pose, rotation_angle, skew
+from chimera.core.geometry import adjoint, invert_pose, make_pose, rotation_angle, skew
+from chimera.core.pose_graph import swap_tangent
 from chimera.lcd.config import LoopClosureConfig
 from chimera.lcd.vocabulary import BowDatabase, Vocabulary, bow_score, default_vocabulary
 from chimera.vio.camera import StereoRig
@@ -264,7 +265,7 @@ class LoopClosureDetector:
         T_cam = make_pose(stereo.R, stereo.t)
         T_B_C = self.rig.T_B_Lrect
         T_body = T_B_C @ T_cam @ invert_pose(T_B_C)
-        Ad = _adjoint(T_B_C)
+        Ad = swap_tangent(adjoint(T_B_C))  # (rotation, translation) order
         try:
             cov_cam = np.linalg.inv(info_cam)
         except np.linalg.LinAlgError:
@@ -300,13 +301,3 @@ def _pose_information(
     J[:, :, :3] = R @ skew(p_cur)
     J[:, :, 3:] = -R
     return np.einsum("nki,nkl,nlj->ij", J, W, J)
-
-
-def _adjoint(T: np.ndarray) -> np.ndarray:
-    """SE(3) adjoint in (rotation, translation) tangent order."""
-    R, t = T[:3, :3], T[:3, 3]
-    Ad = np.zeros((6, 6))
-    Ad[:3, :3] = R
-    Ad[3:, 3:] = R
-    Ad[3:, :3] = skew(t) @ R
-    return Ad

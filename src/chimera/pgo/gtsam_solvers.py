@@ -9,10 +9,11 @@ uses the file's full information instead (a different problem: its optimum is no
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
-from chimera.core.pose_graph import PoseGraph
+from chimera.core.pose_graph import PoseGraph, swap_tangent
 from chimera.errors import SolverError
 
 PRIOR_SIGMA = 1e-6  # gauge: pin the first pose at its initial value
@@ -25,32 +26,23 @@ class GtsamOutput:
     iterations: int
 
 
-def _noise_models(graph: PoseGraph, noise: str) -> list:
+def _noise_models(graph: PoseGraph, noise: str) -> list[Any]:
     import gtsam
 
+    from chimera.core.gtsam_graph import information_noise
+
     d = graph.dim
-    kappa, tau = graph.kappa(), graph.tau()
-    models = []
     if noise == "isotropic":
-        for k, t in zip(kappa, tau, strict=True):
-            rot = [1.0 / np.sqrt(2.0 * k)] * (1 if d == 2 else 3)
-            trans = [1.0 / np.sqrt(t)] * d
-            # GTSAM's tangent order: Pose2 (x, y, theta), Pose3 (rotation, translation)
-            sig = trans + rot if d == 2 else rot + trans
-            models.append(gtsam.noiseModel.Diagonal.Sigmas(np.array(sig)))
-    elif noise == "full":
-        order = np.arange(3) if d == 2 else np.r_[3:6, 0:3]
-        for info in graph.information:
-            models.append(gtsam.noiseModel.Gaussian.Information(info[np.ix_(order, order)]))
-    else:
-        raise ValueError(f"unknown noise model {noise!r}: use 'isotropic' or 'full'")
-    return models
-
-
-def _pose(gtsam, d: int, R: np.ndarray, t: np.ndarray):
-    if d == 2:
-        return gtsam.Pose2(float(t[0]), float(t[1]), float(np.arctan2(R[1, 0], R[0, 0])))
-    return gtsam.Pose3(gtsam.Rot3(R), np.asarray(t, dtype=float))
+        # precision tau per translation axis, 2 kappa per rotation axis (g2o order [t, r])
+        r = 1 if d == 2 else 3
+        info = [
+            np.diag(np.r_[np.full(d, t), np.full(r, 2.0 * k)])
+            for k, t in zip(graph.kappa(), graph.tau(), strict=True)
+        ]
+        return [gtsam.noiseModel.Diagonal.Precisions(np.diag(swap_tangent(m))) for m in info]
+    if noise == "full":
+        return [information_noise(info) for info in graph.information]
+    raise ValueError(f"unknown noise model {noise!r}: use 'isotropic' or 'full'")
 
 
 def solve_gtsam(
@@ -65,24 +57,11 @@ def solve_gtsam(
     """Optimise the pose graph locally from the given initial estimate."""
     import gtsam
 
-    d = graph.dim
-    ei, ej = graph.edge_index()
-    fg = gtsam.NonlinearFactorGraph()
-    between = gtsam.BetweenFactorPose2 if d == 2 else gtsam.BetweenFactorPose3
-    prior = gtsam.PriorFactorPose2 if d == 2 else gtsam.PriorFactorPose3
-    for e, model in enumerate(_noise_models(graph, noise)):
-        meas = _pose(gtsam, d, graph.edge_R[e], graph.edge_t[e])
-        fg.add(between(int(ei[e]), int(ej[e]), meas, model))
-    values = gtsam.Values()
-    for i in range(graph.num_poses):
-        values.insert(i, _pose(gtsam, d, rotations[i], translations[i]))
-    fg.add(
-        prior(
-            0,
-            _pose(gtsam, d, rotations[0], translations[0]),
-            gtsam.noiseModel.Isotropic.Sigma(3 if d == 2 else 6, PRIOR_SIGMA),
-        )
-    )
+    from chimera.core.gtsam_graph import build_factor_graph, values_to_arrays
+
+    models = _noise_models(graph, noise)
+    edges = np.arange(graph.num_edges)
+    fg, values, _ = build_factor_graph(graph, edges, rotations, translations, PRIOR_SIGMA, models)
     if method == "lm":
         params = gtsam.LevenbergMarquardtParams()
         make = gtsam.LevenbergMarquardtOptimizer
@@ -100,13 +79,5 @@ def solve_gtsam(
         raise SolverError(
             f"GTSAM {method.upper()} failed: {str(e).strip().splitlines()[0]}"
         ) from None
-    if d == 2:
-        xyt = gtsam.utilities.extractPose2(result)
-        R = np.stack(
-            [np.cos(xyt[:, 2]), -np.sin(xyt[:, 2]), np.sin(xyt[:, 2]), np.cos(xyt[:, 2])], 1
-        )
-        return GtsamOutput(R.reshape(-1, 2, 2), xyt[:, :2].copy(), int(optimizer.iterations()))
-    flat = gtsam.utilities.extractPose3(result)  # rows: R (row-major, 9) then t (3)
-    return GtsamOutput(
-        flat[:, :9].reshape(-1, 3, 3), flat[:, 9:].copy(), int(optimizer.iterations())
-    )
+    R, t = values_to_arrays(graph, result)
+    return GtsamOutput(R, t, int(optimizer.iterations()))

@@ -16,14 +16,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from chimera.core.geometry import invert_pose, make_pose
-from chimera.core.pose_graph import PoseGraph
+from chimera.core.pose_graph import PoseGraph, swap_tangent
 from chimera.core.trajectory import Trajectory
 from chimera.io.g2o import write_g2o
 from chimera.pgo.config import OnlinePgoConfig
 from chimera.pgo.robust import robust_pgo
-
-_RT_TO_TR = np.array([3, 4, 5, 0, 1, 2])  # tangent (rotation, translation) -> g2o (t, r)
-
 
 @dataclass
 class _Loop:
@@ -78,7 +75,7 @@ class OnlinePoseGraph:
             return False
         floor = np.r_[np.full(3, c.loop_min_sigma_r**2), np.full(3, c.loop_min_sigma_t**2)]
         cov = np.asarray(covariance, dtype=float) + np.diag(floor)
-        info = np.linalg.inv(cov)[np.ix_(_RT_TO_TR, _RT_TO_TR)]
+        info = swap_tangent(np.linalg.inv(cov))  # GTSAM order -> g2o order
         with self._lock:
             self._loops.append(_Loop(int(match_id), int(query_id), np.asarray(T_match_query), info))
         return True

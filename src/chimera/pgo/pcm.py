@@ -26,100 +26,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from chimera.core.geometry import skew
+from chimera.core.geometry import adjoint, invert_pose, make_pose, se_log
 from chimera.gnc.max_clique import max_clique
 from chimera.pgo.config import PcmConfig
-
-# --- Lie-group helpers (homogeneous matrices, tangent [v, omega]) -----------------------------
-
-
-def to_homogeneous(R: np.ndarray, t: np.ndarray) -> np.ndarray:
-    d = R.shape[-1]
-    T = np.zeros((*R.shape[:-2], d + 1, d + 1))
-    T[..., :d, :d] = R
-    T[..., :d, d] = t
-    T[..., d, d] = 1.0
-    return T
-
-
-def adjoint(T: np.ndarray) -> np.ndarray:
-    """Adjoint of SE(2)/SE(3) elements (..., d+1, d+1) for tangent order [v, omega]."""
-    d = T.shape[-1] - 1
-    R, t = T[..., :d, :d], T[..., :d, d]
-    k = 3 if d == 2 else 6
-    A = np.zeros((*T.shape[:-2], k, k))
-    if d == 2:
-        A[..., :2, :2] = R
-        A[..., 0, 2] = t[..., 1]
-        A[..., 1, 2] = -t[..., 0]
-        A[..., 2, 2] = 1.0
-    else:
-        tx = np.zeros((*T.shape[:-2], 3, 3))
-        tx[..., 0, 1], tx[..., 0, 2] = -t[..., 2], t[..., 1]
-        tx[..., 1, 0], tx[..., 1, 2] = t[..., 2], -t[..., 0]
-        tx[..., 2, 0], tx[..., 2, 1] = -t[..., 1], t[..., 0]
-        A[..., :3, :3] = R
-        A[..., :3, 3:] = tx @ R
-        A[..., 3:, 3:] = R
-    return A
-
-
-def _log_se3(T: np.ndarray) -> np.ndarray:
-    """SE(3) logarithm of (m, 4, 4) → (m, 6) [v, omega], robust near theta = 0 and pi."""
-    R, t = T[:, :3, :3], T[:, :3, 3]
-    c = np.clip((np.trace(R, axis1=1, axis2=2) - 1.0) / 2.0, -1.0, 1.0)
-    theta = np.arccos(c)
-    vee = np.stack([R[:, 2, 1] - R[:, 1, 2], R[:, 0, 2] - R[:, 2, 0], R[:, 1, 0] - R[:, 0, 1]], 1)
-    small = theta < 1e-6
-    near_pi = np.pi - theta < 1e-4
-    sin_t = np.where(small | near_pi, 1.0, np.sin(theta))
-    w = (
-        np.where(
-            small[:, None],
-            0.5 * (1.0 + theta[:, None] ** 2 / 6.0),
-            0.5 * theta[:, None] / sin_t[:, None],
-        )
-        * vee
-    )
-    if near_pi.any():
-        # near pi the antisymmetric part vanishes: (R + I) / 2 = a a^T gives the axis
-        Rp = R[near_pi]
-        k = np.argmax(np.diagonal(Rp, axis1=1, axis2=2), axis=1)
-        col = 0.5 * (np.take_along_axis(Rp, k[:, None, None].repeat(3, 1), axis=2)[:, :, 0])
-        col[np.arange(len(k)), k] += 0.5
-        col /= np.linalg.norm(col, axis=1, keepdims=True)
-        flip = np.sum(col * vee[near_pi], axis=1) < 0.0
-        col[flip] *= -1.0
-        w[near_pi] = theta[near_pi, None] * col
-    W = skew(w)
-    th2 = np.where(small, 1.0, theta**2)
-    one_minus_cos = np.where(small, 1.0, 1.0 - np.cos(theta))
-    coef = np.where(small, 1.0 / 12.0, (1.0 - theta * np.sin(theta) / (2.0 * one_minus_cos)) / th2)
-    Vinv = np.eye(3) - 0.5 * W + coef[:, None, None] * (W @ W)
-    return np.concatenate([np.einsum("mij,mj->mi", Vinv, t), w], axis=1)
-
-
-def _log_se2(T: np.ndarray) -> np.ndarray:
-    """SE(2) logarithm of (m, 3, 3) → (m, 3) [v, theta]."""
-    theta = np.arctan2(T[:, 1, 0], T[:, 0, 0])
-    small = np.abs(theta) < 1e-6
-    one_minus_cos = np.where(small, 1.0, 1.0 - np.cos(theta))
-    a = np.where(small, 1.0 - theta**2 / 12.0, theta * np.sin(theta) / (2.0 * one_minus_cos))
-    b = theta / 2.0
-    x, y = T[:, 0, 2], T[:, 1, 2]
-    return np.stack([a * x + b * y, -b * x + a * y, theta], axis=1)
-
-
-def log_se(T: np.ndarray) -> np.ndarray:
-    """Logarithm of (m, d+1, d+1) SE(2)/SE(3) elements, tangent order [v, omega]."""
-    return _log_se2(T) if T.shape[-1] == 3 else _log_se3(T)
-
-
-def invert_se(T: np.ndarray) -> np.ndarray:
-    d = T.shape[-1] - 1
-    Rt = np.swapaxes(T[..., :d, :d], -1, -2)
-    return to_homogeneous(Rt, -np.einsum("...ij,...j->...i", Rt, T[..., :d, d]))
-
 
 def mahalanobis2(xi: np.ndarray, cov: np.ndarray) -> np.ndarray:
     """Batched xi^T cov^-1 xi; inf where cov is singular."""
@@ -143,7 +52,7 @@ def pairwise_distances2(
     """Squared Mahalanobis norm of the cycle a→c→d→b→a of loops a→b = P[n] and c→d = Q[n]
     (which join the same pair of chains)."""
     L, C = loops["L"], loops["C"]
-    xi = log_se(L[Q] @ invert_se(L[P]))
+    xi = se_log(L[Q] @ invert_pose(L[P]))
     cov = C[P] + C[Q]
     fs, ts, fp, tp = loops["from_slot"], loops["to_slot"], loops["from_pos"], loops["to_pos"]
     same = loops["same"][Q]
@@ -264,7 +173,7 @@ class Pcm:
         chain = int(self._chain_of_slot.data[si])
         if self._chain_end[chain] != i:
             raise ValueError(f"odometry {i} -> {j} does not extend the end of its chain")
-        Xj = self._X.data[si] @ to_homogeneous(np.asarray(R, float), np.asarray(t, float))
+        Xj = self._X.data[si] @ make_pose(np.asarray(R, float), np.asarray(t, float))
         Ad = adjoint(Xj)
         S = self._S.data[si] + Ad @ np.linalg.inv(np.asarray(information, float)) @ Ad.T
         self._new_vertex(j, chain, int(self._pos_of_slot.data[si]) + 1, Xj, S)
@@ -287,17 +196,17 @@ class Pcm:
         for v in (i, j):
             if int(v) not in self._slot:
                 raise ValueError(f"loop closure to unknown vertex {v}")
-        Z = to_homogeneous(np.asarray(R, float), np.asarray(t, float))
+        Z = make_pose(np.asarray(R, float), np.asarray(t, float))
         cov = np.linalg.inv(np.asarray(information, float))
         si, sj = self._slot[int(i)], self._slot[int(j)]
         ci, cj = int(self._chain_of_slot.data[si]), int(self._chain_of_slot.data[sj])
         if ci > cj:  # orient inter-chain loops from the lower chain id: Z^-1, Ad(Z) cov Ad(Z)^T
             AdZ = adjoint(Z)
             cov = AdZ @ cov @ AdZ.T
-            Z = invert_se(Z)
+            Z = invert_pose(Z)
             si, sj, ci, cj = sj, si, cj, ci
         Xi, Xj = self._X.data[si], self._X.data[sj]
-        L = Xi @ Z @ invert_se(Xj)
+        L = Xi @ Z @ invert_pose(Xj)
         AdXZ = adjoint(Xi @ Z)
         C = AdXZ @ cov @ AdXZ.T
         same = ci == cj
@@ -307,7 +216,7 @@ class Pcm:
             seg = _segment(
                 self._S.data, np.array([sj]), np.array([pj]), np.array([si]), np.array([pi])
             )
-            d2 = float(mahalanobis2(log_se(L[None]), seg + C[None])[0])
+            d2 = float(mahalanobis2(se_log(L[None]), seg + C[None])[0])
         ok = not (d2 > self.odom_thr2)
         self._L.append(L)
         self._C.append(C)

@@ -23,16 +23,16 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from chimera.core.geometry import adjoint, invert_pose, make_pose, se_log
 from chimera.core.pose_graph import PoseGraph
 from chimera.errors import ConfigError, SolverError
 from chimera.pgo.config import PcmConfig, RobustPgoConfig
-from chimera.pgo.pcm import Pcm, PcmSolution, adjoint, to_homogeneous
+from chimera.pgo.pcm import Pcm, PcmSolution
 
 if TYPE_CHECKING:
     from chimera.pgo.solve import PgoResult
 
 ROBUST_METHODS = ("none", "pcm", "gnc", "pcm+gnc")
-_G2O_TO_GTSAM_3D = np.array([3, 4, 5, 0, 1, 2])  # [t, r] -> GTSAM Pose3 tangent [r, t]
 
 
 @dataclass
@@ -80,9 +80,8 @@ def _forward_edge(graph: PoseGraph, e: int) -> tuple[int, np.ndarray, np.ndarray
     R, t, info = graph.edge_R[e], graph.edge_t[e], graph.information[e]
     if graph.edge_j[e] == graph.edge_i[e] + 1:
         return int(graph.edge_i[e]), R, t, info
-    Z = to_homogeneous(R, t)
-    Adinv = adjoint(np.linalg.inv(Z))
-    Zi = np.linalg.inv(Z)
+    Zi = invert_pose(make_pose(R, t))
+    Adinv = adjoint(Zi)
     d = graph.dim
     return int(graph.edge_j[e]), Zi[:d, :d], Zi[:d, d], Adinv.T @ info @ Adinv
 
@@ -120,81 +119,6 @@ def dead_reckoning(graph: PoseGraph) -> tuple[np.ndarray, np.ndarray]:
     return R, t
 
 
-def _gtsam_problem(
-    graph: PoseGraph,
-    edges: np.ndarray,
-    rotations: np.ndarray,
-    translations: np.ndarray,
-    prior_sigma: float,
-) -> tuple[Any, Any, int]:
-    """NonlinearFactorGraph (priors first, then ``edges`` in order), Values and the number of
-    priors. The first vertex gets a tight gauge prior; the first vertex of every further run of
-    consecutive ids (another robot) a loose one, which keeps the problem solvable when no loop
-    joins that robot and changes nothing measurable when one does."""
-    import gtsam
-
-    g = gtsam.NonlinearFactorGraph()
-    values = gtsam.Values()
-    d = graph.dim
-    keys = [int(v) for v in graph.vertex_ids]
-    if d == 3:
-
-        def pose(R, t):
-            return gtsam.Pose3(gtsam.Rot3(R), np.asarray(t, float))
-
-        prior = gtsam.PriorFactorPose3
-        between = gtsam.BetweenFactorPose3
-        perm = _G2O_TO_GTSAM_3D
-    else:
-
-        def pose(R, t):
-            return gtsam.Pose2(float(t[0]), float(t[1]), float(np.arctan2(R[1, 0], R[0, 0])))
-
-        prior = gtsam.PriorFactorPose2
-        between = gtsam.BetweenFactorPose2
-        perm = np.arange(3)
-    for key, R, t in zip(keys, rotations, translations, strict=True):
-        values.insert(key, pose(R, t))
-    k = 3 if d == 2 else 6
-    ids = graph.vertex_ids
-    starts = np.flatnonzero(np.r_[True, ids[1:] != ids[:-1] + 1])
-    for n in starts:
-        sigma = prior_sigma if n == 0 else 1e3
-        g.add(
-            prior(
-                keys[n],
-                pose(rotations[n], translations[n]),
-                gtsam.noiseModel.Isotropic.Sigma(k, sigma),
-            )
-        )
-    for e in edges:
-        info = graph.information[e][np.ix_(perm, perm)]
-        noise = gtsam.noiseModel.Gaussian.Information(0.5 * (info + info.T))
-        g.add(
-            between(
-                int(graph.edge_i[e]),
-                int(graph.edge_j[e]),
-                pose(graph.edge_R[e], graph.edge_t[e]),
-                noise,
-            )
-        )
-    return g, values, len(starts)
-
-
-def _values_to_arrays(graph: PoseGraph, values: Any) -> tuple[np.ndarray, np.ndarray]:
-    d = graph.dim
-    R = np.empty((graph.num_poses, d, d))
-    t = np.empty((graph.num_poses, d))
-    for n, vid in enumerate(graph.vertex_ids):
-        if d == 3:
-            p = values.atPose3(int(vid))
-            R[n], t[n] = p.rotation().matrix(), p.translation()
-        else:
-            p = values.atPose2(int(vid))
-            R[n], t[n] = p.rotation().matrix(), [p.x(), p.y()]
-    return R, t
-
-
 def optimize_lm(
     graph: PoseGraph,
     edges: np.ndarray,
@@ -205,14 +129,16 @@ def optimize_lm(
     """Levenberg-Marquardt on the given edges from the given initial estimate."""
     import gtsam
 
-    g, values, _ = _gtsam_problem(graph, edges, rotations, translations, prior_sigma)
+    from chimera.core.gtsam_graph import build_factor_graph, values_to_arrays
+
+    g, values, _ = build_factor_graph(graph, edges, rotations, translations, prior_sigma)
     params = gtsam.LevenbergMarquardtParams()
     params.setMaxIterations(200)
     try:
         result = gtsam.LevenbergMarquardtOptimizer(g, values, params).optimize()
     except RuntimeError as e:
         raise SolverError(f"Levenberg-Marquardt failed: {e}") from None
-    return _values_to_arrays(graph, result)
+    return values_to_arrays(graph, result)
 
 
 def optimize_gnc(
@@ -227,8 +153,12 @@ def optimize_gnc(
     weights)."""
     import gtsam
 
+    from chimera.core.gtsam_graph import build_factor_graph, values_to_arrays
+
     edges = np.concatenate([odometry, candidates])
-    g, values, n_priors = _gtsam_problem(graph, edges, rotations, translations, config.prior_sigma)
+    g, values, n_priors = build_factor_graph(
+        graph, edges, rotations, translations, config.prior_sigma
+    )
     cfg = config.gnc
     lm = gtsam.LevenbergMarquardtParams()
     lm.setMaxIterations(100)
@@ -244,7 +174,7 @@ def optimize_gnc(
     except RuntimeError as e:
         raise SolverError(f"GNC failed: {e}") from None
     weights = np.asarray(optimizer.getWeights(), dtype=float)[n_priors + len(odometry) :]
-    R, t = _values_to_arrays(graph, result)
+    R, t = values_to_arrays(graph, result)
     return R, t, weights
 
 
@@ -253,13 +183,11 @@ def whitened_errors2(
 ) -> np.ndarray:
     """Squared Mahalanobis error r^2 = xi^T I xi of each edge at an estimate (xi = Log(Z^-1 X_i^-1
     X_j), g2o-order information)."""
-    from chimera.pgo.pcm import invert_se, log_se
-
     ei, ej = graph.index_of(graph.edge_i[edges]), graph.index_of(graph.edge_j[edges])
-    Xi = to_homogeneous(rotations[ei], translations[ei])
-    Xj = to_homogeneous(rotations[ej], translations[ej])
-    Z = to_homogeneous(graph.edge_R[edges], graph.edge_t[edges])
-    xi = log_se(invert_se(Z) @ invert_se(Xi) @ Xj)
+    Xi = make_pose(rotations[ei], translations[ei])
+    Xj = make_pose(rotations[ej], translations[ej])
+    Z = make_pose(graph.edge_R[edges], graph.edge_t[edges])
+    xi = se_log(invert_pose(Z) @ invert_pose(Xi) @ Xj)
     return np.einsum("ni,nij,nj->n", xi, graph.information[edges], xi)
 
 

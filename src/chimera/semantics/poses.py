@@ -4,21 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from chimera.core.geometry import so3_exp, so3_log
+from chimera.core.geometry import invert_pose, se3_exp, se_log
 from chimera.core.trajectory import Trajectory
-
-
-def _left_jacobian(w: np.ndarray) -> np.ndarray:
-    """SO(3) left Jacobian V(w), batched (N, 3) -> (N, 3, 3): the translation part of SE(3) exp."""
-    theta = np.linalg.norm(w, axis=1)[:, None, None]
-    W = np.zeros((len(w), 3, 3))
-    W[:, 0, 1], W[:, 0, 2], W[:, 1, 2] = -w[:, 2], w[:, 1], -w[:, 0]
-    W[:, 1, 0], W[:, 2, 0], W[:, 2, 1] = w[:, 2], -w[:, 1], w[:, 0]
-    small = theta < 1e-6
-    th = np.where(small, 1.0, theta)
-    a = np.where(small, 0.5, (1.0 - np.cos(th)) / th**2)
-    b = np.where(small, 1.0 / 6.0, (th - np.sin(th)) / th**3)
-    return np.eye(3) + a * W + b * (W @ W)
 
 
 def interpolate_poses(
@@ -45,17 +32,7 @@ def interpolate_poses(
         return out, inside
     t0, t1 = traj.stamps[i], traj.stamps[i + 1]
     a = np.clip((s - t0) / (t1 - t0), 0.0, 1.0)
-    T0, T1 = poses[i], poses[i + 1]
-    R0, R1 = T0[:, :3, :3], T1[:, :3, :3]
-    R_rel = np.swapaxes(R0, 1, 2) @ R1
-    t_rel = np.einsum("nji,nj->ni", R0, T1[:, :3, 3] - T0[:, :3, 3])
-    w = so3_log(R_rel)
-    rho = np.linalg.solve(_left_jacobian(w), t_rel[..., None])[..., 0]
-    wa = a[:, None] * w
-    R_a = so3_exp(wa)
-    t_a = (_left_jacobian(wa) @ (a[:, None] * rho)[..., None])[..., 0]
-    res = np.tile(np.eye(4), (len(s), 1, 1))
-    res[:, :3, :3] = R0 @ R_a
-    res[:, :3, 3] = T0[:, :3, 3] + np.einsum("nij,nj->ni", R0, t_a)
+    T0 = poses[i]
+    res = T0 @ se3_exp(a[:, None] * se_log(invert_pose(T0) @ poses[i + 1]))
     out[inside] = res
     return out, inside
