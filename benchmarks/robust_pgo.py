@@ -30,8 +30,8 @@ from chimera.core.pose_graph import PoseGraph
 from chimera.gnc import weighted_umeyama
 from chimera.io.g2o import read_g2o
 from chimera.pgo import PcmConfig, robust_pgo
-from chimera.pgo.outliers import make_outlier_graph, outlier_loops
 from chimera.pgo.robust import build_pcm, classify_edges, dead_reckoning, optimize_lm
+from chimera.pgo.synthetic import make_outlier_graph, outlier_loops
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "pose_graphs"
 METHODS = ("none", "gnc", "pcm", "pcm+gnc")

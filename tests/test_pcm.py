@@ -9,8 +9,8 @@ from scipy.stats import chi2
 from chimera.core.geometry import so3_exp
 from chimera.io.g2o import read_g2o
 from chimera.pgo import Pcm, PcmConfig
-from chimera.pgo.outliers import make_outlier_graph
 from chimera.pgo.robust import build_pcm, classify_edges
+from chimera.pgo.synthetic import make_outlier_graph
 
 
 def rz(a: float) -> np.ndarray:

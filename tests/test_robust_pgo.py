@@ -12,8 +12,8 @@ import pytest
 from chimera.gnc import weighted_umeyama
 from chimera.io.g2o import read_g2o, write_g2o
 from chimera.pgo import robust_pgo
-from chimera.pgo.outliers import make_outlier_graph
 from chimera.pgo.robust import classify_edges, optimize_lm
+from chimera.pgo.synthetic import make_outlier_graph
 
 
 def run_cli(*args: str, cwd=None) -> subprocess.CompletedProcess[str]:

@@ -22,6 +22,7 @@ from chimera.io.g2o import write_g2o
 from chimera.pgo.config import OnlinePgoConfig
 from chimera.pgo.robust import robust_pgo
 
+
 @dataclass
 class _Loop:
     match_id: int

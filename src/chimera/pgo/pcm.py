@@ -30,6 +30,7 @@ from chimera.core.geometry import adjoint, invert_pose, make_pose, se_log
 from chimera.gnc.max_clique import max_clique
 from chimera.pgo.config import PcmConfig
 
+
 def mahalanobis2(xi: np.ndarray, cov: np.ndarray) -> np.ndarray:
     """Batched xi^T cov^-1 xi; inf where cov is singular."""
     try:
