@@ -9,11 +9,12 @@ import cv2
 import numpy as np
 import pytest
 
-from chimera.core.geometry import invert_pose, rotation_angle, so3_exp
+from chimera.core.geometry import invert_pose, make_pose, so3_exp
 from chimera.errors import DataError
 from chimera.vio.camera import StereoRig
 from chimera.vio.config import FrontendConfig
 from chimera.vio.frontend import FrontendOutput, StereoFrontend, TrackingStatus
+from pose_checks import assert_pose_close
 
 SCALE = 0.5  # half-resolution EuRoC rig keeps rendering fast
 HALF_RES = FrontendConfig(max_features=200, min_distance_px=10, klt_window=15, klt_max_level=2)
@@ -130,8 +131,8 @@ def test_tracks_stereo_and_ransac_on_rendered_motion(moving: Sequence) -> None:
         assert o1.n_mono_inliers > 0.9 * o1.n_tracked
         # Relative pose against ground truth (rectified-left frames).
         T_true = invert_pose(moving.T_W_Lrect(k0)) @ moving.T_W_Lrect(k1)
-        assert np.degrees(rotation_angle(o1.R_lkf_cur.T @ T_true[:3, :3])) < 1e-3
-        assert np.linalg.norm(o1.t_lkf_cur - T_true[:3, 3]) < 0.005  # of ~0.17 m
+        T_est = make_pose(o1.R_lkf_cur, o1.t_lkf_cur)
+        assert_pose_close(T_est, T_true, max_deg=1e-3, max_m=0.005)  # of ~0.17 m
         # Landmarks seen by both keyframes land on the same world point.
         common, i0, i1 = np.intersect1d(o0.landmark_ids, o1.landmark_ids, return_indices=True)
         assert len(common) > 0.5 * len(o1.landmark_ids)
@@ -156,8 +157,8 @@ def test_without_imu_uses_five_point_and_arun(moving: Sequence) -> None:
         assert o1.mono_status is TrackingStatus.VALID
         assert o1.stereo_status is TrackingStatus.VALID
         T_true = invert_pose(moving.T_W_Lrect(k0)) @ moving.T_W_Lrect(k1)
-        assert np.degrees(rotation_angle(o1.R_lkf_cur.T @ T_true[:3, :3])) < 0.15
-        assert np.linalg.norm(o1.t_lkf_cur - T_true[:3, 3]) < 0.01
+        T_est = make_pose(o1.R_lkf_cur, o1.t_lkf_cur)
+        assert_pose_close(T_est, T_true, max_deg=0.15, max_m=0.01)
 
 
 def test_dropped_frames_keep_tracking_with_rotation_prediction(moving: Sequence) -> None:
@@ -286,8 +287,8 @@ def test_wrong_gyro_bias_falls_back_to_vision(moving: Sequence) -> None:
         assert o1.mono_status is TrackingStatus.VALID
         assert o1.n_mono_inliers > 0.9 * o1.n_tracked
         T_true = invert_pose(moving.T_W_Lrect(k0)) @ moving.T_W_Lrect(k1)
-        assert np.degrees(rotation_angle(o1.R_lkf_cur.T @ T_true[:3, :3])) < 0.15
-        assert np.linalg.norm(o1.t_lkf_cur - T_true[:3, 3]) < 0.01
+        T_est = make_pose(o1.R_lkf_cur, o1.t_lkf_cur)
+        assert_pose_close(T_est, T_true, max_deg=0.15, max_m=0.01)
 
 
 def test_old_tracks_expire_gradually(moving: Sequence) -> None:

@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from chimera.core.geometry import invert_pose, rotation_angle
+from pose_checks import assert_pose_close
 
 
 @pytest.fixture(scope="module")
@@ -60,6 +61,4 @@ def test_every_accepted_loop_is_geometrically_correct(patrol) -> None:
     for lp in loops:
         assert stamps[lp.query_id] - stamps[lp.match_id] >= 10.0
         T_true = invert_pose(body[lp.match_id]) @ body[lp.query_id]
-        E = invert_pose(T_true) @ lp.T_match_query
-        assert np.linalg.norm(E[:3, 3]) < 0.15
-        assert np.degrees(rotation_angle(E[:3, :3])) < 2.0
+        assert_pose_close(lp.T_match_query, T_true, max_deg=2.0, max_m=0.15)

@@ -3,9 +3,10 @@
 import numpy as np
 import pytest
 
-from chimera.core.geometry import invert_pose, rotation_angle
+from chimera.core.geometry import invert_pose
 from chimera.lcd import LoopClosureConfig, LoopClosureDetector, Vocabulary
 from chimera.lcd.vocabulary import orb_descriptors
+from pose_checks import assert_pose_close
 
 
 @pytest.fixture(scope="module")
@@ -34,9 +35,7 @@ def test_verified_relative_pose_matches_ground_truth(micro) -> None:
     loop = det._verify(eb, ea, score=1.0)
     assert loop is not None
     T_gt = invert_pose(_gt_pose(ds, fa.t)) @ _gt_pose(ds, fb.t)
-    E = invert_pose(T_gt) @ loop.T_match_query
-    assert np.degrees(rotation_angle(E[:3, :3])) < 0.5
-    assert np.linalg.norm(E[:3, 3]) < 0.02
+    assert_pose_close(loop.T_match_query, T_gt, max_deg=0.5, max_m=0.02)
     assert loop.stereo_inliers >= 100
     sigma = np.sqrt(np.diag(loop.covariance))
     assert np.all(sigma > 0) and np.all(sigma[3:] < 0.02)

@@ -4,31 +4,64 @@
 - :func:`max_clique` — exact (branch and bound) or verified heuristic maximum clique;
 - :func:`register` — TEASER-style robust registration (scale, rotation, translation);
 - :func:`robust_rotation_averaging` — GNC around chordal rotation averaging.
+
+Public names load on first use, so importing one submodule does not import the others.
 """
 
-from chimera.gnc.core import GncResult, gm_weights, gnc, initial_mu, tls_weights
-from chimera.gnc.max_clique import (
-    CliqueResult,
-    adjacency_from_edges,
-    core_numbers,
-    greedy_clique,
-    is_clique,
-    max_clique,
-)
-from chimera.gnc.registration import (
-    RegistrationResult,
-    interval_voting,
-    register,
-    weighted_horn_rotation,
-    weighted_umeyama,
-)
-from chimera.gnc.rotation_averaging import (
-    average_rotations,
-    chordal_bound,
-    chordal_residuals,
-    chordal_rotation_averaging,
-    robust_rotation_averaging,
-)
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+from chimera.core.lazy import lazy_exports
+
+if TYPE_CHECKING:
+    from chimera.gnc.core import GncResult, gm_weights, gnc, initial_mu, tls_weights
+    from chimera.gnc.max_clique import (
+        CliqueResult,
+        adjacency_from_edges,
+        core_numbers,
+        greedy_clique,
+        is_clique,
+        max_clique,
+    )
+    from chimera.gnc.registration import (
+        RegistrationResult,
+        interval_voting,
+        register,
+        weighted_horn_rotation,
+        weighted_umeyama,
+    )
+    from chimera.gnc.rotation_averaging import (
+        average_rotations,
+        chordal_bound,
+        chordal_residuals,
+        chordal_rotation_averaging,
+        robust_rotation_averaging,
+    )
+
+_EXPORTS = {
+    "GncResult": "chimera.gnc.core",
+    "gm_weights": "chimera.gnc.core",
+    "gnc": "chimera.gnc.core",
+    "initial_mu": "chimera.gnc.core",
+    "tls_weights": "chimera.gnc.core",
+    "CliqueResult": "chimera.gnc.max_clique",
+    "adjacency_from_edges": "chimera.gnc.max_clique",
+    "core_numbers": "chimera.gnc.max_clique",
+    "greedy_clique": "chimera.gnc.max_clique",
+    "is_clique": "chimera.gnc.max_clique",
+    "max_clique": "chimera.gnc.max_clique",
+    "RegistrationResult": "chimera.gnc.registration",
+    "interval_voting": "chimera.gnc.registration",
+    "register": "chimera.gnc.registration",
+    "weighted_horn_rotation": "chimera.gnc.registration",
+    "weighted_umeyama": "chimera.gnc.registration",
+    "average_rotations": "chimera.gnc.rotation_averaging",
+    "chordal_bound": "chimera.gnc.rotation_averaging",
+    "chordal_residuals": "chimera.gnc.rotation_averaging",
+    "chordal_rotation_averaging": "chimera.gnc.rotation_averaging",
+    "robust_rotation_averaging": "chimera.gnc.rotation_averaging",
+}
 
 __all__ = [
     "CliqueResult",
@@ -53,3 +86,6 @@ __all__ = [
     "weighted_horn_rotation",
     "weighted_umeyama",
 ]
+
+
+__getattr__, __dir__ = lazy_exports(__name__, _EXPORTS)
