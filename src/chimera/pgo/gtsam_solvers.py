@@ -62,6 +62,8 @@ def solve_gtsam(
     models = _noise_models(graph, noise)
     edges = np.arange(graph.num_edges)
     fg, values, _ = build_factor_graph(graph, edges, rotations, translations, PRIOR_SIGMA, models)
+    params: Any
+    make: Any
     if method == "lm":
         params = gtsam.LevenbergMarquardtParams()
         make = gtsam.LevenbergMarquardtOptimizer

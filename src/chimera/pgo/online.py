@@ -119,8 +119,8 @@ class OnlinePoseGraph:
         poses = make_pose(result.rotations, result.translations)
         with self._lock:
             self._optimized = poses
-            self.accepted = [tuple(p) for p in result.pairs(graph, result.accepted)]
-            self.rejected = [tuple(p) for p in result.pairs(graph, result.rejected)]
+            self.accepted = [(i, j) for i, j in result.pairs(graph, result.accepted)]
+            self.rejected = [(i, j) for i, j in result.pairs(graph, result.rejected)]
             self.optimizations += 1
 
     def _estimate_locked(self) -> np.ndarray:

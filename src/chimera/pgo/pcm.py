@@ -98,7 +98,7 @@ class _Growable:
     """An array that doubles its capacity along axis 0."""
 
     def __init__(self, shape: tuple[int, ...], dtype: type = float):
-        self.data = np.zeros((16, *shape), dtype=dtype)
+        self.data: np.ndarray = np.zeros((16, *shape), dtype=dtype)
         self.size = 0
 
     def append(self, value: np.ndarray | float | int) -> None:

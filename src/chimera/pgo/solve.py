@@ -159,21 +159,21 @@ def solve(
     else:
         check_connected(graph, *graph.edge_index())
         R0, t0 = graph.rotations, graph.translations
-    out = solve_gtsam(
+    local = solve_gtsam(
         graph, R0, t0, method=solver.split("-")[1], noise=noise, max_iterations=max_iterations
     )
     elapsed, cpu = time.perf_counter() - t_start, time.process_time() - c_start
-    if not (np.isfinite(out.rotations).all() and np.isfinite(out.translations).all()):
+    if not (np.isfinite(local.rotations).all() and np.isfinite(local.translations).all()):
         raise SolverError(f"GTSAM {solver[6:].upper()} diverged to a non-finite estimate")
-    objective = sesync_objective(graph, out.rotations, out.translations)
+    objective = sesync_objective(graph, local.rotations, local.translations)
     times = {"solve": elapsed}
     nan = float("nan")
     bound = OptimalityBound(False, nan, nan, nan, nan)
     if certify_result:
         t_c = time.perf_counter()
-        bound = certify(graph, out.rotations, out.translations, problem=problem)
+        bound = certify(graph, local.rotations, local.translations, problem=problem)
         times["certify"] = time.perf_counter() - t_c
     return PgoResult.from_bound(
-        solver, init, out.rotations, out.translations, objective, bound, graph.dim,
-        out.iterations, elapsed, cpu, times,
+        solver, init, local.rotations, local.translations, objective, bound, graph.dim,
+        local.iterations, elapsed, cpu, times,
     )  # fmt: skip

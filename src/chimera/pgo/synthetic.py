@@ -24,7 +24,7 @@ from chimera.core.geometry import so3_exp
 from chimera.core.pose_graph import PoseGraph
 
 
-def _rot2(theta: np.ndarray) -> np.ndarray:
+def _rot2(theta: np.ndarray | float) -> np.ndarray:
     c, s = np.cos(theta), np.sin(theta)
     return np.stack([np.stack([c, -s], -1), np.stack([s, c], -1)], -2)
 

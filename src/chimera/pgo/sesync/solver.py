@@ -5,6 +5,7 @@ from __future__ import annotations
 import contextlib
 import time
 from dataclasses import dataclass, field
+from typing import cast
 
 import numpy as np
 
@@ -96,7 +97,7 @@ def round_solution(problem: SESyncProblem, V: np.ndarray) -> np.ndarray:
         cost = problem.cost(Vr)
         if cost < best_cost:
             best, best_cost = R, cost
-    return best
+    return cast(np.ndarray, best)
 
 
 def _escape(
@@ -183,7 +184,8 @@ def _solve_sesync(
         times["verify"] += time.perf_counter() - t0
         if cert.certified or r >= opts.max_rank:
             break
-        V = _escape(problem, res.V, res.cost, cert.direction, opts.rtr.grad_norm_tol)
+        direction = cast(np.ndarray, cert.direction)  # set whenever not certified
+        V = _escape(problem, res.V, res.cost, direction, opts.rtr.grad_norm_tol)
         r += 1
 
     t0 = time.perf_counter()

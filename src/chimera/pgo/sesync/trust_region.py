@@ -131,9 +131,10 @@ def riemannian_trust_region(
             HZ = 2.0 * problem.Q_product(Z) - stiefel.block_apply(lam, Z)
             return stiefel.project(V, HZ)
 
-        eta, Heta, inner_its, boundary = _tcg(
-            hess, grad, precond, radius, lambda Z, V=V: stiefel.project(V, Z), opts
-        )
+        def tangent(Z: np.ndarray, V: np.ndarray = V) -> np.ndarray:
+            return stiefel.project(V, Z)
+
+        eta, Heta, inner_its, boundary = _tcg(hess, grad, precond, radius, tangent, opts)
         total_inner += inner_its
         V_new = stiefel.retract(V, eta)
         QV_new = problem.Q_product(V_new)
