@@ -84,3 +84,13 @@ def test_config_modules_do_not_import_the_heavy_solvers() -> None:
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "[]"
+
+
+def test_a_public_function_named_like_its_module_stays_the_function() -> None:
+    code = (
+        "import chimera.gnc.max_clique, chimera.pgo.solve; "
+        "from chimera.gnc import max_clique; from chimera.pgo import solve; "
+        "print(type(max_clique).__name__, type(solve).__name__)"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.split() == ["function", "function"]
