@@ -12,6 +12,7 @@ from chimera.core.geometry import (
     adjoint,
     invert_pose,
     make_pose,
+    rotation_angle,
     se3_exp,
     se_log,
     skew,
@@ -94,3 +95,11 @@ def test_a_public_function_named_like_its_module_stays_the_function() -> None:
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.split() == ["function", "function"]
+
+
+def test_rotation_angle_is_accurate_from_tiny_angles_to_pi() -> None:
+    axis = np.array([0.6, 0.0, 0.8])
+    angles = np.array([1e-9, 1e-5, 0.3, 2.0, np.pi - 1e-7])
+    R = so3_exp(angles[:, None] * axis)
+    np.testing.assert_allclose(rotation_angle(R), angles, rtol=1e-7)
+    assert rotation_angle(np.eye(3)) == 0.0

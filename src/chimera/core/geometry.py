@@ -81,9 +81,21 @@ def project_to_so(M: np.ndarray) -> np.ndarray:
 
 
 def rotation_angle(R: np.ndarray) -> np.ndarray:
-    """Geodesic angle (radians) of (..., 3, 3) rotations."""
+    """Geodesic angle (radians) of (..., 3, 3) rotations. From the sine and cosine together, so
+    it stays accurate for the tiny angles of a good estimate (arccos of the trace alone loses
+    half the digits there)."""
+    R = np.asarray(R, dtype=float)
     c = (np.trace(R, axis1=-2, axis2=-1) - 1.0) / 2.0
-    return np.arccos(np.clip(c, -1.0, 1.0))
+    v = np.stack(
+        [R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0], R[..., 1, 0] - R[..., 0, 1]], -1
+    )
+    return np.arctan2(0.5 * np.linalg.norm(v, axis=-1), c)
+
+
+def so2_rotation(theta: np.ndarray | float) -> np.ndarray:
+    """(...) angles → (..., 2, 2) planar rotations."""
+    c, s = np.cos(theta), np.sin(theta)
+    return np.stack([np.stack([c, -s], -1), np.stack([s, c], -1)], -2)
 
 
 def so3_left_jacobian(w: np.ndarray) -> np.ndarray:

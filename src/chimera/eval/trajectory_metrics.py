@@ -20,7 +20,7 @@ from evo.core import metrics, sync
 from evo.core.filters import filter_pairs_by_index, filter_pairs_by_path
 from evo.core.trajectory import PoseTrajectory3D
 
-from chimera.core.geometry import quat_wxyz_to_matrix, so3_log
+from chimera.core.geometry import quat_wxyz_to_matrix, rotation_angle
 from chimera.core.trajectory import Trajectory
 from chimera.errors import ChimeraError, DataError
 from chimera.io.tum import read_tum
@@ -127,8 +127,7 @@ def ate(
     ``align``: ``se3`` (rigid, for stereo/VIO), ``sim3`` (also scale, for monocular) or
     ``none`` (estimate already in the ground-truth frame).
     """
-    ref, e = _associate(gt, est, max_time_diff)
-    scale, alignment = _align(ref, e, align)
+    ref, e, scored = _associated_aligned(gt, est, align, max_time_diff)
     translation = _run(metrics.APE(metrics.PoseRelation.translation_part), ref, e)
     R_ref = quat_wxyz_to_matrix(ref.orientations_quat_wxyz)
     R_est = quat_wxyz_to_matrix(e.orientations_quat_wxyz)
@@ -137,12 +136,7 @@ def ate(
         stamps=ref.timestamps.copy(),
         errors=np.asarray(translation.error, dtype=float),
         rotation_errors_deg=_angles_deg(np.swapaxes(R_est, -1, -2) @ R_ref),
-        gt_positions=ref.positions_xyz.copy(),
-        est_positions=e.positions_xyz.copy(),
-        align=align,
-        scale=scale,
-        alignment=alignment,
-        max_time_diff=max_time_diff,
+        **scored,
     )
 
 
@@ -165,8 +159,7 @@ def rpe(
     if not delta > 0 or (delta_unit == "frames" and float(delta) != int(delta)):
         kind = "integer" if delta_unit == "frames" else "number"
         raise ChimeraError(f"RPE delta must be a positive {kind}, got {delta}")
-    ref, e = _associate(gt, est, max_time_diff)
-    scale, alignment = _align(ref, e, align)
+    ref, e, scored = _associated_aligned(gt, est, align, max_time_diff)
     ids = _chained_ids(ref, delta, delta_unit)
     if len(ids) < 2:
         raise ChimeraError(
@@ -186,15 +179,28 @@ def rpe(
         stamps=pair_ref.timestamps[:-1].copy(),
         errors=np.asarray(metric.error, dtype=float),
         rotation_errors_deg=_angles_deg(np.asarray(metric.E)[:, :3, :3]),
-        gt_positions=ref.positions_xyz.copy(),
-        est_positions=e.positions_xyz.copy(),
-        align=align,
-        scale=scale,
-        alignment=alignment,
-        max_time_diff=max_time_diff,
+        **scored,
         delta=float(delta),
         delta_unit=delta_unit,
     )
+
+
+def _associated_aligned(
+    gt: Trajectory, est: Trajectory, align: Align, max_time_diff: float
+) -> tuple[PoseTrajectory3D, PoseTrajectory3D, dict[str, Any]]:
+    """The associated pair, the estimate aligned, and the fields of :class:`TrajectoryErrors`
+    that describe what was scored."""
+    ref, e = _associate(gt, est, max_time_diff)
+    scale, alignment = _align(ref, e, align)
+    scored = {
+        "gt_positions": ref.positions_xyz.copy(),
+        "est_positions": e.positions_xyz.copy(),
+        "align": align,
+        "scale": scale,
+        "alignment": alignment,
+        "max_time_diff": max_time_diff,
+    }
+    return ref, e, scored
 
 
 def _to_evo(traj: Trajectory, name: str) -> PoseTrajectory3D:
@@ -273,6 +279,5 @@ def _run(metric: M, ref: PoseTrajectory3D, est: PoseTrajectory3D) -> M:
 
 def _angles_deg(R: np.ndarray) -> np.ndarray:
     """Geodesic angles of (N,3,3) error rotations: evo's ``rotation_angle_deg`` relation,
-    batched (evo's per-pose loop takes seconds on a 30k-pose ground truth). The log map, unlike
-    arccos of the trace, stays accurate for the tiny angles of a good estimate."""
-    return np.degrees(np.linalg.norm(so3_log(R.reshape(-1, 3, 3)), axis=-1))
+    batched (evo's per-pose loop takes seconds on a 30k-pose ground truth)."""
+    return np.degrees(rotation_angle(R.reshape(-1, 3, 3)))

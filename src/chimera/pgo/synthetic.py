@@ -20,13 +20,8 @@ import numpy as np
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
-from chimera.core.geometry import so3_exp
+from chimera.core.geometry import so2_rotation, so3_exp
 from chimera.core.pose_graph import PoseGraph
-
-
-def _rot2(theta: np.ndarray | float) -> np.ndarray:
-    c, s = np.cos(theta), np.sin(theta)
-    return np.stack([np.stack([c, -s], -1), np.stack([s, c], -1)], -2)
 
 
 def _relative(
@@ -68,7 +63,7 @@ def _ground_truth(n: int, dim: int, ring: int) -> tuple[np.ndarray, np.ndarray]:
         return R, t
     x = np.where(a % 2 == 0, b, ring - 1 - b).astype(float)
     heading = np.where(a % 2 == 0, 0.0, np.pi)
-    return _rot2(heading), np.stack([x, a.astype(float)], 1)
+    return so2_rotation(heading), np.stack([x, a.astype(float)], 1)
 
 
 def synthetic_pose_graph(
@@ -96,7 +91,7 @@ def synthetic_pose_graph(
     if dim == 3:
         R_rel = R_rel @ so3_exp(rot_sigma * rng.standard_normal((m, 3)))
     else:
-        R_rel = R_rel @ _rot2(rot_sigma * rng.standard_normal(m))
+        R_rel = R_rel @ so2_rotation(rot_sigma * rng.standard_normal(m))
     t_rel = t_rel + trans_sigma * rng.standard_normal((m, dim))
     k_rot = 1 if dim == 2 else 3
     prec_t = 1.0 / max(trans_sigma, 1e-3) ** 2
@@ -131,7 +126,7 @@ class OutlierGraph:
 
 def _random_rotations(dim: int, n: int, rng: np.random.Generator, max_angle: float) -> np.ndarray:
     if dim == 2:
-        return _rot2(rng.uniform(-max_angle, max_angle, n))
+        return so2_rotation(rng.uniform(-max_angle, max_angle, n))
     axis = Rotation.random(n, random_state=rng).as_rotvec()
     axis /= np.linalg.norm(axis, axis=1, keepdims=True)
     return so3_exp(axis * rng.uniform(0, max_angle, n)[:, None])
@@ -160,7 +155,7 @@ def _perturb(
     """Right-multiply each pose by a random (Gaussian, tangent-space) perturbation."""
     n, d = t.shape
     if d == 2:
-        dR = _rot2(rng.normal(0, sigma_r, n))
+        dR = so2_rotation(rng.normal(0, sigma_r, n))
     else:
         dR = so3_exp(rng.normal(0, sigma_r, (n, 3)))
     dt = rng.normal(0, sigma_t, (n, d))

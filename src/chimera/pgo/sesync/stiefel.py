@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from chimera.core.geometry import project_to_so
+from chimera.core.geometry import project_to_so, so2_rotation
 
 
 def sym_blocks(A: np.ndarray) -> np.ndarray:
@@ -92,9 +92,7 @@ def nearest_rotations(M: np.ndarray) -> np.ndarray:
     """Nearest rotation to each (d, d) block; closed form in 2D (an SVD per block is 10x slower)."""
     if M.shape[-1] != 2:
         return project_to_so(M)
-    theta = np.arctan2(M[:, 1, 0] - M[:, 0, 1], M[:, 0, 0] + M[:, 1, 1])
-    c, s = np.cos(theta), np.sin(theta)
-    return np.stack([np.stack([c, -s], -1), np.stack([s, c], -1)], -2)
+    return so2_rotation(np.arctan2(M[:, 1, 0] - M[:, 0, 1], M[:, 0, 0] + M[:, 1, 1]))
 
 
 def inner(A: np.ndarray, B: np.ndarray) -> float:
