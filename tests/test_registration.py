@@ -8,8 +8,9 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from chimera.core.geometry import rotation_angle
+from chimera.core.geometry import make_pose
 from chimera.gnc import interval_voting, register, weighted_umeyama
+from pose_checks import assert_pose_close
 
 TEASER_CASES = [f"benchmark_{k}" for k in range(1, 7)]
 
@@ -31,8 +32,8 @@ def test_95_percent_outliers_rotation_below_1deg_translation_below_1cm(n):
     sigma = 0.002
     dst, R, t, out = corrupted_correspondences(src, rng, 0.95, sigma)
     res = register(src, dst, noise_bound=5 * sigma)
-    assert np.degrees(rotation_angle(res.rotation.T @ R)) < 1.0
-    assert np.linalg.norm(res.translation - t) < 0.01
+    T_est = make_pose(res.rotation, res.translation)
+    assert_pose_close(T_est, make_pose(R, t), max_deg=1.0, max_m=0.01)
     true_inliers = set(np.flatnonzero(~out).tolist())
     assert true_inliers <= set(res.inliers.tolist())
     assert len(set(res.inliers.tolist()) - true_inliers) <= 2  # outliers landing within the bound
@@ -45,8 +46,8 @@ def test_scale_rotation_translation_with_90_percent_outliers():
     dst, R, t, _ = corrupted_correspondences(src, rng, 0.9, 0.001, scale=2.3)
     res = register(src, dst, noise_bound=0.006, estimate_scale=True)
     assert res.scale == pytest.approx(2.3, rel=2e-3)
-    assert np.degrees(rotation_angle(res.rotation.T @ R)) < 0.5
-    assert np.linalg.norm(res.translation - t) < 0.01
+    T_est = make_pose(res.rotation, res.translation)
+    assert_pose_close(T_est, make_pose(R, t), max_deg=0.5, max_m=0.01)
 
 
 def test_bunny_with_generated_correspondences(shared_data):
@@ -58,8 +59,8 @@ def test_bunny_with_generated_correspondences(shared_data):
     src = pts[rng.choice(len(pts), 1000, replace=False)]
     dst, R, t, _ = corrupted_correspondences(src, rng, 0.95, 0.001)
     res = register(src, dst, noise_bound=0.005)
-    assert np.degrees(rotation_angle(res.rotation.T @ R)) < 1.0
-    assert np.linalg.norm(res.translation - t) < 0.01
+    T_est = make_pose(res.rotation, res.translation)
+    assert_pose_close(T_est, make_pose(R, t), max_deg=1.0, max_m=0.01)
 
 
 @pytest.mark.parametrize("case", TEASER_CASES)
@@ -73,8 +74,8 @@ def test_teaser_benchmark_cases(shared_data, case):
     s = float(np.loadtxt(d / "s_ref.csv"))
     bound = float((d / "parameters.txt").read_text().split("Noise Bound:")[1].split()[0])
     res = register(src, dst, noise_bound=bound, estimate_scale=True)
-    assert np.degrees(rotation_angle(res.rotation.T @ R)) < 1.0
-    assert np.linalg.norm(res.translation - t) < 0.01
+    T_est = make_pose(res.rotation, res.translation)
+    assert_pose_close(T_est, make_pose(R, t), max_deg=1.0, max_m=0.01)
     assert res.scale == pytest.approx(s, rel=0.01)
 
 
