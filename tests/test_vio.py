@@ -169,7 +169,7 @@ def test_end_to_end_on_a_short_synthetic_sequence(room):
     assert ate < 0.03, ate
     # both IMU buffers forget what no later step reads (the still start: 1.5 s of 4 s)
     held_s = pipe.config.init.static_window_s + 0.5 + 0.5
-    assert len(pipe.imu) <= held_s * 200 and len(pipe._backend_imu) <= 0.5 * 200
+    assert len(pipe.tracking.imu) <= held_s * 200 and len(pipe.estimation.imu) <= 0.5 * 200
 
 
 def test_frontend_and_backend_steps_in_two_threads(room):

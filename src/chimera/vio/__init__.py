@@ -1,45 +1,73 @@
 """Stereo visual-inertial odometry in the Kimera-VIO design: OpenCV frontend, GTSAM fixed-lag
-smoother backend with structureless (smart) stereo factors, automatic initialization."""
+smoother backend with structureless (smart) stereo factors, automatic initialization.
 
-from chimera.vio.backend import KeyframeMeasurements, NavEstimate, VioBackend
-from chimera.vio.camera import StereoRig
-from chimera.vio.config import (
-    BackendConfig,
-    FrontendConfig,
-    ImuConfig,
-    IncidentConfig,
-    InitConfig,
-    VioConfig,
-)
-from chimera.vio.frontend import FrontendOutput, StereoFrontend, TrackingStatus
-from chimera.vio.imu import ImuBuffer, ImuNoise
-from chimera.vio.initialization import VisualInertialAligner, static_initialization
-from chimera.vio.runner import VioResult, run_vio
-from chimera.vio.stereo_vio import KeyframeJob, State, Status, StereoVio, VioReport
+Names load on first use (PEP 562), so ``import chimera.vio.config`` (the CLI's ``--help``, the
+root configuration) imports neither GTSAM nor OpenCV nor numba.
+"""
 
-__all__ = [
-    "BackendConfig",
-    "FrontendConfig",
-    "FrontendOutput",
-    "ImuBuffer",
-    "ImuConfig",
-    "ImuNoise",
-    "IncidentConfig",
-    "InitConfig",
-    "KeyframeJob",
-    "KeyframeMeasurements",
-    "NavEstimate",
-    "State",
-    "Status",
-    "StereoFrontend",
-    "StereoRig",
-    "StereoVio",
-    "TrackingStatus",
-    "VioBackend",
-    "VioConfig",
-    "VioReport",
-    "VioResult",
-    "VisualInertialAligner",
-    "run_vio",
-    "static_initialization",
-]
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from chimera.vio.backend import KeyframeMeasurements, NavEstimate, VioBackend
+    from chimera.vio.camera import StereoRig
+    from chimera.vio.config import (
+        BackendConfig,
+        FrontendConfig,
+        ImuConfig,
+        IncidentConfig,
+        InitConfig,
+        VioConfig,
+    )
+    from chimera.vio.estimation import EstimationStep
+    from chimera.vio.frontend import FrontendOutput, StereoFrontend, TrackingStatus
+    from chimera.vio.imu import ImuBuffer, ImuNoise
+    from chimera.vio.initialization import VisualInertialAligner, static_initialization
+    from chimera.vio.state import KeyframeJob, State, Status
+    from chimera.vio.stereo_vio import StereoVio, VioReport
+    from chimera.vio.tracking import TrackingStep
+
+#: public name → the module defining it
+_MODULES = {
+    "KeyframeMeasurements": "backend",
+    "NavEstimate": "backend",
+    "VioBackend": "backend",
+    "StereoRig": "camera",
+    "BackendConfig": "config",
+    "FrontendConfig": "config",
+    "ImuConfig": "config",
+    "IncidentConfig": "config",
+    "InitConfig": "config",
+    "VioConfig": "config",
+    "EstimationStep": "estimation",
+    "FrontendOutput": "frontend",
+    "StereoFrontend": "frontend",
+    "TrackingStatus": "frontend",
+    "ImuBuffer": "imu",
+    "ImuNoise": "imu",
+    "VisualInertialAligner": "initialization",
+    "static_initialization": "initialization",
+    "KeyframeJob": "state",
+    "State": "state",
+    "Status": "state",
+    "StereoVio": "stereo_vio",
+    "VioReport": "stereo_vio",
+    "TrackingStep": "tracking",
+}
+
+__all__ = sorted(_MODULES)
+
+
+def __getattr__(name: str) -> Any:
+    module = _MODULES.get(name)
+    if module is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(importlib.import_module(f"{__name__}.{module}"), name)
+    globals()[name] = value  # later look-ups skip this function
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))

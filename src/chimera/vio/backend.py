@@ -2,15 +2,9 @@
 
 Per keyframe k the state is X(k) (Pose3, body in world), V(k) (world velocity) and B(k) (IMU
 bias). Consecutive states are linked by a preintegrated ``ImuFactor`` plus a bias random-walk
-``BetweenFactorConstantBias``. Vision enters in one of two modes:
-
-* ``structureless`` (default): one ``SmartStereoProjectionPoseFactor`` per landmark, the point
-  eliminated by the Schur complement. When a track grows, a new factor is built from our own
-  observation list (smart factors cannot be cloned) and swapped for the old one through
-  ``factorsToRemove``. Tracks whose factor the smoother marginalized are *restarted* (their
-  information already lives in the marginal; re-adding a marginalized pose key would raise).
-* ``projection``: explicit landmarks L(j) with one ``GenericStereoFactor3D`` per observation
-  (Huber loss, iSAM2 Dogleg, which GN needs for far points that jump behind the camera).
+``BetweenFactorConstantBias``. Vision enters through one of two strategies
+(:mod:`chimera.vio.vision_factors`), chosen once from ``BackendConfig.mode``: structureless smart
+stereo factors (default) or projection factors with explicit landmarks.
 
 The smoother is ``IncrementalFixedLagSmoother`` with keyframe indices as timestamps (integers as
 floats: no boundary round-off). It is not transactional after an exception, so every new
@@ -21,30 +15,17 @@ smoother is rebuilt from the last good estimate with priors and the run continue
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from itertools import chain
-from typing import Protocol
 
 import gtsam
-import gtsam_unstable
 import numpy as np
-from gtsam.symbol_shorthand import B, L, V, X
+from gtsam.symbol_shorthand import B, V, X
 
 from chimera.vio.config import BackendConfig
 from chimera.vio.imu import ImuBuffer, ImuNoise
+from chimera.vio.vision_factors import KeyStamps, RectifiedStereo, vision_factors
 
 GTSAM_FAILURES = (RuntimeError, IndexError, ValueError)
 MAX_LISTED_FAILURES = 20
-
-
-class RectifiedStereo(Protocol):
-    """What the backend needs from the frontend's StereoRig: the rectified-left camera."""
-
-    fx: float
-    fy: float
-    cx: float
-    cy: float
-    baseline: float
-    T_B_Lrect: np.ndarray
 
 
 @dataclass
@@ -102,67 +83,16 @@ class BackendStats:
         }
 
 
-@dataclass
-class _Track:
-    """One landmark's keyframe observations and, structureless, the slot of its live factor."""
-
-    kfs: list[int] = field(default_factory=list)
-    meas: list[np.ndarray] = field(default_factory=list)
-    sps: list[gtsam.StereoPoint2] = field(default_factory=list)  # meas, built once for GTSAM
-    slot: int | None = None
-    dirty: bool = False  # observations changed since the live factor was built
-    factor: object | None = None  # the live smart factor (read only: never mutate it)
-    # projection mode
-    var: int | None = None  # index of the live L(.) variable
-    last_kf: int = -1
-
-    def add(self, k: int, m: np.ndarray) -> None:
-        self.kfs.append(k)
-        self.meas.append(m)
-        self.sps.append(gtsam.StereoPoint2(m[0], m[1], m[2]))
-
-    def keep(self, mask: list[bool]) -> None:
-        self.kfs = [x for x, ok in zip(self.kfs, mask, strict=True) if ok]
-        self.meas = [x for x, ok in zip(self.meas, mask, strict=True) if ok]
-        self.sps = [x for x, ok in zip(self.sps, mask, strict=True) if ok]
-
-    def clear(self) -> None:
-        self.kfs, self.meas, self.sps = [], [], []
-
-
 class VioBackend:
     """Fixed-lag smoother over keyframes; ``initialize`` once, then ``add_keyframe`` per KF."""
 
     def __init__(self, camera: RectifiedStereo, imu_noise: ImuNoise, config: BackendConfig):
         self.cfg = config
         self.noise = imu_noise
-        self.K = gtsam.Cal3_S2Stereo(
-            camera.fx, camera.fy, 0.0, camera.cx, camera.cy, camera.baseline
-        )
-        self.body_P_cam = gtsam.Pose3(np.asarray(camera.T_B_Lrect, dtype=float))
-        self.T_B_C = np.asarray(camera.T_B_Lrect, dtype=float)
-        self.camera = (camera.fx, camera.fy, camera.cx, camera.cy, camera.baseline)
         self.pim_params = imu_noise.preintegration_params()
         self.gap_pim_params = imu_noise.inflated().preintegration_params()
         self.stats = BackendStats()
-        self._smart_noise = gtsam.noiseModel.Isotropic.Sigma(3, config.smart_noise_sigma_px)
-        self._proj_noise = gtsam.noiseModel.Robust.Create(
-            gtsam.noiseModel.mEstimator.Huber.Create(config.projection_huber_k),
-            gtsam.noiseModel.Isotropic.Sigma(3, config.projection_noise_sigma_px),
-        )
-        self._smart_params = gtsam.SmartProjectionParams(
-            gtsam.LinearizationMode.HESSIAN,
-            gtsam.DegeneracyMode.ZERO_ON_DEGENERACY,
-            False,
-            False,
-            config.retriangulation_threshold,
-        )
-        self._smart_params.setRankTolerance(config.rank_tolerance)
-        self._smart_params.setLandmarkDistanceThreshold(config.landmark_distance_threshold_m)
-        self._smart_params.setDynamicOutlierRejectionThreshold(config.dynamic_outlier_threshold_px)
-        self._smart_params.setEnableEPI(False)
-        self._tracks: dict[int, _Track] = {}
-        self._landmark_counter = 0
+        self._vision = vision_factors(camera, config, self.stats)
         self._k = -1  # index of the newest keyframe state
         self._oldest = 0  # oldest keyframe index still in the smoother
         self._estimate: NavEstimate | None = None
@@ -192,31 +122,18 @@ class VioBackend:
     def landmarks(self, min_observations: int = 0) -> dict[int, np.ndarray]:
         """World points of the live landmarks seen in at least ``min_observations`` keyframes
         (for the mesher, which wants well-constrained vertices, and visualization)."""
-        out: dict[int, np.ndarray] = {}
         if self._smoother is None:
-            return out
-        if self.cfg.mode == "projection":
-            est = self._smoother.calculateEstimate()
-            for lid, tr in self._tracks.items():
-                if len(tr.kfs) < min_observations:
-                    continue
-                if tr.var is not None and est.exists(L(tr.var)):
-                    out[lid] = est.atPoint3(L(tr.var))
-            return out
-        for lid, tr in self._tracks.items():
-            if tr.factor is not None and len(tr.kfs) >= min_observations:
-                res = tr.factor.point()
-                if res.valid():
-                    out[lid] = res.get()
-        return out
+            return {}
+        return self._vision.landmarks(self._smoother, min_observations)
 
     def initialize(self, kf: KeyframeMeasurements, state: NavEstimate) -> NavEstimate:
         """Start the smoother at ``state`` with Kimera's priors (loose roll/pitch)."""
-        self._tracks.clear()
+        self._vision.reset()
         self._k = 0
         self._oldest = 0
         self._smoother = self._new_smoother()
-        graph, values, stamps = gtsam.NonlinearFactorGraph(), gtsam.Values(), {}
+        graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
+        stamps: KeyStamps = {}
         self._insert_state(values, stamps, 0, state)
         c = self.cfg
         self._add_priors(
@@ -229,11 +146,10 @@ class VioBackend:
             c.prior_position_sigma,
             c.prior_velocity_sigma,
         )
-        self._add_vision(graph, 0, kf, state, values, stamps)
+        self._vision.add(graph, 0, kf, state, values, stamps, self._smoother, self._oldest)
         self._smoother.update(graph, values, stamps, [])
-        self._after_update(
-            self._pending_slots, list(self._smoother.getISAM2Result().getNewFactorsIndices())
-        )
+        new_idx = list(self._smoother.getISAM2Result().getNewFactorsIndices())
+        self._vision.after_update(self._smoother, new_idx, self._k)
         self.stats.keyframes += 1
         self._estimate = state
         self._window = {0: state}
@@ -281,11 +197,12 @@ class VioBackend:
         p.relinearizeSkip = self.cfg.relinearize_skip
         p.findUnusedFactorSlots = True
         p.setFactorization("CHOLESKY")
-        if self.cfg.mode == "projection":
-            p.setOptimizationParams(gtsam.ISAM2DoglegParams())
+        self._vision.configure(p)
         return gtsam.IncrementalFixedLagSmoother(float(self.cfg.lag_keyframes), p)
 
-    def _insert_state(self, values: gtsam.Values, stamps: dict, k: int, s: NavEstimate) -> None:
+    def _insert_state(
+        self, values: gtsam.Values, stamps: KeyStamps, k: int, s: NavEstimate
+    ) -> None:
         values.insert(X(k), gtsam.Pose3(s.pose))
         values.insert(V(k), np.asarray(s.velocity, dtype=float))
         values.insert(B(k), s.imu_bias())
@@ -359,13 +276,14 @@ class VioBackend:
     ) -> None:
         assert self._smoother is not None
         k = self._k + 1
-        graph, values, stamps = gtsam.NonlinearFactorGraph(), gtsam.Values(), {}
+        graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
+        stamps: KeyStamps = {}
         self._insert_state(values, stamps, k, guess)
         self._add_imu(graph, k, pim)
         if kf.stationary:
             self.stats.stationary_keyframes += 1
             self._add_stationary(graph, k)
-        remove = self._add_vision(graph, k, kf, guess, values, stamps)
+        remove = self._vision.add(graph, k, kf, guess, values, stamps, self._smoother, self._oldest)
         self._validate_keys(graph, values)
         self._smoother.update(graph, values, stamps, remove)
         new_idx = list(self._smoother.getISAM2Result().getNewFactorsIndices())  # read it now
@@ -374,7 +292,7 @@ class VioBackend:
         self.stats.updates += 1
         self._k = k
         self._oldest = max(self._oldest, k - self.cfg.lag_keyframes)
-        self._after_update(self._pending_slots, new_idx)
+        self._vision.after_update(self._smoother, new_idx, k)
 
     def _validate_keys(self, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values) -> None:
         """Every key must be live or new: a failed update would corrupt the smoother."""
@@ -409,7 +327,7 @@ class VioBackend:
             for i in range(self._oldest, k + 1)
             if i in stamps and est.exists(X(i))
         }
-        self._check_outliers()
+        self._vision.check_outliers(self._window)
 
     def _diverged(self, s: NavEstimate) -> bool:
         c = self.cfg
@@ -429,11 +347,12 @@ class VioBackend:
     ) -> None:
         """Rebuild the smoother from the last good estimate: priors there, IMU to the new KF."""
         c = self.cfg
-        self._tracks.clear()
+        self._vision.reset()
         self._smoother = self._new_smoother()
         k_prev = self._k
         k = k_prev + 1
-        graph, values, stamps = gtsam.NonlinearFactorGraph(), gtsam.Values(), {}
+        graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
+        stamps: KeyStamps = {}
         self._insert_state(values, stamps, k_prev, prev)
         self._insert_state(values, stamps, k, guess)
         self._add_priors(
@@ -447,7 +366,6 @@ class VioBackend:
         self._add_imu(graph, k, pim)
         if kf.stationary:
             self._add_stationary(graph, k)
-        self._pending_slots = []
         try:
             self._smoother.update(graph, values, stamps, [])
             self._k = k
@@ -457,10 +375,7 @@ class VioBackend:
             if self._diverged(self.latest):
                 raise RuntimeError("estimate diverged after recovery")
             self.stats.recoveries += 1
-            # the new keyframe's observations start fresh tracks
-            for lid, m in zip(kf.landmark_ids.tolist(), kf.stereo_meas, strict=True):
-                tr = self._tracks[lid] = _Track(last_kf=k)
-                tr.add(k, m)
+            self._vision.restart(k, kf)
         except GTSAM_FAILURES:
             # last resort: restart at the IMU prediction as if initializing afresh
             self._k = k - 1
@@ -470,9 +385,10 @@ class VioBackend:
         """Restart the smoother at ``state`` keeping keyframe numbering increasing."""
         k = self._k + 1
         c = self.cfg
-        self._tracks.clear()
+        self._vision.reset()
         self._smoother = self._new_smoother()
-        graph, values, stamps = gtsam.NonlinearFactorGraph(), gtsam.Values(), {}
+        graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
+        stamps: KeyStamps = {}
         self._insert_state(values, stamps, k, state)
         self._add_priors(
             graph,
@@ -488,230 +404,3 @@ class VioBackend:
         self._window = {}
         self._read_estimate(kf.stamp_ns)
         self.stats.recoveries += 1
-
-    # -- vision --------------------------------------------------------------------------
-
-    def _add_vision(
-        self,
-        graph: gtsam.NonlinearFactorGraph,
-        k: int,
-        kf: KeyframeMeasurements,
-        guess: NavEstimate,
-        values: gtsam.Values,
-        stamps: dict,
-    ) -> list[int]:
-        """Append keyframe ``k``'s observations; return the slots of factors being replaced."""
-        self._pending_slots: list[tuple[int, int]] = []  # (position in graph, landmark id)
-        self._prune_tracks(k)
-        if kf.stationary or len(kf.landmark_ids) == 0:
-            return []
-        if self.cfg.mode == "projection":
-            return self._add_projection(graph, k, kf, guess, values, stamps)
-        remove: list[int] = []
-        meas = np.asarray(kf.stereo_meas, dtype=float)
-        for lid, m in zip(kf.landmark_ids.tolist(), meas, strict=True):
-            if not (np.isfinite(m[0]) and np.isfinite(m[2])):
-                continue
-            tr = self._tracks.setdefault(lid, _Track())
-            if tr.kfs and tr.kfs[-1] == k:
-                continue  # duplicate id in one keyframe
-            tr.add(k, m)
-            tr.dirty = True
-        for lid, tr in self._tracks.items():
-            if not tr.dirty:
-                continue
-            tr.dirty = False
-            if tr.slot is not None:
-                remove.append(tr.slot)
-                tr.slot, tr.factor = None, None
-            if len(tr.kfs) < self.cfg.min_track_length or not any(
-                np.isfinite(m[1]) for m in tr.meas
-            ):
-                continue
-            f = gtsam_unstable.SmartStereoProjectionPoseFactor(
-                self._smart_noise, self._smart_params, self.body_P_cam
-            )
-            for kk, sp in zip(tr.kfs, tr.sps, strict=True):
-                f.add(sp, X(kk), self.K)
-            self._pending_slots.append((graph.size(), lid))
-            graph.add(f)
-            tr.factor = f
-        return remove
-
-    def _prune_tracks(self, k: int) -> None:
-        """Restart policy: observations at marginalized keyframes never enter a new factor.
-
-        Tracks left empty (restarted, or never seen again) are forgotten: memory stays flat.
-        """
-        oldest = max(self._oldest, k - 1 - self.cfg.lag_keyframes) if k > 0 else 0
-        dead = []
-        for lid, tr in self._tracks.items():
-            if tr.slot is None and tr.kfs and tr.kfs[0] < oldest:
-                tr.keep([kk >= oldest for kk in tr.kfs])
-                tr.dirty = tr.dirty or bool(tr.kfs)
-            if not tr.kfs and tr.slot is None and tr.var is None:
-                dead.append(lid)
-        for lid in dead:
-            del self._tracks[lid]
-
-    def _after_update(self, graph_slots: list[tuple[int, int]], new_idx: list[int]) -> None:
-        """Record new slots; restart tracks whose factor the smoother marginalized."""
-        assert self._smoother is not None
-        for pos, lid in graph_slots:
-            tr = self._tracks.get(lid)
-            if tr is not None and pos < len(new_idx):
-                tr.slot = int(new_idx[pos])
-        if self.cfg.mode == "projection":
-            self._expire_landmarks()
-            return
-        factors = self._smoother.getFactors()
-        active = 0
-        for tr in self._tracks.values():
-            if tr.slot is None:
-                continue
-            if factors.exists(tr.slot):
-                active += 1
-            else:  # marginalized: its information is in the marginal, start over
-                tr.clear()
-                tr.slot, tr.factor, tr.dirty = None, None, False
-        self.stats.active_vision_factors = active
-        self.stats.max_active_vision_factors = max(self.stats.max_active_vision_factors, active)
-
-    def _check_outliers(self) -> None:
-        """Drop observations whose reprojection error on the current estimate is too large.
-
-        Vectorized over every observation of every live track (hundreds per keyframe).
-        """
-        if self.cfg.mode == "projection" or not self._window:
-            return
-        tracks, points = [], []
-        for tr in self._tracks.values():
-            if tr.factor is None:
-                continue
-            res = tr.factor.point()
-            if res.valid():
-                tracks.append(tr)
-                points.append(res.get())
-        if not tracks:
-            return
-        kf_ids = sorted(self._window)
-        T_wc = np.array([self._window[k].pose for k in kf_ids]) @ self.T_B_C
-        counts = np.array([len(tr.kfs) for tr in tracks])
-        owner = np.repeat(np.arange(len(tracks)), counts)
-        kfs = np.fromiter(
-            chain.from_iterable(tr.kfs for tr in tracks), dtype=np.int64, count=counts.sum()
-        )
-        meas = np.array(list(chain.from_iterable(tr.meas for tr in tracks))).reshape(-1, 3)
-        ids = np.asarray(kf_ids)
-        idx = np.clip(np.searchsorted(ids, kfs), 0, len(ids) - 1)
-        known = ids[idx] == kfs
-        R, t = T_wc[idx, :3, :3], T_wc[idx, :3, 3]
-        pc = np.einsum("nji,nj->ni", R, np.asarray(points)[owner] - t)
-        fx, fy, cx, cy, b = self.camera
-        z = np.where(pc[:, 2] > 1e-9, pc[:, 2], np.nan)
-        uL = fx * pc[:, 0] / z + cx
-        err2 = (uL - meas[:, 0]) ** 2 + (fy * pc[:, 1] / z + cy - meas[:, 2]) ** 2
-        has_r = np.isfinite(meas[:, 1])
-        err2[has_r] += (uL[has_r] - fx * b / z[has_r] - meas[has_r, 1]) ** 2
-        bad = known & ~(err2 <= self.cfg.max_reprojection_error_px**2)  # NaN (behind) is bad
-        if not bad.any():
-            return
-        self.stats.rejected_observations += int(bad.sum())
-        offsets = np.r_[0, np.cumsum(counts)]
-        for j in np.unique(owner[bad]).tolist():
-            tr = tracks[j]
-            keep = ~bad[offsets[j] : offsets[j + 1]]
-            tr.keep(keep.tolist())
-            tr.dirty = True
-
-    # -- projection mode -----------------------------------------------------------------
-
-    def _add_projection(
-        self,
-        graph: gtsam.NonlinearFactorGraph,
-        k: int,
-        kf: KeyframeMeasurements,
-        guess: NavEstimate,
-        values: gtsam.Values,
-        stamps: dict,
-    ) -> list[int]:
-        """Explicit landmarks: a stereo factor per observation, new L(.) after marginalization."""
-        fx, fy, cx, cy, b = self.camera
-        T_wc = guess.pose @ self.T_B_C
-        cam = gtsam.StereoCamera(gtsam.Pose3(T_wc), self.K)
-        est = self._smoother.calculateEstimate() if self._smoother is not None else gtsam.Values()
-        live_from = k - 1 - self.cfg.lag_keyframes
-        gate = 3.0 * self.cfg.max_reprojection_error_px
-        for lid, m in zip(kf.landmark_ids.tolist(), np.asarray(kf.stereo_meas, float), strict=True):
-            if not np.all(np.isfinite(m)):
-                continue
-            disp = m[0] - m[1]
-            if (
-                disp < self.cfg.min_disparity_px
-                or fx * b / disp > self.cfg.landmark_distance_threshold_m
-            ):
-                continue
-            tr = self._tracks.setdefault(lid, _Track())
-            if tr.var is not None and (tr.last_kf < live_from or not est.exists(L(tr.var))):
-                tr.var = None
-            sp = gtsam.StereoPoint2(m[0], m[1], m[2])
-            if tr.var is not None:
-                p = est.atPoint3(L(tr.var))
-                pc = T_wc[:3, :3].T @ (p - T_wc[:3, 3])
-                if pc[2] <= 0:
-                    self.stats.rejected_observations += 1
-                    continue
-                pred = np.array(
-                    [
-                        fx * pc[0] / pc[2] + cx,
-                        fx * (pc[0] - b) / pc[2] + cx,
-                        fy * pc[1] / pc[2] + cy,
-                    ]
-                )
-                if np.linalg.norm(pred - m) > gate:
-                    self.stats.rejected_observations += 1
-                    continue
-                graph.add(
-                    gtsam.GenericStereoFactor3D(
-                        sp, self._proj_noise, X(k), L(tr.var), self.K, self.body_P_cam
-                    )
-                )
-                stamps[L(tr.var)] = float(k)
-                tr.last_kf = k
-                continue
-            tr.add(k, m)
-            if len(tr.kfs) < self.cfg.min_track_length:
-                continue
-            # create the landmark from this keyframe's stereo point, with every buffered observation
-            self._landmark_counter += 1
-            tr.var = self._landmark_counter
-            values.insert(L(tr.var), cam.backproject(sp))
-            stamps[L(tr.var)] = float(k)
-            tr.last_kf = k
-            for kk, sp_k in zip(tr.kfs, tr.sps, strict=True):
-                graph.add(
-                    gtsam.GenericStereoFactor3D(
-                        sp_k,
-                        self._proj_noise,
-                        X(kk),
-                        L(tr.var),
-                        self.K,
-                        self.body_P_cam,
-                    )
-                )
-            tr.clear()
-        return []
-
-    def _expire_landmarks(self) -> None:
-        live_from = self._k - self.cfg.lag_keyframes
-        dead = [
-            lid
-            for lid, tr in self._tracks.items()
-            if tr.var is not None and tr.last_kf < live_from and not tr.kfs
-        ]
-        for lid in dead:
-            del self._tracks[lid]
-        self.stats.active_vision_factors = sum(tr.var is not None for tr in self._tracks.values())
-        self.stats.max_active_vision_factors = max(
-            self.stats.max_active_vision_factors, self.stats.active_vision_factors
-        )

@@ -1,0 +1,148 @@
+"""The estimation step of the VIO (Kimera's backend thread): initialization, the fixed-lag
+smoother, and publishing each estimate as one immutable :class:`NavEstimate`.
+
+Everything it reads arrives in the :class:`KeyframeJob` (IMU samples included); the tracking
+step sees its output only through :attr:`EstimationStep.published`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from chimera.core.geometry import make_pose
+from chimera.vio.backend import KeyframeMeasurements, NavEstimate, VioBackend
+from chimera.vio.camera import StereoRig
+from chimera.vio.config import VioConfig
+from chimera.vio.frontend import FrontendOutput, TrackingStatus
+from chimera.vio.imu import ImuBuffer, ImuNoise
+from chimera.vio.initialization import VisualInertialAligner
+from chimera.vio.state import EventLog, KeyframeJob, State, Status
+
+#: Keyframes with fewer stereo/mono observations than this are reported as vision lost.
+MIN_VISION_OBSERVATIONS = 10
+
+
+@dataclass
+class EstimationReport:
+    """The estimation step's counters (initialization and keyframe outcomes)."""
+
+    keyframes: int = 0
+    init_method: str | None = None
+    init_stamp_ns: int | None = None
+    reinitializations: int = 0
+    stationary_keyframes: int = 0
+    vision_lost_keyframes: int = 0
+
+
+class EstimationStep:
+    """Per keyframe job: initialize, or add the keyframe to the smoother; publish."""
+
+    def __init__(self, rig: StereoRig, noise: ImuNoise, config: VioConfig, events: EventLog):
+        self.config = config
+        self.rig = rig
+        self.events = events
+        self.report = EstimationReport()
+        self.backend_ms: list[float] = []
+        self.backend = VioBackend(rig, noise, config.backend)
+        self.aligner = VisualInertialAligner(noise, config.init)
+        self.imu = ImuBuffer()
+        self._recoveries_seen = 0
+        #: the newest estimate, replaced (never mutated) by each keyframe
+        self.published: NavEstimate | None = None
+
+    def estimate(self, job: KeyframeJob) -> State:
+        """Initialize, or add the keyframe to the smoother; publish the new estimate."""
+        imu_stamps, acc, gyro = job.imu
+        self.imu.append(imu_stamps, acc, gyro)
+        if self.backend.initialized:
+            state = self._keyframe(job)
+        else:
+            state = self._initialize(job)
+        # keep what the next keyframe integrates from: the newest estimate, or while
+        # initializing, the alignment window
+        keep_from = job.stamp_ns
+        if self.backend.initialized:
+            keep_from = min(keep_from, self.backend.latest.stamp_ns)
+        elif self.aligner.stamps_ns:
+            keep_from = min(keep_from, self.aligner.stamps_ns[0])
+        self.imu.prune_before(keep_from)
+        return state
+
+    def vo_body_motion(self, out: FrontendOutput) -> np.ndarray | None:
+        """Stereo-VO body motion last KF <- this KF, if the frontend estimated it."""
+        if (
+            out.R_lkf_cur is None
+            or out.t_lkf_cur is None
+            or out.stereo_status is not TrackingStatus.VALID
+        ):
+            return None
+        T_BC = self.rig.T_B_Lrect
+        return T_BC @ make_pose(out.R_lkf_cur, out.t_lkf_cur) @ np.linalg.inv(T_BC)
+
+    def _publish(self, est: NavEstimate) -> None:
+        self.published = NavEstimate(
+            est.stamp_ns, est.pose.copy(), est.velocity.copy(), est.bias.copy()
+        )
+
+    def _initialize(self, job: KeyframeJob) -> State:
+        out, stamp, init_state = job.out, job.stamp_ns, job.init_state
+        method = job.init_method
+        if init_state is None and self.config.init.method == "auto":
+            self.aligner.add_keyframe(stamp, self.vo_body_motion(out))
+            if self.aligner.ready:
+                res = self.aligner.solve(self.imu)
+                if res is not None:
+                    init_state, method = res.state, "visual-inertial-alignment"
+        if init_state is None:
+            return State.without_estimate(stamp, out, Status.INITIALIZING)
+        init_state = dataclasses.replace(init_state, stamp_ns=stamp)
+        est = self.backend.initialize(_measurements(out), init_state)
+        self.report.init_method = method
+        self.report.init_stamp_ns = stamp
+        self.events.record(stamp, "initialized", method=method)
+        self.report.keyframes += 1
+        self._publish(est)
+        return State.of(est, True, Status.TRACKING, out, np.empty(0, np.int64), np.empty((0, 4, 4)))
+
+    def _keyframe(self, job: KeyframeJob) -> State:
+        out, stamp = job.out, job.stamp_ns
+        kf = _measurements(out)
+        t0 = time.perf_counter()
+        status = Status.TRACKING
+        if job.reinit_guess is not None:
+            # the IMU chain is broken: restart the smoother at the propagated state
+            self.backend.initialize_at(kf, job.reinit_guess)
+            self.report.reinitializations += 1
+            self.events.record(stamp, "reinitialized", reason="imu_gap", seconds=job.imu_gap_s)
+            est, status = self.backend.latest, Status.RECOVERED
+        else:
+            est = self.backend.add_keyframe(kf, self.imu, imu_gap=job.imu_gap_s > 0.0)
+        self.backend_ms.append((time.perf_counter() - t0) * 1e3)
+        self.report.keyframes += 1
+        stats = self.backend.stats
+        if stats.recoveries > self._recoveries_seen:
+            self._recoveries_seen = stats.recoveries
+            if status is not Status.RECOVERED:
+                self.events.record(stamp, "backend_recovered", failures=stats.failures)
+            status = Status.RECOVERED
+        elif kf.stationary:
+            status = Status.STATIONARY
+            self.report.stationary_keyframes += 1
+        elif int(np.isfinite(kf.stereo_meas[:, 0]).sum()) < MIN_VISION_OBSERVATIONS:
+            status = Status.VISION_LOST
+            self.report.vision_lost_keyframes += 1
+        self._publish(est)
+        return State.of(est, True, status, out, job.imu_stamps_ns, job.imu_poses)
+
+
+def _measurements(out: FrontendOutput) -> KeyframeMeasurements:
+    return KeyframeMeasurements(
+        out.stamp_ns,
+        np.asarray(out.landmark_ids, dtype=np.int64),
+        np.asarray(out.stereo_meas, dtype=float),
+        stationary=out.mono_status is TrackingStatus.LOW_DISPARITY,
+    )
