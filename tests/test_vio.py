@@ -5,7 +5,11 @@ from __future__ import annotations
 
 import json
 import queue
+import subprocess
+import sys
 import threading
+from collections.abc import Callable
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from functools import cached_property
 
@@ -23,7 +27,7 @@ from chimera.datasets import (
     simulate_imu,
 )
 from chimera.io.sensor_yaml import ImuCalibration
-from chimera.vio import State, StereoRig, StereoVio, VioConfig
+from chimera.vio import KeyframeJob, State, StereoRig, StereoVio, VioConfig
 
 SCALE = 0.5
 FRAME_EVERY = 10  # 200 Hz IMU, 20 Hz cameras
@@ -199,6 +203,89 @@ def test_frontend_and_backend_steps_in_two_threads(room):
     assert pipe.report.init_method == "static" and pipe.report.keyframes >= 8
     assert idx == sorted(idx) and len(idx) >= 60
     assert umeyama_ate(room.gt_poses[np.array(idx), :3, 3], np.array(est)) < 0.03
+
+
+def _lagged_run(seq: SynthSequence, concurrent: bool) -> tuple[list[State], set[int]]:
+    """Track each frame from the estimate of the keyframe before last, so the estimation of a
+    keyframe overlaps the tracking of the frames after it (``concurrent``: in a worker thread;
+    otherwise deferred, in this thread). Same inputs to both steps in both cases."""
+    vio = StereoVio(seq.rig, seq.imu_cal, VioConfig())
+    pool = ThreadPoolExecutor(1) if concurrent else None
+    threads: set[int] = set()
+
+    def estimate(job: KeyframeJob) -> State:
+        threads.add(threading.get_ident())
+        return vio.estimation.estimate(job)
+
+    pending: Future[State] | Callable[[], State] | None = None
+    visible = None  # what the tracking step may read: published by the job before last
+    states: list[State] = []
+
+    def finish() -> None:
+        if pending is not None:
+            states.append(pending.result() if isinstance(pending, Future) else pending())
+
+    for f in seq.frames():
+        r = vio.tracking.track(f, visible)
+        if isinstance(r, State):
+            states.append(r)
+            continue
+        finish()
+        visible = vio.estimation.published
+        pending = pool.submit(estimate, r) if pool else (lambda job=r: estimate(job))
+    finish()
+    if pool:
+        pool.shutdown()
+    return states, threads
+
+
+def test_steps_share_no_mutable_state(room):
+    """``estimate`` in a worker thread while ``track`` runs gives the deferred sequential
+    trajectory bit for bit: neither step reads what the other writes but the job and the
+    published estimate."""
+    seq_states, seq_threads = _lagged_run(room, concurrent=False)
+    par_states, par_threads = _lagged_run(room, concurrent=True)
+    assert seq_threads == {threading.get_ident()} and threading.get_ident() not in par_threads
+    assert [s.stamp_ns for s in par_states] == [s.stamp_ns for s in seq_states]
+    for a, b in zip(seq_states, par_states, strict=True):
+        assert a.status == b.status and a.is_keyframe == b.is_keyframe
+        for x, y in ((a.pose, b.pose), (a.velocity, b.velocity), (a.imu_poses, b.imu_poses)):
+            assert x.tobytes() == y.tobytes()
+    # and the lagged trajectory is a real estimate, not NaN everywhere
+    frame_index = {f.stamp_ns: f.j for f in room.frames()}
+    used = [s for s in seq_states if s.initialized]
+    assert sum(s.is_keyframe for s in seq_states) >= 8 and len(used) >= 60
+    gt = room.gt_poses[[frame_index[s.stamp_ns] for s in used], :3, 3]
+    assert umeyama_ate(gt, np.array([s.pose[:3, 3] for s in used])) < 0.03
+
+
+def _pose_bytes(seq: SynthSequence) -> list[bytes]:
+    vio = StereoVio(seq.rig, seq.imu_cal, VioConfig())
+    return [vio.process(f).pose.tobytes() for f in seq.frames()]
+
+
+def test_two_instances_in_two_threads_match_one_run(room):
+    """No module-level state: two StereoVio side by side give the one-run result bit for bit."""
+    ref = _pose_bytes(room)
+    with ThreadPoolExecutor(2) as pool:
+        both = list(pool.map(_pose_bytes, [room, room]))
+    assert both == [ref, ref]
+    assert sum(np.isfinite(np.frombuffer(p)).all() for p in ref) >= 60
+
+
+def test_importing_the_vio_config_loads_no_solver_or_vision_library():
+    code = (
+        "import sys, chimera.vio.config, chimera.vio; "
+        "print(sorted(m for m in ('gtsam', 'cv2', 'numba') if m in sys.modules))"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]"
+    import chimera.vio
+
+    for name in chimera.vio.__all__:  # every lazy name resolves to the object it names
+        assert getattr(chimera.vio, name).__name__ == name
+    with pytest.raises(AttributeError):
+        chimera.vio.run_vio  # noqa: B018
 
 
 def test_sensor_faults_are_absorbed_and_reported(room):

@@ -57,7 +57,32 @@ _MODULES = {
     "TrackingStep": "tracking",
 }
 
-__all__ = sorted(_MODULES)
+__all__ = [
+    "BackendConfig",
+    "EstimationStep",
+    "FrontendConfig",
+    "FrontendOutput",
+    "ImuBuffer",
+    "ImuConfig",
+    "ImuNoise",
+    "IncidentConfig",
+    "InitConfig",
+    "KeyframeJob",
+    "KeyframeMeasurements",
+    "NavEstimate",
+    "State",
+    "Status",
+    "StereoFrontend",
+    "StereoRig",
+    "StereoVio",
+    "TrackingStatus",
+    "TrackingStep",
+    "VioBackend",
+    "VioConfig",
+    "VioReport",
+    "VisualInertialAligner",
+    "static_initialization",
+]
 
 
 def __getattr__(name: str) -> Any:

@@ -22,10 +22,12 @@ _UNDISTORT_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 40, 1e-1
 class CameraCalibrationLike(Protocol):
     """What :meth:`StereoRig.from_calibration` reads (the reader's ``CameraCalibration``)."""
 
-    T_BS: np.ndarray
-    distortion: np.ndarray
-    resolution: tuple[int, int]
-
+    @property
+    def T_BS(self) -> np.ndarray: ...
+    @property
+    def distortion(self) -> np.ndarray: ...
+    @property
+    def resolution(self) -> tuple[int, int]: ...
     @property
     def K(self) -> np.ndarray: ...
 

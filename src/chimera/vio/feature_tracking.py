@@ -64,7 +64,7 @@ def detect_features(
     if len(chosen) < n_target:
         rest = np.flatnonzero(rank >= quota)[: n_target - len(chosen)]
         chosen = np.sort(np.concatenate([chosen, rest]))
-    pts = np.ascontiguousarray(corners[chosen], dtype=np.float32).reshape(-1, 1, 2)
+    pts: np.ndarray = np.ascontiguousarray(corners[chosen], dtype=np.float32).reshape(-1, 1, 2)
     if subpix_half_window > 0 and len(pts):
         criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, subpix_iterations, 1e-3)
         win = (subpix_half_window, subpix_half_window)

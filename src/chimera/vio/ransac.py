@@ -124,7 +124,7 @@ def mono_ransac_5point(
     E = E[:3]
     inliers = mask.ravel().astype(bool)
     _, R, t, _ = cv2.recoverPose(E, p_cur, p_ref, np.eye(3), mask=mask.copy())
-    return MonoResult(inliers, R, t.ravel() / max(np.linalg.norm(t), 1e-300))
+    return MonoResult(inliers, R, t.ravel() / max(float(np.linalg.norm(t)), 1e-300))
 
 
 def stereo_covariances(J: np.ndarray, pixel_sigma: float) -> np.ndarray:

@@ -14,9 +14,11 @@ once when the backend is built (``BackendConfig.mode``):
 
 from __future__ import annotations
 
+from abc import ABC, abstractmethod
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from itertools import chain
-from typing import Any, Protocol
+from typing import Any, Protocol, SupportsFloat, SupportsIndex, SupportsInt
 
 import gtsam
 import gtsam_unstable
@@ -25,8 +27,8 @@ from gtsam.symbol_shorthand import L, X
 
 from chimera.vio.config import BackendConfig
 
-#: GTSAM key → smoother timestamp, as ``IncrementalFixedLagSmoother.update`` takes them.
-KeyStamps = dict[int, float]
+#: GTSAM key → smoother timestamp, typed as gtsam's stubs for ``FixedLagSmoother.update`` want.
+KeyStamps = dict[SupportsInt | SupportsIndex, SupportsFloat | SupportsIndex]
 
 
 class RectifiedStereo(Protocol):
@@ -96,7 +98,7 @@ class Track:
         self.kfs, self.meas, self.sps = [], [], []
 
 
-class VisionFactors:
+class VisionFactors(ABC):
     """Landmark tracks and the vision factors built from them (the mode-independent part)."""
 
     def __init__(self, camera: RectifiedStereo, config: BackendConfig, stats: VisionStats):
@@ -111,8 +113,9 @@ class VisionFactors:
         self.tracks: dict[int, Track] = {}
         self._pending_slots: list[tuple[int, int]] = []  # (position in graph, landmark id)
 
+    @abstractmethod
     def configure(self, params: gtsam.ISAM2Params) -> None:
-        """Adjust a new smoother's iSAM2 parameters for this mode (default: Gauss-Newton)."""
+        """Adjust a new smoother's iSAM2 parameters for this mode."""
 
     def reset(self) -> None:
         """Forget every track: the smoother is being rebuilt."""
@@ -152,15 +155,17 @@ class VisionFactors:
             if tr is not None and pos < len(new_idx):
                 tr.slot = int(new_idx[pos])
 
-    def check_outliers(self, window: dict[int, Pose]) -> None:
+    @abstractmethod
+    def check_outliers(self, window: Mapping[int, Pose]) -> None:
         """Drop observations the current estimate (``window``: keyframe poses) rejects."""
 
+    @abstractmethod
     def landmarks(
         self, smoother: gtsam.IncrementalFixedLagSmoother, min_observations: int
     ) -> dict[int, np.ndarray]:
         """World points of the live landmarks seen in at least ``min_observations`` keyframes."""
-        raise NotImplementedError
 
+    @abstractmethod
     def _add(
         self,
         graph: gtsam.NonlinearFactorGraph,
@@ -171,7 +176,7 @@ class VisionFactors:
         stamps: KeyStamps,
         smoother: gtsam.IncrementalFixedLagSmoother | None,
     ) -> list[int]:
-        raise NotImplementedError
+        """Add the factors of a non-empty, moving keyframe; the slots to remove."""
 
     def _prune(self, k: int, oldest_in_smoother: int) -> None:
         """Restart policy: observations at marginalized keyframes never enter a new factor.
@@ -207,6 +212,9 @@ class SmartStereoFactors(VisionFactors):
         self._params.setLandmarkDistanceThreshold(config.landmark_distance_threshold_m)
         self._params.setDynamicOutlierRejectionThreshold(config.dynamic_outlier_threshold_px)
         self._params.setEnableEPI(False)
+
+    def configure(self, params: gtsam.ISAM2Params) -> None:
+        """Gauss-Newton (iSAM2's default): the points are eliminated, none can flip behind."""
 
     def landmarks(
         self, smoother: gtsam.IncrementalFixedLagSmoother, min_observations: int
@@ -278,7 +286,7 @@ class SmartStereoFactors(VisionFactors):
         self.stats.active_vision_factors = active
         self.stats.max_active_vision_factors = max(self.stats.max_active_vision_factors, active)
 
-    def check_outliers(self, window: dict[int, Pose]) -> None:
+    def check_outliers(self, window: Mapping[int, Pose]) -> None:
         """Drop observations whose reprojection error on the current estimate is too large.
 
         Vectorized over every observation of every live track (hundreds per keyframe).
@@ -338,7 +346,11 @@ class ProjectionFactors(VisionFactors):
         self._landmark_counter = 0
 
     def configure(self, params: gtsam.ISAM2Params) -> None:
+        """Dogleg: Gauss-Newton steps can throw far points behind the camera."""
         params.setOptimizationParams(gtsam.ISAM2DoglegParams())
+
+    def check_outliers(self, window: Mapping[int, Pose]) -> None:
+        """Nothing to do: the factors are robust (Huber) and each was gated when added."""
 
     def landmarks(
         self, smoother: gtsam.IncrementalFixedLagSmoother, min_observations: int
