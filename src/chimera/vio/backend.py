@@ -22,7 +22,7 @@ from gtsam.symbol_shorthand import B, V, X
 
 from chimera.vio.config import BackendConfig
 from chimera.vio.imu import ImuBuffer, ImuNoise
-from chimera.vio.vision_factors import KeyStamps, RectifiedStereo, vision_factors
+from chimera.vio.vision_factors import RectifiedStereo, SmootherUpdate, vision_factors
 
 GTSAM_FAILURES = (RuntimeError, IndexError, ValueError)
 MAX_LISTED_FAILURES = 20
@@ -132,12 +132,11 @@ class VioBackend:
         self._k = 0
         self._oldest = 0
         self._smoother = self._new_smoother()
-        graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
-        stamps: KeyStamps = {}
-        self._insert_state(values, stamps, 0, state)
+        u = SmootherUpdate()
+        self._insert_state(u, 0, state)
         c = self.cfg
         self._add_priors(
-            graph,
+            u.graph,
             0,
             state,
             self._world_rotation_cov(
@@ -146,8 +145,8 @@ class VioBackend:
             c.prior_position_sigma,
             c.prior_velocity_sigma,
         )
-        self._vision.add(graph, 0, kf, state, values, stamps, self._smoother, self._oldest)
-        self._smoother.update(graph, values, stamps, [])
+        self._vision.add(u, 0, kf, state, self._smoother, self._oldest)
+        self._smoother.update(u.graph, u.values, u.stamps, [])
         new_idx = list(self._smoother.getISAM2Result().getNewFactorsIndices())
         self._vision.after_update(self._smoother, new_idx, self._k)
         self.stats.keyframes += 1
@@ -200,14 +199,12 @@ class VioBackend:
         self._vision.configure(p)
         return gtsam.IncrementalFixedLagSmoother(float(self.cfg.lag_keyframes), p)
 
-    def _insert_state(
-        self, values: gtsam.Values, stamps: KeyStamps, k: int, s: NavEstimate
-    ) -> None:
-        values.insert(X(k), gtsam.Pose3(s.pose))
-        values.insert(V(k), np.asarray(s.velocity, dtype=float))
-        values.insert(B(k), s.imu_bias())
+    def _insert_state(self, u: SmootherUpdate, k: int, s: NavEstimate) -> None:
+        u.values.insert(X(k), gtsam.Pose3(s.pose))
+        u.values.insert(V(k), np.asarray(s.velocity, dtype=float))
+        u.values.insert(B(k), s.imu_bias())
         for key in (X(k), V(k), B(k)):
-            stamps[key] = float(k)
+            u.stamps[key] = float(k)
 
     @staticmethod
     def _world_rotation_cov(R: np.ndarray, rp_sigma: float, yaw_sigma: float) -> np.ndarray:
@@ -276,16 +273,15 @@ class VioBackend:
     ) -> None:
         assert self._smoother is not None
         k = self._k + 1
-        graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
-        stamps: KeyStamps = {}
-        self._insert_state(values, stamps, k, guess)
-        self._add_imu(graph, k, pim)
+        u = SmootherUpdate()
+        self._insert_state(u, k, guess)
+        self._add_imu(u.graph, k, pim)
         if kf.stationary:
             self.stats.stationary_keyframes += 1
-            self._add_stationary(graph, k)
-        remove = self._vision.add(graph, k, kf, guess, values, stamps, self._smoother, self._oldest)
-        self._validate_keys(graph, values)
-        self._smoother.update(graph, values, stamps, remove)
+            self._add_stationary(u.graph, k)
+        remove = self._vision.add(u, k, kf, guess, self._smoother, self._oldest)
+        self._validate_keys(u)
+        self._smoother.update(u.graph, u.values, u.stamps, remove)
         new_idx = list(self._smoother.getISAM2Result().getNewFactorsIndices())  # read it now
         for _ in range(self.cfg.extra_iterations):
             self._smoother.update()
@@ -294,13 +290,13 @@ class VioBackend:
         self._oldest = max(self._oldest, k - self.cfg.lag_keyframes)
         self._vision.after_update(self._smoother, new_idx, k)
 
-    def _validate_keys(self, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values) -> None:
+    def _validate_keys(self, u: SmootherUpdate) -> None:
         """Every key must be live or new: a failed update would corrupt the smoother."""
         assert self._smoother is not None
         live = self._smoother.getLinearizationPoint()
-        for i in range(graph.size()):
-            for key in graph.at(i).keys():
-                if not (values.exists(key) or live.exists(key)):
+        for i in range(u.graph.size()):
+            for key in u.graph.at(i).keys():
+                if not (u.values.exists(key) or live.exists(key)):
                     raise RuntimeError(
                         f"factor references a dead key {gtsam.DefaultKeyFormatter(key)}"
                     )
@@ -351,23 +347,22 @@ class VioBackend:
         self._smoother = self._new_smoother()
         k_prev = self._k
         k = k_prev + 1
-        graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
-        stamps: KeyStamps = {}
-        self._insert_state(values, stamps, k_prev, prev)
-        self._insert_state(values, stamps, k, guess)
+        u = SmootherUpdate()
+        self._insert_state(u, k_prev, prev)
+        self._insert_state(u, k, guess)
         self._add_priors(
-            graph,
+            u.graph,
             k_prev,
             prev,
             np.eye(3) * c.recovery_rotation_sigma**2,
             c.recovery_position_sigma,
             c.recovery_velocity_sigma,
         )
-        self._add_imu(graph, k, pim)
+        self._add_imu(u.graph, k, pim)
         if kf.stationary:
-            self._add_stationary(graph, k)
+            self._add_stationary(u.graph, k)
         try:
-            self._smoother.update(graph, values, stamps, [])
+            self._smoother.update(u.graph, u.values, u.stamps, [])
             self._k = k
             self._oldest = k_prev
             self._window = {k_prev: prev}
@@ -387,18 +382,17 @@ class VioBackend:
         c = self.cfg
         self._vision.reset()
         self._smoother = self._new_smoother()
-        graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
-        stamps: KeyStamps = {}
-        self._insert_state(values, stamps, k, state)
+        u = SmootherUpdate()
+        self._insert_state(u, k, state)
         self._add_priors(
-            graph,
+            u.graph,
             k,
             state,
             np.eye(3) * c.recovery_rotation_sigma**2,
             c.recovery_position_sigma,
             c.recovery_velocity_sigma,
         )
-        self._smoother.update(graph, values, stamps, [])
+        self._smoother.update(u.graph, u.values, u.stamps, [])
         self._k = k
         self._oldest = k
         self._window = {}

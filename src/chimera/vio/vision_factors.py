@@ -31,6 +31,15 @@ from chimera.vio.config import BackendConfig
 KeyStamps = dict[SupportsInt | SupportsIndex, SupportsFloat | SupportsIndex]
 
 
+@dataclass
+class SmootherUpdate:
+    """What one smoother update adds: factors, variables and the variables' timestamps."""
+
+    graph: gtsam.NonlinearFactorGraph = field(default_factory=gtsam.NonlinearFactorGraph)
+    values: gtsam.Values = field(default_factory=gtsam.Values)
+    stamps: KeyStamps = field(default_factory=dict)
+
+
 class RectifiedStereo(Protocol):
     """What the backend needs from the frontend's StereoRig: the rectified-left camera."""
 
@@ -130,12 +139,10 @@ class VisionFactors(ABC):
 
     def add(
         self,
-        graph: gtsam.NonlinearFactorGraph,
+        u: SmootherUpdate,
         k: int,
         kf: Observations,
         guess: Pose,
-        values: gtsam.Values,
-        stamps: KeyStamps,
         smoother: gtsam.IncrementalFixedLagSmoother | None,
         oldest: int,
     ) -> list[int]:
@@ -144,7 +151,7 @@ class VisionFactors(ABC):
         self._prune(k, oldest)
         if kf.stationary or len(kf.landmark_ids) == 0:
             return []
-        return self._add(graph, k, kf, guess, values, stamps, smoother)
+        return self._add(u, k, kf, guess, smoother)
 
     def after_update(
         self, smoother: gtsam.IncrementalFixedLagSmoother, new_idx: list[int], k: int
@@ -168,12 +175,10 @@ class VisionFactors(ABC):
     @abstractmethod
     def _add(
         self,
-        graph: gtsam.NonlinearFactorGraph,
+        u: SmootherUpdate,
         k: int,
         kf: Observations,
         guess: Pose,
-        values: gtsam.Values,
-        stamps: KeyStamps,
         smoother: gtsam.IncrementalFixedLagSmoother | None,
     ) -> list[int]:
         """Add the factors of a non-empty, moving keyframe; the slots to remove."""
@@ -229,14 +234,13 @@ class SmartStereoFactors(VisionFactors):
 
     def _add(
         self,
-        graph: gtsam.NonlinearFactorGraph,
+        u: SmootherUpdate,
         k: int,
         kf: Observations,
         guess: Pose,
-        values: gtsam.Values,
-        stamps: KeyStamps,
         smoother: gtsam.IncrementalFixedLagSmoother | None,
     ) -> list[int]:
+        graph = u.graph
         remove: list[int] = []
         meas = np.asarray(kf.stereo_meas, dtype=float)
         for lid, m in zip(kf.landmark_ids.tolist(), meas, strict=True):
@@ -366,15 +370,14 @@ class ProjectionFactors(VisionFactors):
 
     def _add(
         self,
-        graph: gtsam.NonlinearFactorGraph,
+        u: SmootherUpdate,
         k: int,
         kf: Observations,
         guess: Pose,
-        values: gtsam.Values,
-        stamps: KeyStamps,
         smoother: gtsam.IncrementalFixedLagSmoother | None,
     ) -> list[int]:
         """Explicit landmarks: a stereo factor per observation, new L(.) after marginalization."""
+        graph, values, stamps = u.graph, u.values, u.stamps
         fx, fy, cx, cy, b = self.camera
         T_wc = guess.pose @ self.T_B_C
         cam = gtsam.StereoCamera(gtsam.Pose3(T_wc), self.K)
