@@ -122,16 +122,14 @@ class VioBackend:
     def landmarks(self, min_observations: int = 0) -> dict[int, np.ndarray]:
         """World points of the live landmarks seen in at least ``min_observations`` keyframes
         (for the mesher, which wants well-constrained vertices, and visualization)."""
-        if self._smoother is None:
-            return {}
-        return self._vision.landmarks(self._smoother, min_observations)
+        return self._vision.landmarks(min_observations)
 
     def initialize(self, kf: KeyframeMeasurements, state: NavEstimate) -> NavEstimate:
         """Start the smoother at ``state`` with Kimera's priors (loose roll/pitch)."""
-        self._vision.reset()
         self._k = 0
         self._oldest = 0
         self._smoother = self._new_smoother()
+        self._vision.reset(self._smoother)
         u = SmootherUpdate()
         self._insert_state(u, 0, state)
         c = self.cfg
@@ -145,10 +143,10 @@ class VioBackend:
             c.prior_position_sigma,
             c.prior_velocity_sigma,
         )
-        self._vision.add(u, 0, kf, state, self._smoother, self._oldest)
+        self._vision.add(u, 0, kf, state, self._oldest)
         self._smoother.update(u.graph, u.values, u.stamps, [])
         new_idx = list(self._smoother.getISAM2Result().getNewFactorsIndices())
-        self._vision.after_update(self._smoother, new_idx, self._k)
+        self._vision.after_update(new_idx, self._k)
         self.stats.keyframes += 1
         self._estimate = state
         self._window = {0: state}
@@ -279,7 +277,7 @@ class VioBackend:
         if kf.stationary:
             self.stats.stationary_keyframes += 1
             self._add_stationary(u.graph, k)
-        remove = self._vision.add(u, k, kf, guess, self._smoother, self._oldest)
+        remove = self._vision.add(u, k, kf, guess, self._oldest)
         self._validate_keys(u)
         self._smoother.update(u.graph, u.values, u.stamps, remove)
         new_idx = list(self._smoother.getISAM2Result().getNewFactorsIndices())  # read it now
@@ -288,7 +286,7 @@ class VioBackend:
         self.stats.updates += 1
         self._k = k
         self._oldest = max(self._oldest, k - self.cfg.lag_keyframes)
-        self._vision.after_update(self._smoother, new_idx, k)
+        self._vision.after_update(new_idx, k)
 
     def _validate_keys(self, u: SmootherUpdate) -> None:
         """Every key must be live or new: a failed update would corrupt the smoother."""
@@ -343,8 +341,8 @@ class VioBackend:
     ) -> None:
         """Rebuild the smoother from the last good estimate: priors there, IMU to the new KF."""
         c = self.cfg
-        self._vision.reset()
         self._smoother = self._new_smoother()
+        self._vision.reset(self._smoother)
         k_prev = self._k
         k = k_prev + 1
         u = SmootherUpdate()
@@ -380,8 +378,8 @@ class VioBackend:
         """Restart the smoother at ``state`` keeping keyframe numbering increasing."""
         k = self._k + 1
         c = self.cfg
-        self._vision.reset()
         self._smoother = self._new_smoother()
+        self._vision.reset(self._smoother)
         u = SmootherUpdate()
         self._insert_state(u, k, state)
         self._add_priors(

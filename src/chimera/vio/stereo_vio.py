@@ -40,27 +40,10 @@ __all__ = ["FrameLike", "KeyframeJob", "State", "Status", "StereoVio", "VioRepor
 
 
 @dataclass
-class VioReport:
-    """What happened, for status.json: both steps' counters and the incident log."""
+class VioReport(EstimationReport, TrackingReport):
+    """What happened, for status.json: the tracking step's counters, the estimation step's,
+    and the incident log."""
 
-    frames: int = 0
-    keyframes: int = 0
-    init_method: str | None = None
-    init_stamp_ns: int | None = None
-    dropped_frames: int = 0
-    frames_without_right: int = 0
-    frames_without_left: int = 0
-    blank_frames: int = 0
-    imu_gaps: int = 0
-    longest_imu_gap_s: float = 0.0
-    reinitializations: int = 0
-    stationary_keyframes: int = 0
-    vision_lost_keyframes: int = 0
-    tracked_features: int = 0  # summed over frames
-    mono_inliers: int = 0  # summed over keyframes
-    stereo_inliers: int = 0
-    new_features: int = 0
-    frontend_status: dict[str, int] = field(default_factory=dict)
     events: list[dict[str, Any]] = field(default_factory=list)
     n_events: int = 0
 

@@ -119,6 +119,7 @@ class VisionFactors(ABC):
         self.body_P_cam = gtsam.Pose3(np.asarray(camera.T_B_Lrect, dtype=float))
         self.T_B_C = np.asarray(camera.T_B_Lrect, dtype=float)
         self.camera = (camera.fx, camera.fy, camera.cx, camera.cy, camera.baseline)
+        self.smoother: gtsam.IncrementalFixedLagSmoother | None = None
         self.tracks: dict[int, Track] = {}
         self._pending_slots: list[tuple[int, int]] = []  # (position in graph, landmark id)
 
@@ -126,8 +127,9 @@ class VisionFactors(ABC):
     def configure(self, params: gtsam.ISAM2Params) -> None:
         """Adjust a new smoother's iSAM2 parameters for this mode."""
 
-    def reset(self) -> None:
-        """Forget every track: the smoother is being rebuilt."""
+    def reset(self, smoother: gtsam.IncrementalFixedLagSmoother) -> None:
+        """Forget every track: the backend rebuilt its smoother."""
+        self.smoother = smoother
         self.tracks.clear()
         self._pending_slots = []
 
@@ -138,24 +140,16 @@ class VisionFactors(ABC):
             tr.add(k, m)
 
     def add(
-        self,
-        u: SmootherUpdate,
-        k: int,
-        kf: Observations,
-        guess: Pose,
-        smoother: gtsam.IncrementalFixedLagSmoother | None,
-        oldest: int,
+        self, u: SmootherUpdate, k: int, kf: Observations, guess: Pose, oldest: int
     ) -> list[int]:
         """Append keyframe ``k``'s observations; return the slots of factors being replaced."""
         self._pending_slots = []
         self._prune(k, oldest)
         if kf.stationary or len(kf.landmark_ids) == 0:
             return []
-        return self._add(u, k, kf, guess, smoother)
+        return self._add(u, k, kf, guess)
 
-    def after_update(
-        self, smoother: gtsam.IncrementalFixedLagSmoother, new_idx: list[int], k: int
-    ) -> None:
+    def after_update(self, new_idx: list[int], k: int) -> None:
         """Record the slots of the factors just added (``new_idx``: the update's indices)."""
         for pos, lid in self._pending_slots:
             tr = self.tracks.get(lid)
@@ -167,20 +161,11 @@ class VisionFactors(ABC):
         """Drop observations the current estimate (``window``: keyframe poses) rejects."""
 
     @abstractmethod
-    def landmarks(
-        self, smoother: gtsam.IncrementalFixedLagSmoother, min_observations: int
-    ) -> dict[int, np.ndarray]:
+    def landmarks(self, min_observations: int) -> dict[int, np.ndarray]:
         """World points of the live landmarks seen in at least ``min_observations`` keyframes."""
 
     @abstractmethod
-    def _add(
-        self,
-        u: SmootherUpdate,
-        k: int,
-        kf: Observations,
-        guess: Pose,
-        smoother: gtsam.IncrementalFixedLagSmoother | None,
-    ) -> list[int]:
+    def _add(self, u: SmootherUpdate, k: int, kf: Observations, guess: Pose) -> list[int]:
         """Add the factors of a non-empty, moving keyframe; the slots to remove."""
 
     def _prune(self, k: int, oldest_in_smoother: int) -> None:
@@ -221,9 +206,7 @@ class SmartStereoFactors(VisionFactors):
     def configure(self, params: gtsam.ISAM2Params) -> None:
         """Gauss-Newton (iSAM2's default): the points are eliminated, none can flip behind."""
 
-    def landmarks(
-        self, smoother: gtsam.IncrementalFixedLagSmoother, min_observations: int
-    ) -> dict[int, np.ndarray]:
+    def landmarks(self, min_observations: int) -> dict[int, np.ndarray]:
         out: dict[int, np.ndarray] = {}
         for lid, tr in self.tracks.items():
             if tr.factor is not None and len(tr.kfs) >= min_observations:
@@ -232,14 +215,7 @@ class SmartStereoFactors(VisionFactors):
                     out[lid] = res.get()
         return out
 
-    def _add(
-        self,
-        u: SmootherUpdate,
-        k: int,
-        kf: Observations,
-        guess: Pose,
-        smoother: gtsam.IncrementalFixedLagSmoother | None,
-    ) -> list[int]:
+    def _add(self, u: SmootherUpdate, k: int, kf: Observations, guess: Pose) -> list[int]:
         graph = u.graph
         remove: list[int] = []
         meas = np.asarray(kf.stereo_meas, dtype=float)
@@ -272,12 +248,11 @@ class SmartStereoFactors(VisionFactors):
             tr.factor = f
         return remove
 
-    def after_update(
-        self, smoother: gtsam.IncrementalFixedLagSmoother, new_idx: list[int], k: int
-    ) -> None:
+    def after_update(self, new_idx: list[int], k: int) -> None:
         """Record new slots; restart tracks whose factor the smoother marginalized."""
-        super().after_update(smoother, new_idx, k)
-        factors = smoother.getFactors()
+        super().after_update(new_idx, k)
+        assert self.smoother is not None
+        factors = self.smoother.getFactors()
         active = 0
         for tr in self.tracks.values():
             if tr.slot is None:
@@ -356,11 +331,11 @@ class ProjectionFactors(VisionFactors):
     def check_outliers(self, window: Mapping[int, Pose]) -> None:
         """Nothing to do: the factors are robust (Huber) and each was gated when added."""
 
-    def landmarks(
-        self, smoother: gtsam.IncrementalFixedLagSmoother, min_observations: int
-    ) -> dict[int, np.ndarray]:
+    def landmarks(self, min_observations: int) -> dict[int, np.ndarray]:
         out: dict[int, np.ndarray] = {}
-        est = smoother.calculateEstimate()
+        if self.smoother is None:
+            return out
+        est = self.smoother.calculateEstimate()
         for lid, tr in self.tracks.items():
             if len(tr.kfs) < min_observations:
                 continue
@@ -368,20 +343,13 @@ class ProjectionFactors(VisionFactors):
                 out[lid] = est.atPoint3(L(tr.var))
         return out
 
-    def _add(
-        self,
-        u: SmootherUpdate,
-        k: int,
-        kf: Observations,
-        guess: Pose,
-        smoother: gtsam.IncrementalFixedLagSmoother | None,
-    ) -> list[int]:
+    def _add(self, u: SmootherUpdate, k: int, kf: Observations, guess: Pose) -> list[int]:
         """Explicit landmarks: a stereo factor per observation, new L(.) after marginalization."""
         graph, values, stamps = u.graph, u.values, u.stamps
         fx, fy, cx, cy, b = self.camera
         T_wc = guess.pose @ self.T_B_C
         cam = gtsam.StereoCamera(gtsam.Pose3(T_wc), self.K)
-        est = smoother.calculateEstimate() if smoother is not None else gtsam.Values()
+        est = self.smoother.calculateEstimate() if self.smoother is not None else gtsam.Values()
         live_from = k - 1 - self.cfg.lag_keyframes
         gate = 3.0 * self.cfg.max_reprojection_error_px
         for lid, m in zip(kf.landmark_ids.tolist(), np.asarray(kf.stereo_meas, float), strict=True):
@@ -444,11 +412,9 @@ class ProjectionFactors(VisionFactors):
             tr.clear()
         return []
 
-    def after_update(
-        self, smoother: gtsam.IncrementalFixedLagSmoother, new_idx: list[int], k: int
-    ) -> None:
+    def after_update(self, new_idx: list[int], k: int) -> None:
         """Forget landmarks that left the window with no buffered observations."""
-        super().after_update(smoother, new_idx, k)
+        super().after_update(new_idx, k)
         live_from = k - self.cfg.lag_keyframes
         dead = [
             lid
