@@ -7,7 +7,7 @@ Shared by ``chimera vio`` and the full pipeline; compact storage (see
 from __future__ import annotations
 
 from chimera.core.trajectory import TrajectoryRecorder
-from chimera.vio.stereo_vio import State
+from chimera.vio.state import State
 
 
 class StateRecorder:
