@@ -33,10 +33,14 @@ def demo(
     """Synthesize a world, run the whole system on it, and show where everything went."""
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeRemainingColumn
 
+    from chimera.cli.process import configure_process, release_free_memory
+    from chimera.cli.progress import progress_bar
     from chimera.cli.run_cmd import print_summary
     from chimera.datasets import generate
     from chimera.io.euroc import EurocDataset
-    from chimera.system import ChimeraConfig, create_run_folder, run_pipeline
+    from chimera.system.config import ChimeraConfig
+    from chimera.system.run_folder import create_run_folder
+    from chimera.system.runner import run_system
 
     dataset = output_dir / "dataset"
     start = time.perf_counter()
@@ -56,7 +60,13 @@ def demo(
 
     runs = output_dir / "runs"
     run_dir = create_run_folder(runs)
-    res = run_pipeline(EurocDataset.open(dataset), ChimeraConfig(), run_dir)
+    cfg = ChimeraConfig()
+    configure_process(cfg.system)
+    with progress_bar("run") as on_progress:
+        res = run_system(
+            EurocDataset.open(dataset), cfg, run_dir, on_progress=on_progress,
+            on_checkpoint=release_free_memory, evaluate=True,
+        )  # fmt: skip
     print_summary(res)
     console.print(
         f"[bold]demo done[/] in {time.perf_counter() - start:.1f} s "

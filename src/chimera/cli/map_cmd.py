@@ -1,7 +1,9 @@
-"""``chimera map``: metric-semantic TSDF map and meshes of a sequence."""
+"""``chimera map``: metric-semantic TSDF map and meshes of a sequence (the system's runner with
+known poses in place of the VIO, and only mapping on)."""
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import typer
@@ -36,28 +38,27 @@ def map_command(
         None, "--config", help="YAML MappingConfig overriding defaults."
     ),
     stride: int | None = typer.Option(None, "--stride", help="Integrate every n-th frame."),
+    progress: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar."),
+    sequential: bool = typer.Option(
+        False,
+        "--sequential",
+        help="Read and fuse in one thread (default: frames are read while others are fused).",
+    ),
 ) -> None:
     """Fuse depth + labels into a sparse TSDF; write the semantic and grey meshes and stats."""
     from pydantic import ValidationError
-    from rich.progress import (
-        BarColumn,
-        MofNCompleteColumn,
-        Progress,
-        TextColumn,
-        TimeRemainingColumn,
-    )
 
+    from chimera.cli.process import configure_process, release_free_memory
+    from chimera.cli.progress import progress_bar
     from chimera.config import dump_yaml, format_validation_error, load_section
     from chimera.errors import ConfigError, DataError
     from chimera.io.euroc import EurocDataset, ns_to_seconds
     from chimera.io.tum import read_tum
-    from chimera.semantics import (
-        FrameStats,
-        MappingConfig,
-        build_map,
-        interpolate_poses,
-        write_map,
-    )
+    from chimera.semantics.config import MappingConfig
+    from chimera.semantics.poses import interpolate_poses
+    from chimera.system.config import ChimeraConfig, SystemConfig
+    from chimera.system.runner import run_system
+    from chimera.system.stages import PoseSourceStage
 
     if (trajectory is None) == (not ground_truth_poses):
         raise ConfigError("give exactly one of --trajectory TRAJ.tum and --ground-truth-poses")
@@ -83,34 +84,33 @@ def map_command(
         if ds.ground_truth is None:
             raise DataError("dataset has no ground truth (use --trajectory)", ds.root / "mav0")
         traj = ds.ground_truth.trajectory()
+        source = "ground truth"
     else:
+        assert trajectory is not None
         traj = read_tum(trajectory)
+        source = str(trajectory)
     poses, have_pose = interpolate_poses(traj, ns_to_seconds(ds.stereo_stamps_ns))
     if not have_pose.any():
         raise DataError(
             "no camera frame lies within the trajectory's time span", trajectory or dataset
         )
-
-    n_todo = len(range(0, len(ds), cfg.frame_stride))
-    columns = (TextColumn("[bold]map[/]"), BarColumn(), MofNCompleteColumn())
-    with Progress(
-        *columns, TextColumn("{task.fields[ms]}"), TimeRemainingColumn(), console=console
-    ) as progress:
-        task = progress.add_task("map", total=n_todo, ms="")
-
-        def on_frame(k: int, st: FrameStats | None) -> None:
-            ms = "no pose" if st is None else f"{st.seconds * 1e3:6.1f} ms/frame"
-            progress.update(task, advance=1, ms=ms)
-
-        result = build_map(ds, poses, have_pose, cfg, on_frame)
-
-    labels_csv = ds.root / "semantics" / "labels.csv"
-    stats = write_map(output_dir, result, ds.labels, labels_csv)
+    system = SystemConfig(
+        sequential=sequential, mesher=False, pose_graph=False, loop_closure=False, mapping=True,
+        depth_source=cfg.depth_source,
+    )  # fmt: skip
+    full = ChimeraConfig(mapping=cfg, system=system)
+    configure_process(system)
+    with progress_bar("map", progress) as on_progress:
+        res = run_system(
+            ds, full, output_dir, poses=PoseSourceStage(poses, have_pose, source),
+            on_progress=on_progress, on_checkpoint=release_free_memory, config_name=None,
+        )  # fmt: skip
     dump_yaml(cfg, output_dir / "map_config.yaml")
+    stats = json.loads((output_dir / "map_stats.json").read_text())
     console.print(
         f"{stats['frames']} frames, {stats['ms_per_frame_mean']:.1f} ms/frame mean "
         f"({stats['ms_per_frame_p95']:.1f} p95; CPU {stats['cpu_ms_per_frame_mean']:.1f}), "
         f"{stats['blocks']} blocks, "
         f"{stats['memory_mb']:.1f} MB, {stats['surface_area_m2']:.1f} m² surface, "
-        f"{stats['mesh_vertices']} vertices -> {output_dir}"
+        f"{stats['mesh_vertices']} vertices -> {output_dir} ({res.timing['mode']})"
     )

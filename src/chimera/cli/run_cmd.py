@@ -3,10 +3,14 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import typer
 
 from chimera.cli.app import app, console
+
+if TYPE_CHECKING:
+    from chimera.system.runner import RunResult
 
 
 @app.command(
@@ -39,10 +43,14 @@ def run(
     progress: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar."),
 ) -> None:
     """VIO, local mesh, loop closures with robust PGO and the metric-semantic map, evaluated."""
+    from chimera.cli.process import configure_process, release_free_memory
+    from chimera.cli.progress import progress_bar
     from chimera.errors import SolverError
     from chimera.io.euroc import EurocDataset
-    from chimera.system import create_run_folder, load_config, run_pipeline
-    from chimera.viz import make_visualizer
+    from chimera.system.config import load_config
+    from chimera.system.run_folder import create_run_folder
+    from chimera.system.runner import run_system
+    from chimera.viz.visualizer import make_visualizer
 
     cfg = load_config(config)
     if sequential:
@@ -53,8 +61,13 @@ def run(
     visualizer = make_visualizer(viz, save_rrd)
     run_dir = create_run_folder(output_dir)
     console.print(f"run folder {run_dir}", highlight=False, soft_wrap=True)
+    configure_process(cfg.system)
     try:
-        res = run_pipeline(ds, cfg, run_dir, visualizer, progress=progress, max_frames=max_frames)
+        with progress_bar("run", progress) as on_progress:
+            res = run_system(
+                ds, cfg, run_dir, viz=visualizer, on_progress=on_progress,
+                on_checkpoint=release_free_memory, max_frames=max_frames, evaluate=True,
+            )  # fmt: skip
     except KeyboardInterrupt:
         console.print(f"interrupted: partial outputs in {run_dir}", highlight=False, soft_wrap=True)
         raise
@@ -68,13 +81,13 @@ def run(
         )
 
 
-def print_summary(res) -> None:
+def print_summary(res: RunResult) -> None:
     """Headline figures: speed, memory, and the metrics when ground truth exists."""
     t = res.timing
     c = t["output_counts"]
     console.print(
-        f"{c['keyframe_state']} keyframes, {c['loop_closures']} loop closures, "
-        f"{c['pgo_trajectory']} PGO updates; real-time factor "
+        f"{c.get('keyframe_state', 0)} keyframes, {c.get('loop_closures', 0)} loop closures, "
+        f"{c.get('pgo_trajectory', 0)} PGO updates; real-time factor "
         f"{t['real_time_factor'] or 0:.2f} ({t['mode']}), "
         f"peak RSS {t['memory']['peak_rss_mb']:.0f} MB",
         highlight=False,

@@ -1,4 +1,5 @@
-"""``chimera vio``: stereo visual-inertial odometry on an EuRoC-format dataset."""
+"""``chimera vio``: stereo visual-inertial odometry on an EuRoC-format dataset (the system's
+runner with loop closure and mapping off, the mesher on with ``--mesh``)."""
 
 from __future__ import annotations
 
@@ -11,7 +12,7 @@ import typer
 from chimera.cli.app import app, console
 
 if TYPE_CHECKING:
-    from chimera.vio.config import VioConfig
+    from chimera.system.config import ChimeraConfig
 
 
 class InitChoice(StrEnum):
@@ -19,16 +20,15 @@ class InitChoice(StrEnum):
     ground_truth = "ground-truth"
 
 
-def _load_config(path: Path | None) -> VioConfig:
-    """A VIO-only YAML, or a full ``chimera config dump`` file (its ``vio`` section)."""
+def _load_config(path: Path | None) -> ChimeraConfig:
+    """A full ``chimera config dump`` file, or a VIO-only YAML (the ``vio`` section)."""
     from chimera.config import load_section, load_yaml
+    from chimera.system.config import ChimeraConfig, load_config
     from chimera.vio.config import VioConfig
 
     if path is not None and "vio" in load_yaml(path):
-        from chimera.system.config import load_config
-
-        return load_config(path).vio
-    return load_section(VioConfig, path)
+        return load_config(path)
+    return ChimeraConfig(vio=load_section(VioConfig, path))
 
 
 @app.command(
@@ -43,8 +43,8 @@ def vio(
     config: Path | None = typer.Option(
         None,
         "--config",
-        help="YAML with frontend/backend/imu/init/pipeline sections "
-        "(see `chimera config`); unset keys keep their defaults.",
+        help="YAML with frontend/backend/imu/init/incidents sections, or a whole "
+        "`chimera config dump` file; unset keys keep their defaults.",
     ),
     output_dir: Path = typer.Option(Path("vio_output"), "--output-dir", help="Where outputs go."),
     init: InitChoice = typer.Option(
@@ -59,46 +59,54 @@ def vio(
     mesh_per_keyframe: bool = typer.Option(
         False, "--mesh-per-keyframe", help="With --mesh, also keep DIR/meshes/mesh_<stamp>.ply."
     ),
+    sequential: bool = typer.Option(
+        False,
+        "--sequential",
+        help="Frontend and backend in one thread, in order (deterministic); default: two threads.",
+    ),
 ) -> None:
     """Track stereo features, fuse them with the IMU in a fixed-lag smoother, write trajectories."""
+    from chimera.cli.process import configure_process, release_free_memory
+    from chimera.cli.progress import progress_bar
     from chimera.errors import SolverError
     from chimera.io.euroc import EurocDataset
-    from chimera.vio.runner import run_vio
+    from chimera.system.runner import run_system
 
     cfg = _load_config(config)
-    cfg.init.method = init.value
+    cfg.vio.init.method = init.value
+    mesher = mesh or mesh_per_keyframe
+    sc = cfg.system
+    sc.mesher, sc.pose_graph, sc.loop_closure, sc.mapping = mesher, False, False, False
+    if sequential:
+        sc.sequential = True
     ds = EurocDataset.open(dataset)
     for line in ds.problems:
         console.print(f"[yellow]warning:[/] {line}", highlight=False, soft_wrap=True)
-    mesher = None
-    if mesh or mesh_per_keyframe:
-        from chimera.mesher.writer import KeyframeMeshWriter
-
-        mesher = KeyframeMeshWriter(output_dir, per_keyframe=mesh_per_keyframe)
-    try:
-        res = run_vio(ds, cfg, output_dir, progress=progress, on_state=mesher)
-    finally:
-        if mesher is not None:
-            mesher.write_summary()
+    configure_process(sc)
+    with progress_bar("vio", progress) as on_progress:
+        res = run_system(
+            ds, cfg, output_dir, on_progress=on_progress, on_checkpoint=release_free_memory,
+            keep_meshes=mesh_per_keyframe,
+        )  # fmt: skip
     t, s = res.timing, res.status
     inc = {k: v for k, v in s["incidents"].items() if v}
     console.print(
         f"{s['keyframes']} keyframes, init {s['initialization']['method']}; "
         f"frontend {t['frontend_per_frame'].get('mean_ms', 0):.1f} ms/frame, "
         f"backend {t['backend_per_keyframe'].get('mean_ms', 0):.1f} ms/KF, "
-        f"real-time factor {t['real_time_factor'] or 0:.2f}"
+        f"real-time factor {t['real_time_factor'] or 0:.2f} ({t['mode']})"
         + (f"; incidents {inc}" if inc else ""),
         highlight=False,
     )
-    if mesher is not None:
-        m = mesher.summary()
+    if res.system.mesher is not None:
+        m = res.system.mesher.summary()
         console.print(
             f"local mesh: {m['vertices']} vertices, {m['faces']} faces; mesher "
             f"{m['mesher_per_keyframe'].get('mean_ms', 0):.1f} ms/KF (mesh_stats.json)",
             highlight=False,
         )
     console.print(f"outputs in {output_dir}", highlight=False)
-    if res.keyframes is None:
+    if res.trajectories.vio is None:
         raise SolverError(
             f"VIO never initialized on {dataset} (see {output_dir / 'status.json'}): the start "
             "was neither still nor trackable by stereo VO"

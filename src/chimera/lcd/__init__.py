@@ -1,15 +1,26 @@
-"""Loop-closure detection (Kimera-LCD): ORB bag-of-words retrieval with geometric verification."""
+"""Loop-closure detection (Kimera-LCD): ORB bag-of-words retrieval with geometric verification
+(names load on first use)."""
 
-from chimera.lcd.config import LoopClosureConfig
-from chimera.lcd.detector import LoopClosure, LoopClosureDetector
-from chimera.lcd.vocabulary import BowDatabase, Vocabulary, bow_score, default_vocabulary
+from __future__ import annotations
 
-__all__ = [
-    "BowDatabase",
-    "LoopClosure",
-    "LoopClosureConfig",
-    "LoopClosureDetector",
-    "Vocabulary",
-    "bow_score",
-    "default_vocabulary",
-]
+from typing import TYPE_CHECKING
+
+from chimera._lazy import lazy_exports
+
+if TYPE_CHECKING:
+    from chimera.lcd.config import LoopClosureConfig
+    from chimera.lcd.detector import LoopClosure, LoopClosureDetector
+    from chimera.lcd.vocabulary import BowDatabase, Vocabulary, bow_score, default_vocabulary
+
+_WHERE = {
+    "BowDatabase": "vocabulary",
+    "LoopClosure": "detector",
+    "LoopClosureConfig": "config",
+    "LoopClosureDetector": "detector",
+    "Vocabulary": "vocabulary",
+    "bow_score": "vocabulary",
+    "default_vocabulary": "vocabulary",
+}
+
+__all__ = sorted(_WHERE)
+__getattr__ = lazy_exports(__name__, _WHERE)

@@ -1,22 +1,44 @@
 """The full system (``chimera run``): VIO → mesher → loop closures + robust PGO → metric-semantic
-map, sequential or threaded, writing a timestamped run folder with metrics and a report."""
+map, sequential or threaded, writing a run folder with metrics and a report; the same runner
+serves ``chimera vio`` and ``chimera map`` with stages switched off.
 
-from chimera.system.config import ChimeraConfig, SystemConfig, load_config, save_config
-from chimera.system.run import RunResult, run_pipeline
-from chimera.system.run_folder import create_run_folder
-from chimera.system.stages import KeyframePacket
-from chimera.system.system import SlamSystem
-from chimera.system.threads import StageThreads
+Names load on first use (PEP 562), so ``import chimera.system.config`` stays free of GTSAM,
+OpenCV and numba.
+"""
 
-__all__ = [
-    "ChimeraConfig",
-    "KeyframePacket",
-    "RunResult",
-    "SlamSystem",
-    "StageThreads",
-    "SystemConfig",
-    "create_run_folder",
-    "load_config",
-    "run_pipeline",
-    "save_config",
-]
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+from chimera._lazy import lazy_exports
+
+if TYPE_CHECKING:
+    from chimera.system.config import ChimeraConfig, SystemConfig, load_config, save_config
+    from chimera.system.depth import DepthSource, make_depth_source
+    from chimera.system.run_folder import create_run_folder
+    from chimera.system.runner import Progress, ProgressCallback, RunResult, run_system
+    from chimera.system.stages import KeyframePacket, PoseSourceStage
+    from chimera.system.system import SlamSystem
+    from chimera.system.threads import StageThreads
+
+_WHERE = {
+    "ChimeraConfig": "config",
+    "SystemConfig": "config",
+    "load_config": "config",
+    "save_config": "config",
+    "DepthSource": "depth",
+    "make_depth_source": "depth",
+    "create_run_folder": "run_folder",
+    "Progress": "runner",
+    "ProgressCallback": "runner",
+    "RunResult": "runner",
+    "run_system": "runner",
+    "KeyframePacket": "stages",
+    "PoseSourceStage": "stages",
+    "SlamSystem": "system",
+    "StageThreads": "threads",
+}
+
+__all__ = sorted(_WHERE)
+
+__getattr__ = lazy_exports(__name__, _WHERE)

@@ -23,7 +23,8 @@ from chimera.vio.config import VioConfig
 
 
 class SystemConfig(Section):
-    """How the stages are run together (``chimera run``)."""
+    """How the stages are run together (``chimera run``; ``chimera vio`` and ``chimera map``
+    switch stages off)."""
 
     sequential: bool = Field(
         False, description="Run every stage in the calling thread, in order (deterministic)."
@@ -34,6 +35,11 @@ class SystemConfig(Section):
         "from the VIO frontend to its backend holds twice as many frames.",
     )  # fmt: skip
     mesher: bool = Field(True, description="Build the local 3D mesh per keyframe.")
+    pose_graph: bool = Field(
+        True,
+        description="Keep the keyframe pose graph (pose_graph.g2o, trajectory_pgo.tum); loop "
+        "closure implies it.",
+    )
     loop_closure: bool = Field(True, description="Detect loops and run robust PGO.")
     mapping: bool = Field(True, description="Fuse the metric-semantic TSDF map.")
     depth_source: Literal["auto", "depth0", "stereo"] = Field(

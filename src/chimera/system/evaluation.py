@@ -51,9 +51,10 @@ def evaluate_run(
     # the map was fused at PGO-corrected poses: the PGO alignment carries it to the GT frame
     alignment = ate_of["pgo"].alignment if "pgo" in ate_of else None
     metrics["map"] = _map_metrics(system, alignment)
+    lc, graph = system.loop_closure, system.pose_graph
     metrics["loop_closure"] = {
-        "detected": len(system.loop_closure.loops),
-        "accepted": len(system.pose_graph.accepted),
+        "detected": 0 if lc is None else len(lc.loops),
+        "accepted": 0 if graph is None else len(graph.accepted),
     }
     metrics["performance"] = {
         "real_time_factor": timing_info["real_time_factor"],
@@ -71,8 +72,8 @@ def evaluate_run(
         {
             "dataset": str(ds.root),
             "mode": timing_info["mode"],
-            "frames": len(system.vio.stats.outputs),
-            "keyframes": system.vio.keyframes,
+            "frames": system.frames_done,
+            "keyframes": system.keyframes,
         },
     )  # fmt: skip
     return metrics

@@ -1,12 +1,13 @@
 """Everything a run writes into its folder, rewritten atomically at checkpoints and at the end.
 
 Each file is complete whenever it exists: an interrupted run leaves the last checkpoint's (or
-the interrupt's) consistent set of trajectories, meshes, pose graph, timing and status.
+the interrupt's) consistent set of trajectories, meshes, pose graph, timing and status. The
+sections of timing.json and status.json come from the stages themselves (``timing()``,
+``status()``); a stage that is off has no section. Every command writes the same schema.
 """
 
 from __future__ import annotations
 
-import copy
 import dataclasses
 import resource
 import threading
@@ -17,12 +18,13 @@ from typing import Any
 import numpy as np
 
 from chimera.core.trajectory import Trajectory
-from chimera.io.atomic import atomic_write_json
+from chimera.io.atomic import atomic_open, atomic_write_json
+from chimera.io.euroc import LabelTable
 from chimera.io.ply import write_ply
 from chimera.io.tum import write_tum
-from chimera.semantics import MapResult, write_map
+from chimera.semantics.marching_cubes import Mesh
+from chimera.system.stages import PoseSourceStage, StageTiming, write_mesh
 from chimera.system.system import SlamSystem
-from chimera.vio.runner import timing_stats
 
 
 class MemoryMonitor:
@@ -88,60 +90,50 @@ class RunTrajectories:
 
 def trajectories(system: SlamSystem) -> RunTrajectories:
     t = system.trajectories
-    pg = system.pose_graph.trajectory()  # keyframes 0..k-1, k <= recorded while it catches up
-    kf_stamps = t.keyframes.stamps_ns()
     pgo = None
-    if len(pg) and len(kf_stamps) >= len(pg):
-        pgo = Trajectory.from_poses(kf_stamps[: len(pg)] * 1e-9, pg.poses)
+    if system.pose_graph is not None:
+        pg = system.pose_graph.trajectory()  # keyframes 0..k-1, k <= recorded while it catches up
+        kf_stamps = t.keyframes.stamps_ns()
+        if len(pg) and len(kf_stamps) >= len(pg):
+            pgo = Trajectory.from_poses(kf_stamps[: len(pg)] * 1e-9, pg.poses)
     return RunTrajectories(t.keyframes.trajectory(), t.frames.trajectory(), t.imu.trajectory(), pgo)
+
+
+def _stages(system: SlamSystem) -> list[Any]:
+    return [system.source, *system.keyframe_stages]
+
+
+def _duration_s(system: SlamSystem) -> float:
+    if system.vio is not None:
+        return system.trajectories.duration_s
+    stamps = list(system.source.stats.outputs)
+    return stamps[-1] - stamps[0] if len(stamps) > 1 else 0.0
 
 
 def timing(
     system: SlamSystem, wall_s: float, cpu_s: float, memory: MemoryMonitor
 ) -> dict[str, Any]:
     """timing.json: per-stage milliseconds, seconds per stage, output rates, speed and memory."""
-    v = system.vio
-    pipe = v.pipeline
-    duration = system.trajectories.duration_s
-    stages: dict[str, Any] = {
-        "vio_per_frame": timing_stats(v.stats.ms),
-        "frontend_per_frame": timing_stats(pipe.frontend_ms),
-        "backend_per_keyframe": timing_stats(pipe.backend_ms),
-    }
-    seconds = {"vio": sum(v.stats.ms) / 1e3}
-    outputs = {
-        "imu_state": v.imu_states,
-        "frame_state": len(v.stats.outputs),
-        "keyframe_state": v.keyframes,
-    }
-    if system.mesher is not None:
-        stages["mesher_per_keyframe"] = timing_stats(system.mesher.stats.ms)
-        seconds["mesher"] = sum(system.mesher.stats.ms) / 1e3
-        outputs["local_mesh"] = len(system.mesher.stats.outputs)
-    lc = system.loop_closure
-    stages["loop_closure_per_keyframe"] = timing_stats(lc.stats.ms)
-    stages["pgo_per_optimization"] = timing_stats(lc.pgo_stats.ms)
-    seconds["loop_closure"] = sum(lc.stats.ms) / 1e3
-    seconds["pgo"] = sum(lc.pgo_stats.ms) / 1e3
-    outputs["loop_closures"] = len(lc.loops)
-    outputs["pgo_trajectory"] = len(lc.pgo_stats.outputs)
-    if system.mapping is not None:
-        mp = system.mapping
-        stages["mapping_per_keyframe"] = timing_stats(mp.stats.ms)
-        stages["global_mesh_per_extraction"] = timing_stats(mp.mesh_stats.ms)
-        seconds["mapping"] = sum(mp.stats.ms) / 1e3
-        seconds["global_mesh"] = sum(mp.mesh_stats.ms) / 1e3
-        outputs["global_mesh"] = len(mp.mesh_stats.outputs)
-    rates = {k: (n / duration if duration > 0 else None) for k, n in outputs.items()}
+    merged = StageTiming()
+    for stage in _stages(system):
+        t: StageTiming = stage.timing()
+        merged.stages.update(t.stages)
+        merged.seconds.update(t.seconds)
+        merged.outputs.update(t.outputs)
+        merged.extra.update(t.extra)
+    duration = _duration_s(system)
+    rates = {k: (n / duration if duration > 0 else None) for k, n in merged.outputs.items()}
     return {
         "mode": "sequential" if system.config.system.sequential else "threaded",
-        "stages": stages,
-        "stage_seconds": seconds,
-        "output_counts": outputs,
+        **merged.extra,
+        "stages": merged.stages,
+        "stage_seconds": merged.seconds,
+        "output_counts": merged.outputs,
         "output_rates_hz": rates,
         "total_wall_s": wall_s,
         "sequence_duration_s": duration,
         "real_time_factor": duration / wall_s if wall_s > 0 else None,
+        # CPU time of this process (all threads): the load-independent cost on a shared machine
         "total_cpu_s": cpu_s,
         "real_time_factor_cpu": duration / cpu_s if cpu_s > 0 else None,
         "memory": memory.summary(),
@@ -150,56 +142,45 @@ def timing(
 
 def status(system: SlamSystem, finished: bool, interrupted: bool) -> dict[str, Any]:
     """status.json: what happened (VIO incidents, loops found and kept, map coverage, notes)."""
-    pipe = system.vio.pipeline
-    report = _snapshot(pipe.report)
-    lc = system.loop_closure
-    det = lc.detector
+    stages = _stages(system)
     out: dict[str, Any] = {
         "finished": finished,
         "interrupted": interrupted,
         "dataset": str(system.dataset.root),
         "frames_total": len(system.dataset),
-        "frames_processed": len(system.vio.stats.outputs),
-        "keyframes": system.vio.keyframes,
+        "stages": [type(s).__name__.removesuffix("Stage").lower() for s in stages],
         "notes": list(system.notes),
         "dataset_problems": list(system.dataset.problems),
-        "vio": report,
-        "vio_backend": pipe.backend.stats.as_dict(),
-        "loop_closure": {
-            "enabled": det is not None,
-            "detected": [
-                {
-                    "query_id": lp.query_id,
-                    "match_id": lp.match_id,
-                    "query_stamp": lp.query_stamp,
-                    "match_stamp": lp.match_stamp,
-                    "mono_inliers": lp.mono_inliers,
-                    "stereo_inliers": lp.stereo_inliers,
-                }
-                for lp in lc.loops
-            ],
-            "accepted_by_pgo": [list(p) for p in system.pose_graph.accepted],
-            "rejected_by_pgo": [list(p) for p in system.pose_graph.rejected],
-            "optimizations": system.pose_graph.optimizations,
-            "detector": None if det is None else _snapshot(det.stats, skip=("timing_ms",)),
-        },
     }
-    if system.mapping is not None:
-        out["mapping"] = {
-            "integrated_keyframes": len(system.mapping.frames),
-            "skipped_keyframes": system.mapping.skipped,
-        }
+    for stage in stages:
+        out.update(stage.status())
     return out
 
 
-def _snapshot(obj: Any, skip: tuple[str, ...] = ()) -> dict[str, Any]:
-    """A dataclass's fields, each copied in one C-level call: another thread may be updating
-    them (``dataclasses.asdict`` iterates in Python and can see a dict change size)."""
-    return {
-        f.name: copy.copy(getattr(obj, f.name))
-        for f in dataclasses.fields(obj)
-        if f.name not in skip
-    }
+def write_map_files(
+    out_dir: Path,
+    mesh: Mesh,
+    labels: LabelTable | None,
+    labels_csv: Path | None,
+    stats: dict[str, Any],
+) -> None:
+    """``mesh.ply`` (grey intensity), ``semantic_mesh.ply`` (label colours, label and its
+    probability per vertex), ``labels.csv`` (the dataset's, copied) and ``map_stats.json``."""
+    grey = np.clip(np.rint(mesh.intensity), 0, 255).astype(np.uint8)
+    write_ply(out_dir / "mesh.ply", mesh.vertices, mesh.faces, np.repeat(grey[:, None], 3, axis=1))
+    colors = (
+        labels.color_lut()[mesh.labels]
+        if labels is not None
+        else np.full((len(mesh.labels), 3), 128, np.uint8)
+    )
+    write_ply(
+        out_dir / "semantic_mesh.ply", mesh.vertices, mesh.faces, colors,
+        {"label": mesh.labels, "label_prob": mesh.label_prob},
+    )  # fmt: skip
+    if labels_csv is not None and labels_csv.is_file():
+        with atomic_open(out_dir / "labels.csv", "wb") as f:
+            f.write(labels_csv.read_bytes())
+    atomic_write_json(out_dir / "map_stats.json", stats)
 
 
 def write_outputs(
@@ -220,17 +201,19 @@ def write_outputs(
         if tr is not None:
             write_tum(run_dir / name, tr)
     if system.mesher is not None:
-        mesh = system.mesher.latest
-        write_ply(run_dir / "mesh_local.ply", mesh.vertices, mesh.faces)
-    if system.vio.keyframes:
+        write_mesh(run_dir / "mesh_local.ply", system.mesher.latest)
+        atomic_write_json(run_dir / "mesh_stats.json", system.mesher.summary())
+    if system.pose_graph is not None and system.keyframes:
         system.pose_graph.write_g2o(str(run_dir / "pose_graph.g2o"))
     mp = system.mapping
     if mp is not None and mp.latest is not None:
         ds = system.dataset
+        src = system.source
+        skipped = src.without_pose if isinstance(src, PoseSourceStage) else 0
         with mp.lock:
-            write_map(
-                run_dir, MapResult(mp.integrator, mp.latest, list(mp.frames), mp.skipped),
-                ds.labels if ds.has_semantics else None, ds.root / "semantics" / "labels.csv",
+            write_map_files(
+                run_dir, mp.latest, mp.labels, ds.root / "semantics" / "labels.csv",
+                mp.map_stats(mp.latest, skipped),
             )  # fmt: skip
     atomic_write_json(run_dir / "timing.json", timing_info)
     atomic_write_json(run_dir / "status.json", status(system, finished, interrupted))

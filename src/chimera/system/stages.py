@@ -1,27 +1,34 @@
 """The stages of the full system, each a step object that the sequential system and the
-threaded runner drive the same way: VIO per frame (frontend, then backend); mesher, loop
-closure + PGO and mapping per keyframe. A stage keeps its own timing and output counts; stages
-share data only through the :class:`KeyframePacket` the VIO emits and the pose graph's
-correction (which mapping reads).
+threaded runner drive the same way: a source per frame (the VIO's frontend, then its backend,
+or poses read from a trajectory); mesher, loop closure + PGO and mapping per keyframe. A stage
+keeps its own timing and output counts and reports them (``timing()``, ``status()``): the
+outputs layer only collects the sections. Stages share data only through the
+:class:`KeyframePacket` the source emits and the pose graph's correction (which mapping reads).
 """
 
 from __future__ import annotations
 
 import contextlib
+import copy
+import dataclasses
 import threading
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from chimera.io.euroc import LabelTable, StereoFrame
-from chimera.lcd import LoopClosure, LoopClosureDetector
-from chimera.mesher import Mesh3D, Mesher
+from chimera.io.ply import write_ply
+from chimera.lcd.detector import LoopClosure, LoopClosureDetector
+from chimera.mesher.mesher import Mesh3D, Mesher
 from chimera.pgo.online import OnlinePoseGraph
-from chimera.semantics import Mesh, MeshExtractor, RawDepth, StereoDepth, TsdfIntegrator
-from chimera.vio import KeyframeJob, State, StereoVio
+from chimera.semantics.integrator import FrameStats, TsdfIntegrator
+from chimera.semantics.marching_cubes import Mesh, MeshExtractor
+from chimera.system.depth import DepthSource
+from chimera.vio.stereo_vio import KeyframeJob, State, StereoVio
 from chimera.viz.visualizer import NullVisualizer
 
 
@@ -45,6 +52,20 @@ class SharedVisualizer:
             self.viz.close()
 
 
+def timing_stats(ms: list[float]) -> dict[str, float | int]:
+    """Count, mean, median, 95th percentile and maximum of per-call times [ms]."""
+    a = np.asarray(ms, dtype=float)
+    if a.size == 0:
+        return {"count": 0}
+    return {
+        "count": int(a.size),
+        "mean_ms": float(a.mean()),
+        "median_ms": float(np.median(a)),
+        "p95_ms": float(np.percentile(a, 95)),
+        "max_ms": float(a.max()),
+    }
+
+
 @dataclass
 class StageStats:
     """Wall time per call and the sequence stamps [s] of each output the stage produced."""
@@ -54,6 +75,31 @@ class StageStats:
 
     def timed(self) -> _Timer:
         return _Timer(self.ms)
+
+    @property
+    def seconds(self) -> float:
+        return sum(self.ms) / 1e3
+
+
+@dataclass
+class StageTiming:
+    """A stage's part of timing.json: per-call statistics by name, seconds spent by name, and
+    outputs produced by name (their rates follow from the sequence duration)."""
+
+    stages: dict[str, Any] = field(default_factory=dict)
+    seconds: dict[str, float] = field(default_factory=dict)
+    outputs: dict[str, int] = field(default_factory=dict)
+    extra: dict[str, Any] = field(default_factory=dict)  # top-level keys of timing.json
+
+
+def snapshot(obj: Any, skip: tuple[str, ...] = ()) -> dict[str, Any]:
+    """A dataclass's fields, each copied in one C-level call: another thread may be updating
+    them (``dataclasses.asdict`` iterates in Python and can see a dict change size)."""
+    return {
+        f.name: copy.copy(getattr(obj, f.name))
+        for f in dataclasses.fields(obj)
+        if f.name not in skip
+    }
 
 
 class _Timer:
@@ -87,7 +133,8 @@ class TrackedFrame:
     """A frame after the VIO's frontend step, on its way to the backend step."""
 
     frame: StereoFrame
-    result: State | KeyframeJob  # the frame's state, or the keyframe's backend job
+    result: State | KeyframeJob | None  # the frame's state, the keyframe's backend job, or
+    # None (a pose source: nothing left to do)
     ms: float  # frontend step wall time
 
 
@@ -108,9 +155,14 @@ class VioStage:
         result = self.pipeline.track(frame)
         return TrackedFrame(frame, result, (time.perf_counter() - t0) * 1e3)
 
-    def complete(self, tracked: TrackedFrame) -> tuple[State, KeyframePacket | None]:
+    @property
+    def frames(self) -> int:
+        return len(self.stats.outputs)
+
+    def complete(self, tracked: TrackedFrame) -> tuple[State | None, KeyframePacket | None]:
         t0 = time.perf_counter()
         state = tracked.result
+        assert state is not None  # the VIO's frontend always hands a state or a job on
         if isinstance(state, KeyframeJob):
             state = self.pipeline.estimate(state)
         self.stats.ms.append(tracked.ms + (time.perf_counter() - t0) * 1e3)
@@ -143,14 +195,127 @@ class VioStage:
                 v.log_landmarks(np.array(list(landmarks.values())))
         return state, packet
 
+    def timing(self) -> StageTiming:
+        p = self.pipeline
+        frontend, backend = timing_stats(p.frontend_ms), timing_stats(p.backend_ms)
+        per_frame = timing_stats(self.stats.ms)
+        return StageTiming(
+            stages={
+                "vio_per_frame": per_frame,
+                "frontend_per_frame": frontend,
+                "backend_per_keyframe": backend,
+            },
+            seconds={"vio": self.stats.seconds},
+            outputs={
+                "imu_state": self.imu_states,
+                "frame_state": self.frames,
+                "keyframe_state": self.keyframes,
+            },
+            # the keys `chimera vio` wrote before the runners were one
+            extra={
+                "frontend_per_frame": frontend,
+                "backend_per_keyframe": backend,
+                "pipeline_per_frame": per_frame,
+            },
+        )
+
+    def status(self) -> dict[str, Any]:
+        p = self.pipeline
+        r = snapshot(p.report)
+        backend = p.backend.stats.as_dict()
+        n_kf = max(r["keyframes"], 1)
+        return {
+            "frames_processed": self.frames,
+            "keyframes": self.keyframes,
+            "initialization": {
+                "method": r["init_method"],
+                "t": None if r["init_stamp_ns"] is None else r["init_stamp_ns"] * 1e-9,
+                "requested": p.config.init.method,
+            },
+            "tracked_features_per_frame": r["tracked_features"] / max(r["frames"], 1),
+            "mono_ransac_inliers_per_keyframe": r["mono_inliers"] / n_kf,
+            "stereo_ransac_inliers_per_keyframe": r["stereo_inliers"] / n_kf,
+            "new_features_per_keyframe": r["new_features"] / n_kf,
+            "frontend_status_counts": r["frontend_status"],
+            "backend": backend,
+            "incidents": {
+                "dropped_frames": r["dropped_frames"],
+                "frames_without_right_image": r["frames_without_right"],
+                "frames_without_left_image": r["frames_without_left"],
+                "blank_frames": r["blank_frames"],
+                "imu_gaps": r["imu_gaps"],
+                "longest_imu_gap_s": r["longest_imu_gap_s"],
+                "reinitializations": r["reinitializations"],
+                "backend_failures": backend["failures"],
+                "backend_recoveries": backend["recoveries"],
+                "stationary_keyframes": r["stationary_keyframes"],
+                "vision_lost_keyframes": r["vision_lost_keyframes"],
+            },
+            "events": r["events"],
+            "events_total": r["n_events"],
+            "vio": r,
+            "vio_backend": backend,
+        }
+
+
+class PoseSourceStage:
+    """Known body poses in place of the VIO (``chimera map``): every frame with a pose becomes a
+    keyframe packet for the map; frames without one are counted and skipped."""
+
+    def __init__(self, T_world_body: np.ndarray, have_pose: np.ndarray, source: str):
+        self.T_world_body = T_world_body  # (len(dataset), 4, 4)
+        self.have_pose = have_pose
+        self.source = source  # where the poses came from, for status.json
+        self.stats = StageStats()
+        self.keyframes = 0
+        self.without_pose = 0
+
+    @property
+    def frames(self) -> int:
+        return len(self.stats.outputs)
+
+    def track(self, frame: StereoFrame) -> TrackedFrame:
+        return TrackedFrame(frame, None, 0.0)
+
+    def complete(self, tracked: TrackedFrame) -> tuple[State | None, KeyframePacket | None]:
+        f = tracked.frame
+        self.stats.outputs.append(f.t)
+        if not self.have_pose[f.index]:
+            self.without_pose += 1
+            return None, None
+        empty = np.zeros((0, 2))
+        packet = KeyframePacket(
+            self.keyframes, f.t, self.T_world_body[f.index], f, empty, None, empty,
+            np.zeros(0, np.int64), {},
+        )  # fmt: skip
+        self.keyframes += 1
+        return None, packet
+
+    def timing(self) -> StageTiming:
+        return StageTiming(outputs={"posed_frames": self.keyframes})
+
+    def status(self) -> dict[str, Any]:
+        return {
+            "frames_processed": self.frames,
+            "keyframes": self.keyframes,
+            "poses": {"source": self.source, "frames_without_pose": self.without_pose},
+        }
+
 
 class MesherStage:
     """Kimera-Mesher per keyframe: the local mesh over the smoother horizon."""
 
-    def __init__(self, mesher: Mesher, T_body_cam: np.ndarray, viz: SharedVisualizer):
+    def __init__(
+        self,
+        mesher: Mesher,
+        T_body_cam: np.ndarray,
+        viz: SharedVisualizer,
+        keep_dir: Path | None = None,
+    ):
         self.mesher = mesher
         self.T_body_cam = T_body_cam
         self.viz = viz
+        self.keep_dir = keep_dir  # keep every keyframe's mesh as keep_dir/mesh_<stamp_ns>.ply
         self.stats = StageStats()
         self.latest: Mesh3D = Mesh3D.empty()
 
@@ -161,9 +326,36 @@ class MesherStage:
             )
         self.latest = mesh
         self.stats.outputs.append(p.stamp)
+        if self.keep_dir is not None:
+            write_mesh(self.keep_dir / f"mesh_{p.frame.stamp_ns}.ply", mesh)
         if self.viz.enabled:
             with self.viz.at(p.stamp) as v:
                 v.log_mesh("mesh_local", mesh.vertices, mesh.faces)
+
+    def timing(self) -> StageTiming:
+        return StageTiming(
+            stages={"mesher_per_keyframe": timing_stats(self.stats.ms)},
+            seconds={"mesher": self.stats.seconds},
+            outputs={"local_mesh": len(self.stats.outputs)},
+        )
+
+    def status(self) -> dict[str, Any]:
+        return {"mesher": {k: v for k, v in self.summary().items() if k != "mesher_per_keyframe"}}
+
+    def summary(self) -> dict[str, Any]:
+        """mesh_stats.json: meshed keyframes, the latest local mesh's size, time per keyframe."""
+        mesh = self.latest
+        return {
+            "keyframes": len(self.stats.outputs),
+            "vertices": len(mesh.vertices),
+            "faces": len(mesh.faces),
+            "mesher_per_keyframe": timing_stats(self.stats.ms),
+        }
+
+
+def write_mesh(path: Path, mesh: Mesh3D) -> None:
+    """The local mesh as PLY, one writer for ``mesh_local.ply`` and the per-keyframe meshes."""
+    write_ply(path, mesh.vertices, mesh.faces)
 
 
 class BackgroundOptimizer:
@@ -280,21 +472,58 @@ class LoopClosureStage:
             background, self._background = self._background, None
             background.close(abort)
 
+    def timing(self) -> StageTiming:
+        return StageTiming(
+            stages={
+                "loop_closure_per_keyframe": timing_stats(self.stats.ms),
+                "pgo_per_optimization": timing_stats(self.pgo_stats.ms),
+            },
+            seconds={"loop_closure": self.stats.seconds, "pgo": self.pgo_stats.seconds},
+            outputs={
+                "loop_closures": len(self.loops),
+                "pgo_trajectory": len(self.pgo_stats.outputs),
+            },
+        )
+
+    def status(self) -> dict[str, Any]:
+        det = self.detector
+        return {
+            "loop_closure": {
+                "enabled": det is not None,
+                "detected": [
+                    {
+                        "query_id": lp.query_id,
+                        "match_id": lp.match_id,
+                        "query_stamp": lp.query_stamp,
+                        "match_stamp": lp.match_stamp,
+                        "mono_inliers": lp.mono_inliers,
+                        "stereo_inliers": lp.stereo_inliers,
+                    }
+                    for lp in list(self.loops)
+                ],
+                "accepted_by_pgo": [list(p) for p in self.graph.accepted],
+                "rejected_by_pgo": [list(p) for p in self.graph.rejected],
+                "optimizations": self.graph.optimizations,
+                "detector": None if det is None else snapshot(det.stats, skip=("timing_ms",)),
+            }
+        }
+
 
 class MappingStage:
-    """TSDF + label fusion of keyframe depth at PGO-corrected poses; the global mesh about every
-    ``mesh_period`` seconds of sequence time."""
+    """TSDF + label fusion of keyframe depth at PGO-corrected poses (at the given poses without a
+    pose graph); the global mesh about every ``mesh_period`` seconds of sequence time (None:
+    only when asked, at the end)."""
 
     def __init__(
         self,
         integrator: TsdfIntegrator,
-        depth: RawDepth | StereoDepth,
+        depth: DepthSource,
         T_body_cam0: np.ndarray,
         labels: LabelTable | None,
-        graph: OnlinePoseGraph,
+        graph: OnlinePoseGraph | None,
         viz: SharedVisualizer,
         every_keyframes: int = 1,
-        mesh_period: float = 1.0,
+        mesh_period: float | None = 1.0,
     ):
         self.integrator = integrator
         self.depth = depth
@@ -306,7 +535,7 @@ class MappingStage:
         self.mesh_period = mesh_period
         self.stats = StageStats()  # per integrated keyframe
         self.mesh_stats = StageStats()  # per global mesh extraction
-        self.frames: list[Any] = []  # FrameStats of the integrated frames
+        self.frames: list[FrameStats] = []  # of the integrated frames
         self.skipped = 0
         self.latest: Mesh | None = None
         self.lock = threading.Lock()  # held while the map changes
@@ -318,26 +547,23 @@ class MappingStage:
         if p.kf_id % self.every:
             return
         with self.stats.timed():
-            df = self._depth_frame(p.frame)
+            df = self.depth(p.frame, self.labels is not None)
             if df is None:
                 self.skipped += 1
                 return
-            T = self.graph.map_from_odometry() @ p.T_world_body @ self.T_body_cam0
+            T = p.T_world_body @ self.T_body_cam0
+            if self.graph is not None:
+                T = self.graph.map_from_odometry() @ T
             with self.lock:
                 st = self.integrator.integrate(
                     df.depth, T, rays=df.rays, labels=df.labels, intensity=df.intensity
                 )
             self.frames.append(st)
         self._last_stamp = p.stamp
+        if self.mesh_period is None:
+            return
         if self._last_mesh_stamp is None or p.stamp - self._last_mesh_stamp >= self.mesh_period:
             self.extract(p.stamp)
-
-    def _depth_frame(self, frame: StereoFrame) -> Any:
-        labels = frame.semantic
-        if isinstance(self.depth, StereoDepth):
-            return self.depth(frame.left, frame.right, labels)
-        depth = frame.depth
-        return None if depth is None else self.depth(depth, labels, frame.left)
 
     def extract(self, stamp: float | None = None) -> Mesh:
         """Mesh the whole map now (the global mesh output)."""
@@ -356,3 +582,51 @@ class MappingStage:
             with self.viz.at(stamp) as v:
                 v.log_mesh("semantic_mesh", mesh.vertices, mesh.faces, colors)
         return mesh
+
+    def timing(self) -> StageTiming:
+        return StageTiming(
+            stages={
+                "mapping_per_keyframe": timing_stats(self.stats.ms),
+                "global_mesh_per_extraction": timing_stats(self.mesh_stats.ms),
+            },
+            seconds={"mapping": self.stats.seconds, "global_mesh": self.mesh_stats.seconds},
+            outputs={"global_mesh": len(self.mesh_stats.outputs)},
+        )
+
+    def status(self) -> dict[str, Any]:
+        return {
+            "mapping": {
+                "integrated_keyframes": len(self.frames),
+                "skipped_keyframes": self.skipped,
+                "depth_source": self.depth.name,
+            }
+        }
+
+    def map_stats(self, mesh: Mesh, skipped_before: int = 0) -> dict[str, Any]:
+        """Figures for ``map_stats.json``: size, memory, speed, surface (``skipped_before``:
+        frames the source dropped, e.g. for want of a pose)."""
+        g = self.integrator.grid
+        frames = list(self.frames)
+        ms = np.array([f.seconds * 1e3 for f in frames]) if frames else np.zeros(1)
+        cpu = np.array([f.cpu_seconds * 1e3 for f in frames]) if frames else np.zeros(1)
+        area = mesh.area()
+        mem_mb = g.memory_bytes() / 1e6
+        return {
+            "frames": len(frames),
+            "skipped_frames": self.skipped + skipped_before,
+            "voxel_size_m": g.voxel_size,
+            "block_size": g.block_size,
+            "blocks": g.num_blocks,
+            "voxels": g.num_voxels,
+            "observed_voxels": g.observed_voxels(self.integrator.config.mesh_min_weight),
+            "classes": self.integrator.num_classes,
+            "memory_mb": mem_mb,
+            "ms_per_frame_mean": float(ms.mean()),
+            "ms_per_frame_p95": float(np.percentile(ms, 95)),
+            "cpu_ms_per_frame_mean": float(cpu.mean()),
+            "cpu_ms_per_frame_p95": float(np.percentile(cpu, 95)),
+            "mesh_vertices": len(mesh.vertices),
+            "mesh_faces": len(mesh.faces),
+            "surface_area_m2": area,
+            "mb_per_m2": mem_mb / area if area > 0 else None,
+        }

@@ -4,107 +4,133 @@ The same stage objects serve the threaded runner (:mod:`chimera.system.threads`)
 sequential mode is not a second implementation but the same code without threads; the one
 difference is timing: a threaded frontend predicts from the newest estimate its backend has
 published, not always the previous keyframe's.
+
+Which stages exist follows ``config.system`` (``mesher``, ``pose_graph``, ``loop_closure``,
+``mapping``) and the source: the VIO, or known poses (:class:`PoseSourceStage`, ``chimera map``).
 """
 
 from __future__ import annotations
 
-from typing import Any
+from pathlib import Path
 
 import numpy as np
 
-from chimera.errors import ConfigError
 from chimera.io.euroc import EurocDataset, StereoFrame
-from chimera.lcd import LoopClosureDetector
-from chimera.mesher import Mesher
+from chimera.lcd.detector import LoopClosureDetector
+from chimera.mesher.mesher import Mesher
 from chimera.pgo.online import OnlinePoseGraph
-from chimera.semantics import RawDepth, StereoDepth, TsdfIntegrator
+from chimera.semantics.integrator import TsdfIntegrator
+from chimera.system.config import ChimeraConfig
+from chimera.system.depth import make_depth_source
 from chimera.system.stages import (
     KeyframePacket,
     LoopClosureStage,
     MappingStage,
     MesherStage,
+    PoseSourceStage,
     SharedVisualizer,
     TrackedFrame,
     VioStage,
 )
-from chimera.vio import State, StereoVio
 from chimera.vio.recording import StateRecorder
+from chimera.vio.stereo_vio import State, StereoVio
 from chimera.viz.visualizer import NullVisualizer
+
+KeyframeStage = MesherStage | LoopClosureStage | MappingStage
 
 
 class SlamSystem:
     """VIO → mesher → loop closure + robust PGO → metric-semantic map, for one dataset."""
 
-    def __init__(self, dataset: EurocDataset, config: Any, viz: NullVisualizer | None = None):
+    def __init__(
+        self,
+        dataset: EurocDataset,
+        config: ChimeraConfig,
+        viz: NullVisualizer | None = None,
+        poses: PoseSourceStage | None = None,
+        keep_meshes: Path | None = None,
+    ):
+        """``poses``: a pose source in place of the VIO; ``keep_meshes``: a folder for every
+        keyframe's local mesh."""
         self.dataset = dataset
         self.config = config
         self.notes: list[str] = []  # decisions worth telling the user (stage off, fallback)
-        sys_cfg = config.system
+        sc = config.system
         self.viz = SharedVisualizer(viz or NullVisualizer())
-        self.vio = VioStage(
-            StereoVio.from_dataset(dataset, config.vio), self.viz, config.mesher.min_observations
-        )
-        rig = self.vio.pipeline.rig
         self.trajectories = StateRecorder()
-        self.pose_graph = OnlinePoseGraph(config.pgo)
-        self.mesher = (
-            MesherStage(Mesher(config.mesher), rig.T_B_Lrect, self.viz) if sys_cfg.mesher else None
+        self.source: VioStage | PoseSourceStage
+        self.vio: VioStage | None = None
+        if poses is None:
+            self.vio = VioStage(
+                StereoVio.from_dataset(dataset, config.vio), self.viz,
+                config.mesher.min_observations,
+            )  # fmt: skip
+            self.source = self.vio
+        else:
+            self.source = poses
+        self.pose_graph = (
+            OnlinePoseGraph(config.pgo) if sc.pose_graph or sc.loop_closure else None
         )
-        detector = None
-        if sys_cfg.loop_closure:
-            detector = LoopClosureDetector(rig, config=config.loop_closure)
-        self.loop_closure = LoopClosureStage(
-            detector, self.pose_graph, self.viz, sys_cfg.pgo_min_period_s,
-            background=not sys_cfg.sequential,
-        )  # fmt: skip
-        self.mapping = self._mapping_stage() if sys_cfg.mapping else None
-
-    # -- construction --------------------------------------------------------------------
+        self.mesher: MesherStage | None = None
+        if sc.mesher and self.vio is not None:
+            rig = self.vio.pipeline.rig
+            self.mesher = MesherStage(Mesher(config.mesher), rig.T_B_Lrect, self.viz, keep_meshes)
+        self.loop_closure: LoopClosureStage | None = None
+        if self.pose_graph is not None:
+            detector = None
+            if sc.loop_closure and self.vio is not None:
+                detector = LoopClosureDetector(self.vio.pipeline.rig, config=config.loop_closure)
+            self.loop_closure = LoopClosureStage(
+                detector, self.pose_graph, self.viz, sc.pgo_min_period_s,
+                background=not sc.sequential,
+            )  # fmt: skip
+        self.mapping = self._mapping_stage() if sc.mapping else None
 
     def _mapping_stage(self) -> MappingStage:
         ds, cfg = self.dataset, self.config
-        source = cfg.system.depth_source
-        if source == "auto":
-            source = "depth0" if ds.has_depth else "stereo"
-            self.notes.append(f"map depth from {source}")
-        mapping_cfg = cfg.mapping.model_copy(update={"depth_source": source})
+        depth = make_depth_source(ds, cfg.system.depth_source, cfg.mapping)
+        if cfg.system.depth_source == "auto":
+            self.notes.append(f"map depth from {depth.name}")
+        mapping_cfg = cfg.mapping.model_copy(update={"depth_source": depth.name})
         label_ids = ds.labels.ids if ds.labels is not None else np.zeros(0, np.int64)
         integrator = TsdfIntegrator(mapping_cfg, label_ids)
-        depth: RawDepth | StereoDepth
-        if source == "stereo":
-            depth = StereoDepth(ds.cam0, ds.cam1, mapping_cfg)
-        else:
-            if not ds.has_depth:
-                raise ConfigError(
-                    f"{ds.root}: system.depth_source is depth0 but the dataset has no depth0 "
-                    "(use auto or stereo)"
-                )
-            depth = RawDepth(ds.cam0)
+        every = cfg.system.map_every_keyframes if self.vio is not None else 1
+        # without a VIO there is no live view to feed: mesh once, at the end
+        period = cfg.system.global_mesh_period_s if self.vio is not None else None
         return MappingStage(
             integrator, depth, ds.cam0.T_BS, ds.labels if ds.has_semantics else None,
-            self.pose_graph, self.viz, cfg.system.map_every_keyframes,
-            cfg.system.global_mesh_period_s,
+            self.pose_graph, self.viz, every, period,
         )  # fmt: skip
 
     # -- the step ------------------------------------------------------------------------
 
     @property
-    def keyframe_stages(self) -> list[MesherStage | LoopClosureStage | MappingStage]:
+    def keyframe_stages(self) -> list[KeyframeStage]:
         """Stages fed with every keyframe packet, in the order the sequential mode runs them."""
-        stages: list[Any] = [self.mesher, self.loop_closure, self.mapping]
+        stages: list[KeyframeStage | None] = [self.mesher, self.loop_closure, self.mapping]
         return [s for s in stages if s is not None]
 
-    def track(self, frame: StereoFrame) -> TrackedFrame:
-        """The VIO frontend step (the frontend thread)."""
-        return self.vio.track(frame)
+    @property
+    def frames_done(self) -> int:
+        return self.source.frames
 
-    def complete(self, tracked: TrackedFrame) -> tuple[State, KeyframePacket | None]:
-        """The VIO backend step (the backend thread): the frame's state, a keyframe's packet."""
-        state, packet = self.vio.complete(tracked)
-        self.trajectories.add(state)
+    @property
+    def keyframes(self) -> int:
+        return self.source.keyframes
+
+    def track(self, frame: StereoFrame) -> TrackedFrame:
+        """The source's first step (the frontend thread)."""
+        return self.source.track(frame)
+
+    def complete(self, tracked: TrackedFrame) -> tuple[State | None, KeyframePacket | None]:
+        """The source's second step (the backend thread): the frame's state, a keyframe's
+        packet."""
+        state, packet = self.source.complete(tracked)
+        if state is not None:
+            self.trajectories.add(state)
         return state, packet
 
-    def process(self, frame: StereoFrame) -> State:
+    def process(self, frame: StereoFrame) -> State | None:
         """One frame through every stage, in order (the sequential, deterministic mode)."""
         state, packet = self.complete(self.track(frame))
         if packet is not None:
@@ -114,14 +140,16 @@ class SlamSystem:
 
     def finish(self) -> None:
         """End of data: optimize the loops still pending, extract the final global mesh."""
-        last = self.trajectories.last_stamp
-        self.loop_closure.finish(0.0 if last is None else last * 1e-9)
-        if self.mapping is not None and self.mapping.frames:
-            self.mapping.extract()
+        if self.loop_closure is not None:
+            last = self.trajectories.last_stamp
+            self.loop_closure.finish(0.0 if last is None else last * 1e-9)
+        if self.mapping is not None and (self.mapping.frames or self.vio is None):
+            self.mapping.extract()  # a map of known poses is written even when empty
 
     def close(self, abort: bool = False) -> None:
         """Stop the background PGO (``abort``: without its pending work), close the viewer."""
         try:
-            self.loop_closure.close(abort)
+            if self.loop_closure is not None:
+                self.loop_closure.close(abort)
         finally:
             self.viz.close()

@@ -67,7 +67,7 @@ class StageThreads:
 
     @property
     def frames_done(self) -> int:
-        return len(self.system.vio.stats.outputs)
+        return self.system.frames_done
 
     # -- threads -------------------------------------------------------------------------
 

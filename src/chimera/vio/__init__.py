@@ -14,7 +14,6 @@ from chimera.vio.config import (
 from chimera.vio.frontend import FrontendOutput, StereoFrontend, TrackingStatus
 from chimera.vio.imu import ImuBuffer, ImuNoise
 from chimera.vio.initialization import VisualInertialAligner, static_initialization
-from chimera.vio.runner import VioResult, run_vio
 from chimera.vio.stereo_vio import KeyframeJob, State, Status, StereoVio, VioReport
 
 __all__ = [
@@ -38,8 +37,6 @@ __all__ = [
     "VioBackend",
     "VioConfig",
     "VioReport",
-    "VioResult",
     "VisualInertialAligner",
-    "run_vio",
     "static_initialization",
 ]

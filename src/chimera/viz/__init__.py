@@ -1,5 +1,20 @@
-"""Visualization: rerun-sdk live logging behind a null-object interface."""
+"""Visualization: rerun-sdk live logging behind a null-object interface (names load on first
+use)."""
 
-from chimera.viz.visualizer import NullVisualizer, RerunVisualizer, make_visualizer
+from __future__ import annotations
 
-__all__ = ["NullVisualizer", "RerunVisualizer", "make_visualizer"]
+from typing import TYPE_CHECKING
+
+from chimera._lazy import lazy_exports
+
+if TYPE_CHECKING:
+    from chimera.viz.visualizer import NullVisualizer, RerunVisualizer, make_visualizer
+
+_WHERE = {
+    "NullVisualizer": "visualizer",
+    "RerunVisualizer": "visualizer",
+    "make_visualizer": "visualizer",
+}
+
+__all__ = sorted(_WHERE)
+__getattr__ = lazy_exports(__name__, _WHERE)

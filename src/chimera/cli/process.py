@@ -1,4 +1,7 @@
-"""glibc heap tuning for a long multi-threaded run: fewer arenas, large blocks mapped, free pages
+"""Process-wide settings for the commands that run the system (``vio``, ``map``, ``run``,
+``demo``), made here and never by the library: glibc heap tuning and the BLAS thread pool.
+
+glibc heap tuning for a long multi-threaded run: fewer arenas, large blocks mapped, free pages
 handed back.
 
 glibc serves each allocating thread from its own heap arena (up to 8 per core) and returns an
@@ -20,6 +23,8 @@ import ctypes
 import ctypes.util
 import functools
 from collections.abc import Callable
+
+from chimera.system.config import SystemConfig
 
 M_MMAP_THRESHOLD = -3  # mallopt parameters (malloc.h)
 M_ARENA_MAX = -8
@@ -55,3 +60,14 @@ def release_free_memory() -> None:
     calls = _glibc()
     if calls is not None:
         calls[1](0)
+
+
+def configure_process(config: SystemConfig) -> None:
+    """Heap tuning (``malloc_arenas``, ``malloc_mmap_threshold_kb``) and one BLAS thread: the
+    stage threads already keep the cores busy, and the stages' small matrices gain nothing from
+    a BLAS pool but contention."""
+    import numpy  # noqa: F401  (loads the BLAS the limit applies to)
+    from threadpoolctl import threadpool_limits
+
+    tune_heap(config.malloc_arenas, config.malloc_mmap_threshold_kb)
+    threadpool_limits(limits=1, user_api="blas")
