@@ -23,8 +23,7 @@ SCALE = 0.25
 @pytest.fixture(scope="module")
 def small(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("synth") / "room"
-    report = generate(out, "room", duration=3.0, seed=2, scale=SCALE)
-    assert report.seconds < 30
+    generate(out, "room", duration=3.0, seed=2, scale=SCALE)  # its speed: benchmarks/synth.py
     return out
 
 

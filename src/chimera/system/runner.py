@@ -56,8 +56,10 @@ class RunResult:
     system: SlamSystem
 
 
-def _load_images(frame: StereoFrame) -> StereoFrame:
-    """Decode the images here (cv2 releases the GIL); a bad file resurfaces in the stages."""
+def _read(dataset: EurocDataset, index: int) -> StereoFrame:
+    """Read frame ``index`` and decode its images here (cv2 releases the GIL); a bad image
+    resurfaces in the stages, any other error (or an interrupt) where the frame is awaited."""
+    frame = dataset.frame(index)
     for name in ("left", "right"):
         with contextlib.suppress(Exception):
             getattr(frame, name)
@@ -122,7 +124,7 @@ def run_system(
         with pool:
             for k in range(n):
                 while len(ahead) <= PREFETCH_FRAMES and k + len(ahead) < n:
-                    ahead.append(pool.submit(_load_images, dataset.frame(indices[k + len(ahead)])))
+                    ahead.append(pool.submit(_read, dataset, indices[k + len(ahead)]))
                 frame = ahead.popleft().result()
                 if threads is None:
                     system.process(frame)

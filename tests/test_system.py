@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import threading
 import time
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -94,16 +93,6 @@ def _loop(query: int, match: int, T_match_query: np.ndarray) -> LoopClosure:
 # -- threaded runner --------------------------------------------------------------------
 
 
-@dataclass
-class _Stats:
-    outputs: list[float] = field(default_factory=list)
-
-
-@dataclass
-class _Vio:
-    stats: _Stats = field(default_factory=_Stats)
-
-
 class _Stage:
     def __init__(self, delay: float = 0.0, fail_at: int | None = None):
         self.seen: list[int] = []
@@ -123,7 +112,7 @@ class _System:
 
     def __init__(self, stages: list[_Stage]):
         self.keyframe_stages = stages
-        self.vio = _Vio()
+        self.frames_done = 0
         self.step_threads: dict[str, set[int]] = {"track": set(), "complete": set()}
         self.completed: list[int] = []
 
@@ -134,7 +123,7 @@ class _System:
     def complete(self, frame: int) -> tuple[None, int | None]:
         self.step_threads["complete"].add(threading.get_ident())
         self.completed.append(frame)
-        self.vio.stats.outputs.append(float(frame))
+        self.frames_done += 1
         return None, (frame if frame % 3 == 0 else None)
 
 
@@ -169,9 +158,7 @@ def test_stage_threads_abort_stops_promptly() -> None:
     threads = StageThreads(system, queue_size=2)  # type: ignore[arg-type]
     for k in range(12):
         threads.put(k)  # type: ignore[arg-type]
-    t0 = time.perf_counter()
-    threads.close(abort=True)
-    assert time.perf_counter() - t0 < 1.0
+    threads.close(abort=True)  # how fast: benchmarks/pipeline.py
     assert len(system.keyframe_stages[0].seen) < 4
 
 
@@ -255,7 +242,7 @@ def test_loop_closure_stage_throttles_pgo_and_flushes_at_the_end() -> None:
 def test_heap_tuning_is_glibc_only_and_harmless() -> None:
     import platform
 
-    from chimera.system.heap import release_free_memory, tune_heap
+    from chimera.cli.process import release_free_memory, tune_heap
 
     assert not tune_heap(0, 0)  # 0 keeps the C library's defaults
     if platform.system() == "Linux" and platform.libc_ver()[0] == "glibc":

@@ -1,4 +1,4 @@
-"""``run_pipeline`` end to end on a short synthetic sequence the project renders itself (slow:
+"""``run_system`` (``chimera run``) end to end on a short synthetic sequence rendered here (slow:
 generating the dataset alone takes ~30-60 s on this machine, so it is made once per session)."""
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ from chimera.io.euroc import EurocDataset
 from chimera.io.g2o import read_g2o
 from chimera.io.ply import read_ply
 from chimera.io.tum import read_tum
-from chimera.system import ChimeraConfig, run_pipeline
+from chimera.system import ChimeraConfig, run_system
 
 pytestmark = pytest.mark.slow
 
@@ -38,7 +38,7 @@ def sequential_run(room: Path, tmp_path_factory: pytest.TempPathFactory):
     cfg = ChimeraConfig()
     cfg.system.sequential = True
     out = tmp_path_factory.mktemp("seq")
-    return run_pipeline(EurocDataset.open(room), cfg, out, progress=False)
+    return run_system(EurocDataset.open(room), cfg, out, evaluate=True)
 
 
 def test_sequential_run_writes_every_output(sequential_run) -> None:
@@ -91,7 +91,7 @@ def test_sequential_run_metrics_and_rates_are_plausible(sequential_run) -> None:
 def test_sequential_runs_are_deterministic(room: Path, sequential_run, tmp_path: Path) -> None:
     cfg = ChimeraConfig()
     cfg.system.sequential = True
-    run_pipeline(EurocDataset.open(room), cfg, tmp_path, progress=False)
+    run_system(EurocDataset.open(room), cfg, tmp_path, evaluate=True)
     for name in ("trajectory.tum", "trajectory_imu.tum", "trajectory_pgo.tum", "pose_graph.g2o",
                  "mesh_local.ply", "semantic_mesh.ply"):  # fmt: skip
         assert (tmp_path / name).read_bytes() == (sequential_run.run_dir / name).read_bytes(), name
@@ -102,7 +102,7 @@ def test_threaded_run_tracks_as_well_as_the_sequential_one(
 ) -> None:
     """The frontend runs ahead of the backend in its own thread, predicting from the newest
     estimate published, so keyframes may differ by one or two; accuracy may not."""
-    res = run_pipeline(EurocDataset.open(room), ChimeraConfig(), tmp_path, progress=False)
+    res = run_system(EurocDataset.open(room), ChimeraConfig(), tmp_path, evaluate=True)
     assert res.timing["mode"] == "threaded"
     seq = read_tum(sequential_run.run_dir / "trajectory.tum")
     thr = read_tum(tmp_path / "trajectory.tum")
@@ -131,7 +131,7 @@ def test_interrupt_keeps_the_outputs_so_far(room: Path, tmp_path: Path, sequenti
     cfg = ChimeraConfig()
     cfg.system.sequential = sequential
     with pytest.raises(KeyboardInterrupt):
-        run_pipeline(ds, cfg, tmp_path, progress=False)
+        run_system(ds, cfg, tmp_path, evaluate=True)
     status = json.loads((tmp_path / "status.json").read_text())
     assert status["interrupted"] and not status["finished"]
     done = status["frames_processed"]
