@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import re
+import subprocess
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -67,3 +69,20 @@ def test_old_vio_pipeline_key_is_read_as_incidents(tmp_path: Path) -> None:
     path = tmp_path / "old.yaml"
     path.write_text("vio:\n  pipeline:\n    max_init_wait_s: 7.5\n")
     assert load_config(path).vio.incidents.max_init_wait_s == 7.5
+
+
+@pytest.mark.xfail(
+    reason="pending: chimera.vio and chimera.pgo / chimera.gnc __init__s are not lazy yet "
+    "(vio and core branches); remove this mark once they are merged",
+    strict=False,
+)
+def test_config_imports_no_heavy_modules() -> None:
+    """The root configuration (and so ``--help``, ``config dump``) loads without GTSAM,
+    OpenCV or numba: every package on its import path resolves its names lazily."""
+    code = (
+        "import sys, chimera.system.config\n"
+        "print(' '.join(m for m in ('gtsam', 'cv2', 'numba') if m in sys.modules))"
+    )
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.split() == []

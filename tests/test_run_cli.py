@@ -26,7 +26,12 @@ def test_config_typo_fails_naming_the_key(
     bad = tmp_path / "bad.yaml"
     bad.write_text("mapping:\n  voxel_sise: 0.1\n")
     code, err = _run(
-        capsys, str(tmp_path / "nowhere"), "--config", str(bad), "--output-dir", str(tmp_path / "runs")
+        capsys,
+        str(tmp_path / "nowhere"),
+        "--config",
+        str(bad),
+        "--output-dir",
+        str(tmp_path / "runs"),
     )
     assert code == 1
     assert "mapping.voxel_sise: unknown key" in err

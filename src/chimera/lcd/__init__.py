@@ -22,5 +22,13 @@ _WHERE = {
     "default_vocabulary": "vocabulary",
 }
 
-__all__ = sorted(_WHERE)
+__all__ = [
+    "BowDatabase",
+    "LoopClosure",
+    "LoopClosureConfig",
+    "LoopClosureDetector",
+    "Vocabulary",
+    "bow_score",
+    "default_vocabulary",
+]
 __getattr__ = lazy_exports(__name__, _WHERE)

@@ -17,5 +17,9 @@ _WHERE = {
     "MesherConfig": "config",
 }
 
-__all__ = sorted(_WHERE)
+__all__ = [
+    "Mesh3D",
+    "Mesher",
+    "MesherConfig",
+]
 __getattr__ = lazy_exports(__name__, _WHERE)

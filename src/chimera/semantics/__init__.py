@@ -38,5 +38,24 @@ _WHERE = {
     "undistorted_rays": "dense_stereo",
 }
 
-__all__ = sorted(_WHERE)
+__all__ = [
+    "DepthFrame",
+    "FrameStats",
+    "MappingConfig",
+    "Mesh",
+    "MeshExtractor",
+    "RawDepth",
+    "RgbdFolder",
+    "RgbdFrame",
+    "StereoDepth",
+    "TsdfIntegrator",
+    "VoxelGrid",
+    "class_index_table",
+    "extract_mesh",
+    "interpolate_poses",
+    "measurement_gain",
+    "pinhole_rays",
+    "posterior",
+    "undistorted_rays",
+]
 __getattr__ = lazy_exports(__name__, _WHERE)

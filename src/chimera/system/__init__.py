@@ -39,6 +39,22 @@ _WHERE = {
     "StageThreads": "threads",
 }
 
-__all__ = sorted(_WHERE)
+__all__ = [
+    "ChimeraConfig",
+    "DepthSource",
+    "KeyframePacket",
+    "PoseSourceStage",
+    "Progress",
+    "ProgressCallback",
+    "RunResult",
+    "SlamSystem",
+    "StageThreads",
+    "SystemConfig",
+    "create_run_folder",
+    "load_config",
+    "make_depth_source",
+    "run_system",
+    "save_config",
+]
 
 __getattr__ = lazy_exports(__name__, _WHERE)

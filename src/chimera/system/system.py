@@ -68,9 +68,7 @@ class SlamSystem:
             self.source = self.vio
         else:
             self.source = poses
-        self.pose_graph = (
-            OnlinePoseGraph(config.pgo) if sc.pose_graph or sc.loop_closure else None
-        )
+        self.pose_graph = OnlinePoseGraph(config.pgo) if sc.pose_graph or sc.loop_closure else None
         self.mesher: MesherStage | None = None
         if sc.mesher and self.vio is not None:
             rig = self.vio.pipeline.rig

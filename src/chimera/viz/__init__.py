@@ -16,5 +16,9 @@ _WHERE = {
     "make_visualizer": "visualizer",
 }
 
-__all__ = sorted(_WHERE)
+__all__ = [
+    "NullVisualizer",
+    "RerunVisualizer",
+    "make_visualizer",
+]
 __getattr__ = lazy_exports(__name__, _WHERE)
