@@ -10,7 +10,8 @@ Sequences are synthesized with ``chimera.datasets.generate`` and cached in ``--w
 40 s full-resolution sequence takes minutes to render); any EuRoC-format path can be added with
 ``--euroc``. Per sequence, in the same run:
 
-* baseline: the VIO alone (``chimera.vio.run_vio``) — its ATE and real-time factor;
+* baseline: the VIO alone (the runner as ``chimera vio --sequential`` sets it up) — its ATE and
+  real-time factor;
 * the full pipeline (VIO → mesher → loop closure + PCM/GNC PGO → TSDF map) in each ``--modes``
   (after one short warm-up run, so numba compilation is not timed).
 
@@ -19,7 +20,8 @@ trajectory (target: PGO no worse, better where loops exist), map accuracy and mI
 factor on wall and CPU time (target >= 1.5 with mapping on; CPU time is the load-independent
 figure on a shared machine), peak RSS and its growth after warm-up (median RSS of the last
 quarter of the run minus that of the second: ~0 when memory is flat), and the output rates
-(IMU-rate state, local mesh per keyframe, PGO updates, global mesh ~1 Hz).
+(IMU-rate state, local mesh per keyframe, PGO updates, global mesh ~1 Hz). Last, how long the
+stage threads take to stop on an abort (Ctrl-C) with a slow stage queued up (target < 1 s).
 """
 
 from __future__ import annotations
@@ -33,8 +35,7 @@ from typing import Any
 from chimera.datasets import generate
 from chimera.eval import ate
 from chimera.io.euroc import EurocDataset
-from chimera.system import ChimeraConfig, run_pipeline
-from chimera.vio import run_vio
+from chimera.system import ChimeraConfig, StageThreads, run_system
 from tables import print_table
 
 
@@ -56,14 +57,19 @@ def sequences(args: argparse.Namespace) -> list[tuple[str, Path]]:
     return out + [(Path(p).name, Path(p)) for p in args.euroc]
 
 
-def vio_baseline(ds: EurocDataset) -> dict[str, str]:
+def vio_baseline(ds: EurocDataset, out: Path) -> dict[str, str]:
+    cfg = ChimeraConfig()
+    sc = cfg.system
+    sc.sequential, sc.mesher, sc.pose_graph, sc.loop_closure, sc.mapping = (
+        True, False, False, False, False,
+    )  # fmt: skip
     t0, c0 = time.perf_counter(), time.process_time()
-    res = run_vio(ds, progress=False)
+    res = run_system(ds, cfg, out)
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     dur = res.timing["sequence_duration_s"]
     err = None
-    if ds.ground_truth is not None and res.keyframes is not None:
-        err = ate(ds.ground_truth.trajectory(), res.keyframes).stats["rmse"]
+    if ds.ground_truth is not None and res.trajectories.vio is not None:
+        err = ate(ds.ground_truth.trajectory(), res.trajectories.vio).stats["rmse"]
     return {
         "KFs": str(res.status["keyframes"]), "loops det/kept": "-", "ATE vio": _f(err),
         "ATE pgo": "-", "map RMSE": "-", "mIoU": "-", "RTF wall": _f(dur / wall, ".2f"),
@@ -75,7 +81,7 @@ def pipeline_run(ds: EurocDataset, mode: str, mapping: bool, out: Path) -> tuple
     cfg = ChimeraConfig()
     cfg.system.sequential = mode == "sequential"
     cfg.system.mapping = mapping
-    res = run_pipeline(ds, cfg, out, progress=False)
+    res = run_system(ds, cfg, out, evaluate=True)
     t, m = res.timing, res.metrics or {}
     mem = t["memory"]
 
@@ -114,8 +120,10 @@ def main() -> None:
         ds = EurocDataset.open(path)
         if i == 0:  # compile the numba kernels and load the vocabulary outside the timings
             with tempfile.TemporaryDirectory() as tmp:
-                run_pipeline(ds, ChimeraConfig(), Path(tmp), progress=False, max_frames=60)
-        rows.append({"sequence": name, "run": "VIO only (baseline)", **vio_baseline(ds)})
+                run_system(ds, ChimeraConfig(), Path(tmp), max_frames=60)
+        with tempfile.TemporaryDirectory() as tmp:
+            baseline = vio_baseline(ds, Path(tmp))
+        rows.append({"sequence": name, "run": "VIO only (baseline)", **baseline})
         for mode in args.modes:
             with tempfile.TemporaryDirectory() as tmp:
                 row, t = pipeline_run(ds, mode, not args.no_mapping, Path(tmp))
@@ -134,6 +142,37 @@ def main() -> None:
     print_table("Per-stage time (wall ms; threads share 2 cores, so threaded ms include waits)",
                 stage_rows)  # fmt: skip
     print_table("Output rates [Hz of sequence time]", rate_rows)
+    print_table("Abort latency of the stage threads", [abort_latency()])
+
+
+class _SlowStage:
+    def handle(self, packet: int) -> None:
+        time.sleep(0.05)
+
+
+class _CountingSystem:
+    """Duck-typed SlamSystem: every frame a keyframe packet for one slow stage."""
+
+    def __init__(self) -> None:
+        self.keyframe_stages = [_SlowStage()]
+        self.frames_done = 0
+
+    def track(self, frame: int) -> int:
+        return frame
+
+    def complete(self, frame: int) -> tuple[None, int]:
+        self.frames_done += 1
+        return None, frame
+
+
+def abort_latency() -> dict[str, str]:
+    """Seconds from ``close(abort=True)`` to every stage thread joined, queues full."""
+    threads = StageThreads(_CountingSystem(), queue_size=2)  # type: ignore[arg-type]
+    for k in range(12):
+        threads.put(k)  # type: ignore[arg-type]
+    t0 = time.perf_counter()
+    threads.close(abort=True)
+    return {"queued frames": "12", "abort s (target < 1)": _f(time.perf_counter() - t0, ".3f")}
 
 
 if __name__ == "__main__":
