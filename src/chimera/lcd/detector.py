@@ -85,7 +85,7 @@ class LoopClosureDetector:
         self.vocabulary: Vocabulary | None = None
         if c.vocabulary == "shipped":
             self.vocabulary = vocabulary if vocabulary is not None else default_vocabulary()
-        self._orb = cv2.ORB_create(nfeatures=c.orb_features, fastThreshold=c.orb_fast_threshold)
+        self._orb = cv2.ORB.create(nfeatures=c.orb_features, fastThreshold=c.orb_fast_threshold)
         self._matcher = cv2.BFMatcher(cv2.NORM_HAMMING)
         self._db = BowDatabase(None if self.vocabulary is None else self.vocabulary.num_words)
         self._entries: list[_KeyframeEntry] = []
@@ -260,6 +260,7 @@ class LoopClosureDetector:
             self.stats.rejected_stereo += 1
             return None
         inl = stereo.inliers
+        assert stereo.t is not None  # a rotation comes with its translation
         info_cam = _pose_information(stereo.R, p_query[inl], cov_m[inl], cov_q[inl])
         T_cam = make_pose(stereo.R, stereo.t)
         T_B_C = self.rig.T_B_Lrect

@@ -243,7 +243,7 @@ def orb_descriptors(images: list[np.ndarray], features: int = 800) -> list[np.nd
     """ORB descriptors of each grayscale image, as the detector computes them."""
     import cv2
 
-    orb = cv2.ORB_create(nfeatures=features, fastThreshold=12)
+    orb = cv2.ORB.create(nfeatures=features, fastThreshold=12)
     out = []
     for img in images:
         _, d = orb.detectAndCompute(img, None)

@@ -66,7 +66,7 @@ class Mesher:
             if len(new):
                 P = np.array([[landmarks[int(v)] for v in f] for f in new], dtype=float)
                 ok = _shape_ok(P, self.config) & _not_elongated(P, T_world_cam, self.config)
-                self._faces.update(tuple(int(v) for v in f) for f in new[ok])
+                self._faces.update((int(a), int(b), int(c)) for a, b, c in new[ok])
         mesh = self._assemble(landmarks)
         self.timing_ms.append((time.perf_counter() - t0) * 1e3)
         return mesh
