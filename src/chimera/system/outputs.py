@@ -23,7 +23,7 @@ from chimera.io.euroc import LabelTable
 from chimera.io.ply import write_ply
 from chimera.io.tum import write_tum
 from chimera.semantics.marching_cubes import Mesh
-from chimera.system.stages import PoseSourceStage, StageTiming, write_mesh
+from chimera.system.stages import PoseSourceStage, ReportingStage, StageTiming, write_mesh
 from chimera.system.system import SlamSystem
 
 
@@ -99,7 +99,7 @@ def trajectories(system: SlamSystem) -> RunTrajectories:
     return RunTrajectories(t.keyframes.trajectory(), t.frames.trajectory(), t.imu.trajectory(), pgo)
 
 
-def _stages(system: SlamSystem) -> list[Any]:
+def _stages(system: SlamSystem) -> list[ReportingStage]:
     return [system.source, *system.keyframe_stages]
 
 
@@ -116,7 +116,7 @@ def timing(
     """timing.json: per-stage milliseconds, seconds per stage, output rates, speed and memory."""
     merged = StageTiming()
     for stage in _stages(system):
-        t: StageTiming = stage.timing()
+        t = stage.timing()
         merged.stages.update(t.stages)
         merged.seconds.update(t.seconds)
         merged.outputs.update(t.outputs)

@@ -16,7 +16,7 @@ import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -90,6 +90,14 @@ class StageTiming:
     seconds: dict[str, float] = field(default_factory=dict)
     outputs: dict[str, int] = field(default_factory=dict)
     extra: dict[str, Any] = field(default_factory=dict)  # top-level keys of timing.json
+
+
+class ReportingStage(Protocol):
+    """What every stage tells the outputs layer about itself."""
+
+    def timing(self) -> StageTiming: ...
+
+    def status(self) -> dict[str, Any]: ...
 
 
 def snapshot(obj: Any, skip: tuple[str, ...] = ()) -> dict[str, Any]:
