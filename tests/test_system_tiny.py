@@ -96,8 +96,8 @@ def test_vio_map_and_run_write_one_schema(room: Path, run_dir: Path, tmp_path: P
     for name in ("trajectory.tum", "trajectory_frames.tum", "trajectory_imu.tum", "mesh_local.ply"):
         assert (tmp_path / "vio" / name).read_bytes() == (run_dir / name).read_bytes(), name
     assert vio["status"]["stages"] == ["vio", "mesher"]
-    assert map_["status"]["stages"] == ["posesource", "mapping"]
-    assert run["status"]["stages"] == ["vio", "mesher", "loopclosure", "mapping"]
+    assert map_["status"]["stages"] == ["pose_source", "mapping"]
+    assert run["status"]["stages"] == ["vio", "mesher", "loop_closure", "mapping"]
     assert "loop_closure" not in vio["status"] and "mapping" not in vio["status"]
     assert "vio" not in map_["status"] and map_["status"]["mapping"]["integrated_keyframes"] > 0
     for f in ("status", "timing"):

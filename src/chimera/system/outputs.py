@@ -9,6 +9,7 @@ sections of timing.json and status.json come from the stages themselves (``timin
 from __future__ import annotations
 
 import dataclasses
+import re
 import resource
 import threading
 import time
@@ -103,6 +104,11 @@ def _stages(system: SlamSystem) -> list[ReportingStage]:
     return [system.source, *system.keyframe_stages]
 
 
+def _name(stage: ReportingStage) -> str:
+    """``LoopClosureStage`` → ``loop_closure``."""
+    return re.sub(r"(?<!^)(?=[A-Z])", "_", type(stage).__name__.removesuffix("Stage")).lower()
+
+
 def _duration_s(system: SlamSystem) -> float:
     if system.vio is not None:
         return system.trajectories.duration_s
@@ -148,7 +154,7 @@ def status(system: SlamSystem, finished: bool, interrupted: bool) -> dict[str, A
         "interrupted": interrupted,
         "dataset": str(system.dataset.root),
         "frames_total": len(system.dataset),
-        "stages": [type(s).__name__.removesuffix("Stage").lower() for s in stages],
+        "stages": [_name(s) for s in stages],
         "notes": list(system.notes),
         "dataset_problems": list(system.dataset.problems),
     }
