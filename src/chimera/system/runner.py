@@ -67,7 +67,7 @@ def _read(dataset: EurocDataset, index: int) -> StereoFrame:
 
 
 def _info(system: SlamSystem) -> str:
-    parts = [f"KF {system.keyframes}"]
+    parts = [f"KF {system.keyframes}" if system.vio is not None else f"posed {system.keyframes}"]
     if system.loop_closure is not None and system.loop_closure.detector is not None:
         parts.append(f"loops {len(system.loop_closure.loops)}")
     if system.mapping is not None:
