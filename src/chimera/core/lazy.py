@@ -32,7 +32,9 @@ class _LazyPackage(types.ModuleType):
 def lazy_exports(
     package: str, exports: dict[str, str]
 ) -> tuple[Callable[[str], Any], Callable[[], list[str]]]:
-    """``(__getattr__, __dir__)`` for ``package`` whose public names map to their modules."""
+    """``(__getattr__, __dir__)`` for ``package`` whose public names map to their modules
+    (absolute, or relative to ``package``)."""
+    exports = {n: m if m.startswith("chimera.") else f"{package}.{m}" for n, m in exports.items()}
     pkg = sys.modules[package]
     pkg.__dict__["_lazy_exports"] = exports
     pkg.__class__ = _LazyPackage

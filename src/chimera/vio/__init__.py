@@ -7,8 +7,9 @@ root configuration) imports neither GTSAM nor OpenCV nor numba.
 
 from __future__ import annotations
 
-import importlib
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
+
+from chimera.core.lazy import lazy_exports
 
 if TYPE_CHECKING:
     from chimera.vio.backend import KeyframeMeasurements, NavEstimate, VioBackend
@@ -84,15 +85,4 @@ __all__ = [
     "static_initialization",
 ]
 
-
-def __getattr__(name: str) -> Any:
-    module = _MODULES.get(name)
-    if module is None:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    value = getattr(importlib.import_module(f"{__name__}.{module}"), name)
-    globals()[name] = value  # later look-ups skip this function
-    return value
-
-
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(__all__))
+__getattr__, __dir__ = lazy_exports(__name__, _MODULES)
