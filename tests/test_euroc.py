@@ -78,7 +78,8 @@ def test_round_trip_every_stream(tiny: TinyEuroc) -> None:
     assert ds.labels.names == ["void", "wall", "floor", "chair"]
     np.testing.assert_array_equal(ds.labels.colors[3], [255, 0, 0])
     pts = ds.gt_points()
-    assert pts is not None and pts[0].shape == (50, 3) and pts[0].dtype == np.float32
+    assert pts is not None and pts[0].shape == (50, 3) and pts[0].dtype == np.float64
+    assert pts[1].dtype == np.int64  # one reader (io.gt_points) for the dataset and eval map
 
 
 def test_calibration_round_trip(tiny: TinyEuroc) -> None:

@@ -12,7 +12,8 @@ from typer.testing import CliRunner
 from chimera.cli import app
 from chimera.errors import ChimeraError, DataError
 from chimera.eval import evaluate_map, evaluate_map_files
-from chimera.eval.map_metrics import labels_from_colors, load_gt_points, semantic_scores
+from chimera.eval.map_metrics import labels_from_colors, semantic_scores
+from chimera.io.gt_points import read_gt_points as load_gt_points
 from chimera.io.ply import write_ply
 
 STEP = 0.02  # the ground-truth surface grid spacing

@@ -33,19 +33,81 @@ def format_validation_error(err: ValidationError, source: str) -> str:
     return "\n".join(lines)
 
 
+class _StrictLoader(yaml.SafeLoader):
+    """``yaml.SafeLoader`` that refuses duplicate keys (PyYAML lets the last one win silently)
+    and aliases (an alias bomb expands exponentially once validated)."""
+
+    def compose_node(self, parent: Any, index: Any) -> Any:
+        if self.check_event(yaml.AliasEvent):
+            event = self.peek_event()
+            raise yaml.MarkedYAMLError(
+                None, None, "aliases (*name) are not accepted", event.start_mark
+            )
+        return super().compose_node(parent, index)
+
+    def construct_mapping(self, node: Any, deep: bool = False) -> Any:
+        seen: dict[Any, int] = {}
+        for key_node, _ in node.value:
+            key = self.construct_object(key_node, deep=True)
+            try:
+                first = seen.setdefault(key, key_node.start_mark.line + 1)
+            except TypeError:
+                raise yaml.MarkedYAMLError(
+                    None, None, "a mapping key must be a plain value", key_node.start_mark
+                ) from None
+            if first != key_node.start_mark.line + 1:
+                raise yaml.MarkedYAMLError(
+                    None,
+                    None,
+                    f"duplicate key {str(key)[:40]!r} (first on line {first})",
+                    key_node.start_mark,
+                )
+        return super().construct_mapping(node, deep)
+
+
+def parse_yaml(text: str, path: str | Path, error: type[Exception] = ConfigError) -> Any:
+    """Parse untrusted YAML text; any problem is one ``error`` line naming ``path`` and line.
+
+    OpenCV's ``%YAML:1.0`` directive (not YAML 1.1) is commented out so line numbers hold.
+    """
+    from chimera.errors import DataError
+
+    def fail(message: str, line: int | None) -> Exception:
+        if error is DataError:
+            return DataError(message, path, line)
+        where = f"{path}:{line}" if line is not None else str(path)
+        return error(f"{where}: {message}")
+
+    if text.lstrip().startswith("%YAML:"):
+        first, _, rest = text.partition("\n")
+        text = "#" + first + "\n" + rest
+    loader = _StrictLoader(text)
+    try:
+        return loader.get_single_data()
+    except yaml.MarkedYAMLError as e:
+        mark = e.problem_mark or e.context_mark
+        problem = " ".join(str(e.problem or e.context or "invalid YAML").split())
+        line = None if mark is None else mark.line + 1
+        raise fail(f"not valid YAML: {problem[:200]}", line) from None
+    except yaml.YAMLError as e:
+        raise fail(f"not valid YAML: {' '.join(str(e).split())[:200]}", None) from None
+    except RecursionError:
+        raise fail("not valid YAML: nested too deeply", None) from None
+    finally:
+        loader.dispose()
+
+
 def load_yaml(path: str | Path) -> dict[str, Any]:
     """Read a YAML mapping (OpenCV's ``%YAML:1.0`` header accepted); errors name the file."""
+    from chimera.errors import DataError
+    from chimera.io.safe_open import read_text
+
     path = Path(path)
     try:
-        text = path.read_text()
-    except OSError as e:
-        raise ConfigError(f"{path}: cannot read: {e.strerror}") from None
-    if text.startswith("%YAML:"):
-        text = text.split("\n", 1)[1] if "\n" in text else ""
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as e:
-        raise ConfigError(f"{path}: not valid YAML: {e}") from None
+        text = read_text(path)
+    except DataError as e:
+        raise ConfigError(str(e)) from None
+    data = parse_yaml(text, path, ConfigError)
     if data is None:
         return {}
     if not isinstance(data, dict):

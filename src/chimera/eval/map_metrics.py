@@ -21,6 +21,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from chimera.errors import ChimeraError, DataError
+from chimera.io.gt_points import read_gt_points
 
 VOID = 0
 
@@ -184,28 +185,6 @@ def labels_from_colors(
     return labels.astype(np.int64), int(np.sum(~hit))
 
 
-def load_gt_points(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
-    """Read a ``gt_labeled_points.npz`` file: ``points`` (N,3) and ``labels`` (N,)."""
-    path = Path(path)
-    if not path.is_file():
-        raise DataError("file not found", path)
-    try:
-        with np.load(path, allow_pickle=False) as npz:
-            points, labels = npz["points"], npz["labels"]
-    except KeyError as e:
-        raise DataError(f"missing array {e} (need 'points' and 'labels')", path) from None
-    except (OSError, ValueError) as e:
-        raise DataError(f"unreadable npz file ({e})", path) from None
-    if points.ndim != 2 or points.shape[1] != 3 or labels.shape != (len(points),):
-        raise DataError(
-            f"'points' must be (N,3) and 'labels' (N,), got {points.shape} and {labels.shape}",
-            path,
-        )
-    if not np.isfinite(points).all():
-        raise DataError("'points' contains NaN or infinite values", path)
-    return points, labels.astype(np.int64)
-
-
 def evaluate_map_files(
     mesh_path: str | Path,
     gt_points_path: str | Path,
@@ -221,7 +200,7 @@ def evaluate_map_files(
     from chimera.io.ply import read_ply
 
     mesh = read_ply(mesh_path)
-    points, gt_labels = load_gt_points(gt_points_path)
+    points, gt_labels = read_gt_points(gt_points_path)
     table = read_labels_csv(labels_csv) if labels_csv is not None else None
     vertex_labels = mesh.vertex_properties.get("label")
     unmatched = 0

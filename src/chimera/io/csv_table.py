@@ -12,6 +12,8 @@ from pathlib import Path
 import numpy as np
 
 from chimera.errors import DataError
+from chimera.io.limits import LIMITS, MAX_ABS_VALUE, shorten
+from chimera.io.safe_open import read_text
 
 
 @dataclass(frozen=True)
@@ -28,12 +30,7 @@ class CsvTable:
 
 
 def _split_rows(path: Path, ncols: tuple[int, ...], what: str) -> tuple[list[list[str]], list[int]]:
-    if not path.is_file():
-        raise DataError("file not found" if not path.exists() else "not a regular file", path)
-    try:
-        text = path.read_text(encoding="utf-8-sig")
-    except UnicodeDecodeError as e:
-        raise DataError(f"not a text file ({e.reason})", path) from None
+    text = read_text(path)
     rows: list[list[str]] = []
     line_numbers: list[int] = []
     for lineno, raw in enumerate(text.splitlines(), start=1):
@@ -57,11 +54,13 @@ def _parse_stamps(path: Path, rows: list[list[str]], line_numbers: list[int]) ->
         stamps = np.array([r[0] for r in rows]).astype(np.int64)
     except (ValueError, OverflowError):
         for r, lineno in zip(rows, line_numbers, strict=True):
-            if not r[0].isdigit() or int(r[0]) >= 2**63:
+            if not (r[0].isascii() and r[0].isdigit()) or len(r[0]) > 19 or int(r[0]) >= 2**63:
                 raise DataError(
-                    f"timestamp {r[0]!r} is not an integer number of nanoseconds", path, lineno
+                    f"timestamp {shorten(r[0])!r} is not an integer number of nanoseconds",
+                    path,
+                    lineno,
                 ) from None
-        raise
+        raise DataError("values that cannot be parsed as numbers", path) from None
     _check_increasing(path, stamps, line_numbers)
     return stamps
 
@@ -104,12 +103,16 @@ def read_numeric_csv(path: str | Path, ncols: int | tuple[int, ...], what: str) 
                 try:
                     float(v)
                 except ValueError:
-                    raise DataError(f"not a number: {v!r}", path, lineno) from None
-        raise
+                    raise DataError(f"not a number: {shorten(v)!r}", path, lineno) from None
+        raise DataError("values that cannot be parsed as numbers", path) from None
     finite = np.isfinite(values).all(axis=1)
     if not finite.all():
         i = int(np.flatnonzero(~finite)[0])
         raise DataError("NaN or infinite value", path, line_numbers[i])
+    huge = (np.abs(values) > MAX_ABS_VALUE).any(axis=1)
+    if huge.any():
+        i = int(np.argmax(huge))
+        raise DataError(f"value larger than {MAX_ABS_VALUE:g} in magnitude", path, line_numbers[i])
     return CsvTable(path, stamps, values, np.asarray(line_numbers))
 
 
@@ -122,6 +125,10 @@ def read_filename_csv(path: str | Path) -> CsvTable:
     for r, lineno in zip(rows, line_numbers, strict=True):
         if not r[1]:
             raise DataError("empty file name", path, lineno)
+        if len(r[1]) > LIMITS.max_name_chars:
+            raise DataError(
+                f"file name longer than {LIMITS.max_name_chars} characters", path, lineno
+            )
     stamps = _parse_stamps(path, rows, line_numbers)
     names = np.array([r[1] for r in rows])
     return CsvTable(path, stamps, names, np.asarray(line_numbers))

@@ -25,6 +25,9 @@ import numpy as np
 from chimera.core.trajectory import Trajectory
 from chimera.errors import DataError
 from chimera.io.csv_table import CsvTable, read_filename_csv, read_numeric_csv
+from chimera.io.gt_points import read_gt_points
+from chimera.io.limits import LIMITS, shorten
+from chimera.io.safe_open import png_size, read_bytes, read_text
 from chimera.io.sensor_yaml import (
     CameraCalibration,
     ImuCalibration,
@@ -142,12 +145,10 @@ class LabelTable:
 def read_labels_csv(path: str | Path) -> LabelTable:
     """Read ``semantics/labels.csv``: ``id,name,red,green,blue`` (an optional header line)."""
     path = Path(path)
-    if not path.is_file():
-        raise DataError("file not found", path)
     ids: list[int] = []
     names: list[str] = []
     colors: list[list[int]] = []
-    for lineno, raw in enumerate(path.read_text(encoding="utf-8-sig").splitlines(), start=1):
+    for lineno, raw in enumerate(read_text(path).splitlines(), start=1):
         line = raw.strip()
         if not line or line.startswith("#"):
             continue
@@ -158,10 +159,13 @@ def read_labels_csv(path: str | Path) -> LabelTable:
             )
         if not ids and parts[0].lower() == "id":
             continue
-        try:
-            nums = [int(parts[0]), *(int(p) for p in parts[2:])]
-        except ValueError:
-            raise DataError("id and colour must be integers", path, lineno) from None
+        if not all(p.isascii() and p.isdigit() and len(p) <= 3 for p in (parts[0], *parts[2:])):
+            raise DataError("id and colour must be integers in 0..255", path, lineno)
+        nums = [int(parts[0]), *(int(p) for p in parts[2:])]
+        if len(parts[1]) > LIMITS.max_name_chars:
+            raise DataError(
+                f"label name longer than {LIMITS.max_name_chars} characters", path, lineno
+            )
         if not all(0 <= n <= 255 for n in nums):
             raise DataError("id and colour must be in 0..255", path, lineno)
         if nums[0] in ids:
@@ -174,19 +178,30 @@ def read_labels_csv(path: str | Path) -> LabelTable:
     return LabelTable(np.asarray(ids, dtype=np.int64), names, np.asarray(colors, dtype=np.uint8))
 
 
-def _read_png(path: Path, flags: int) -> np.ndarray:
+def _read_png(path: Path, flags: int, resolution: tuple[int, int]) -> np.ndarray:
+    """Decode a PNG only after its header's size matches ``resolution`` (no decompression bomb:
+    the pixel count is known before a byte is inflated)."""
     import cv2
 
-    if not path.is_file():
-        raise DataError("image file not found", path)
-    img = cv2.imread(str(path), flags)
+    data = read_bytes(path, LIMITS.max_binary_bytes)
+    size = png_size(data)
+    w, h = resolution
+    if size is None:
+        raise DataError("unreadable image (not a PNG file)", path)
+    if size[0] * size[1] > LIMITS.max_image_pixels:
+        raise DataError(
+            f"image is {size[0]}x{size[1]}, more than the limit of "
+            f"{LIMITS.max_image_pixels} pixels",
+            path,
+        )
+    if size != (w, h):
+        raise DataError(f"image is {size[0]}x{size[1]}, sensor.yaml says {w}x{h}", path)
+    try:
+        img = cv2.imdecode(np.frombuffer(data, np.uint8), flags)
+    except cv2.error as e:
+        raise DataError(f"unreadable image ({shorten(str(e).strip(), 80)})", path) from None
     if img is None:
         raise DataError("unreadable image (not a valid PNG?)", path)
-    return img
-
-
-def _check_shape(img: np.ndarray, path: Path, resolution: tuple[int, int]) -> np.ndarray:
-    w, h = resolution
     if img.shape[:2] != (h, w):
         raise DataError(f"image is {img.shape[1]}x{img.shape[0]}, sensor.yaml says {w}x{h}", path)
     return img
@@ -196,14 +211,14 @@ def load_gray_image(path: Path, resolution: tuple[int, int]) -> np.ndarray:
     """A camera image as (H, W) uint8."""
     import cv2
 
-    return _check_shape(_read_png(path, cv2.IMREAD_GRAYSCALE), path, resolution)
+    return _read_png(path, cv2.IMREAD_GRAYSCALE, resolution)
 
 
 def load_depth_image(path: Path, resolution: tuple[int, int]) -> np.ndarray:
     """A 16-bit millimetre depth PNG as (H, W) float32 metres, 0 = no hit."""
     import cv2
 
-    img = _check_shape(_read_png(path, cv2.IMREAD_UNCHANGED), path, resolution)
+    img = _read_png(path, cv2.IMREAD_UNCHANGED, resolution)
     if img.dtype != np.uint16 or img.ndim != 2:
         raise DataError(f"depth must be a 1-channel 16-bit PNG, got {img.dtype} {img.shape}", path)
     return img.astype(np.float32) * np.float32(DEPTH_MM_TO_M)
@@ -213,7 +228,7 @@ def load_label_image(path: Path, resolution: tuple[int, int]) -> np.ndarray:
     """An 8-bit label-id PNG as (H, W) uint8."""
     import cv2
 
-    img = _check_shape(_read_png(path, cv2.IMREAD_UNCHANGED), path, resolution)
+    img = _read_png(path, cv2.IMREAD_UNCHANGED, resolution)
     if img.dtype != np.uint8 or img.ndim != 2:
         raise DataError(f"labels must be a 1-channel 8-bit PNG, got {img.dtype} {img.shape}", path)
     return img
@@ -313,26 +328,49 @@ class _ImageStream:
         return self.table.stamps_ns
 
 
-def _open_image_stream(folder: Path, problems: _Problems) -> _ImageStream:
+def _open_image_stream(folder: Path, problems: _Problems, dataset_root: Path) -> _ImageStream:
     table = read_filename_csv(folder / "data.csv")
     data_dir = folder / "data"
     if not data_dir.is_dir():
         raise DataError("missing image folder", data_dir)
     listing = set(os.listdir(data_dir))
     paths = [data_dir / str(n) for n in table.columns]
-    present = np.array(
-        [
-            (str(n) in listing) if "/" not in str(n) else p.is_file()
-            for n, p in zip(table.columns, paths, strict=True)
-        ],
-        dtype=bool,
+    root = dataset_root.resolve()
+    present = np.zeros(len(paths), dtype=bool)
+    missing: list[str] = []
+    outside: list[str] = []
+    for i, (n, p) in enumerate(zip(table.columns, paths, strict=True)):
+        name = str(n)
+        if "/" not in name and "\\" not in name and name not in ("..", "."):
+            if name not in listing:
+                missing.append(f"{_where(table, i)}: image data/{name} does not exist")
+                continue
+            if not (data_dir / name).is_symlink():
+                present[i] = True
+                continue
+        if not _inside(p, root):
+            outside.append(f"{_where(table, i)}: image {name!r} is outside the dataset folder")
+        elif not p.is_file():
+            missing.append(f"{_where(table, i)}: image {name!r} does not exist")
+        else:
+            present[i] = True
+    problems.add(
+        [f"{m} (frame skipped)" for m in missing],
+        f"{folder.name} images listed in data.csv do not exist (frames skipped)",
     )
-    missing = [
-        f"{_where(table, i)}: image {paths[i].relative_to(folder)} does not exist (frame skipped)"
-        for i in np.flatnonzero(~present)
-    ]
-    problems.add(missing, f"{folder.name} images listed in data.csv do not exist (frames skipped)")
+    problems.add(
+        [f"{m} (refused, frame skipped)" for m in outside],
+        f"{folder.name} images outside the dataset (frames skipped)",
+    )
     return _ImageStream(folder.name, table, paths, present)
+
+
+def _inside(path: Path, root: Path) -> bool:
+    """Whether ``path`` (symlinks and ``..`` resolved) lies inside ``root``."""
+    try:
+        return path.resolve().is_relative_to(root)
+    except (OSError, RuntimeError):  # a symlink loop
+        return False
 
 
 class EurocDataset:
@@ -382,7 +420,7 @@ class EurocDataset:
         for name in ("cam0", "cam1"):
             if (mav0 / name).is_dir():
                 cams[name] = attempt(read_camera_yaml, mav0 / name / "sensor.yaml")
-                streams[name] = attempt(_open_image_stream, mav0 / name, problems)
+                streams[name] = attempt(_open_image_stream, mav0 / name, problems, root)
         imu_cal = imu_data = None
         if (mav0 / "imu0").is_dir():
             imu_cal = attempt(read_imu_yaml, mav0 / "imu0" / "sensor.yaml")
@@ -399,7 +437,7 @@ class EurocDataset:
             streams[name] = None
             if (mav0 / name).is_dir():
                 if (mav0 / name / "data.csv").is_file():
-                    streams[name] = attempt(_open_image_stream, mav0 / name, problems)
+                    streams[name] = attempt(_open_image_stream, mav0 / name, problems, root)
                 else:
                     problems.lines.append(
                         f"{mav0 / name / 'data.csv'}: file not found ({name} ignored)"
@@ -407,7 +445,7 @@ class EurocDataset:
 
         self.labels: LabelTable | None = None
         labels_csv = root / "semantics" / "labels.csv"
-        if labels_csv.exists():
+        if os.path.lexists(labels_csv):
             self.labels = attempt(read_labels_csv, labels_csv)
         elif (mav0 / "semantic0").is_dir():
             problems.lines.append(f"{labels_csv}: file not found (label names and colours unknown)")
@@ -558,30 +596,11 @@ class EurocDataset:
         return float(self.stereo_stamps_ns[-1] - self.stereo_stamps_ns[0]) * 1e-9
 
     def gt_points(self) -> tuple[np.ndarray, np.ndarray] | None:
-        """Ground-truth labelled surface points (N,3) float32 and labels (N,) uint8, if present."""
+        """Ground-truth labelled surface points (N,3) float64 and labels (N,) int64, if present."""
         path = self._gt_points_path
-        if not path.exists():
+        if not os.path.lexists(path):
             return None
-        try:
-            with np.load(path, allow_pickle=False) as npz:
-                missing = [k for k in ("points", "labels") if k not in npz.files]
-                if missing:
-                    raise DataError(
-                        f"missing array '{missing[0]}' (need 'points' and 'labels')", path
-                    )
-                points, labels = npz["points"], npz["labels"]
-        except (OSError, ValueError, EOFError) as e:
-            raise DataError(f"unreadable npz file ({e})", path) from None
-        if points.ndim != 2 or points.shape[1] != 3 or labels.shape != (len(points),):
-            raise DataError(
-                f"'points' must be (N,3) and 'labels' (N,), got {points.shape} and {labels.shape}",
-                path,
-            )
-        if not np.isfinite(points).all():
-            raise DataError("'points' contains NaN or infinite values", path)
-        if labels.size and (labels.min() < 0 or labels.max() > 255):
-            raise DataError("'labels' must be in 0..255", path)
-        return points.astype(np.float32, copy=False), labels.astype(np.uint8, copy=False)
+        return read_gt_points(path)
 
     def __len__(self) -> int:
         return len(self.stereo_stamps_ns)

@@ -25,6 +25,8 @@ from scipy.spatial.transform import Rotation
 from chimera.core.pose_graph import PoseGraph
 from chimera.errors import DataError
 from chimera.io.atomic import atomic_open
+from chimera.io.limits import MAX_ABS_VALUE, shorten
+from chimera.io.safe_open import read_text
 
 _VERTEX = {2: "VERTEX_SE2", 3: "VERTEX_SE3:QUAT"}
 _EDGE = {2: "EDGE_SE2", 3: "EDGE_SE3:QUAT"}
@@ -32,6 +34,8 @@ _DIM_OF_TAG = {"VERTEX_SE2": 2, "EDGE_SE2": 2, "VERTEX_SE3:QUAT": 3, "EDGE_SE3:Q
 # number of numeric fields after the tag (ids included)
 _FIELDS = {"VERTEX_SE2": 4, "EDGE_SE2": 11, "VERTEX_SE3:QUAT": 8, "EDGE_SE3:QUAT": 30}
 _IGNORED_TAGS = {"FIX"}
+#: Smallest eigenvalue accepted in an information block: below it float64 products underflow.
+MIN_INFORMATION = 1e-30
 
 
 def _rot2(theta: np.ndarray) -> np.ndarray:
@@ -40,10 +44,15 @@ def _rot2(theta: np.ndarray) -> np.ndarray:
 
 
 def _quat_xyzw_to_matrix(q: np.ndarray, path: Path, lines: np.ndarray) -> np.ndarray:
-    norms = np.linalg.norm(q, axis=1)
-    bad = np.flatnonzero(~(norms > 1e-9))
+    with np.errstate(over="ignore"):
+        norms = np.linalg.norm(q, axis=1)
+    bad = np.flatnonzero(~((norms > 1e-9) & (norms < 1e9)))
     if len(bad):
-        raise DataError("quaternion has zero norm", path, int(lines[bad[0]]))
+        raise DataError(
+            f"quaternion norm {norms[bad[0]]:.3g} cannot be normalized (zero norm or overflow)",
+            path,
+            int(lines[bad[0]]),
+        )
     return Rotation.from_quat(q / norms[:, None]).as_matrix()
 
 
@@ -65,8 +74,13 @@ def _check_information(info: np.ndarray, dim: int, tag: str, path: Path, lines: 
         ("translational", info[:, :dim, :dim]),
         ("rotational", info[:, dim:, dim:]),
     ):
-        min_eig = np.linalg.eigvalsh(block)[:, 0]
-        bad = np.flatnonzero(~(min_eig > 1e-12 * np.abs(block).max(axis=(1, 2))))
+        scale = np.abs(block).max(axis=(1, 2))
+        unit = block / np.where(scale > 0, scale, 1.0)[:, None, None]
+        try:
+            min_eig = np.linalg.eigvalsh(unit)[:, 0] * scale
+        except np.linalg.LinAlgError:
+            raise DataError(f"{tag}: {name} information block is degenerate", path) from None
+        bad = np.flatnonzero(~((min_eig > 1e-12 * scale) & (min_eig > MIN_INFORMATION)))
         if len(bad):
             e = int(bad[0])
             raise DataError(
@@ -91,31 +105,42 @@ def _numbers(rows: list[list[str]], lines: list[int], tag: str, path: Path) -> n
                 try:
                     float(tok)
                 except ValueError:
-                    raise DataError(f"{tag}: {tok!r} is not a number", path, ln) from None
-        raise
+                    raise DataError(f"{tag}: {shorten(tok)!r} is not a number", path, ln) from None
+        raise DataError("values that cannot be parsed as numbers", path) from None
     finite = np.isfinite(arr).all(axis=1)
     if not finite.all():
         raise DataError(f"{tag}: non-finite value", path, lines[int(np.argmin(finite))])
-    ids = arr[:, :2] if tag.startswith("EDGE") else arr[:, :1]
-    if np.any(ids != np.round(ids)) or np.any(ids < 0):
-        bad = int(np.flatnonzero(np.any((ids != np.round(ids)) | (ids < 0), axis=1))[0])
-        raise DataError(f"{tag}: vertex ids must be non-negative integers", path, lines[bad])
+    n_ids = 2 if tag.startswith("EDGE") else 1
+    ids = arr[:, :n_ids]
+    wrong = (ids != np.round(ids)) | (ids < 0) | (ids >= 2.0**63)
+    if np.any(wrong):
+        bad = int(np.flatnonzero(np.any(wrong, axis=1))[0])
+        raise DataError(
+            f"{tag}: vertex ids must be non-negative integers below 2^63", path, lines[bad]
+        )
+    huge = (np.abs(arr[:, n_ids:]) > MAX_ABS_VALUE).any(axis=1)
+    if huge.any():
+        raise DataError(
+            f"{tag}: value larger than {MAX_ABS_VALUE:g} in magnitude",
+            path,
+            lines[int(np.argmax(huge))],
+        )
     return arr
 
 
-def _int_ids(rows: list[list[str]], n_ids: int) -> np.ndarray:
+def _int_ids(rows: list[list[str]], lines: list[int], n_ids: int, path: Path) -> np.ndarray:
     """Ids parsed as integers (float parsing loses precision above 2**53, e.g. GTSAM symbols)."""
     ids = [[int(t) if t.isdigit() else int(float(t)) for t in r[:n_ids]] for r in rows]
+    for r, ln in zip(ids, lines, strict=True):
+        if any(i >= 2**63 for i in r):
+            raise DataError("vertex ids must be integers in 0..2^63-1", path, ln)
     return np.array(ids, dtype=np.int64).reshape(len(rows), n_ids)
 
 
 def read_g2o(path: str | Path) -> PoseGraph:
     """Read a 2D or 3D g2o pose graph; any problem is a DataError naming the file and line."""
     path = Path(path)
-    try:
-        text = path.read_text()
-    except (OSError, UnicodeDecodeError) as e:
-        raise DataError(f"cannot read g2o file: {e}", path) from None
+    text = read_text(path)
     groups: dict[str, tuple[list[list[str]], list[int]]] = {t: ([], []) for t in _FIELDS}
     dim: int | None = None
     dim_line = 0
@@ -127,7 +152,7 @@ def read_g2o(path: str | Path) -> PoseGraph:
         if tag in _IGNORED_TAGS:
             continue
         if tag not in _FIELDS:
-            raise DataError(f"unsupported g2o tag {tag!r}", path, ln)
+            raise DataError(f"unsupported g2o tag {shorten(tag)!r}", path, ln)
         tdim = _DIM_OF_TAG[tag]
         if dim is None:
             dim, dim_line = tdim, ln
@@ -149,8 +174,8 @@ def read_g2o(path: str | Path) -> PoseGraph:
         raise DataError("no vertices or edges found", path)
     varr = _numbers(vrows, vlines, vtag, path) if vrows else np.zeros((0, _FIELDS[vtag]))
     earr = _numbers(erows, elines, etag, path) if erows else np.zeros((0, _FIELDS[etag]))
-    vids = _int_ids(vrows, 1)[:, 0] if vrows else np.zeros(0, np.int64)
-    eids = _int_ids(erows, 2) if erows else np.zeros((0, 2), np.int64)
+    vids = _int_ids(vrows, vlines, 1, path)[:, 0] if vrows else np.zeros(0, np.int64)
+    eids = _int_ids(erows, elines, 2, path) if erows else np.zeros((0, 2), np.int64)
     vlines_a = np.asarray(vlines, dtype=np.int64)
     elines_a = np.asarray(elines, dtype=np.int64)
 

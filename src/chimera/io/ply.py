@@ -16,6 +16,8 @@ import numpy as np
 
 from chimera.errors import DataError
 from chimera.io.atomic import atomic_open
+from chimera.io.limits import LIMITS, MAX_ABS_VALUE, shorten
+from chimera.io.safe_open import check_line_lengths, read_bytes
 
 #: PLY scalar type names (both spellings) → numpy type codes (endianness added later).
 PLY_TYPES = {
@@ -112,18 +114,32 @@ def _parse_header(path: Path, data: bytes) -> tuple[str, list[_Element], int, in
                 "binary_little_endian",
                 "binary_big_endian",
             ):
-                raise DataError(f"unsupported format line {raw.strip()!r}", path, lineno)
+                raise DataError(f"unsupported format line {shorten(raw.strip())!r}", path, lineno)
             fmt = tok[1]
         elif tok[0] == "element":
-            if len(tok) != 3 or not tok[2].isdigit():
-                raise DataError(f"bad element line {raw.strip()!r}", path, lineno)
+            if len(tok) != 3 or not (tok[2].isascii() and tok[2].isdigit()) or len(tok[2]) > 12:
+                raise DataError(f"bad element line {shorten(raw.strip())!r}", path, lineno)
+            if int(tok[2]) > LIMITS.max_ply_elements:
+                raise DataError(
+                    f"element '{shorten(tok[1])}' declares {tok[2]} items, more than the limit "
+                    f"of {LIMITS.max_ply_elements}",
+                    path,
+                    lineno,
+                )
+            if any(e.name == tok[1] for e in elements):
+                raise DataError(f"duplicate element '{shorten(tok[1])}'", path, lineno)
             elements.append(_Element(tok[1], int(tok[2]), lineno))
         elif tok[0] == "property":
             if not elements:
                 raise DataError("property before any element", path, lineno)
-            elements[-1].properties.append(_parse_property(path, tok, raw, lineno))
+            prop = _parse_property(path, tok, raw, lineno)
+            if any(p.name == prop.name for p in elements[-1].properties):
+                raise DataError(f"duplicate property '{shorten(prop.name)}'", path, lineno)
+            if len(prop.name) > LIMITS.max_name_chars:
+                raise DataError("property name is too long", path, lineno)
+            elements[-1].properties.append(prop)
         else:
-            raise DataError(f"unknown header keyword {tok[0]!r}", path, lineno)
+            raise DataError(f"unknown header keyword {shorten(tok[0])!r}", path, lineno)
     if fmt is None:
         raise DataError("header has no 'format' line", path)
     return fmt, elements, body_start, len(lines) + 1
@@ -132,10 +148,12 @@ def _parse_header(path: Path, data: bytes) -> tuple[str, list[_Element], int, in
 def _parse_property(path: Path, tok: list[str], raw: str, lineno: int) -> _Property:
     if len(tok) == 5 and tok[1] == "list":
         if tok[2] not in PLY_TYPES or tok[3] not in PLY_TYPES:
-            raise DataError(f"unknown type in {raw.strip()!r}", path, lineno)
+            raise DataError(f"unknown type in {shorten(raw.strip())!r}", path, lineno)
+        if PLY_TYPES[tok[2]][0] not in "iu":
+            raise DataError("a list's count type must be an integer type", path, lineno)
         return _Property(tok[4], PLY_TYPES[tok[3]], PLY_TYPES[tok[2]])
     if len(tok) != 3 or tok[1] not in PLY_TYPES:
-        raise DataError(f"bad property line {raw.strip()!r}", path, lineno)
+        raise DataError(f"bad property line {shorten(raw.strip())!r}", path, lineno)
     return _Property(tok[2], PLY_TYPES[tok[1]])
 
 
@@ -182,6 +200,8 @@ def _read_binary_fixed_lists(
         if pos + csize > len(data):
             return None
         n = int(np.frombuffer(data, endian + p.count_dtype, 1, pos)[0])
+        if n < 0 or pos + csize + n * np.dtype(p.dtype).itemsize > len(data):
+            return None
         fields.append((f"{p.name}__count", endian + p.count_dtype))
         fields.append((p.name, endian + p.dtype, (n,)))
         pos += csize + n * np.dtype(p.dtype).itemsize
@@ -216,6 +236,11 @@ def _read_binary_rows(
                     offset += size
                 else:
                     (n,) = struct.unpack_from(endian + STRUCT_CODES[p.count_dtype], data, offset)
+                    if n < 0:
+                        raise DataError(
+                            f"list '{p.name}' of element '{el.name}' has a negative count {n}",
+                            path,
+                        )
                     offset += np.dtype(p.count_dtype).itemsize
                     item = np.dtype(endian + p.dtype)
                     if offset + n * item.itemsize > len(data):
@@ -273,8 +298,8 @@ def _read_ascii(
                 scalars[p.name].append(vals[i])
                 i += 1
             else:
-                n = int(vals[i])
-                if n < 0 or i + 1 + n > len(vals):
+                n = int(vals[i]) if abs(vals[i]) < 2**31 else -1
+                if n < 0 or n != vals[i] or i + 1 + n > len(vals):
                     raise DataError(f"list '{p.name}' says {n} items, line has fewer", path, ln)
                 lists[p.name].append(vals[i + 1 : i + 1 + n].astype(p.dtype))
                 i += 1 + n
@@ -298,6 +323,8 @@ def _ascii_fixed_lists(
     col = 0
     for p in el.properties:
         if col >= len(first):
+            return None
+        if p.count_dtype is not None and not 0 <= first[col] < len(first):
             return None
         n = -1 if p.count_dtype is None else int(first[col])
         layout.append((p, col, n))
@@ -325,8 +352,8 @@ def _to_float(path: Path, rows: list[list[str]], line_numbers: list[int]) -> np.
                 try:
                     float(v)
                 except ValueError:
-                    raise DataError(f"not a number: {v!r}", path, ln) from None
-        raise
+                    raise DataError(f"not a number: {shorten(v)!r}", path, ln) from None
+        raise DataError("values that cannot be parsed as numbers", path) from None
 
 
 def _ascii_cast(values: np.ndarray, code: str) -> np.ndarray:
@@ -373,10 +400,11 @@ def _assemble(path: Path, elements: list[_Element], rows: dict[str, _Rows]) -> P
     if vertex_el.has_lists:
         raise DataError("list properties on vertices are not supported", path, vertex_el.line)
     xyz = np.column_stack([np.asarray(v[c], dtype=np.float64) for c in "xyz"])
-    bad = np.flatnonzero(~np.isfinite(xyz).all(axis=1))
+    bad = np.flatnonzero(~(np.abs(xyz) <= MAX_ABS_VALUE).all(axis=1))
     if bad.size:
         raise DataError(
-            f"vertex {int(bad[0])} has a NaN or infinite coordinate ({bad.size} such vertices)",
+            f"vertex {int(bad[0])} has a NaN, infinite or huge (> {MAX_ABS_VALUE:g}) coordinate "
+            f"({bad.size} such vertices)",
             path,
         )
     used = {"x", "y", "z"}
@@ -400,12 +428,17 @@ def _assemble(path: Path, elements: list[_Element], rows: dict[str, _Rows]) -> P
 def read_ply(path: str | Path) -> PlyData:
     """Read an ascii or binary PLY mesh or point cloud; every problem names the file."""
     path = Path(path)
-    if not path.is_file():
-        raise DataError("file not found", path)
-    data = path.read_bytes()
+    data = read_bytes(path, LIMITS.max_binary_bytes)
     fmt, elements, offset, n_header_lines = _parse_header(path, data)
     rows: dict[str, _Rows] = {}
     if fmt == "ascii":
+        if len(data) > LIMITS.max_text_bytes:
+            raise DataError(
+                f"ascii PLY is {len(data)} bytes, more than the text limit of "
+                f"{LIMITS.max_text_bytes}",
+                path,
+            )
+        check_line_lengths(path, data)
         try:
             lines = data[offset:].decode("ascii").splitlines()
         except UnicodeDecodeError:
@@ -417,6 +450,12 @@ def read_ply(path: str | Path) -> PlyData:
         endian = "<" if fmt == "binary_little_endian" else ">"
         for el in elements:
             rows[el.name], offset = _read_binary(path, data, offset, el, endian)
+        if offset != len(data):
+            raise DataError(
+                f"{len(data) - offset} bytes after the last element (a body in another format "
+                "than the header's, or a wrong element count)",
+                path,
+            )
     return _assemble(path, elements, rows)
 
 

@@ -7,9 +7,11 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 
+from chimera.config import parse_yaml
 from chimera.errors import DataError
+from chimera.io.limits import LIMITS
+from chimera.io.safe_open import read_text
 
 RADTAN_NAMES = ("radial-tangential", "radtan", "plumb_bob")
 
@@ -45,22 +47,7 @@ class ImuCalibration:
 def load_sensor_yaml(path: str | Path) -> dict[str, Any]:
     """Parse a sensor.yaml into a dict; the OpenCV directive is blanked so line numbers hold."""
     path = Path(path)
-    if not path.is_file():
-        raise DataError("file not found", path)
-    try:
-        text = path.read_text(encoding="utf-8-sig")
-    except UnicodeDecodeError as e:
-        raise DataError(f"not a text file ({e.reason})", path) from None
-    lines = text.splitlines()
-    if lines and lines[0].lstrip().startswith("%YAML"):
-        lines[0] = "#" + lines[0]
-    try:
-        data = yaml.safe_load("\n".join(lines))
-    except yaml.YAMLError as e:
-        mark = getattr(e, "problem_mark", None)
-        problem = getattr(e, "problem", None) or str(e).splitlines()[0]
-        line = None if mark is None else mark.line + 1
-        raise DataError(f"invalid YAML: {problem}", path, line) from None
+    data = parse_yaml(read_text(path), path, DataError)
     if not isinstance(data, dict):
         raise DataError("expected a mapping of calibration keys", path)
     return data
@@ -68,7 +55,7 @@ def load_sensor_yaml(path: str | Path) -> dict[str, Any]:
 
 def _line_of(path: Path, key: str) -> int | None:
     """Line of ``key:`` in the file, so errors about a value point at it."""
-    for lineno, line in enumerate(path.read_text(encoding="utf-8-sig").splitlines(), start=1):
+    for lineno, line in enumerate(read_text(path).splitlines(), start=1):
         if line.lstrip().startswith(f"{key}:"):
             return lineno
     return None
@@ -149,6 +136,13 @@ def read_camera_yaml(path: str | Path) -> CameraCalibration:
     if (res < 1).any() or (res != np.round(res)).any():
         raise DataError(
             "'resolution' must be two positive integers", path, _line_of(path, "resolution")
+        )
+    if res[0] * res[1] > LIMITS.max_image_pixels:
+        raise DataError(
+            f"'resolution' {int(res[0])}x{int(res[1])} is more than the limit of "
+            f"{LIMITS.max_image_pixels} pixels",
+            path,
+            _line_of(path, "resolution"),
         )
     return CameraCalibration(
         T_BS=parse_T_BS(data, path),

@@ -10,6 +10,8 @@ import numpy as np
 from chimera.core.trajectory import Trajectory
 from chimera.errors import DataError
 from chimera.io.atomic import atomic_open
+from chimera.io.limits import MAX_ABS_VALUE, shorten
+from chimera.io.safe_open import read_text
 
 
 def read_tum(path: str | Path, skip_duplicate_stamps: bool = False) -> Trajectory:
@@ -19,12 +21,7 @@ def read_tum(path: str | Path, skip_duplicate_stamps: bool = False) -> Trajector
     ``skip_duplicate_stamps`` keeps the first pose of each repeated stamp instead of failing.
     """
     path = Path(path)
-    if not path.is_file():
-        raise DataError("file not found", path)
-    try:
-        text = path.read_text(encoding="utf-8-sig")
-    except UnicodeDecodeError as e:
-        raise DataError(f"not a text file ({e.reason})", path) from None
+    text = read_text(path)
     rows: list[list[float]] = []
     lines: list[int] = []
     for lineno, raw in enumerate(text.splitlines(), start=1):
@@ -41,11 +38,14 @@ def read_tum(path: str | Path, skip_duplicate_stamps: bool = False) -> Trajector
         try:
             vals = [float(p) for p in parts]
         except ValueError:
-            raise DataError(f"not a number in {line!r}", path, lineno) from None
+            raise DataError(f"not a number in {shorten(line)!r}", path, lineno) from None
         if not all(math.isfinite(v) for v in vals):
             raise DataError("NaN or infinite value", path, lineno)
-        if math.hypot(*vals[4:]) < 1e-6:
-            raise DataError("zero quaternion", path, lineno)
+        if any(abs(v) > MAX_ABS_VALUE for v in vals):
+            raise DataError(f"value larger than {MAX_ABS_VALUE:g} in magnitude", path, lineno)
+        norm = math.hypot(*vals[4:])
+        if not 1e-6 < norm < 1e6:
+            raise DataError(f"quaternion norm {norm:.3g} cannot be normalized", path, lineno)
         if rows and vals[0] == rows[-1][0] and skip_duplicate_stamps:
             continue
         if rows and vals[0] <= rows[-1][0]:
