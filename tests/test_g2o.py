@@ -150,7 +150,7 @@ def test_validation_errors_name_the_line(
 def test_empty_and_missing_files(tmp_path: Path) -> None:
     with pytest.raises(DataError, match="no vertices or edges"):
         read_g2o(_write(tmp_path, "# nothing\n"))
-    with pytest.raises(DataError, match="cannot read"):
+    with pytest.raises(DataError, match="file not found"):
         read_g2o(tmp_path / "absent.g2o")
 
 

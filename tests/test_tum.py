@@ -49,7 +49,7 @@ BAD_LINES = {
     "not a number": ("2.0 0 0 zero 0 0 0 1\n", "not a number"),
     "NaN": ("2.0 0 nan 0 0 0 0 1\n", "NaN or infinite"),
     "infinite": ("2.0 0 0 inf 0 0 0 1\n", "NaN or infinite"),
-    "zero quaternion": ("2.0 0 0 0 0 0 0 0\n", "zero quaternion"),
+    "zero quaternion": ("2.0 0 0 0 0 0 0 0\n", "quaternion norm 0 cannot be normalized"),
     "duplicate": ("1.0 0 0 0 0 0 0 1\n", "duplicate timestamp"),
     "unsorted": ("0.5 0 0 0 0 0 0 1\n", "unsorted timestamp"),
 }

@@ -43,7 +43,7 @@ def open_regular(path: str | Path, max_bytes: int | None = None) -> Iterator[Bin
     try:
         fd = os.open(path, flags)
     except FileNotFoundError:
-        raise DataError("cannot read: file not found", path) from None
+        raise DataError("file not found", path) from None
     except IsADirectoryError:
         raise DataError("is a directory, not a file", path) from None
     except OSError as e:
@@ -111,7 +111,7 @@ def read_text(path: str | Path, max_bytes: int | None = None) -> str:
         return data.decode("utf-8-sig")
     except UnicodeDecodeError as e:
         line = data.count(b"\n", 0, e.start) + 1
-        raise DataError(f"not a UTF-8 text file ({e.reason})", path, line) from None
+        raise DataError(f"not a text file (not UTF-8 on line {line}: {e.reason})", path) from None
 
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"

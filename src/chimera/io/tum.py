@@ -45,7 +45,11 @@ def read_tum(path: str | Path, skip_duplicate_stamps: bool = False) -> Trajector
             raise DataError(f"value larger than {MAX_ABS_VALUE:g} in magnitude", path, lineno)
         norm = math.hypot(*vals[4:])
         if not 1e-6 < norm < 1e6:
-            raise DataError(f"quaternion norm {norm:.3g} cannot be normalized", path, lineno)
+            raise DataError(
+                f"quaternion norm {norm:.3g} cannot be normalized (zero quaternion or overflow)",
+                path,
+                lineno,
+            )
         if rows and vals[0] == rows[-1][0] and skip_duplicate_stamps:
             continue
         if rows and vals[0] <= rows[-1][0]:
