@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import sys
 
+from rich.markup import escape
+
 from chimera.cli import commands  # noqa: F401  (registers every command on the app)
 from chimera.cli.app import app, console
 from chimera.errors import ChimeraError
@@ -19,7 +21,7 @@ def main(argv: list[str] | None = None) -> None:
         app(args=argv, prog_name="chimera")
     except ChimeraError as e:
         for line in str(e).splitlines() or [type(e).__name__]:
-            console.print(f"[bold red]error:[/] {line}", highlight=False, soft_wrap=True)
+            console.print(f"[bold red]error:[/] {escape(line)}", highlight=False, soft_wrap=True)
         sys.exit(1)
     except KeyboardInterrupt:
         console.print("interrupted: outputs written so far are kept")

@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import typer
+from rich.markup import escape
 
 from chimera.cli.app import config_app, console
 
@@ -26,8 +27,11 @@ def dump(
     if file is None:
         typer.echo(commented_yaml(config), nl=False)
     else:
+        from chimera.io.atomic import check_output_file
+
+        check_output_file(file)
         save_config(config, file)
-        console.print(f"wrote {file}")
+        console.print(f"wrote {escape(str(file))}", highlight=False)
 
 
 @config_app.command(epilog="Example: [bold]chimera config check my_config.yaml[/]")
@@ -37,4 +41,4 @@ def check(file: Path = typer.Argument(..., help="A YAML configuration to validat
 
     config = load_config(file)
     sections = ", ".join(type(config).model_fields) or "none"
-    console.print(f"{file}: valid (sections: {sections})")
+    console.print(f"{escape(str(file))}: valid (sections: {sections})", highlight=False)

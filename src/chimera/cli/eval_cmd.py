@@ -9,6 +9,7 @@ from typing import TYPE_CHECKING
 
 import typer
 from rich.console import Console
+from rich.markup import escape
 from rich.table import Table
 
 from chimera.cli.app import console, eval_app
@@ -90,6 +91,9 @@ def ate(
     """Absolute trajectory error: associate stamps, align (Umeyama), score every pose."""
     from chimera.eval.trajectory_metrics import ate as compute_ate
     from chimera.eval.trajectory_metrics import load_trajectory
+    from chimera.io.atomic import check_output_dir
+
+    check_output_dir(output_dir)
 
     result = compute_ate(load_trajectory(gt), load_trajectory(est), align.value, max_time_diff)
     _report(result, output_dir, gt, est)
@@ -114,6 +118,9 @@ def rpe(
     """Relative pose error (drift) over consecutive pose pairs DELTA apart."""
     from chimera.eval.trajectory_metrics import load_trajectory
     from chimera.eval.trajectory_metrics import rpe as compute_rpe
+    from chimera.io.atomic import check_output_dir
+
+    check_output_dir(output_dir)
 
     result = compute_rpe(
         load_trajectory(gt),
@@ -136,7 +143,7 @@ def _report(result: TrajectoryErrors, output_dir: Path, gt: Path, est: Path) -> 
         title=f"{est.name} vs {gt.name}",
     )
     stdout.print(trajectory_table([(_label(result), result)]))
-    console.print(f"wrote {json_path} and {png_path}")
+    console.print(f"wrote {escape(str(json_path))} and {escape(str(png_path))}", highlight=False)
 
 
 @eval_app.command(
@@ -160,10 +167,12 @@ def map_(
 ) -> None:
     """Map accuracy and completeness, and semantic accuracy and mIoU by nearest-neighbour labels."""
     from chimera.eval.map_metrics import evaluate_map_files
-    from chimera.io.atomic import atomic_write_json
+    from chimera.io.atomic import atomic_write_json, check_output_dir
+
+    check_output_dir(output_dir)
 
     metrics = evaluate_map_files(mesh, gt_points, labels, threshold)
     json_path = output_dir / "map.json"
     atomic_write_json(json_path, {**metrics.summary(), "mesh": str(mesh), "gt": str(gt_points)})
     stdout.print(map_table(metrics))
-    console.print(f"wrote {json_path}")
+    console.print(f"wrote {escape(str(json_path))}", highlight=False)

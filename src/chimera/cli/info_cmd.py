@@ -8,6 +8,7 @@ from typing import TYPE_CHECKING, Any
 
 import typer
 from rich.console import Console
+from rich.markup import escape
 from rich.table import Table
 
 from chimera.cli.app import app, console
@@ -75,7 +76,8 @@ def check_images(ds: EurocDataset) -> list[str]:
 
 
 def _table(s: dict[str, Any]) -> Table:
-    table = Table(title=f"dataset {s['root']}", title_justify="left", show_header=False)
+    title = f"dataset {escape(s['root'])}"
+    table = Table(title=title, title_justify="left", show_header=False)
     table.add_column("item", style="bold")
     table.add_column("value")
     rows = [
@@ -124,4 +126,4 @@ def info(
         return
     Console().print(_table(summary))
     for line in summary["problems"]:
-        console.print(f"[yellow]problem:[/] {line}", highlight=False, soft_wrap=True)
+        console.print(f"[yellow]problem:[/] {escape(line)}", highlight=False, soft_wrap=True)

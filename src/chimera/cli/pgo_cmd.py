@@ -9,6 +9,7 @@ from typing import TYPE_CHECKING, Any
 
 import typer
 from rich.console import Console
+from rich.markup import escape
 from rich.table import Table
 
 from chimera.cli.app import app, console
@@ -66,7 +67,8 @@ def build_report(
 
 
 def summary_table(report: dict[str, Any], source: Path) -> Table:
-    table = Table(title=f"pose-graph optimization: {source.name}", title_justify="left")
+    title = f"pose-graph optimization: {escape(source.name)}"
+    table = Table(title=title, title_justify="left")
     table.add_column("quantity", no_wrap=True)
     table.add_column("value", justify="right", no_wrap=True)
     cert = "[green]yes[/]" if report["certified"] else "[red]no[/]"
@@ -113,14 +115,19 @@ def pgo(
     ),
 ) -> None:
     """Optimize a pose graph; SE-Sync certifies global optimality (or says it cannot)."""
-    from chimera.io.atomic import atomic_write_json
+    from chimera.io.atomic import atomic_write_json, check_output_file
     from chimera.io.g2o import read_g2o, write_g2o
     from chimera.pgo import solve
 
+    for out in (output, report_path):
+        if out is not None:
+            check_output_file(out)  # before minutes of solving, not after
     t_start = time.perf_counter()
     graph = read_g2o(graph_path)
     console.print(
-        f"read {graph.num_poses} poses, {graph.num_edges} edges ({graph.dim}D) from {graph_path}"
+        f"read {graph.num_poses} poses, {graph.num_edges} edges ({graph.dim}D) "
+        f"from {escape(str(graph_path))}",
+        highlight=False,
     )
     from chimera.pgo.robust import inlier_graph, loop_report, robust_pgo
 

@@ -9,6 +9,7 @@ from typing import Any
 import numpy as np
 import typer
 from rich.console import Console
+from rich.markup import escape
 from rich.table import Table
 
 from chimera.cli.app import app, console
@@ -22,10 +23,9 @@ def read_correspondences(path: Path, n_src: int, n_dst: int) -> np.ndarray:
     """(k, 2) index pairs ``src_index, dst_index`` from a CSV (comma or whitespace separated;
     ``#`` comments and one non-numeric header line allowed); indices are checked against the
     clouds."""
-    try:
-        text = path.read_text()
-    except (OSError, UnicodeDecodeError) as e:
-        raise DataError(f"cannot read correspondences: {e}", path) from None
+    from chimera.io.safe_open import read_text
+
+    text = read_text(path)
     pairs: list[tuple[int, int]] = []
     lines: list[int] = []
     seen_data = False
@@ -34,7 +34,9 @@ def read_correspondences(path: Path, n_src: int, n_dst: int) -> np.ndarray:
         if not line:
             continue
         toks = [t for t in re.split(r"[,\s;]+", line) if t]
-        if len(toks) != 2 or not all(t.lstrip("+").isdigit() for t in toks):
+        if len(toks) != 2 or not all(
+            t.lstrip("+").isascii() and t.lstrip("+").isdigit() for t in toks
+        ):
             if not seen_data and not any(t.lstrip("+-").replace(".", "").isdigit() for t in toks):
                 seen_data = True  # a header line such as "src,dst"
                 continue
@@ -42,20 +44,19 @@ def read_correspondences(path: Path, n_src: int, n_dst: int) -> np.ndarray:
                 "expected two non-negative integer indices 'src_index,dst_index'", path, ln
             )
         seen_data = True
-        pairs.append((int(toks[0]), int(toks[1])))
+        pair = (int(toks[0].lstrip("+")[:20]), int(toks[1].lstrip("+")[:20]))
+        for index, n, name in ((pair[0], n_src, "source"), (pair[1], n_dst, "target")):
+            if index >= n:
+                raise DataError(
+                    f"{name} index {str(index)[:20]} out of range (the cloud has {n} points)",
+                    path,
+                    ln,
+                )
+        pairs.append(pair)
         lines.append(ln)
     if not pairs:
         raise DataError("no correspondences found", path)
-    arr = np.array(pairs, dtype=np.int64)
-    for col, n, name in ((0, n_src, "source"), (1, n_dst, "target")):
-        bad = np.flatnonzero(arr[:, col] >= n)
-        if len(bad):
-            raise DataError(
-                f"{name} index {arr[bad[0], col]} out of range (the cloud has {n} points)",
-                path,
-                lines[bad[0]],
-            )
-    return arr
+    return np.array(pairs, dtype=np.int64)
 
 
 def _summary(report: dict[str, Any]) -> Table:
@@ -110,9 +111,10 @@ def register(
     import time
 
     from chimera.gnc import register as robust_register
-    from chimera.io.atomic import atomic_write_json
+    from chimera.io.atomic import atomic_write_json, check_output_file
     from chimera.io.ply import read_ply
 
+    check_output_file(output)
     t0 = time.perf_counter()
     P, Q = read_ply(src).vertices, read_ply(dst).vertices
     if correspondences is None:
@@ -152,4 +154,4 @@ def register(
     }
     atomic_write_json(output, report)
     stdout.print(_summary(report))
-    console.print(f"wrote {output}")
+    console.print(f"wrote {escape(str(output))}", highlight=False)

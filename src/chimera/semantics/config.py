@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Any, Literal
 
 from pydantic import Field, model_validator
 
 from chimera.config import Section
+
+#: Section names of the root configuration (``chimera.system.config.ChimeraConfig``).
+ROOT_SECTIONS = {"vio", "mesher", "loop_closure", "pgo", "mapping", "system"}
 
 
 class MappingConfig(Section):
@@ -14,7 +17,15 @@ class MappingConfig(Section):
     a 3-voxel truncation (its 4 blurs thin objects: 2.1 -> 1.6 cm RMSE on a synthetic room) and a
     normalized Bayesian label update instead of its unnormalized vote."""
 
-    voxel_size: float = Field(0.05, gt=0.0, description="Voxel edge length [m].")
+    voxel_size: float = Field(
+        0.05, ge=0.001, le=10.0, description="Voxel edge length [m] (1 mm .. 10 m)."
+    )
+    max_map_memory_mb: float = Field(
+        8192.0,
+        gt=0.0,
+        description="Refuse a map whose estimated voxel memory exceeds this [MB] (estimated "
+        "before integrating, from the camera positions, max_ray_length and voxel_size).",
+    )
     block_size: int = Field(16, ge=8, le=32, description="Voxels per block side.")
     truncation_voxels: float = Field(
         3.0, ge=1.0, le=8.0, description="Truncation band [voxels] (Kimera: 4; 3 is sharper)."
@@ -57,6 +68,15 @@ class MappingConfig(Section):
     stereo_max_depth: float = Field(
         4.0, gt=0.0, description="Stereo depths beyond this are dropped [m]."
     )
+
+    @model_validator(mode="before")
+    @classmethod
+    def _root_config(cls, data: Any) -> Any:
+        """A whole configuration (``chimera config dump``) given where the mapping section is
+        expected: take its ``mapping`` section."""
+        if isinstance(data, dict) and "mapping" in data and set(data) <= ROOT_SECTIONS:
+            return data["mapping"] or {}
+        return data
 
     @model_validator(mode="after")
     def _check(self) -> MappingConfig:

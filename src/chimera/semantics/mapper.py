@@ -13,6 +13,7 @@ from chimera.errors import DataError
 from chimera.io.atomic import atomic_open, atomic_write_json
 from chimera.io.euroc import EurocDataset, LabelTable
 from chimera.io.ply import write_ply
+from chimera.semantics.budget import check_map_budget
 from chimera.semantics.config import MappingConfig
 from chimera.semantics.dense_stereo import RawDepth, StereoDepth
 from chimera.semantics.integrator import FrameStats, TsdfIntegrator
@@ -67,8 +68,11 @@ def build_map(
     if config.depth_source == "depth0" and not dataset.has_depth:
         raise DataError("dataset has no depth0 (use --depth stereo)", dataset.root / "mav0")
     label_ids = dataset.labels.ids if dataset.labels is not None else np.zeros(0, np.int64)
-    integrator = TsdfIntegrator(config, label_ids)
     T_bs = dataset.cam0.T_BS
+    used = np.flatnonzero(have_pose[:: config.frame_stride]) * config.frame_stride
+    cams = (T_world_body[used] @ T_bs)[:, :3, 3] if len(used) else np.zeros((0, 3))
+    check_map_budget(cams, config, len(label_ids), len(used))
+    integrator = TsdfIntegrator(config, label_ids)
     if config.depth_source == "stereo":
         stereo = StereoDepth(dataset.cam0, dataset.cam1, config)
     else:
