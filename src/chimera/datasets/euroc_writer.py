@@ -43,7 +43,8 @@ def camera_yaml(cam: CameraModel, sensor_type: str = "camera", comment: str = ""
     dist = ", ".join(repr(float(v)) for v in cam.distortion)
     return (
         "%YAML:1.0\n# General sensor definitions.\n"
-        f"sensor_type: {sensor_type}\ncomment: {comment or cam.name}\n\n"
+        f"sensor_type: {sensor_type}\n"
+        f"comment: '{(comment or cam.name).replace(chr(39), chr(39) * 2)}'\n\n"
         "# Sensor extrinsics wrt. the body-frame.\n"
         f"{_matrix_yaml(cam.T_BS)}\n"
         "# Camera specific definitions.\n"

@@ -19,6 +19,9 @@ import scipy.sparse as sp
 from chimera.pgo.sesync import stiefel
 from chimera.pgo.sesync.problem import SESyncProblem, SymmetricFactor
 
+#: Relative suboptimality allowed on top of the eigenvalue test's slack (rounding, round-off).
+CERTIFIED_REL_GAP = 1e-6
+
 
 @dataclass
 class Certificate:
@@ -27,6 +30,21 @@ class Certificate:
     certified: bool
     direction: np.ndarray | None  # (n, d) rotational part of a negative-curvature eigenvector
     dual_value: float  # tr(Lambda): the SDP's value, a lower bound on the optimum when S >= 0
+    eta: float = 0.0  # the absolute tolerance used: S + eta I positive definite was tested
+    n: int = 0
+    d: int = 0
+
+    @property
+    def lower_bound(self) -> float:
+        """No estimate has a smaller F: tr(Q Z) >= lambda_min tr(Z) + tr(Lambda), tr(Z) = n d."""
+        return self.dual_value + self.n * self.d * min(self.lambda_min, 0.0)
+
+    def proves(self, objective: float) -> bool:
+        """Whether the bound certifies an estimate of objective F: S + eta I positive definite
+        *and* F - lower bound within the test's own slack (n d eta) plus 1e-6 F of rounding.
+        Without the second test a loose eta "certifies" a point far from the optimum."""
+        slack = self.n * self.d * self.eta + CERTIFIED_REL_GAP * abs(objective)
+        return self.certified and objective - self.lower_bound <= slack
 
 
 def _minimum_eigenpair(
@@ -92,8 +110,12 @@ def _block_diag_fast(lam: np.ndarray) -> sp.csr_matrix:
 
 
 def verify(problem: SESyncProblem, V: np.ndarray, QV: np.ndarray, eta: float = 1e-3) -> Certificate:
-    """Certify the critical point V of the rank-r problem, or find an escape direction."""
+    """Certify the critical point V of the rank-r problem, or find an escape direction.
+
+    ``eta`` is relative to the data's weight scale (``problem.scale``), like every tolerance.
+    """
     n, d = problem.n, problem.d
+    eta = eta * problem.scale
     lam = lagrange_multipliers(V, QV)
     Lam = sp.block_diag([sp.csr_matrix((n, n)), _block_diag_fast(lam)], format="csr")
     S = (problem.M_full - Lam).tocsc()
@@ -110,10 +132,15 @@ def verify(problem: SESyncProblem, V: np.ndarray, QV: np.ndarray, eta: float = 1
         lam_min, vec = _minimum_eigenpair(S, perm, eta, rng)
     certified = (negatives == 0) if negatives >= 0 else lam_min > -eta
     direction = None if certified else vec[n:].reshape(n, d)
-    return Certificate(
+    cert = Certificate(
         lambda_blocks=lam,
         lambda_min=lam_min,
         certified=certified,
         direction=direction,
         dual_value=float(np.trace(lam, axis1=1, axis2=2).sum()),
+        eta=eta,
+        n=n,
+        d=d,
     )
+    cert.certified = cert.proves(problem.cost(V, QV))
+    return cert

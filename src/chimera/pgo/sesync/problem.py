@@ -25,6 +25,10 @@ from chimera.core.pose_graph import PoseGraph
 from chimera.errors import DataError
 
 PRECONDITIONER_MAX_CONDITION = 1e6
+#: Measurement weight (geometric mean of the median rotational and translational precisions) at
+#: which the absolute tolerances (gradient norm, certificate eta) hold as the reference
+#: implementation states them; sphere2500 and the grid benchmarks are at ~32.
+REFERENCE_WEIGHT = 32.0
 _SPD_LU = {
     "diag_pivot_thresh": 0.0,
     "options": {"SymmetricMode": True},
@@ -104,6 +108,12 @@ def _block_rows_cols(ei: np.ndarray, ej: np.ndarray, d: int) -> tuple[np.ndarray
     return rows.ravel(), cols.ravel()
 
 
+def data_scale(kappa: np.ndarray, tau: np.ndarray) -> float:
+    """Typical measurement weight over REFERENCE_WEIGHT (1 for the benchmark graphs' weights)."""
+    typical = float(np.sqrt(np.median(kappa) * np.median(tau))) if len(kappa) else 0.0
+    return typical / REFERENCE_WEIGHT if np.isfinite(typical) and typical > 0 else 1.0
+
+
 @dataclass
 class SESyncProblem:
     """Data matrices of one pose graph, pre-factored for repeated products."""
@@ -123,6 +133,11 @@ class SESyncProblem:
     L_tau_lu: SymmetricFactor  # anchored translational Laplacian, (n-1, n-1)
     M_full: sp.csr_matrix  # [[L_tau, V~], [V~^T, L + Sigma~]]: translations kept, to certify
     order: np.ndarray  # fill-reducing vertex order
+    #: The data's weight scale relative to REFERENCE_WEIGHT. The objective, its gradient and
+    #: the certificate's eigenvalues all scale linearly with the information matrices, so every
+    #: absolute tolerance is multiplied by this: the same graph with information x1e-4 stops at
+    #: the same poses and is certified (or not) the same way.
+    scale: float = 1.0
 
     @classmethod
     def from_graph(cls, graph: PoseGraph) -> SESyncProblem:
@@ -192,6 +207,7 @@ class SESyncProblem:
             L_tau_lu=SymmetricFactor(L_tau[1:, 1:], tau_order),
             M_full=M_full,
             order=order,
+            scale=data_scale(kappa, tau),
         )
 
     @functools.cached_property

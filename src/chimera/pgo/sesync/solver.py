@@ -183,13 +183,18 @@ def _solve_sesync(
         times["verify"] += time.perf_counter() - t0
         if cert.certified or r >= opts.max_rank:
             break
-        V = _escape(problem, res.V, res.cost, cert.direction, opts.rtr.grad_norm_tol)
+        if cert.direction is None:  # the eigenvalue test passed but the bound did not
+            break
+        V = _escape(
+            problem, res.V, res.cost, cert.direction, opts.rtr.grad_norm_tol * problem.scale
+        )
         r += 1
 
     t0 = time.perf_counter()
     R = round_solution(problem, res.V)
     t = problem.translations(R)
     objective = problem.cost(np.swapaxes(R, 1, 2))
+    cert.certified = cert.proves(objective)  # of the rounded estimate, not the relaxation's
     times["round"] = time.perf_counter() - t0
     return SESyncOutput(
         rotations=R,

@@ -50,14 +50,19 @@ def _tcg(
     radius: float,
     proj: Callable[[np.ndarray], np.ndarray],
     opts: RtrOptions,
+    scale: float = 1.0,
 ) -> tuple[np.ndarray, np.ndarray, int, bool]:
     """Approximately minimise <g, e> + 1/2 <e, H e> for ||e||_P <= radius.
 
+    ``scale`` is the data's weight scale: the preconditioner's norm (a Laplacian's) and the
+    superlinear rule ||r|| <= ||r0||^(1+theta) are normalized by it, so that the same steps are
+    taken under any scaling of the information matrices.
     Returns (eta, H eta, inner iterations, hit the boundary)."""
     eta = np.zeros_like(grad)
     Heta = np.zeros_like(grad)
     r = grad.copy()
     r0 = np.sqrt(stiefel.inner(r, r))
+    radius2 = radius * radius * scale  # ||e||_P^2 scales with the data
     z = precond(r)
     z_r = stiefel.inner(z, r)
     d_Pd = z_r
@@ -69,8 +74,8 @@ def _tcg(
         d_Hd = stiefel.inner(delta, Hd)
         alpha = z_r / d_Hd if d_Hd != 0 else np.inf
         e_Pe_new = e_Pe + 2.0 * alpha * e_Pd + alpha * alpha * d_Pd
-        if d_Hd <= 0 or e_Pe_new >= radius * radius:
-            tau = (-e_Pd + np.sqrt(e_Pd * e_Pd + d_Pd * (radius * radius - e_Pe))) / d_Pd
+        if d_Hd <= 0 or e_Pe_new >= radius2:
+            tau = (-e_Pd + np.sqrt(e_Pd * e_Pd + d_Pd * (radius2 - e_Pe))) / d_Pd
             return eta + tau * delta, Heta + tau * Hd, j, True
         e_Pe = e_Pe_new
         eta += alpha * delta
@@ -79,7 +84,7 @@ def _tcg(
         if j % 10 == 0:
             r = proj(r)  # keep the residual tangent despite round-off
         r_norm = np.sqrt(stiefel.inner(r, r))
-        if r_norm <= r0 * min(r0**opts.tcg_theta, opts.tcg_kappa):
+        if r_norm <= r0 * min((r0 / scale) ** opts.tcg_theta, opts.tcg_kappa):
             return eta, Heta, j, False
         z = precond(r)
         z_r_old = z_r
@@ -112,7 +117,7 @@ def riemannian_trust_region(
         G = 2.0 * QV
         grad = stiefel.project(V, G)
         grad_norm = np.sqrt(stiefel.inner(grad, grad))
-        if grad_norm < opts.grad_norm_tol:
+        if grad_norm < opts.grad_norm_tol * problem.scale:
             reason = "gradient norm"
             it -= 1
             break
@@ -132,7 +137,7 @@ def riemannian_trust_region(
             return stiefel.project(V, HZ)
 
         eta, Heta, inner_its, boundary = _tcg(
-            hess, grad, precond, radius, lambda Z, V=V: stiefel.project(V, Z), opts
+            hess, grad, precond, radius, lambda Z, V=V: stiefel.project(V, Z), opts, problem.scale
         )
         total_inner += inner_its
         V_new = stiefel.retract(V, eta)
