@@ -8,6 +8,7 @@ files or crafted headers: the limits act on sizes and headers, before anything i
 from __future__ import annotations
 
 import os
+import re
 import struct
 import subprocess
 import sys
@@ -74,8 +75,8 @@ def assert_one_line_error(args: tuple, needle: str, env: dict[str, str] | None =
     code, out, err, rss = run_cli(*args, env=env)
     assert code == 1, (code, out, err)
     assert "Traceback" not in err and "Traceback" not in out, err
-    lines = [ln for ln in err.splitlines() if ln.strip()]
-    assert len(lines) == 1 and lines[0].startswith("error: "), err
+    lines = [ln for ln in err.splitlines() if ln.startswith("error: ")]  # (progress bars aside)
+    assert len(lines) == 1, err
     assert needle in lines[0], lines[0]
     assert rss < MAX_RSS_KB, f"peak RSS {rss} kB"
     return lines[0]
@@ -231,7 +232,9 @@ def test_markup_in_a_g2o_tag(tmp_path: Path) -> None:
 # -- 7. containment --------------------------------------------------------------------------
 
 
-def test_data_csv_entries_must_stay_inside_the_dataset(dataset: Path, tmp_path: Path) -> None:
+def test_data_csv_entries_must_stay_inside_the_dataset(tmp_path: Path) -> None:
+    dataset = tmp_path / "ds6"
+    write_tiny_euroc(dataset, n_frames=6)  # 4 frames refused, 2 left to pair
     outside = tmp_path / "outside.png"
     outside.write_bytes(b"x")
     cam0 = dataset / "mav0" / "cam0"
@@ -245,7 +248,7 @@ def test_data_csv_entries_must_stay_inside_the_dataset(dataset: Path, tmp_path: 
     (cam0 / "data.csv").write_text("\n".join(rows) + "\n")
     _code, out, err, _ = run_cli("info", dataset)
     assert "Traceback" not in err
-    problems = [ln for ln in out.splitlines() if "outside the dataset folder" in ln]
+    problems = [ln for ln in err.splitlines() if "outside the dataset folder" in ln]
     assert len(problems) == 4, out
     assert f"{cam0 / 'data.csv'}:2:" in problems[0]
 
@@ -276,7 +279,7 @@ def test_g2o_numeric_validation(tmp_path: Path, case: str) -> None:
     text, needle = G2O_CASES[case]
     path = tmp_path / "g.g2o"
     path.write_text(text)
-    with pytest.raises(DataError, match=needle) as e:
+    with pytest.raises(DataError, match=re.escape(needle)) as e:
         read_g2o(path)
     assert f"{path}:" in str(e.value) and "\n" not in str(e.value)
 
@@ -313,7 +316,7 @@ def test_huge_imu_csv_is_refused_by_size(dataset: Path) -> None:
 def test_tum_numeric_validation(tmp_path: Path, line: str, needle: str) -> None:
     path = tmp_path / "t.tum"
     path.write_text("0.0 0 0 0 0 0 0 1\n" + line + "\n")
-    with pytest.raises(DataError, match=needle) as e:
+    with pytest.raises(DataError, match=re.escape(needle)) as e:
         read_tum(path)
     assert str(e.value).startswith(f"{path}:2:")
 
@@ -347,7 +350,7 @@ PLY_CASES = {
     "list count -3": (
         _ply("ascii", 3, "element face 1\nproperty list char int vertex_indices\n",
              b"0 0 0\n1 0 0\n0 1 0\n-3 0 1 2\n"),
-        "says -1 items",
+        "says -3 items",
     ),
     "list count 0xFFFFFFFF": (
         _ply("binary_little_endian", 3, "element face 1\nproperty list uint int vertex_indices\n",

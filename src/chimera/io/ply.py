@@ -117,7 +117,7 @@ def _parse_header(path: Path, data: bytes) -> tuple[str, list[_Element], int, in
                 raise DataError(f"unsupported format line {shorten(raw.strip())!r}", path, lineno)
             fmt = tok[1]
         elif tok[0] == "element":
-            if len(tok) != 3 or not (tok[2].isascii() and tok[2].isdigit()) or len(tok[2]) > 12:
+            if len(tok) != 3 or not (tok[2].isascii() and tok[2].isdigit()) or len(tok[2]) > 18:
                 raise DataError(f"bad element line {shorten(raw.strip())!r}", path, lineno)
             if int(tok[2]) > LIMITS.max_ply_elements:
                 raise DataError(
