@@ -81,8 +81,9 @@ def parse_yaml(text: str, path: str | Path, error: type[Exception] = ConfigError
     if text.lstrip().startswith("%YAML:"):
         first, _, rest = text.partition("\n")
         text = "#" + first + "\n" + rest
-    loader = _StrictLoader(text)
+    loader = None
     try:
+        loader = _StrictLoader(text)  # its reader already rejects non-printable characters
         return loader.get_single_data()
     except yaml.MarkedYAMLError as e:
         mark = e.problem_mark or e.context_mark
@@ -94,7 +95,8 @@ def parse_yaml(text: str, path: str | Path, error: type[Exception] = ConfigError
     except RecursionError:
         raise fail("not valid YAML: nested too deeply", None) from None
     finally:
-        loader.dispose()
+        if loader is not None:
+            loader.dispose()
 
 
 def load_yaml(path: str | Path) -> dict[str, Any]:
