@@ -5,7 +5,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 DEMO_DIR ?= demo_output
 
-.PHONY: venv test test-slow lint demo bench clean
+.PHONY: venv test test-slow lint demo bench fuzz clean
 
 $(PY):
 	@test -n "$(PYTHON)" || { echo "error: no python3.11 on PATH; install Python 3.11 or run make PYTHON=/path/to/python3.11"; exit 1; }
@@ -35,6 +35,20 @@ demo: $(STAMP)
 
 bench: $(STAMP)
 	$(PY) benchmarks/pgo.py
+
+# Coverage-guided fuzzing of every reader (atheris/libFuzzer), FUZZ_SECONDS per target; not part
+# of `make test`. Findings (crash-*, oom-*, timeout-*) and the grown corpus go to build/fuzz/.
+FUZZ_SECONDS ?= 30
+FUZZ_TARGETS := $(patsubst fuzz/fuzz_%.py,%,$(wildcard fuzz/fuzz_*.py))
+fuzz: $(STAMP)
+	$(PY) -m pip install --quiet -e ".[fuzz]"
+	@for t in $(FUZZ_TARGETS); do \
+	  mkdir -p build/fuzz/$$t; \
+	  echo "fuzz $$t: $(FUZZ_SECONDS) s"; \
+	  $(PY) fuzz/fuzz_$$t.py build/fuzz/$$t fuzz/seeds/$$t -max_total_time=$(FUZZ_SECONDS) \
+	    -rss_limit_mb=1024 -timeout=10 -max_len=65536 -artifact_prefix=build/fuzz/$$t- \
+	    -print_final_stats=1 || exit 1; \
+	done
 
 clean:
 	rm -rf $(VENV) $(DEMO_DIR) build *.egg-info src/*.egg-info
