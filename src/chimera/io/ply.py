@@ -417,7 +417,8 @@ def _assemble(path: Path, elements: list[_Element], rows: dict[str, _Rows]) -> P
             colors = np.clip(cols, 0, 255).astype(np.uint8)
             used |= set(trio)
             break
-    extra = {n: np.array(v[n], dtype=v[n].dtype.newbyteorder("=")) for n in names if n not in used}
+    extra = {n: np.asarray(v[n]) for n in names if n not in used}
+    extra = {n: a.astype(a.dtype.newbyteorder("=")) for n, a in extra.items()}
     faces = None
     face_el = next((e for e in elements if e.name == "face"), None)
     if face_el is not None:

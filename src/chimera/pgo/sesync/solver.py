@@ -96,6 +96,7 @@ def round_solution(problem: SESyncProblem, V: np.ndarray) -> np.ndarray:
         cost = problem.cost(Vr)
         if cost < best_cost:
             best, best_cost = R, cost
+    assert best is not None, "the rounded costs are finite"
     return best
 
 

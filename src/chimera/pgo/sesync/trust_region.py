@@ -136,8 +136,11 @@ def riemannian_trust_region(
             HZ = 2.0 * problem.Q_product(Z) - stiefel.block_apply(lam, Z)
             return stiefel.project(V, HZ)
 
+        def proj(Z: np.ndarray, V: np.ndarray = V) -> np.ndarray:
+            return stiefel.project(V, Z)
+
         eta, Heta, inner_its, boundary = _tcg(
-            hess, grad, precond, radius, lambda Z, V=V: stiefel.project(V, Z), opts, problem.scale
+            hess, grad, precond, radius, proj, opts, problem.scale
         )
         total_inner += inner_its
         V_new = stiefel.retract(V, eta)
