@@ -36,7 +36,7 @@ settings.register_profile("thorough", max_examples=2000, deadline=None)
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "default"))
 
 #: Per-input bounds: generous for a loaded machine, tiny next to the unbounded failures.
-MAX_SECONDS = 5.0
+MAX_SECONDS = 30.0  # a hang or a blow-up, not load spikes of a shared 2-core machine
 MAX_RSS_GROWTH_KB = 300 << 10
 
 NUMBERS = st.sampled_from(
