@@ -183,6 +183,8 @@ def _read_png(path: Path, flags: int, resolution: tuple[int, int]) -> np.ndarray
     the pixel count is known before a byte is inflated)."""
     import cv2
 
+    # OpenCV logs its own lines for a malformed PNG; the DataError below is the one line
+    cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_SILENT)
     data = read_bytes(path, LIMITS.max_binary_bytes)
     size = png_size(data)
     w, h = resolution
