@@ -120,6 +120,22 @@ def test_budget_estimate_scales_with_the_cube_of_the_voxel_size() -> None:
         check_map_budget(positions, cfg.model_copy(update={"voxel_size": 0.001}), 3)
 
 
+def test_budget_of_a_long_loop_counts_the_visited_cells_not_the_box() -> None:
+    from chimera.semantics.budget import estimate_map_bytes
+
+    side = np.linspace(0.0, 500.0, 1000)
+    zeros, full = np.zeros_like(side), np.full_like(side, 500.0)
+    square = np.concatenate(
+        [np.column_stack(c) for c in
+         ((side, zeros, zeros), (full, side, zeros), (side, full, zeros), (zeros, side, zeros))]
+    )  # fmt: skip
+    cfg = MappingConfig(voxel_size=0.1, block_size=8, max_ray_length=5.0)
+    need, extent = estimate_map_bytes(square, cfg, num_classes=0)
+    volume = need / 20 * cfg.voxel_size**3  # 5 float32 fields per voxel
+    swept = 4 * 500.0 * (2 * 5.0) ** 2  # a 10 m x 10 m tube around the path, a lower bound
+    assert swept < volume < 0.5 * float(np.prod(extent))
+
+
 def test_config_check_rejects_an_absurd_voxel_size(tmp_path: Path) -> None:
     cfg = tmp_path / "c.yaml"
     cfg.write_text("mapping:\n  voxel_size: 1.0e-6\n")

@@ -22,35 +22,36 @@ def bytes_per_voxel(num_classes: int) -> int:
 
 
 def estimate_map_bytes(
-    positions: np.ndarray, config: MappingConfig, num_classes: int, num_frames: int | None = None
+    positions: np.ndarray, config: MappingConfig, num_classes: int
 ) -> tuple[float, np.ndarray]:
     """Upper estimate of the voxel memory [bytes] and the mapped region's extent [m] (3,).
 
-    ``positions`` (N, 3) are the camera centres; the region is their bounding box grown by the
-    longest integrated ray on every side, rounded out to whole blocks. With ``num_frames`` the
-    volume is also capped by that many full view spheres (a short sequence in a large box).
+    ``positions`` (N, 3) are the camera centres. Every integrated point lies within the longest
+    ray of a camera, so the mapped volume is bounded by the positions' bounding box grown by
+    that reach (rounded out to whole blocks) and, tighter for long trajectories, by the cells of
+    size reach around the cells the cameras visit.
     """
     reach = config.max_ray_length
     if config.depth_source == "stereo":
         reach = min(reach, config.stereo_max_depth)
     p = np.asarray(positions, dtype=float).reshape(-1, 3)
     p = p[np.isfinite(p).all(axis=1)]
-    lo = p.min(axis=0) - reach if len(p) else np.full(3, -reach)
-    hi = p.max(axis=0) + reach if len(p) else np.full(3, reach)
+    if not len(p):
+        p = np.zeros((1, 3))
     block = config.voxel_size * config.block_size
-    extent = np.ceil((hi - lo) / block) * block
-    volume = float(np.prod(extent))
-    if num_frames is not None:
-        volume = min(volume, num_frames * 4.0 / 3.0 * np.pi * (reach + block) ** 3)
+    extent = np.ceil((p.max(axis=0) - p.min(axis=0) + 2.0 * reach) / block) * block
+    cell = reach + block
+    visited = np.unique(np.floor(p / cell).astype(np.int64), axis=0)
+    offsets = np.stack(np.meshgrid(*[np.arange(-1, 2)] * 3, indexing="ij"), -1).reshape(-1, 3)
+    near = np.unique((visited[:, None, :] + offsets[None]).reshape(-1, 3), axis=0)
+    volume = min(float(np.prod(extent)), len(near) * cell**3)
     voxels = volume / config.voxel_size**3
     return voxels * bytes_per_voxel(num_classes), extent
 
 
-def check_map_budget(
-    positions: np.ndarray, config: MappingConfig, num_classes: int, num_frames: int | None = None
-) -> float:
+def check_map_budget(positions: np.ndarray, config: MappingConfig, num_classes: int) -> float:
     """Raise ConfigError when the estimate exceeds ``mapping.max_map_memory_mb``; → MB needed."""
-    need, extent = estimate_map_bytes(positions, config, num_classes, num_frames)
+    need, extent = estimate_map_bytes(positions, config, num_classes)
     need_mb = need / 2**20
     if need_mb > config.max_map_memory_mb:
         size = " x ".join(f"{e:.3g}" for e in extent)

@@ -71,7 +71,7 @@ def build_map(
     T_bs = dataset.cam0.T_BS
     used = np.flatnonzero(have_pose[:: config.frame_stride]) * config.frame_stride
     cams = (T_world_body[used] @ T_bs)[:, :3, 3] if len(used) else np.zeros((0, 3))
-    check_map_budget(cams, config, len(label_ids), len(used))
+    check_map_budget(cams, config, len(label_ids))
     integrator = TsdfIntegrator(config, label_ids)
     if config.depth_source == "stereo":
         stereo = StereoDepth(dataset.cam0, dataset.cam1, config)
