@@ -19,6 +19,7 @@ from chimera.io.euroc import EurocDataset, StereoFrame
 from chimera.lcd.detector import LoopClosureDetector
 from chimera.mesher.mesher import Mesher
 from chimera.pgo.online import OnlinePoseGraph
+from chimera.semantics.budget import check_map_budget
 from chimera.semantics.integrator import TsdfIntegrator
 from chimera.system.config import ChimeraConfig
 from chimera.system.depth import make_depth_source
@@ -91,6 +92,7 @@ class SlamSystem:
             self.notes.append(f"map depth from {depth.name}")
         mapping_cfg = cfg.mapping.model_copy(update={"depth_source": depth.name})
         label_ids = ds.labels.ids if ds.labels is not None else np.zeros(0, np.int64)
+        check_map_budget(self._expected_camera_positions(), mapping_cfg, len(label_ids))
         integrator = TsdfIntegrator(mapping_cfg, label_ids)
         every = cfg.system.map_every_keyframes if self.vio is not None else 1
         # without a VIO there is no live view to feed: mesh once, at the end
@@ -99,6 +101,18 @@ class SlamSystem:
             integrator, depth, ds.cam0.T_BS, ds.labels if ds.has_semantics else None,
             self.pose_graph, self.viz, every, period,
         )  # fmt: skip
+
+    def _expected_camera_positions(self) -> np.ndarray:
+        """Where the cameras will be, for the map budget: the given poses, else the ground
+        truth; none when neither is known (a VIO run on data without ground truth)."""
+        T_bs = self.dataset.cam0.T_BS
+        if isinstance(self.source, PoseSourceStage):
+            poses = self.source.T_world_body[self.source.have_pose]
+        elif self.dataset.ground_truth is not None:
+            poses = self.dataset.ground_truth.trajectory().poses
+        else:
+            return np.zeros((0, 3))
+        return (poses @ T_bs)[:, :3, 3]
 
     # -- the step ------------------------------------------------------------------------
 

@@ -5,7 +5,6 @@ from __future__ import annotations
 import contextlib
 import time
 from dataclasses import dataclass, field
-from typing import cast
 
 import numpy as np
 
@@ -97,7 +96,8 @@ def round_solution(problem: SESyncProblem, V: np.ndarray) -> np.ndarray:
         cost = problem.cost(Vr)
         if cost < best_cost:
             best, best_cost = R, cost
-    return cast(np.ndarray, best)
+    assert best is not None, "the rounded costs are finite"
+    return best
 
 
 def _escape(
@@ -184,14 +184,18 @@ def _solve_sesync(
         times["verify"] += time.perf_counter() - t0
         if cert.certified or r >= opts.max_rank:
             break
-        direction = cast(np.ndarray, cert.direction)  # set whenever not certified
-        V = _escape(problem, res.V, res.cost, direction, opts.rtr.grad_norm_tol)
+        if cert.direction is None:  # the eigenvalue test passed but the bound did not
+            break
+        V = _escape(
+            problem, res.V, res.cost, cert.direction, opts.rtr.grad_norm_tol * problem.scale
+        )
         r += 1
 
     t0 = time.perf_counter()
     R = round_solution(problem, res.V)
     t = problem.translations(R)
     objective = problem.cost(np.swapaxes(R, 1, 2))
+    cert.certified = cert.proves(objective)  # of the rounded estimate, not the relaxation's
     times["round"] = time.perf_counter() - t0
     return SESyncOutput(
         rotations=R,
