@@ -197,11 +197,15 @@ class _Builder:
     def __init__(self, rng: np.random.Generator):
         self.rng = rng
         self.boxes: list[tuple[tuple[float, ...], tuple[float, ...], int]] = []
+        # Furniture item of each box: a scene built around a recorded path drops whole items.
+        self.groups: list[int] = []
+        self.group = 0
 
     def box(self, lo, hi, label: str) -> None:
         lo, hi = tuple(float(v) for v in lo), tuple(float(v) for v in hi)
         if all(h - l > 1e-3 for l, h in zip(lo, hi, strict=True)):
             self.boxes.append((lo, hi, LABEL_ID[label]))
+            self.groups.append(self.group)
 
     def cabinet(self, r, height: float) -> None:
         x0, x1, y0, y1 = r
@@ -343,6 +347,7 @@ def _wall_items(b: _Builder, room: tuple[float, float], band: float) -> None:
             }[kind]
             if pos + width > end:
                 break
+            b.group += 1
             depth = {
                 "shelf": rng.uniform(0.35, 0.5),
                 "cabinet": rng.uniform(0.45, 0.65),
@@ -367,21 +372,25 @@ def _wall_items(b: _Builder, room: tuple[float, float], band: float) -> None:
             pos += width + rng.uniform(0.15, 0.7)
 
 
-def _room(seed: int) -> tuple[_Builder, dict]:
+def _room(seed: int, min_size=(0.0, 0.0, 0.0)) -> tuple[_Builder, dict]:
     rng = np.random.default_rng(np.random.SeedSequence([seed, 0x524F4F4D]))
     b = _Builder(rng)
     W, D, H = 10.0 + rng.uniform(-0.4, 0.4), 8.0 + rng.uniform(-0.4, 0.4), rng.uniform(3.6, 4.2)
+    W, D, H = max(W, min_size[0]), max(D, min_size[1]), max(H, min_size[2])
     band = 0.9
     _wall_items(b, (W, D), band)
     # Central island: a pillar between two tables with chairs along their long sides.
     cx, cy = W / 2 + rng.uniform(-0.2, 0.2), D / 2 + rng.uniform(-0.15, 0.15)
     hx, hy = 1.6, 0.9
+    b.group += 1
     b.box((cx - 0.28, cy - 0.28, 0.0), (cx + 0.28, cy + 0.28, H), "pillar")
     for sgn in (-1.0, 1.0):
         xa, xb = sorted((cx + sgn * 0.45, cx + sgn * hx))
+        b.group += 1
         b.table((xa, xb, cy - 0.45, cy + 0.45), rng.uniform(0.72, 0.78))
         for side in ("y0", "y1"):
             if rng.random() < 0.7:
+                b.group += 1
                 w = 0.42
                 x = rng.uniform(xa, xb - w)
                 y = (cy - hy, cy - hy + w) if side == "y0" else (cy + hy - w, cy + hy)
@@ -396,10 +405,10 @@ def _room(seed: int) -> tuple[_Builder, dict]:
     )
 
 
-def _warehouse(seed: int) -> tuple[_Builder, dict]:
+def _warehouse(seed: int, min_size=(0.0, 0.0, 0.0)) -> tuple[_Builder, dict]:
     rng = np.random.default_rng(np.random.SeedSequence([seed, 0x57415245]))
     b = _Builder(rng)
-    W, D, H = 30.0, 20.0, 8.0
+    W, D, H = max(30.0, min_size[0]), max(20.0, min_size[1]), max(8.0, min_size[2])
     depth, pitch = 1.1, 3.6
     rows = [3.0 + i * pitch for i in range(5)]
     block, cross = 5.6, 2.8
@@ -407,10 +416,12 @@ def _warehouse(seed: int) -> tuple[_Builder, dict]:
     blocks = [x0 + k * (block + cross) for k in range(3)]
     for y in rows:
         for bx in blocks:
+            b.group += 1
             _rack(b, (bx, bx + block, y - depth / 2, y + depth / 2))
     # Pillars and pallets in the open areas along the front and back walls.
     for px in (x0 + block + cross / 2 - 3.5, W / 2 + 0.3, W - x0 - block - cross / 2 + 3.5):
         for py in (1.0, D - 1.0):
+            b.group += 1
             b.box((px - 0.3, py - 0.3, 0.0), (px + 0.3, py + 0.3, H), "pillar")
     for wall_y, lo in ((0.05, True), (D - 0.05, False)):
         pos = rng.uniform(0.5, 1.5)
@@ -418,6 +429,7 @@ def _warehouse(seed: int) -> tuple[_Builder, dict]:
             w = rng.uniform(0.8, 1.4)
             d = rng.uniform(0.6, 0.7)
             y = (wall_y, wall_y + d) if lo else (wall_y - d, wall_y)
+            b.group += 1
             b.crates((pos, pos + w, *y), max_levels=3)
             pos += w + rng.uniform(0.8, 3.0)
     # Patrol around one inner block: along its two aisles and the cross aisles at its ends.
@@ -485,6 +497,60 @@ def make_scene(name: str = "room", seed: int = 0) -> Scene:
         cell=p["cell"],
         layer_gain=p["layer_gain"],
     )
+
+
+#: Depth of the furniture band along the walls plus a margin: a recorded path keeps this far
+#: (plus the clearance) from every wall, so the walls stay furnished.
+_WALL_BAND = 1.0
+
+
+def scene_around_path(
+    name: str, seed: int, points: np.ndarray, clearance: float = 0.5
+) -> tuple[Scene, np.ndarray]:
+    """Scene ``name`` grown (if needed) and shifted so that a recorded path fits inside it.
+
+    ``points`` (N, 3) are the path's body and camera positions in their own world frame. The
+    scene is at least ``extent + 2 (wall band + clearance)`` wide and long and keeps
+    ``clearance`` + 0.3 m above and below the path; every furniture item that comes closer than
+    ``clearance`` to a point is removed whole. Returns the scene and the offset that maps the
+    path into it (``scene point = path point + offset``); heights are kept when they fit.
+    """
+    builders = {"room": _room, "warehouse": _warehouse}
+    if name not in builders:
+        raise ValueError(f"unknown scene {name!r}; choose one of {', '.join(SCENES)}")
+    p = np.asarray(points, dtype=float).reshape(-1, 3)
+    lo, hi = p.min(axis=0), p.max(axis=0)
+    need = hi - lo + 2.0 * (clearance + np.array([_WALL_BAND, _WALL_BAND, 0.3]))
+    b, params = builders[name](seed, tuple(need.tolist()))
+    size = np.array(params["size"], dtype=float)
+    offset = size / 2.0 - (lo + hi) / 2.0
+    if lo[2] >= clearance + 0.3 and hi[2] <= size[2] - clearance - 0.3:
+        offset[2] = 0.0  # real heights above the floor fit: keep them
+    q = p + offset
+    box_lo = np.array([lo_ for lo_, _, _ in b.boxes]).reshape(-1, 3)
+    box_hi = np.array([hi_ for _, hi_, _ in b.boxes]).reshape(-1, 3)
+    near = np.zeros(len(b.boxes), dtype=bool)
+    for i in range(0, len(q), 2048):
+        qq = q[i : i + 2048, None]
+        gap = np.maximum(np.maximum(box_lo[None] - qq, qq - box_hi[None]), 0.0)
+        near |= (np.sqrt((gap * gap).sum(axis=2)) < clearance).any(axis=0)
+    groups = np.array(b.groups)
+    dropped = set(groups[near].tolist())
+    kept = [box for box, g in zip(b.boxes, b.groups, strict=True) if g not in dropped]
+    xy_lo, xy_hi = lo[:2] + offset[:2], hi[:2] + offset[:2]
+    loop = np.array([xy_lo, [xy_hi[0], xy_lo[1]], xy_hi, [xy_lo[0], xy_hi[1]]])
+    scene = scene_from_boxes(
+        size,
+        kept,
+        name=name,
+        seed=seed,
+        patrol_loop=loop,
+        fly_height=(float(q[:, 2].min()), float(q[:, 2].max())),
+        speed=params["speed"],
+        cell=params["cell"],
+        layer_gain=params["layer_gain"],
+    )
+    return scene, offset
 
 
 def scene_from_boxes(
