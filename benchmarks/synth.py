@@ -11,7 +11,9 @@ Two tables:
    (Chimera) against testing every box for every ray (baseline, same kernel with one grid
    cell), CPU and wall milliseconds per image.
 2. ``generate`` of a ``--duration`` second sequence per scene (stereo PNGs + depth + labels +
-   IMU + ground truth + GT points): wall seconds, CPU seconds, frames per second.
+   IMU + ground truth + GT points): wall seconds, CPU seconds, frames per second, clean
+   (``--impair none``, the baseline) and with the ``difficult`` impairments (motion blur,
+   exposure, noise, label failures) in the same run.
 
 The target is 30 s of data (600 stereo frames) in under a minute on 2 cores. On a shared
 machine wall time is inflated by other processes; CPU seconds / 2 is the idle-machine bound.
@@ -28,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from chimera.datasets import EUROC_CAM0, generate, make_scene, make_trajectory
+from chimera.datasets import EUROC_CAM0, generate, load_impairments, make_scene, make_trajectory
 from chimera.datasets.renderer import ray_table, render_raw
 
 
@@ -81,16 +83,26 @@ def main() -> None:
     if args.skip_generate:
         return
     print(f"\n2. chimera synth, {args.duration:g} s sequence (target: 30 s in < 60 s wall)")
-    print(f"{'scene':<10} {'frames':>6} {'wall s':>8} {'cpu s':>8} {'cpu/2 s':>8} {'fps':>6}")
+    print(
+        f"{'scene':<10} {'impair':<10} {'frames':>6} {'wall s':>8} {'cpu s':>8} {'cpu/2 s':>8} "
+        f"{'fps':>6}"
+    )
     for name in args.scenes:
-        with tempfile.TemporaryDirectory() as tmp:
-            c = _cpu()
-            report = generate(Path(tmp) / name, name, duration=args.duration, seed=0)
-            cpu = _cpu() - c
-            print(
-                f"{name:<10} {report.frames:6d} {report.seconds:8.1f} {cpu:8.1f} "
-                f"{cpu / 2:8.1f} {report.frames / report.seconds:6.1f}"
-            )
+        for preset in ("none", "difficult"):
+            with tempfile.TemporaryDirectory() as tmp:
+                c = _cpu()
+                report = generate(
+                    Path(tmp) / name,
+                    name,
+                    duration=args.duration,
+                    seed=0,
+                    impairments=load_impairments(preset),
+                )
+                cpu = _cpu() - c
+                print(
+                    f"{name:<10} {preset:<10} {report.frames:6d} {report.seconds:8.1f} "
+                    f"{cpu:8.1f} {cpu / 2:8.1f} {report.frames / report.seconds:6.1f}"
+                )
 
 
 if __name__ == "__main__":
