@@ -215,25 +215,26 @@ def test_imu_noise_mismatch(tmp_path):
 
 def test_difficult_preset_2d_miou(tmp_path):
     out = generate(
-        tmp_path / "hard", "room", 3.0, 17, scale=0.25, impairments=load_impairments("difficult")
+        tmp_path / "hard", "room", 10.0, 17, scale=0.2, impairments=load_impairments("difficult")
     ).path
     quality = json.loads((out / "semantics/labels_2d_quality.json").read_text())
     assert 0.65 <= quality["miou_2d"] <= 0.83
     # Independent recomputation from the written PNGs.
+    counts = np.zeros((11, 11), dtype=np.int64)
     noisy = sorted((out / "mav0/semantic0/data").glob("*.png"))
-    inter, union = np.zeros(11), np.zeros(11)
-    present = np.zeros(11, dtype=bool)
     for p in noisy:
         a = cv2.imread(str(out / "mav0/semantic0_clean/data" / p.name), cv2.IMREAD_UNCHANGED)
         b = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
-        for c in range(1, 11):
-            inter[c] += np.count_nonzero((a == c) & (b == c))
-            union[c] += np.count_nonzero((a == c) | (b == c))
-            present[c] |= bool(np.any(a == c))
-    assert quality["miou_2d"] == pytest.approx(np.mean(inter[present] / union[present]), abs=1e-12)
-    # Images are impaired too, labels' clean copy equals a plain render.
-    clean = generate(tmp_path / "plain", "room", 3.0, 17, scale=0.25).path
-    a = cv2.imread(str(clean / "mav0/semantic0/data" / noisy[10].name), cv2.IMREAD_UNCHANGED)
-    b = cv2.imread(str(out / "mav0/semantic0_clean/data" / noisy[10].name), cv2.IMREAD_UNCHANGED)
-    assert np.array_equal(a, b)
+        counts += np.bincount(a.ravel() * 11 + b.ravel(), minlength=121).reshape(11, 11)
+    present = counts.sum(axis=1)[1:] > 0
+    tp = np.diag(counts)[1:]
+    iou = tp / (counts.sum(axis=0)[1:] + counts.sum(axis=1)[1:] - tp).clip(min=1)
+    assert quality["miou_2d"] == pytest.approx(iou[present].mean(), abs=1e-12)
+    # The clean copy is the renderer's labels from the ground-truth pose.
+    ds = EurocDataset.open(out)
+    traj = make_trajectory(make_scene("room", 17), 10.0, 17)
+    T = traj.pose(ds.frame(120).t - ds.frame(0).t) @ EUROC_CAM0.T_BS
+    _, _, labels = render_raw(make_scene("room", 17), ray_table(EUROC_CAM0.scaled(0.2)), T)
+    clean = cv2.imread(str(out / "mav0/semantic0_clean/data" / noisy[120].name), -1)
+    assert np.array_equal(clean, labels) and not np.array_equal(ds.frame(120).semantic, labels)
     assert (out / "impairments.yaml").read_text().count("vignetting: 0.35") == 1

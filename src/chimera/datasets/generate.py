@@ -139,9 +139,9 @@ def generate(
             world, pose_at, (cam0, cam1), frame_ns, gains, cfg, mav, seed, on_frame
         )
         for name in ("cam0", "cam1", "depth0", "semantic0"):
-            ew.write_image_csv(mav / name / "data.csv", frame_ns)
+            ew.write_image_csv(mav / name / "data.csv", frame_ns.tolist())
         if quality is not None:
-            ew.write_image_csv(mav / CLEAN_LABELS / "data.csv", frame_ns)
+            ew.write_image_csv(mav / CLEAN_LABELS / "data.csv", frame_ns.tolist())
             names = {i: name for i, name, _ in LABELS}
             atomic_write_json(stage / QUALITY_NAME, quality.report(names))
         _write_impairments(stage, cfg, (cam0, cam1), written, frame_ns, gains, semi_real)
@@ -419,7 +419,9 @@ def _render_frames(
                 noisy = corrupt(labels)
                 quality.add(labels, noisy)
             pending.append(
-                pool.submit(_write_frame, mav, f"{int(ns)}.png", *images, depth, noisy, labels)
+                pool.submit(
+                    _write_frame, mav, f"{int(ns)}.png", images[0], images[1], depth, noisy, labels
+                )
             )
             while len(pending) > 6:
                 pending.popleft().result()

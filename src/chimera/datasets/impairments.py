@@ -116,10 +116,10 @@ def _difficult() -> ImpairmentConfig:
         labels=LabelImpairment(
             boundary_shift_px=3,
             dilate_px=4,
-            blob_rate=0.6,
+            blob_rate=0.5,
             blob_radius_px=(15.0, 60.0),
             blob_lifetime_frames=8,
-            region_confusion_prob=0.15,
+            region_confusion_prob=0.1,
         ),
     )
 
@@ -361,7 +361,9 @@ class LabelCorruptor:
         if not present:
             return out
         c = int(rng.choice(present))
-        n, comp, stats, _ = cv2.connectedComponentsWithStats((clean == c).astype(np.uint8), 4)
+        n, comp, stats, _ = cv2.connectedComponentsWithStats(
+            (clean == c).astype(np.uint8), connectivity=4
+        )
         if n < 2:
             return out
         big = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))

@@ -123,13 +123,13 @@ def render_raw(
 
 
 @njit(cache=True, inline="always")
-def _cell_of(p: float, origin: float, cell: float, n: np.int64) -> np.int64:
-    return min(max(np.int64(math.floor((p - origin) / cell)), 0), n - 1)
+def _cell_of(p: float, origin: float, cell: float, n: int) -> int:
+    return min(max(math.floor((p - origin) / cell), 0), n - 1)
 
 
 @njit(cache=True, inline="always")
 def _boundary(
-    o: float, origin: float, cell: float, i: np.int64, step: np.int64, inv: float
+    o: float, origin: float, cell: float, i: int, step: int, inv: float
 ) -> float:
     """Ray parameter of the next cell boundary along one axis (1e30 when not moving)."""
     if step > 0:
@@ -140,7 +140,7 @@ def _boundary(
 
 
 @njit(cache=True, inline="always")
-def _sign(x: float) -> np.int64:
+def _sign(x: float) -> int:
     return 1 if x > _EPS else (-1 if x < -_EPS else 0)
 
 

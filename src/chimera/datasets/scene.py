@@ -428,9 +428,9 @@ def _warehouse(seed: int, min_size=(0.0, 0.0, 0.0)) -> tuple[_Builder, dict]:
         while pos < W - 2.0:
             w = rng.uniform(0.8, 1.4)
             d = rng.uniform(0.6, 0.7)
-            y = (wall_y, wall_y + d) if lo else (wall_y - d, wall_y)
+            y0, y1 = (wall_y, wall_y + d) if lo else (wall_y - d, wall_y)
             b.group += 1
-            b.crates((pos, pos + w, *y), max_levels=3)
+            b.crates((pos, pos + w, y0, y1), max_levels=3)
             pos += w + rng.uniform(0.8, 3.0)
     # Patrol around one inner block: along its two aisles and the cross aisles at its ends.
     row = rows[int(rng.integers(1, 4))]
