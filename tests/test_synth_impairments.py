@@ -238,3 +238,25 @@ def test_difficult_preset_2d_miou(tmp_path):
     clean = cv2.imread(str(out / "mav0/semantic0_clean/data" / noisy[120].name), -1)
     assert np.array_equal(clean, labels) and not np.array_equal(ds.frame(120).semantic, labels)
     assert (out / "impairments.yaml").read_text().count("vignetting: 0.35") == 1
+
+
+def test_impaired_dataset_is_reproducible_from_the_cli(tmp_path):
+    from chimera.cli import main
+
+    knobs = tmp_path / "knobs.yaml"
+    knobs.write_text(
+        "vignetting: 0.3\nexposure_time_s: 0.01\nshot_noise_gain: 0.2\n"
+        "exposure:\n  jump_rate_hz: 3.0\n  jump_sigma: 0.4\n"
+        "labels:\n  blob_rate: 2.0\n  region_confusion_prob: 0.5\n"
+    )
+    digests = []
+    for name in ("a", "b"):
+        args = ["synth", str(tmp_path / name), "--duration", "0.5", "--seed", "9"]
+        with pytest.raises(SystemExit) as e:
+            main([*args, "--scale", "0.2", "--impair-config", str(knobs)])
+        assert e.value.code == 0
+        digests.append(_digests(tmp_path / name))
+    assert digests[0] == digests[1]
+    written = load_impairments(path=tmp_path / "a/impairments.yaml")  # reusable as --impair-config
+    assert written.vignetting == 0.3 and written.labels.blob_rate == 2.0
+    assert written.exposure.jump_sigma == 0.4 and written.read_noise_sigma == 1.5

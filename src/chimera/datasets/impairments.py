@@ -16,9 +16,9 @@ from pathlib import Path
 
 import numpy as np
 from numba import njit, prange
-from pydantic import Field
+from pydantic import Field, ValidationError
 
-from chimera.config import Section, load_section
+from chimera.config import Section, format_validation_error, load_yaml
 from chimera.core.geometry import so3_exp
 from chimera.datasets.camera_model import CameraModel, ImuModel
 from chimera.datasets.scene import Scene
@@ -144,9 +144,18 @@ PRESETS = {
 
 
 def load_impairments(preset: str = "none", path: str | Path | None = None) -> ImpairmentConfig:
-    """A preset, or a YAML file of knobs (missing knobs keep their clean defaults)."""
+    """A preset, or a YAML file of knobs (missing knobs keep their clean defaults).
+
+    A dataset's ``impairments.yaml`` works too: its ``knobs`` section is what was applied.
+    """
     if path is not None:
-        return load_section(ImpairmentConfig, path)
+        data = load_yaml(path)
+        if isinstance(data.get("knobs"), dict) and "calibration_truth" in data:
+            data = data["knobs"]
+        try:
+            return ImpairmentConfig.model_validate(data)
+        except ValidationError as e:
+            raise ConfigError(format_validation_error(e, str(path))) from None
     if preset not in PRESETS:
         raise ConfigError(
             f"unknown impairment preset {preset!r}; choose one of: {', '.join(PRESETS)}"

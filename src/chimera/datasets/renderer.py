@@ -128,9 +128,7 @@ def _cell_of(p: float, origin: float, cell: float, n: int) -> int:
 
 
 @njit(cache=True, inline="always")
-def _boundary(
-    o: float, origin: float, cell: float, i: int, step: int, inv: float
-) -> float:
+def _boundary(o: float, origin: float, cell: float, i: int, step: int, inv: float) -> float:
     """Ray parameter of the next cell boundary along one axis (1e30 when not moving)."""
     if step > 0:
         return (origin + (i + 1) * cell - o) * inv
