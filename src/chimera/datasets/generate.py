@@ -1,4 +1,8 @@
-"""Generate a complete synthetic EuRoC-format visual-inertial dataset from a seed.
+"""Generate a complete synthetic (or semi-real) EuRoC-format visual-inertial dataset.
+
+Synthetic: scene, motion, IMU and ground truth all from a seed. Semi-real: real EuRoC IMU rows
+and ground truth, with the cameras rendered along the recorded motion. Either can be impaired
+(:mod:`chimera.datasets.impairments`).
 
 The dataset is assembled in a hidden staging folder beside ``out_dir`` and moved into place
 only when complete, so an interrupted run never leaves a half-written dataset that looks valid.

@@ -8,6 +8,7 @@ IMU stamp, as the VI-sensor triggers its cameras.
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -60,8 +61,8 @@ class RecordedMotion:
         self.offset = np.zeros(3) if offset is None else np.asarray(offset, dtype=float)
 
     def shifted(self, offset: np.ndarray) -> RecordedMotion:
-        out = object.__new__(RecordedMotion)
-        out.__dict__.update(self.__dict__)
+        """The same recording with its positions moved by ``offset``."""
+        out = copy.copy(self)
         out.offset = np.asarray(offset, dtype=float)
         return out
 
