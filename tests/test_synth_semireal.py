@@ -139,3 +139,18 @@ def test_scene_encloses_the_path_with_clearance(semi_real):
     # Nearest surface sample is never nearer than the true surface: clearance >= 0.5 m.
     assert cKDTree(points).query(p)[0].min() >= 0.5
     assert info["path_clearance_m"] >= 0.5 and info["mode"] == "semi-real"
+
+
+def test_scene_grows_around_a_path_larger_than_the_room():
+    from chimera.datasets import scene_around_path
+
+    s = np.linspace(0.0, 1.0, 400)
+    path = np.stack([-3.0 + 15.0 * s, 2.0 * np.sin(6 * s), 1.2 + 0.3 * np.cos(9 * s)], axis=1)
+    scene, offset = scene_around_path("room", 5, path)
+    assert scene.size[0] >= 15.0 + 2 * (1.0 + 0.5) and scene.size[1] >= 8.0
+    moved = path + offset
+    assert offset[2] == 0.0  # real heights kept when they fit
+    assert scene.distance_to_obstacles(moved).min() >= 0.5
+    assert np.all(moved.min(axis=0)[:2] >= 1.5)
+    assert np.all(moved.max(axis=0)[:2] <= scene.size[:2] - 1.5)
+    assert scene.n_boxes > 20  # the walls stay furnished
