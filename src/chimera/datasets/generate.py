@@ -451,8 +451,9 @@ def _render_impaired(
     table = ray_table(cam)
     radiance, depth, labels = render_raw(world, table, mid)
     if cfg.exposure_time_s > 0:
-        flow = exposure_flow(depth, table.rays, cam, mid, end)
-        flow -= exposure_flow(depth, table.rays, cam, mid, start)
+        stride = 4 if cam.width >= 300 else 1
+        flow = exposure_flow(depth, table.rays, cam, mid, end, stride)
+        flow -= exposure_flow(depth, table.rays, cam, mid, start, stride)
         radiance = motion_blur(radiance, flow)
     radiance = cv2.GaussianBlur(radiance, (0, 0), 0.55)
     gray = np.empty(radiance.shape, dtype=np.uint8)

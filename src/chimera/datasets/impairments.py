@@ -247,19 +247,36 @@ def vignetting_map(camera: CameraModel, strength: float) -> np.ndarray:
 
 
 def exposure_flow(
-    depth: np.ndarray, rays: np.ndarray, camera: CameraModel, T_wc: np.ndarray, T_wc_end: np.ndarray
+    depth: np.ndarray,
+    rays: np.ndarray,
+    camera: CameraModel,
+    T_wc: np.ndarray,
+    T_wc_end: np.ndarray,
+    stride: int = 1,
 ) -> np.ndarray:
     """(H, W, 2) pixel motion of the surface seen by each pixel from pose ``T_wc`` to
-    ``T_wc_end`` (raw distorted pixels); zero where nothing is hit."""
-    P = np.concatenate([rays * depth[..., None], depth[..., None]], axis=-1).reshape(-1, 3)
+    ``T_wc_end`` (raw distorted pixels); zero where nothing is hit.
+
+    ``stride`` > 1 projects every stride-th pixel and interpolates: the flow is smooth except
+    at depth edges, and blur there is approximate anyway.
+    """
+    import cv2
+
+    d = depth[::stride, ::stride]
+    r = rays[::stride, ::stride]
+    P = np.concatenate([r * d[..., None], d[..., None]], axis=-1).reshape(-1, 3)
     T = np.linalg.inv(T_wc_end) @ T_wc
     Q = P @ T[:3, :3].T + T[:3, 3]
-    h, w = depth.shape
-    u, v = np.meshgrid(np.arange(w, dtype=float), np.arange(h, dtype=float))
+    h, w = d.shape
+    u, v = np.meshgrid(np.arange(w, dtype=float) * stride, np.arange(h, dtype=float) * stride)
     flow = np.zeros((h * w, 2))
-    ok = (depth.reshape(-1) > 0) & (Q[:, 2] > 0.05)
+    ok = (d.reshape(-1) > 0) & (Q[:, 2] > 0.05)
     flow[ok] = camera.project(Q[ok]) - np.stack([u.reshape(-1), v.reshape(-1)], axis=1)[ok]
-    return flow.reshape(h, w, 2)
+    flow = flow.reshape(h, w, 2)
+    if stride == 1:
+        return flow
+    full = cv2.resize(flow.astype(np.float32), (depth.shape[1], depth.shape[0]), cv2.INTER_LINEAR)
+    return full.astype(float)
 
 
 def motion_blur(radiance: np.ndarray, flow: np.ndarray, max_samples: int = 17) -> np.ndarray:
