@@ -31,6 +31,7 @@ EXAMPLES = "\n\n".join(
         "chimera pgo sphere2500.g2o --solver sesync --output out.g2o --report r.json",
         "chimera pgo graph.g2o --robust pcm+gnc --certify --report robust.json",
         "chimera register src.ply dst.ply --noise-bound 0.01",
+        "chimera locate box.ply runs/latest/semantic_mesh.ply --label box --max-instances 4",
         "chimera eval ate data/room out/vio/trajectory.tum --align se3",
         "chimera eval rpe data/room out/vio/trajectory.tum --delta 1 --delta-unit m",
         "chimera eval map out/map/semantic_mesh.ply gt_labeled_points.npz --labels labels.csv",

@@ -5,6 +5,7 @@ from chimera.cli import (  # noqa: F401
     demo_cmd,
     eval_cmd,
     info_cmd,
+    locate_cmd,
     map_cmd,
     pgo_cmd,
     register_cmd,
