@@ -16,8 +16,8 @@ from chimera.gnc.certify import (
 )
 from chimera.gnc.correspondences import match_features
 from chimera.gnc.features import estimate_normals, fpfh, voxel_downsample
-from chimera.gnc.registration import weighted_horn_rotation
 from chimera.gnc.locate import describe, estimate_pose, locate, tls_voting
+from chimera.gnc.registration import weighted_horn_rotation
 from locate_scenes import cluttered_scene, compound_object, random_poses
 
 VOXEL = 0.01
@@ -159,7 +159,7 @@ def test_certifier_certifies_the_optimum_and_its_bound_is_sound():
 def test_locates_the_object_in_clutter_with_noise(model):
     rng = np.random.default_rng(11)
     pts, nrm = compound_object(0.004, rng)
-    (R, t), = random_poses(1, rng)
+    ((R, t),) = random_poses(1, rng)
     sp, sn = cluttered_scene(pts, nrm, [(R, t)], 0.005, 0.002, rng, n_clutter=6)
     scene = describe(sp, VOXEL, normals=sn)
     found = locate(model, scene, VOXEL, VOXEL, max_instances=1)

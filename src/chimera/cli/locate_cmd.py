@@ -93,8 +93,9 @@ def locate(
         help="Only the scene vertices of this class (per-vertex 'label' property; names from the "
         "labels.csv beside the mesh, or a numeric id).",
     ),
-    max_instances: int = typer.Option(1, "--max-instances", metavar="K", min=1,
-                                      help="Find up to K instances."),  # fmt: skip
+    max_instances: int = typer.Option(
+        1, "--max-instances", metavar="K", min=1, help="Find up to K instances."
+    ),
     noise_bound: float | None = typer.Option(
         None,
         "--noise-bound",
@@ -162,11 +163,14 @@ def locate(
             "larger --voxel or restrict the scene with --label",
             scene,
         )
-    found = find_instances(m_desc, s_desc, v, beta, max_instances=max_instances,
-                           estimate_scale=scale, certify=certify)  # fmt: skip
+    found = find_instances(
+        m_desc, s_desc, v, beta, max_instances=max_instances, estimate_scale=scale, certify=certify
+    )
     instances = [inst.to_json() for inst in found]
     time_s = time.perf_counter() - t0
-    atomic_write_json(output, {"instances": instances, "time_s": time_s, "voxel": v,
-                               "noise_bound": beta, "label": label})  # fmt: skip
+    atomic_write_json(
+        output,
+        {"instances": instances, "time_s": time_s, "voxel": v, "noise_bound": beta, "label": label},
+    )
     stdout.print(_summary(instances, time_s))
     console.print(f"{len(instances)} instance(s); wrote {output}")

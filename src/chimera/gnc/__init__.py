@@ -3,10 +3,24 @@
 - :func:`gnc` — GNC with truncated least squares or Geman-McClure over any weighted solver;
 - :func:`max_clique` — exact (branch and bound) or verified heuristic maximum clique;
 - :func:`register` — TEASER-style robust registration (scale, rotation, translation);
-- :func:`robust_rotation_averaging` — GNC around chordal rotation averaging.
+- :func:`robust_rotation_averaging` — GNC around chordal rotation averaging;
+- :func:`locate` — every instance of a known object in a scene (FPFH, max clique, GNC-TLS), with
+  :func:`certify_rotation` as the DRS optimality certificate of a TLS rotation.
 """
 
+from chimera.gnc.certify import RotationCertificate, certify_rotation
 from chimera.gnc.core import GncResult, gm_weights, gnc, initial_mu, tls_weights
+from chimera.gnc.correspondences import match_features
+from chimera.gnc.features import estimate_normals, fpfh, mesh_vertex_normals, voxel_downsample
+from chimera.gnc.locate import (
+    DescribedCloud,
+    Instance,
+    PoseEstimate,
+    describe,
+    estimate_pose,
+    locate,
+    tls_voting,
+)
 from chimera.gnc.max_clique import (
     CliqueResult,
     adjacency_from_edges,
@@ -32,24 +46,38 @@ from chimera.gnc.rotation_averaging import (
 
 __all__ = [
     "CliqueResult",
+    "DescribedCloud",
     "GncResult",
+    "Instance",
+    "PoseEstimate",
     "RegistrationResult",
+    "RotationCertificate",
     "adjacency_from_edges",
     "average_rotations",
+    "certify_rotation",
     "chordal_bound",
     "chordal_residuals",
     "chordal_rotation_averaging",
     "core_numbers",
+    "describe",
+    "estimate_normals",
+    "estimate_pose",
+    "fpfh",
     "gm_weights",
     "gnc",
     "greedy_clique",
     "initial_mu",
     "interval_voting",
     "is_clique",
+    "locate",
+    "match_features",
     "max_clique",
+    "mesh_vertex_normals",
     "register",
     "robust_rotation_averaging",
+    "tls_voting",
     "tls_weights",
+    "voxel_downsample",
     "weighted_horn_rotation",
     "weighted_umeyama",
 ]

@@ -192,9 +192,7 @@ def _fpfh_kernel(spfh: np.ndarray, idx: np.ndarray, d2: np.ndarray) -> np.ndarra
     return out
 
 
-def fpfh(
-    points: np.ndarray, normals: np.ndarray, radius: float, max_nn: int = 100
-) -> np.ndarray:
+def fpfh(points: np.ndarray, normals: np.ndarray, radius: float, max_nn: int = 100) -> np.ndarray:
     """(n, 33) FPFH descriptors in Open3D's convention (hybrid search ``radius``, ``max_nn``)."""
     p = np.ascontiguousarray(points, dtype=float)
     nr = np.ascontiguousarray(normals, dtype=float)

@@ -81,8 +81,9 @@ class PoseEstimate:
 
 
 def _invalid(clique: np.ndarray, optimal: bool, timings: dict[str, float]) -> PoseEstimate:
-    return PoseEstimate(False, np.eye(3), np.zeros(3), 1.0, np.zeros(0, int), clique, optimal,
-                        timings=timings)  # fmt: skip
+    return PoseEstimate(
+        False, np.eye(3), np.zeros(3), 1.0, np.zeros(0, int), clique, optimal, timings=timings
+    )
 
 
 def estimate_pose(
@@ -178,8 +179,9 @@ def estimate_pose(
         certified, gap = cert.certified, cert.suboptimality
         timings["certify"] = time.perf_counter() - t3
     timings["total"] = time.perf_counter() - t0
-    return PoseEstimate(True, R, t, float(scale), inliers, members, clique.optimal, certified, gap,
-                        timings)  # fmt: skip
+    return PoseEstimate(
+        True, R, t, float(scale), inliers, members, clique.optimal, certified, gap, timings
+    )
 
 
 @dataclass(frozen=True)
@@ -212,16 +214,16 @@ def describe(
         np.add.at(nsum, inverse, np.asarray(normals, dtype=float))
         norm = np.linalg.norm(nsum, axis=1)
         good = norm > 1e-9
-        pca, _ = estimate_normals(p, normal_radius * voxel, 30, viewpoint=viewpoint,
-                                  outward=outward)  # fmt: skip
+        pca, _ = estimate_normals(
+            p, normal_radius * voxel, 30, viewpoint=viewpoint, outward=outward
+        )
         # mesh normals fix the sign; PCA over the voxel neighbourhood gives the same smoothing
         # as a cloud without normals
         ref = np.where(good[:, None], nsum / np.maximum(norm, 1e-300)[:, None], pca)
         flip = np.einsum("ij,ij->i", pca, ref) < 0
         nr = np.where(flip[:, None], -pca, pca)
     else:
-        nr, _ = estimate_normals(p, normal_radius * voxel, 30, viewpoint=viewpoint,
-                                 outward=outward)  # fmt: skip
+        nr, _ = estimate_normals(p, normal_radius * voxel, 30, viewpoint=viewpoint, outward=outward)
     return DescribedCloud(p, nr, fpfh(p, nr, feature_radius * voxel, 100))
 
 
@@ -292,14 +294,25 @@ def locate(
         cand = np.flatnonzero(alive & matchable)
         if len(cand) < min_clique:
             break
-        pairs = match_features(model.features, scene.features[cand], mutual=mutual, k=top_k,
-                               max_correspondences=max_correspondences)  # fmt: skip
+        pairs = match_features(
+            model.features,
+            scene.features[cand],
+            mutual=mutual,
+            k=top_k,
+            max_correspondences=max_correspondences,
+        )
         if len(pairs) < min_clique:
             break
         si = cand[pairs[:, 1]]
-        est = estimate_pose(model.points[pairs[:, 0]], scene.points[si], noise_bound,
-                            estimate_scale=estimate_scale, min_clique=min_clique, certify=certify,
-                            clique_time_limit=clique_time_limit)  # fmt: skip
+        est = estimate_pose(
+            model.points[pairs[:, 0]],
+            scene.points[si],
+            noise_bound,
+            estimate_scale=estimate_scale,
+            min_clique=min_clique,
+            certify=certify,
+            clique_time_limit=clique_time_limit,
+        )
         if not est.valid:
             break  # no consistent structure left among the remaining matches
         live = scene.points[alive]
@@ -308,9 +321,19 @@ def locate(
         centre = est.scale * model.points.mean(0) @ est.rotation.T + est.translation
         duplicate = any(np.linalg.norm(centre - c) < 0.5 * radius for c in centres)
         if score >= min_fitness and len(est.inliers) >= min_clique and not duplicate:
-            found.append(Instance(est.rotation, est.translation, est.scale, len(est.inliers),
-                                  len(pairs), score, est.certified, est.suboptimality,
-                                  len(est.clique)))  # fmt: skip
+            found.append(
+                Instance(
+                    est.rotation,
+                    est.translation,
+                    est.scale,
+                    len(est.inliers),
+                    len(pairs),
+                    score,
+                    est.certified,
+                    est.suboptimality,
+                    len(est.clique),
+                )
+            )
             centres.append(centre)
             placed = est.scale * model.points @ est.rotation.T + est.translation
             d, _ = cKDTree(placed).query(scene.points, k=1, distance_upper_bound=2 * voxel)

@@ -91,8 +91,17 @@ def object_instances(
             if len(pts) < min_vertices:
                 continue
             name = names.get(lid, str(lid)) if names is not None else str(lid)
-            objects.append(SceneObject(len(objects), lid, name, len(pts), pts.mean(axis=0),
-                                       pts.min(axis=0), pts.max(axis=0)))  # fmt: skip
+            objects.append(
+                SceneObject(
+                    len(objects),
+                    lid,
+                    name,
+                    len(pts),
+                    pts.mean(axis=0),
+                    pts.min(axis=0),
+                    pts.max(axis=0),
+                )
+            )
     return objects
 
 
