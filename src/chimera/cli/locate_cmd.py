@@ -109,6 +109,14 @@ def locate(
         help="Working voxel size (normals use 2, FPFH 5 voxels). Default: the noise bound, "
         "else 1/25 of the model's bounding-box diagonal.",
     ),
+    top_k: int = typer.Option(
+        1,
+        "--top-k",
+        metavar="K",
+        min=1,
+        help="Besides mutual nearest neighbours, match each model point to its K nearest scene "
+        "descriptors: for symmetric or repeated objects, whose points look alike (slower).",
+    ),
     scale: bool = typer.Option(False, "--scale", help="Also estimate a scale factor s."),
     certify: bool = typer.Option(
         False,
@@ -164,7 +172,14 @@ def locate(
             scene,
         )
     found = find_instances(
-        m_desc, s_desc, v, beta, max_instances=max_instances, estimate_scale=scale, certify=certify
+        m_desc,
+        s_desc,
+        v,
+        beta,
+        max_instances=max_instances,
+        estimate_scale=scale,
+        top_k=top_k,
+        certify=certify,
     )
     instances = [inst.to_json() for inst in found]
     time_s = time.perf_counter() - t0
