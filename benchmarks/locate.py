@@ -131,6 +131,7 @@ def track_a(o3d, seeds: list[int]) -> None:
     ratios = (0.5, 0.8, 0.9, 0.95, 0.98, 0.99)
     stats = {r: {"ours": [], "o3d": []} for r in ratios}
     pipe: dict[str, list] = {"ours": [], "o3d": []}
+    certified: dict[float, list[bool]] = {r: [] for r in ratios}
     for seed in seeds:
         rng = np.random.default_rng(seed)
         scene, R, t, overlap = bunny_scene(bunny, rng, v)
@@ -160,6 +161,15 @@ def track_a(o3d, seeds: list[int]) -> None:
                     time.perf_counter() - tic,
                 )
             )
+            if est.valid:  # the certificate, timed apart (opt-in in the CLI)
+                cert = estimate_pose(
+                    model.points[corr[:, 0]],
+                    scene.points[corr[:, 1]],
+                    v,
+                    min_clique=3,
+                    certify=True,
+                )
+                certified[r].append(cert.certified)
             if o3d is not None:
                 (ms, _), (ss, _) = o3d_cloud(o3d, model), o3d_cloud(o3d, scene)
                 Ro, to, dt, _ = o3d_ransac_corr(o3d, ms, ss, corr, 1.5 * v)
@@ -185,9 +195,12 @@ def track_a(o3d, seeds: list[int]) -> None:
         return f"{s:>8.2f} {np.median([r[1] for r in rows]):>7.3f}s"
 
     print("(a) bunny in clutter, solver track (same 1000 correspondences): success / median time")
-    print(f"  {'outliers':>8} | {'chimera':>17} | {'open3d RANSAC':>17}")
+    print(f"  {'outliers':>8} | {'chimera':>17} | {'open3d RANSAC':>17} | chimera certified")
     for r in ratios:
-        print(f"  {r:>8.2f} | {cell(stats[r]['ours'])} | {cell(stats[r]['o3d'])}")
+        c = certified[r]
+        print(
+            f"  {r:>8.2f} | {cell(stats[r]['ours'])} | {cell(stats[r]['o3d'])} | {sum(c)}/{len(c)}"
+        )
     print(
         f"  pipeline track (own matching): chimera {cell(pipe['ours'])} | "
         f"open3d {cell(pipe['o3d'])}"

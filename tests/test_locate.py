@@ -98,8 +98,8 @@ def test_estimate_pose_at_extreme_outlier_rates(outliers):
     dst = src @ R.T + t + rng.normal(0, 0.002, src.shape)
     out = rng.random(n) < outliers
     dst[out] = rng.uniform(dst.min(0), dst.max(0), (out.sum(), 3))
-    est = estimate_pose(src, dst, 0.01, min_clique=5)
-    assert est.valid
+    est = estimate_pose(src, dst, 0.01, min_clique=5, certify=True)
+    assert est.valid and est.certified and est.suboptimality < 1e-3
     dr, dt = errors(est.rotation, est.translation, R, t)
     assert dr < 2.0 and dt < 0.02
     assert set(np.flatnonzero(~out)) <= set(est.inliers.tolist())
@@ -141,6 +141,20 @@ def test_certifier_cost_matrix_and_slackness_operator_are_exact():
     y = rng.normal(size=len(x))
     direct = project_multipliers((np.outer(y, x) + np.outer(x, y)) / 2) @ x
     np.testing.assert_allclose(_slackness_operator(q, theta) @ y, direct, atol=1e-12)
+
+
+def test_certifier_on_teasers_case():
+    """TEASER's certification test: vectors in [-1, 1]^3, 10 % outliers in [0, 10]^3, beta 0.01."""
+    rng = np.random.default_rng(9)
+    a = rng.uniform(-1, 1, (60, 3))
+    R = Rotation.random(random_state=9).as_matrix()
+    b = a @ R.T
+    b[54:] = rng.uniform(0, 10, (6, 3))
+    cert = certify_rotation(R, a, b, 0.01)
+    assert cert.certified and cert.suboptimality <= 1e-5
+    assert list(cert.inliers) == list(range(54))
+    tilted = Rotation.from_rotvec([0, np.radians(10), 0]).as_matrix() @ R
+    assert not certify_rotation(tilted, a, b, 0.01, max_iterations=20).certified
 
 
 def test_certifier_certifies_the_optimum_and_its_bound_is_sound():

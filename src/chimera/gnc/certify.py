@@ -81,6 +81,27 @@ def quasar_cost_matrix(a: np.ndarray, b: np.ndarray, noise_bound: float, cbar2: 
     return Q.reshape(4 * (n_m + 1), 4 * (n_m + 1))
 
 
+def dual_guess(Q: np.ndarray, theta: np.ndarray, cbar2: float) -> np.ndarray:
+    """A starting dual matrix M = Q - Lambda that is PSD and annihilates x for noise-free
+    inliers: per measurement the form (u+v)^T B (u+v) + (u-v)^T E (u-v) on blocks (0, k), with
+    B = A/2, E = cbar2/4 I for inliers and B = A/2 - cbar2/4 I, E = 0 for outliers
+    (A = Q_kk + 2 Q_0k, minus the outlier constant)."""
+    n = len(theta)
+    Q4 = Q.reshape(n, 4, n, 4)
+    eye = np.eye(4)
+    M = np.zeros_like(Q4)
+    for k in range(1, n):
+        A = (Q4[k, :, k, :] + 2 * Q4[0, :, k, :]) / 2  # r^2 / (2 beta^2) as a quadratic form
+        if theta[k] > 0:
+            B, E = A / 2, cbar2 / 4 * eye
+        else:
+            B, E = A / 2 - cbar2 / 4 * eye, np.zeros((4, 4))
+        M[0, :, 0, :] += B + E
+        M[k, :, k, :] = B + E
+        M[0, :, k, :] = M[k, :, 0, :] = B - E
+    return M.reshape(Q.shape)
+
+
 def project_multipliers(Z: np.ndarray) -> np.ndarray:
     """Frobenius projection of a symmetric matrix onto the valid multipliers: skew-symmetric
     off-diagonal 4x4 blocks, symmetric diagonal blocks summing to a multiple of the identity."""
@@ -160,7 +181,7 @@ def certify_rotation(
         lower = max(mu + n * lam, 0.0)  # the TLS cost is non-negative
         return max(cost - lower, 0.0) / cost if cost > 0 else 0.0
 
-    M, mu = affine(Q)
+    M, mu = affine(dual_guess(Q, theta, cbar2))
     gaps = [gap(M, mu)]
     it = 0
     with threadpool_limits(1):  # small dense eigendecompositions: threads only contend

@@ -11,8 +11,9 @@ Per hypothesis (:func:`estimate_pose`), with ``scene ≈ s R model + t`` and inl
    no hypothesis (never a fall-back to every correspondence);
 3. rotation: GNC-TLS (:func:`chimera.gnc.gnc`) on the clique's TIMs, bound ``2 beta / s``;
 4. translation: TLS adaptive voting per axis, bound beta; Umeyama polish on the final inliers;
-5. optionally a DRS optimality certificate of the rotation (:mod:`chimera.gnc.certify`) on the
-   clique's chain TIMs.
+5. optionally a DRS optimality certificate (:mod:`chimera.gnc.certify`) on the clique's chain
+   TIMs: ``certified`` means the global TLS optimum of that rotation problem is proven (to 0.1 %)
+   and selects exactly the inlier TIMs the reported rotation selects.
 
 :func:`locate` loops: match the model against the scene points not yet explained, estimate,
 *verify* (fraction of model points landing on scene points: clique size alone cannot rank
@@ -175,8 +176,13 @@ def estimate_pose(
         nxt = np.roll(chain, -1)
         ca = src[nxt] - src[chain]
         cb = (dst[nxt] - dst[chain]) / scale
-        cert = certify_rotation(R, ca, cb, bound2 / scale)
-        certified, gap = cert.certified, cert.suboptimality
+        c_cert = bound2 / scale
+        mask = np.linalg.norm(cb - ca @ R.T, axis=1) <= c_cert
+        if mask.sum() >= 2:  # certify the exact TLS minimizer for R's inlier set
+            R_c = weighted_horn_rotation(ca, cb, mask.astype(float))
+            cert = certify_rotation(R_c, ca, cb, c_cert)
+            same = np.array_equal(np.linalg.norm(cb - ca @ R_c.T, axis=1) <= c_cert, mask)
+            certified, gap = cert.certified and same, cert.suboptimality
         timings["certify"] = time.perf_counter() - t3
     timings["total"] = time.perf_counter() - t0
     return PoseEstimate(
