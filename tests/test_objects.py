@@ -7,7 +7,13 @@ import json
 import numpy as np
 import pytest
 
-from chimera.semantics.objects import attach_poses, object_instances, write_objects_json
+from chimera.io.euroc import LabelTable
+from chimera.semantics.objects import (
+    attach_poses,
+    map_objects,
+    object_instances,
+    write_objects_json,
+)
 
 CUBE = np.array([[x, y, z] for x in (0, 1) for y in (0, 1) for z in (0, 1)], dtype=float)
 CUBE_FACES = np.array(
@@ -95,3 +101,15 @@ def test_poses_attach_to_the_containing_object_and_json_round_trips(tmp_path):
     rec = next(o for o in data["objects"] if o["pose"] is not None)
     assert rec["pose"]["t"] == [3.5, 0.5, 0.5] and rec["name"] == "box"
     assert rec["bbox_min"] == [3.0, 0.0, 0.0] and rec["bbox_max"] == [4.0, 1.0, 1.0]
+
+
+def test_map_objects_names_classes_and_leaves_out_structure():
+    wall = box_mesh([-1, -1, 0], [1, -0.9, 2])
+    v, f, lab = assemble(
+        [(wall, 3), (box_mesh([0, 0, 0], [1, 1, 1]), 9), (box_mesh([2, 2, 0], [3, 3, 1]), 5)]
+    )
+    table = LabelTable(
+        np.array([0, 3, 5, 9]), ["void", "wall", "chair", "box"], np.zeros((4, 3), np.uint8)
+    )
+    objs = map_objects(v, f, lab, table, min_vertices=4)
+    assert sorted(o.name for o in objs) == ["box", "chair"]

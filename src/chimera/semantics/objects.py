@@ -20,6 +20,10 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from chimera.io.atomic import atomic_write_json
+from chimera.io.euroc import LabelTable
+
+#: classes that are structure (the places/rooms layer), not objects
+STRUCTURE = ("void", "unknown", "floor", "ceiling", "wall")
 
 
 @dataclass
@@ -103,6 +107,30 @@ def object_instances(
                 )
             )
     return objects
+
+
+def map_objects(
+    vertices: np.ndarray,
+    faces: np.ndarray | None,
+    labels: np.ndarray,
+    table: LabelTable | None,
+    *,
+    merge_distance: float = 0.0,
+    min_vertices: int = 10,
+) -> list[SceneObject]:
+    """Objects of a semantic mesh with the run's label table: names from ``labels.csv``, the
+    :data:`STRUCTURE` classes (and id 0) left out."""
+    names = {int(i): n for i, n in zip(table.ids, table.names, strict=True)} if table else {}
+    ignore = {0} | {i for i, n in names.items() if n.lower() in STRUCTURE}
+    return object_instances(
+        vertices,
+        labels,
+        faces,
+        names=names or None,
+        ignore=ignore,
+        merge_distance=merge_distance,
+        min_vertices=min_vertices,
+    )
 
 
 def attach_poses(
