@@ -14,7 +14,7 @@ from chimera.errors import DataError
 
 stdout = Console()
 DEFAULT_OUTPUT = Path("locate.json")
-#: above this many scene points at the working voxel size the voxel is coarsened (memory bound)
+#: scene points allowed at the working voxel size (bounds memory and time)
 MAX_SCENE_POINTS = 200_000
 
 
@@ -156,11 +156,6 @@ def locate(
     if not diag > 0:
         raise DataError("the model's points are all identical", model)
     v = voxel if voxel is not None else (noise_bound if noise_bound is not None else diag / 25)
-    extent = np.ptp(S, axis=0) + v
-    if float(np.prod(extent / v)) > 50 * MAX_SCENE_POINTS:  # crude volume bound before gridding
-        v_new = float(np.prod(extent) / (50 * MAX_SCENE_POINTS)) ** (1 / 3)
-        console.print(f"[yellow]scene too large for voxel {v:.4g}: using {v_new:.4g}[/]")
-        v = v_new
     beta = noise_bound if noise_bound is not None else v
     console.print(f"voxel {v:.4g}, noise bound {beta:.4g}, {len(M)} model / {len(S)} scene points")
     m_desc = describe(M, v, normals=_normals(mply), outward=True)
