@@ -50,6 +50,7 @@ def test_fpfh_blocks_sum_to_200_and_are_invariant_to_a_rigid_motion():
     assert np.mean(diff > 1e-9) < 0.1 and diff.max() < 100 / 50
 
 
+@pytest.mark.slow
 def test_fpfh_equals_open3d_on_3dmatch(shared_data):
     o3d = pytest.importorskip("open3d")
     from chimera.io.ply import read_ply
@@ -195,6 +196,7 @@ def test_finds_two_copies_and_nothing_else(model):
         assert best[0] < 2.0 and best[1] < 0.02
 
 
+@pytest.mark.slow
 def test_bunny_in_clutter(shared_data):
     from chimera.io.ply import read_ply
 
