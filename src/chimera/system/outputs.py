@@ -24,6 +24,7 @@ from chimera.io.euroc import LabelTable
 from chimera.io.ply import write_ply
 from chimera.io.tum import write_tum
 from chimera.semantics.marching_cubes import Mesh
+from chimera.semantics.objects import map_objects, write_objects_json
 from chimera.system.stages import PoseSourceStage, ReportingStage, StageTiming, write_mesh
 from chimera.system.system import SlamSystem
 
@@ -189,6 +190,24 @@ def write_map_files(
     atomic_write_json(out_dir / "map_stats.json", stats)
 
 
+def write_objects(run_dir: Path, system: SlamSystem) -> None:
+    """``objects.json``: the object instances of the final semantic mesh (connected components
+    per label), also shown in the live view. Only at the end: the map changes until then."""
+    mp = system.mapping
+    if mp is None or mp.latest is None or mp.labels is None:
+        return
+    m = mp.latest
+    objects = map_objects(
+        m.vertices, m.faces, m.labels, mp.labels, merge_distance=mp.integrator.grid.voxel_size
+    )
+    write_objects_json(run_dir / "objects.json", objects)
+    if system.viz.enabled and objects:
+        lo = np.array([o.bbox_min for o in objects])
+        hi = np.array([o.bbox_max for o in objects])
+        with system.viz.at(mp.mesh_stats.outputs[-1] if mp.mesh_stats.outputs else 0.0) as v:
+            v.log_objects((lo + hi) / 2, (hi - lo) / 2, [f"{o.name} {o.id}" for o in objects])
+
+
 def write_outputs(
     run_dir: Path,
     system: SlamSystem,
@@ -221,6 +240,8 @@ def write_outputs(
                 run_dir, mp.latest, mp.labels, ds.root / "semantics" / "labels.csv",
                 mp.map_stats(mp.latest, skipped),
             )  # fmt: skip
+        if finished:
+            write_objects(run_dir, system)
     atomic_write_json(run_dir / "timing.json", timing_info)
     atomic_write_json(run_dir / "status.json", status(system, finished, interrupted))
     return trajs

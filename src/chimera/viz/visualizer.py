@@ -40,6 +40,9 @@ class NullVisualizer:
     def log_trajectory(self, name: str, positions: np.ndarray) -> None:
         pass
 
+    def log_objects(self, centers: np.ndarray, half_sizes: np.ndarray, names: list[str]) -> None:
+        pass
+
     def close(self) -> None:
         pass
 
@@ -110,6 +113,13 @@ class RerunVisualizer(NullVisualizer):
     def log_trajectory(self, name: str, positions: np.ndarray) -> None:
         if len(positions) > 1:
             self._rec.log(f"world/{name}", self._rr.LineStrips3D([np.asarray(positions)]))
+
+    def log_objects(self, centers: np.ndarray, half_sizes: np.ndarray, names: list[str]) -> None:
+        if len(names):
+            self._rec.log(
+                "world/objects",
+                self._rr.Boxes3D(centers=centers, half_sizes=half_sizes, labels=names),
+            )
 
     def close(self) -> None:
         self._rec.flush()
