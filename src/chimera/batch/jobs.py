@@ -22,8 +22,6 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
-import yaml
-
 from chimera.batch.suite import OPTION_KEYS, Suite, nested
 
 RESULT = "result.json"
@@ -65,9 +63,14 @@ def expand_jobs(suite: Suite, datasets: list[tuple[str, Path]]) -> list[Job]:
                 jobs.append(
                     Job(
                         job_id(suite.command, path, setting, r, suite.args),
-                        suite.command, str(path), name, setting, r,
-                        list(suite.args), list(suite.evaluate),
-                    )  # fmt: skip
+                        suite.command,
+                        str(path),
+                        name,
+                        setting,
+                        r,
+                        list(suite.args),
+                        list(suite.evaluate),
+                    )
                 )
     return jobs
 
@@ -103,10 +106,18 @@ def command_line(job: Job, job_dir: Path) -> list[str]:
             options.append("--ground-truth-poses")
     elif job.command == "vio":
         tree.setdefault("vio", {})  # a root config: `chimera vio` then reads its vio section
-    (job_dir / "config.yaml").write_text(yaml.safe_dump(tree, sort_keys=False))
+    # JSON is YAML: the per-job overrides, readable by `--config` and by a person
+    (job_dir / "config.yaml").write_text(json.dumps(tree, indent=2) + "\n")
     out = job_dir if job.command == "run" else job_dir / "output"
-    return [*argv, "--output-dir", str(out), "--config", str(job_dir / "config.yaml"),
-            "--no-progress", *options]  # fmt: skip
+    return [
+        *argv,
+        "--output-dir",
+        str(out),
+        "--config",
+        str(job_dir / "config.yaml"),
+        "--no-progress",
+        *options,
+    ]
 
 
 def run_job(job: Job, out_dir: str) -> dict[str, Any]:
@@ -127,8 +138,13 @@ def run_job(job: Job, out_dir: str) -> dict[str, Any]:
     atomic_write_json(job_dir / "job.json", job.to_json())
     atomic_write_json(
         job_dir / "attempt.json",
-        {"attempt": attempts, "pid": os.getpid(), "host": socket.gethostname(), "started": time.time()},
-    )  # fmt: skip
+        {
+            "attempt": attempts,
+            "pid": os.getpid(),
+            "host": socket.gethostname(),
+            "started": time.time(),
+        },
+    )
     _reset_peak_rss()
     t0 = time.perf_counter()
     code, error = _invoke(command_line(job, job_dir), job_dir / "log.txt")
@@ -169,10 +185,19 @@ def failed_result(job: Job, out_dir: str, error: str) -> dict[str, Any]:
     with contextlib.suppress(OSError, ValueError, KeyError):
         attempts = json.loads((job_dir / "attempt.json").read_text())["attempt"]
     result = {
-        "job_id": job.job_id, "dataset": job.dataset_name, "overrides": job.overrides,
-        "repeat": job.repeat, "status": "failed", "exit_code": None, "error": error,
-        "attempts": attempts, "wall_s": None, "metrics": {}, "rtf": None, "peak_rss_mb": None,
-    }  # fmt: skip
+        "job_id": job.job_id,
+        "dataset": job.dataset_name,
+        "overrides": job.overrides,
+        "repeat": job.repeat,
+        "status": "failed",
+        "exit_code": None,
+        "error": error,
+        "attempts": attempts,
+        "wall_s": None,
+        "metrics": {},
+        "rtf": None,
+        "peak_rss_mb": None,
+    }
     atomic_write_json(job_dir / RESULT, result)
     return result
 

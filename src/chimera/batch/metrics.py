@@ -110,7 +110,9 @@ def _pgo(job: Job, job_dir: Path) -> dict[str, Any]:
     r = _json(job_dir / "report.json")
     if not r:
         return {}
-    m = {k: r[k] for k in ("objective", "certified", "iterations", "time_total_s") if k in r}
+    m: dict[str, Any] = {
+        k: r[k] for k in ("objective", "certified", "iterations", "time_total_s") if k in r
+    }
     if "loops" in job.evaluate and "loop_closures" in r:
         m["loops_accepted"] = len(r["loop_closures"])
         m["loops_rejected"] = len(r.get("rejected", []))

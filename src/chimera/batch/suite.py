@@ -18,6 +18,7 @@ from chimera.errors import ConfigError
 
 Command = Literal["vio", "run", "map", "pgo"]
 Metric = Literal["ate", "rpe", "map", "loops", "rtf"]
+ALL_METRICS: tuple[Metric, ...] = ("ate", "rpe", "map", "loops", "rtf")
 
 # which root-config sections each command reads (map takes a MappingConfig, pgo no config file)
 SECTIONS: dict[str, tuple[str, ...]] = {
@@ -59,7 +60,7 @@ class Suite(BaseModel):
     datasets: list[str | SynthEntry] = Field(min_length=1)
     grid: dict[str, list[Any]] = Field(default_factory=dict)
     repeat: int = Field(1, ge=1, le=1000)
-    evaluate: list[Metric] = Field(default_factory=lambda: ["ate", "rpe", "map", "loops", "rtf"])
+    evaluate: list[Metric] = Field(default_factory=lambda: list(ALL_METRICS))
     args: list[str] = Field(
         default_factory=list, description="Fixed options for every job, e.g. ['--mesh']."
     )
@@ -76,7 +77,9 @@ class Suite(BaseModel):
     def settings(self) -> list[dict[str, Any]]:
         """The cartesian product of the grid, in file order (one empty setting without a grid)."""
         keys = list(self.grid)
-        return [dict(zip(keys, combo, strict=True)) for combo in itertools.product(*self.grid.values())]
+        return [
+            dict(zip(keys, combo, strict=True)) for combo in itertools.product(*self.grid.values())
+        ]
 
 
 def nested(overrides: dict[str, Any]) -> dict[str, Any]:
@@ -180,7 +183,12 @@ def synthesize(spec: SynthSpec, root: Path) -> Path:
             info = json.loads(stamp.read_text())
         except (OSError, ValueError):
             info = {}
-        made = (info.get("scene"), info.get("seed"), info.get("duration_s"), info.get("image_scale"))
+        made = (
+            info.get("scene"),
+            info.get("seed"),
+            info.get("duration_s"),
+            info.get("image_scale"),
+        )
         if made == (spec.scene, spec.seed, spec.duration, spec.scale):
             return target.resolve()
     generate(target, spec.scene, spec.duration, spec.seed, scale=spec.scale, overwrite=True)

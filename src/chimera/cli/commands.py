@@ -1,6 +1,7 @@
 """Import every command module so that each registers itself on the app."""
 
 from chimera.cli import (  # noqa: F401
+    batch_cmd,
     config_cmd,
     demo_cmd,
     eval_cmd,
