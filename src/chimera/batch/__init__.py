@@ -5,8 +5,18 @@ worker) → one atomic ``result.json`` per job → ``summary.csv``, ``summary.md
 Ray is optional (``pip install 'chimera-slam[batch]'``); ``--no-ray`` needs nothing extra.
 """
 
-from chimera.batch.driver import BatchOutcome, run_batch
+from chimera.batch.driver import BatchOutcome, BatchPlan, plan_batch, run_batch
 from chimera.batch.jobs import Job, expand_jobs, run_job
 from chimera.batch.suite import Suite, load_suite
 
-__all__ = ["BatchOutcome", "Job", "Suite", "expand_jobs", "load_suite", "run_batch", "run_job"]
+__all__ = [
+    "BatchOutcome",
+    "BatchPlan",
+    "Job",
+    "Suite",
+    "expand_jobs",
+    "load_suite",
+    "plan_batch",
+    "run_batch",
+    "run_job",
+]

@@ -39,23 +39,26 @@ def default_workers(command: str) -> int:
     return max(1, (os.cpu_count() or 1) // JOB_CPUS[command])
 
 
-def run_batch(
+@dataclass
+class BatchPlan:
+    suite: Suite
+    out: Path
+    jobs: list[Job]
+    results: dict[str, dict[str, Any]]  # complete results found by --resume
+    todo: list[Job]
+
+
+def plan_batch(
     suite_path: str | Path,
     out_dir: str | Path,
-    *,
-    workers: int | None = None,
-    ray_address: str | None = None,
-    use_ray: bool = True,
     resume: bool = False,
-    on_start: Callable[[int], None] | None = None,
-    on_result: Callable[[Job, dict[str, Any]], None] | None = None,
-) -> BatchOutcome:
-    """Run every job of SUITE.yaml not already complete (with ``resume``); write the summary."""
-    t0 = time.perf_counter()
+    notify: Callable[[str], None] | None = None,
+) -> BatchPlan:
+    """Validate SUITE.yaml, generate its synthetic datasets, list the jobs still to run."""
     suite_path, out = Path(suite_path), Path(out_dir)
     suite = load_suite(suite_path)
     out.mkdir(parents=True, exist_ok=True)
-    jobs = expand_jobs(suite, resolve_datasets(suite, suite_path, out))
+    jobs = expand_jobs(suite, resolve_datasets(suite, suite_path, out, notify))
     results: dict[str, dict[str, Any]] = {}
     todo = []
     for job in jobs:
@@ -64,10 +67,30 @@ def run_batch(
             results[job.job_id] = r
         else:
             todo.append(job)
+    return BatchPlan(suite, out, jobs, results, todo)
+
+
+def run_batch(
+    suite_path: str | Path | BatchPlan,
+    out_dir: str | Path | None = None,
+    *,
+    workers: int | None = None,
+    ray_address: str | None = None,
+    use_ray: bool = True,
+    resume: bool = False,
+    on_result: Callable[[Job, dict[str, Any]], None] | None = None,
+) -> BatchOutcome:
+    """Run every job of SUITE.yaml not already complete (with ``resume``); write the summary."""
+    t0 = time.perf_counter()
+    if isinstance(suite_path, BatchPlan):
+        plan = suite_path
+    else:
+        assert out_dir is not None
+        plan = plan_batch(suite_path, out_dir, resume)
+    suite, out, jobs, todo = plan.suite, plan.out, plan.jobs, plan.todo
+    results = dict(plan.results)
     skipped = len(results)
     _write_index(out, jobs, results)
-    if on_start is not None:
-        on_start(len(todo))
 
     def done(job: Job, result: dict[str, Any]) -> None:
         results[job.job_id] = result

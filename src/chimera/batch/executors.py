@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from chimera.batch.jobs import Job, failed_result, read_result, run_job
-from chimera.errors import ConfigError, MissingDependencyError
+from chimera.errors import ChimeraError, ConfigError, MissingDependencyError
 
 OnResult = Callable[[Job, dict[str, Any]], None]
 WAIT_S = 0.5  # how often the driver wakes up while jobs run
@@ -29,15 +29,31 @@ def thread_env(cpus: int) -> dict[str, str]:
     return {"NUMBA_NUM_THREADS": n, "OMP_NUM_THREADS": n, "OPENBLAS_NUM_THREADS": n}
 
 
+class RayNotInstalled(MissingDependencyError):
+    def __init__(self) -> None:
+        ChimeraError.__init__(
+            self,
+            "chimera batch runs its jobs on Ray, which is not installed: "
+            # the backslash: chimera.cli.main prints errors as rich markup, where [batch] is a tag
+            "pip install 'chimera-slam\\[batch]', or run them in a local process pool "
+            "with --no-ray",
+        )
+
+
+def require_ray() -> Any:
+    """The ``ray`` module, or a one-line error saying how to get it (or do without)."""
+    try:
+        import ray
+    except ImportError:
+        raise RayNotInstalled() from None
+    return ray
+
+
 class RayExecutor:
     """Ray tasks with ``num_cpus`` declared; ``address`` None starts a private local instance."""
 
     def __init__(self, workers: int, cpus_per_job: int, address: str | None = None) -> None:
-        try:
-            import ray
-        except ImportError:
-            raise MissingDependencyError("ray", "batch") from None
-        self.ray = ray
+        self.ray = require_ray()
         self.workers, self.cpus, self.address = workers, cpus_per_job, address
 
     def __enter__(self) -> RayExecutor:

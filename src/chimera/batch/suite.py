@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import itertools
 import json
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any, Literal
 
@@ -138,18 +139,17 @@ def _check_grid(suite: Suite, path: Path) -> None:
 
 def _command_options(command: str) -> set[str]:
     """Every ``--option`` of ``chimera COMMAND`` (read from the CLI itself, so never stale)."""
-    import click
     import typer
 
     from chimera.cli import app
 
-    group = typer.main.get_command(app)
-    assert isinstance(group, click.Group)
-    cmd = group.commands[command]
+    cmd = getattr(typer.main.get_command(app), "commands", {})[command]
     return {o for p in cmd.params for o in (*p.opts, *p.secondary_opts) if o.startswith("--")}
 
 
-def resolve_datasets(suite: Suite, suite_path: Path, out_dir: Path) -> list[tuple[str, Path]]:
+def resolve_datasets(
+    suite: Suite, suite_path: Path, out_dir: Path, notify: Callable[[str], None] | None = None
+) -> list[tuple[str, Path]]:
     """(name, path) of each dataset: paths relative to the suite file, synthetic ones generated
     into ``DIR/datasets/`` unless an identical one is already there."""
     from chimera.errors import DataError
@@ -159,7 +159,7 @@ def resolve_datasets(suite: Suite, suite_path: Path, out_dir: Path) -> list[tupl
         if isinstance(entry, SynthEntry):
             if suite.command == "pgo":
                 raise ConfigError(f"{suite_path}: datasets: pgo jobs take g2o files, not synth:")
-            out.append((entry.synth.name, synthesize(entry.synth, out_dir / "datasets")))
+            out.append((entry.synth.name, synthesize(entry.synth, out_dir / "datasets", notify)))
             continue
         p = Path(entry).expanduser()
         p = p if p.is_absolute() else (suite_path.parent / p)
@@ -172,7 +172,7 @@ def resolve_datasets(suite: Suite, suite_path: Path, out_dir: Path) -> list[tupl
     return out
 
 
-def synthesize(spec: SynthSpec, root: Path) -> Path:
+def synthesize(spec: SynthSpec, root: Path, notify: Callable[[str], None] | None = None) -> Path:
     """Generate ``spec`` once: a dataset whose ``chimera_synth.json`` matches is reused."""
     from chimera.datasets import generate
 
@@ -191,5 +191,7 @@ def synthesize(spec: SynthSpec, root: Path) -> Path:
         )
         if made == (spec.scene, spec.seed, spec.duration, spec.scale):
             return target.resolve()
+    if notify is not None:
+        notify(f"generating synthetic dataset {target}")
     generate(target, spec.scene, spec.duration, spec.seed, scale=spec.scale, overwrite=True)
     return target.resolve()

@@ -50,11 +50,21 @@ def batch(
         TimeRemainingColumn,
     )
 
-    from chimera.batch import run_batch
+    from chimera.batch import plan_batch, run_batch
+    from chimera.batch.executors import require_ray
     from chimera.errors import ConfigError
 
     if no_ray and ray_address:
         raise ConfigError("--ray-address and --no-ray exclude each other")
+
+    def note(msg: str) -> None:
+        console.print(msg, highlight=False, soft_wrap=True)
+
+    if not no_ray:
+        require_ray()
+    plan = plan_batch(suite, output_dir, resume, note)
+    if plan.results:
+        note(f"--resume: {len(plan.results)} of {len(plan.jobs)} jobs already complete")
     bar = Progress(
         TextColumn("[bold]batch[/]"),
         BarColumn(),
@@ -67,10 +77,7 @@ def batch(
         disable=not progress,
     )
     tally = {"ok": 0, "failed": 0}
-    task = bar.add_task("batch", total=None, tally="")
-
-    def on_start(n: int) -> None:
-        bar.update(task, total=n)
+    task = bar.add_task("batch", total=len(plan.todo), tally="")
 
     def on_result(job: Any, result: dict[str, Any]) -> None:
         ok = result.get("status") == "ok"
@@ -87,14 +94,7 @@ def batch(
 
     with bar:
         outcome = run_batch(
-            suite,
-            output_dir,
-            workers=workers,
-            ray_address=ray_address,
-            use_ray=not no_ray,
-            resume=resume,
-            on_start=on_start,
-            on_result=on_result,
+            plan, workers=workers, ray_address=ray_address, use_ray=not no_ray, on_result=on_result
         )
     n, failed = len(outcome.jobs), len(outcome.failed)
     console.print(
