@@ -12,7 +12,7 @@ from chimera.io import write_g2o
 from chimera.pgo.synthetic import synthetic_pose_graph
 
 # the vio grid of the tests: both keys change the trajectory
-VIO_GRID = {"vio.frontend.max_features": [150, 300], "vio.backend.lag_keyframes": [8, 15]}
+VIO_GRID = {"vio.frontend.max_features": [40, 300], "vio.backend.lag_keyframes": [3, 15]}
 
 
 def pose_graphs(root: Path, n: int = 2) -> list[Path]:

@@ -1,0 +1,212 @@
+"""``chimera batch`` on a local Ray (``num_cpus=2``), and on a two-node cluster (slow).
+
+Ray binds and dials the host's outward address unless the only interface is loopback, so these
+tests run only inside a loopback-only network namespace: ``make test-ray`` (or
+``tests/ray_netns.sh python -m pytest tests/test_batch_ray.py``). Anywhere else they skip.
+"""
+
+from __future__ import annotations
+
+import csv
+import ipaddress
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from batch_helpers import VIO_GRID, pose_graphs, results, tiny_sequence, write_suite
+
+ray = pytest.importorskip("ray", reason="Ray is optional: pip install 'chimera-slam[batch]'")
+
+
+def _interfaces() -> list[str]:
+    lines = Path("/proc/self/net/dev").read_text().splitlines()[2:]
+    return [ln.split(":")[0].strip() for ln in lines]
+
+
+if _interfaces() != ["lo"]:
+    pytest.skip(
+        os.environ.get("CHIMERA_NETNS_UNAVAILABLE")
+        or "Ray tests run only in a loopback-only network namespace: make test-ray "
+        "(tests/ray_netns.sh python -m pytest tests/test_batch_ray.py)",
+        allow_module_level=True,
+    )
+
+from chimera.batch import run_batch  # noqa: E402
+from chimera.batch.executors import RayExecutor  # noqa: E402
+from chimera.cli import main  # noqa: E402
+from chimera.eval import ate, load_trajectory  # noqa: E402
+from chimera.io.euroc import EurocDataset  # noqa: E402
+
+
+def chimera(*args: str) -> subprocess.Popen[bytes]:
+    return subprocess.Popen([sys.executable, "-m", "chimera", *args], stderr=subprocess.PIPE)
+
+
+@pytest.fixture(scope="module")
+def room(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return tiny_sequence(tmp_path_factory.mktemp("room") / "room")
+
+
+def _descendants(root: int) -> set[int]:
+    children: dict[int, list[int]] = {}
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        children.setdefault(int(fields[1]), []).append(int(stat.parent.name))
+    found, todo = set(), [root]
+    while todo:
+        for c in children.get(todo.pop(), []):
+            if c not in found:
+                found.add(c)
+                todo.append(c)
+    return found
+
+
+def _address(hex_addr: str) -> ipaddress.IPv4Address | ipaddress.IPv6Address:
+    raw = bytes.fromhex(hex_addr)
+    if len(raw) == 4:
+        return ipaddress.IPv4Address(raw[::-1])
+    return ipaddress.IPv6Address(b"".join(raw[i : i + 4][::-1] for i in range(0, 16, 4)))
+
+
+def _loopback(a: ipaddress.IPv4Address | ipaddress.IPv6Address) -> bool:
+    mapped = getattr(a, "ipv4_mapped", None)
+    return a.is_loopback or (mapped is not None and mapped.is_loopback)
+
+
+def inet_sockets(pids: set[int]) -> list[tuple[int, str, str, str]]:
+    """(pid, protocol, local, remote) of every TCP/UDP socket the processes hold."""
+    table: dict[str, tuple[str, str, str]] = {}
+    for proto in ("tcp", "tcp6", "udp", "udp6"):
+        for line in Path(f"/proc/self/net/{proto}").read_text().splitlines()[1:]:
+            f = line.split()
+            table[f[9]] = (proto, f[1], f[2])
+    out = []
+    for pid in pids:
+        try:
+            fds = list(Path(f"/proc/{pid}/fd").iterdir())
+        except OSError:
+            continue
+        for fd in fds:
+            try:
+                target = os.readlink(fd)
+            except OSError:
+                continue
+            inode = target[8:-1] if target.startswith("socket:[") else None
+            if inode in table:
+                proto, local, remote = table[inode]
+                out.append((pid, proto, local, remote))
+    return out
+
+
+def test_every_ray_socket_is_on_loopback(tmp_path):
+    graphs = pose_graphs(tmp_path / "g", 1)
+    suite = write_suite(tmp_path / "s.yaml", command="pgo", datasets=[str(graphs[0])])
+    from chimera.batch import plan_batch
+
+    plan = plan_batch(suite, tmp_path / "out")
+    with RayExecutor(workers=2, cpus_per_job=1) as ex:
+        got: list[dict] = []
+        ex.run(plan.todo, str(plan.out), 0, lambda job, r: got.append(r))
+        assert got[0]["status"] == "ok" and got[0]["node_id"]
+        sockets = inet_sockets(_descendants(os.getpid()) | {os.getpid()})
+    assert len({pid for pid, *_ in sockets}) >= 3, sockets  # gcs, raylet, workers, ...
+    bad = []
+    for pid, proto, local, remote in sockets:
+        la, ra = _address(local.split(":")[0]), _address(remote.split(":")[0])
+        if not _loopback(la) or not (_loopback(ra) or ra.is_unspecified):
+            bad.append((pid, proto, str(la), str(ra)))
+    assert not bad, f"non-loopback sockets: {bad}"
+
+
+def test_grid_matches_four_single_runs(tmp_path, room):
+    """2 × 2 vio grid on Ray (2 CPUs) = four hand-run `chimera vio` commands, to the bit."""
+    suite = write_suite(
+        tmp_path / "s.yaml", command="vio", datasets=[str(room)], grid=VIO_GRID, evaluate=["ate"]
+    )
+    out = tmp_path / "out"
+    outcome = run_batch(suite, out, workers=2)
+    assert len(outcome.jobs) == 4 and not outcome.failed
+    gt = EurocDataset.open(room).ground_truth.trajectory()
+    with open(out / "summary.csv") as f:
+        table = list(csv.DictReader(f))
+    for job, row in zip(outcome.jobs, table, strict=True):
+        single = tmp_path / f"single_{job.job_id}"
+        cfg = single / "config.yaml"
+        single.mkdir()
+        feats, lag = job.overrides.values()
+        cfg.write_text(
+            f"vio:\n  frontend:\n    max_features: {feats}\n  backend:\n    lag_keyframes: {lag}\n"
+        )
+        with pytest.raises(SystemExit) as e:
+            main(["vio", str(room), "--output-dir", str(single), "--config", str(cfg)])
+        assert e.value.code in (0, None)
+        ours = (out / "jobs" / job.job_id / "output" / "trajectory.tum").read_bytes()
+        assert ours == (single / "trajectory.tum").read_bytes()
+        expected = ate(gt, load_trajectory(single / "trajectory.tum"), align="se3").stats["rmse"]
+        assert float(row["ate_rmse_m"]) == expected
+        assert 0 < expected < 0.05  # a working VIO on 3 s of room
+        assert float(row["rtf"]) > 0
+    assert len({row["ate_rmse_m"] for row in table}) > 1  # the settings matter
+    # --resume: nothing left to run, so Ray is not even started
+    before = {p: p.read_bytes() for p in out.glob("jobs/*/*.json")}
+    again = run_batch(suite, out, resume=True)
+    assert again.skipped == 4
+    assert {p: p.read_bytes() for p in out.glob("jobs/*/*.json")} == before
+
+
+def test_worker_killed_mid_job_is_retried(tmp_path, room):
+    suite = write_suite(
+        tmp_path / "s.yaml", command="vio", datasets=[str(room)],
+        grid={"vio.frontend.max_features": [150, 300]}, evaluate=["ate"], max_retries=2,
+    )  # fmt: skip
+    out = tmp_path / "out"
+    proc = chimera("batch", str(suite), "--output-dir", str(out), "--workers", "1", "--no-progress")
+    killed = None
+    deadline = time.monotonic() + 240
+    while killed is None and time.monotonic() < deadline and proc.poll() is None:
+        for p in out.glob("jobs/*/attempt.json"):
+            try:
+                pid = json.loads(p.read_text())["pid"]
+            except ValueError:
+                continue
+            time.sleep(0.5)  # inside the job's few seconds of VIO
+            if not (p.parent / "result.json").exists():
+                os.kill(pid, signal.SIGKILL)
+                killed = pid
+                break
+        time.sleep(0.05)
+    _, err = proc.communicate(timeout=300)
+    assert killed is not None, err.decode()
+    assert proc.returncode == 0, err.decode()
+    res = results(out)
+    assert sorted(r["attempts"] for r in res.values()) == [1, 2]
+    assert {r["status"] for r in res.values()} == {"ok"}
+    assert all(r["pid"] != killed for r in res.values())
+    with open(out / "summary.csv") as f:
+        assert [r["status"] for r in csv.DictReader(f)] == ["ok", "ok"]
+
+
+def test_failed_job_recorded_and_strict(tmp_path):
+    graphs = pose_graphs(tmp_path / "g", 1)
+    bad = tmp_path / "broken.g2o"
+    bad.write_text("EDGE_SE3:QUAT 0 1 nope\n")
+    suite = write_suite(tmp_path / "s.yaml", command="pgo", datasets=[str(graphs[0]), str(bad)])
+    out = tmp_path / "out"
+    proc = chimera("batch", str(suite), "--output-dir", str(out), "--no-progress")
+    _, err = proc.communicate(timeout=300)
+    assert proc.returncode == 0, err.decode()
+    assert "broken.g2o" in err.decode()
+    res = {r["dataset"]: r for r in results(out).values()}
+    assert res["sphere0"]["status"] == "ok" and res["broken"]["status"] == "failed"
+    proc = chimera("batch", str(suite), "--output-dir", str(out), "--no-progress", "--strict")
+    _, err = proc.communicate(timeout=300)
+    assert proc.returncode == 1, err.decode()
