@@ -5,7 +5,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 DEMO_DIR ?= demo_output
 
-.PHONY: venv test test-slow lint demo bench clean
+.PHONY: venv test test-ray test-slow lint demo bench clean
 
 $(PY):
 	@test -n "$(PYTHON)" || { echo "error: no python3.11 on PATH; install Python 3.11 or run make PYTHON=/path/to/python3.11"; exit 1; }
@@ -22,6 +22,11 @@ test: $(STAMP)
 	$(PY) -m ruff check src tests benchmarks
 	$(PY) -m mypy
 	$(PY) -m pytest -q
+	$(MAKE) test-ray
+
+# Ray tests inside a loopback-only network namespace (they skip without Ray or a namespace)
+test-ray: $(STAMP)
+	tests/ray_netns.sh $(PY) -m pytest -q tests/test_batch_ray.py
 
 test-slow: $(STAMP)
 	$(PY) -m pytest -q -m slow

@@ -60,9 +60,12 @@ def test_bad_grid_fails_before_any_job(tmp_path, graphs, capsys, command, grid, 
 
 def test_job_ids_are_stable_and_distinct(tmp_path, graphs):
     suite_path = write_suite(
-        tmp_path / "s.yaml", command="pgo", datasets=[str(g) for g in graphs],
-        grid={"--solver": ["sesync", "gtsam-lm"], "pgo.robust": ["none", "pcm"]}, repeat=2,
-    )  # fmt: skip
+        tmp_path / "s.yaml",
+        command="pgo",
+        datasets=[str(g) for g in graphs],
+        grid={"--solver": ["sesync", "gtsam-lm"], "pgo.robust": ["none", "pcm"]},
+        repeat=2,
+    )
     suite = load_suite(suite_path)
     jobs = expand_jobs(suite, resolve_datasets(suite, suite_path, tmp_path))
     assert len(jobs) == 2 * 4 * 2
@@ -71,17 +74,21 @@ def test_job_ids_are_stable_and_distinct(tmp_path, graphs):
     assert [j.job_id for j in again] == [j.job_id for j in jobs]
     assert {j.repeat for j in jobs} == {0, 1}
     with pytest.raises(ConfigError, match=r"grid key 'pgo\.robust' has no values"):
-        load_suite(write_suite(tmp_path / "e.yaml", command="pgo", datasets=["x"],
-                               grid={"pgo.robust": []}))  # fmt: skip
+        load_suite(
+            write_suite(tmp_path / "e.yaml", command="pgo", datasets=["x"], grid={"pgo.robust": []})
+        )
 
 
 def test_pool_summary_matches_single_runs(tmp_path, graphs):
     """2 graphs × 2 solvers through the pool equal four hand-run `chimera pgo` commands."""
     solvers = ["sesync", "gtsam-lm"]
     suite = write_suite(
-        tmp_path / "s.yaml", command="pgo", datasets=[str(g) for g in graphs],
-        grid={"--solver": solvers}, evaluate=["loops"],
-    )  # fmt: skip
+        tmp_path / "s.yaml",
+        command="pgo",
+        datasets=[str(g) for g in graphs],
+        grid={"--solver": solvers},
+        evaluate=["loops"],
+    )
     out = tmp_path / "out"
     outcome = run_batch(suite, out, workers=2, use_ray=False)
     assert len(outcome.jobs) == 4 and not outcome.failed
@@ -126,9 +133,11 @@ def test_failing_job_is_recorded_and_strict_exits_nonzero(tmp_path, graphs, caps
 
 def test_resume_reruns_nothing(tmp_path, graphs):
     suite = write_suite(
-        tmp_path / "s.yaml", command="pgo", datasets=[str(g) for g in graphs],
+        tmp_path / "s.yaml",
+        command="pgo",
+        datasets=[str(g) for g in graphs],
         grid={"pgo.robust": ["none", "pcm"]},
-    )  # fmt: skip
+    )
     out = tmp_path / "out"
     first = run_batch(suite, out, workers=2, use_ray=False)
     before = {p: p.read_bytes() for p in out.glob("jobs/*/*.json")}
@@ -170,9 +179,13 @@ def kill_first_attempt(jobs_dir: Path, stop: threading.Event, killed: list[int])
 def test_pool_worker_killed_mid_job_is_retried(tmp_path):
     data = tiny_sequence(tmp_path / "room")
     suite = write_suite(
-        tmp_path / "s.yaml", command="vio", datasets=[str(data)],
-        grid={"vio.frontend.max_features": [150, 300]}, evaluate=["ate"], max_retries=1,
-    )  # fmt: skip
+        tmp_path / "s.yaml",
+        command="vio",
+        datasets=[str(data)],
+        grid={"vio.frontend.max_features": [150, 300]},
+        evaluate=["ate"],
+        max_retries=1,
+    )
     out = tmp_path / "out"
     stop, killed = threading.Event(), []
     watcher = threading.Thread(target=kill_first_attempt, args=(out / "jobs", stop, killed))

@@ -165,9 +165,13 @@ def test_grid_matches_four_single_runs(tmp_path, room):
 
 def test_worker_killed_mid_job_is_retried(tmp_path, room):
     suite = write_suite(
-        tmp_path / "s.yaml", command="vio", datasets=[str(room)],
-        grid={"vio.frontend.max_features": [150, 300]}, evaluate=["ate"], max_retries=2,
-    )  # fmt: skip
+        tmp_path / "s.yaml",
+        command="vio",
+        datasets=[str(room)],
+        grid={"vio.frontend.max_features": [150, 300]},
+        evaluate=["ate"],
+        max_retries=2,
+    )
     out = tmp_path / "out"
     proc = chimera("batch", str(suite), "--output-dir", str(out), "--workers", "1", "--no-progress")
     killed = None
@@ -210,3 +214,105 @@ def test_failed_job_recorded_and_strict(tmp_path):
     proc = chimera("batch", str(suite), "--output-dir", str(out), "--no-progress", "--strict")
     _, err = proc.communicate(timeout=300)
     assert proc.returncode == 1, err.decode()
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _stop(procs: list[subprocess.Popen[bytes]]) -> None:
+    """End the nodes we started, by PID (``ray stop`` would end every Ray on the host)."""
+    tree = set()
+    for p in procs:
+        tree |= _descendants(p.pid)
+    for p in procs:
+        p.send_signal(signal.SIGTERM)
+    for p in procs:
+        try:
+            p.wait(timeout=20)
+        except subprocess.TimeoutExpired:
+            p.kill()
+    for pid in tree:
+        try:
+            os.kill(pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+
+
+@pytest.mark.slow
+def test_two_node_cluster_on_one_machine(tmp_path):
+    """A head and a second raylet, each with its own resources, memory and object store; the
+    batch joins them with --ray-address and its jobs run on both nodes."""
+    ray_cli = str(Path(sys.executable).with_name("ray"))
+    port = _free_port()
+    node = [
+        "--num-cpus=1",
+        "--memory=2000000000",
+        "--object-store-memory=200000000",
+        "--disable-usage-stats",
+        "--block",
+    ]
+    env = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0"}
+    log = open(tmp_path / "nodes.log", "wb")
+    procs = [
+        subprocess.Popen(
+            [
+                ray_cli,
+                "start",
+                "--head",
+                f"--port={port}",
+                "--include-dashboard=false",
+                '--resources={"head_slot": 1}',
+                *node,
+            ],
+            env=env,
+            stdout=log,
+            stderr=log,
+        )
+    ]
+    try:
+        address = f"127.0.0.1:{port}"
+        code = (
+            f"import ray; ray.init(address='{address}', logging_level='ERROR'); "
+            "print(sum(n['Alive'] for n in ray.nodes()))"
+        )
+        probe = [sys.executable, "-c", code]
+        deadline = time.monotonic() + 120
+        while subprocess.run(probe, capture_output=True).returncode != 0:
+            assert time.monotonic() < deadline, (tmp_path / "nodes.log").read_text()
+            time.sleep(1)
+        procs.append(
+            subprocess.Popen(
+                [ray_cli, "start", f"--address={address}", '--resources={"worker_slot": 1}', *node],
+                env=env,
+                stdout=log,
+                stderr=log,
+            )
+        )
+        while subprocess.run(probe, capture_output=True, text=True).stdout.strip() != "2":
+            assert time.monotonic() < deadline, (tmp_path / "nodes.log").read_text()
+            time.sleep(1)
+        graphs = pose_graphs(tmp_path / "g", 2)
+        suite = write_suite(
+            tmp_path / "s.yaml",
+            command="pgo",
+            datasets=[str(g) for g in graphs],
+            grid={"pgo.robust": ["pcm", "pcm+gnc"]},
+            repeat=2,
+        )
+        out = tmp_path / "out"
+        proc = chimera(
+            "batch", str(suite), "--output-dir", str(out), "--ray-address", address, "--no-progress"
+        )
+        _, err = proc.communicate(timeout=600)
+        assert proc.returncode == 0, err.decode()
+        res = results(out)
+        assert len(res) == 8 and {r["status"] for r in res.values()} == {"ok"}
+        assert len({r["node_id"] for r in res.values()}) == 2  # both nodes ran jobs
+    finally:
+        _stop(procs)
+        log.close()
