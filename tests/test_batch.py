@@ -204,3 +204,37 @@ def test_pool_worker_killed_mid_job_is_retried(tmp_path):
     assert [r["status"] for r in table] == ["ok", "ok"]
     assert all(0 < float(r["ate_rmse_m"]) < 0.05 for r in table)
     assert VIO_GRID  # the Ray tests sweep the full 2 × 2 grid
+
+
+@pytest.mark.slow
+def test_run_grid_matches_sequential_single_runs(tmp_path):
+    """2 × 2 grid of `chimera run` jobs (system.sequential: true) = four `chimera run
+    --sequential` commands: same trajectories and metrics.json, to the bit."""
+    data = tiny_sequence(tmp_path / "room")
+    suite = write_suite(
+        tmp_path / "s.yaml",
+        command="run",
+        datasets=[str(data)],
+        grid={"system.sequential": [True], **VIO_GRID},
+    )
+    out = tmp_path / "out"
+    outcome = run_batch(suite, out, workers=2, use_ray=False)
+    assert len(outcome.jobs) == 4 and not outcome.failed
+    for job in outcome.jobs:
+        single = tmp_path / f"single_{job.job_id}"
+        single.mkdir()
+        _, feats, lag = job.overrides.values()
+        cfg = single / "config.yaml"
+        cfg.write_text(
+            f"vio:\n  frontend:\n    max_features: {feats}\n  backend:\n    lag_keyframes: {lag}\n"
+        )
+        argv = ["run", str(data), "--output-dir", str(single), "--config", str(cfg)]
+        assert cli([*argv, "--sequential", "--no-progress"]) == 0
+        ours, theirs = out / "jobs" / job.job_id / "latest", single / "latest"
+        for name in ("trajectory.tum", "trajectory_pgo.tum"):
+            assert (ours / name).read_bytes() == (theirs / name).read_bytes()
+        expected = json.loads((theirs / "metrics.json").read_text())
+        m = outcome.results[job.job_id]["metrics"]
+        assert m["pgo_ate_rmse_m"] == expected["pgo"]["ate"]["rmse"]
+        assert m["map_accuracy_rmse"] == expected["map"]["accuracy_rmse"]
+        assert m["loops_accepted"] == expected["loop_closure"]["accepted"]
