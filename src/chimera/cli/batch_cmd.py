@@ -29,7 +29,9 @@ def batch(
     ray_address: str | None = typer.Option(
         None,
         "--ray-address",
-        help="Join a running Ray cluster: auto or HOST:PORT (default: start a local Ray).",
+        envvar="RAY_ADDRESS",
+        help="Join a running Ray cluster: auto or HOST:PORT "
+        "(default: $RAY_ADDRESS, else start a local Ray).",
     ),
     no_ray: bool = typer.Option(
         False, "--no-ray", help="Run the jobs in a local process pool instead of Ray."
