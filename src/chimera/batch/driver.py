@@ -7,6 +7,7 @@ watch a long batch (and ``--resume`` one that was killed) without the driver's c
 from __future__ import annotations
 
 import contextlib
+import shutil
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
@@ -98,6 +99,8 @@ def run_batch(
         if on_result is not None:
             on_result(job, result)
 
+    for job in todo:  # a fresh start: attempts count this batch's retries only
+        shutil.rmtree(out / "jobs" / job.job_id, ignore_errors=True)
     if todo:
         cpus = JOB_CPUS[suite.command]
         n = workers or (len(todo) if ray_address else default_workers(suite.command))

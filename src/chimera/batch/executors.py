@@ -8,6 +8,7 @@ Results stay out of Ray's object store beyond a small dict: the job writes its f
 
 from __future__ import annotations
 
+import json
 import os
 from collections.abc import Callable, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
@@ -88,6 +89,10 @@ class RayExecutor:
                 job = queue.pop()
                 running[task.remote(job, out_dir)] = job
             ready, _ = ray.wait(list(running), num_returns=1, timeout=WAIT_S)
+            for ref, job in running.items():
+                # Ray retries a task killed by its memory monitor without limit: cap it here
+                if ref not in ready and attempts(job, out_dir) > max_retries + 1:
+                    ray.cancel(ref, force=True)
             for ref in ready:
                 job = running.pop(ref)
                 try:
@@ -96,6 +101,18 @@ class RayExecutor:
                     msg = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
                     result = failed_result(job, out_dir, f"worker died: {type(e).__name__}: {msg}")
                 on_result(job, result)
+
+
+def attempts(job: Job, out_dir: str) -> int:
+    """How many times the job has started (its ``attempt.json``), 0 before the first."""
+    try:
+        return int(
+            json.loads((Path(out_dir) / "jobs" / job.job_id / "attempt.json").read_text())[
+                "attempt"
+            ]
+        )
+    except (OSError, ValueError, KeyError):
+        return 0
 
 
 def _init_worker(cpus: int) -> None:
@@ -153,7 +170,7 @@ class LocalExecutor:
                 if done_result is not None:
                     on_result(job, done_result)
                     continue
-                if (Path(out_dir) / "jobs" / job.job_id / "attempt.json").exists():
+                if attempts(job, out_dir) > 0:
                     deaths[job.job_id] = deaths.get(job.job_id, 0) + 1
                 if deaths.get(job.job_id, 0) > max_retries:
                     on_result(job, failed_result(job, out_dir, "worker died: retries exhausted"))
