@@ -131,11 +131,11 @@ def main() -> None:
     )
     for col in (
         "mode",
-        "wall [s]",
+        "wall (s)",
         "vs shell loop",
-        "start-up [s]",
-        "Σ job wall [s]",
-        "overhead / job [s]",
+        "start-up (s)",
+        "Σ job wall (s)",
+        "overhead / job (s)",
     ):
         table.add_column(col, justify="right" if col != "mode" else "left")
     table.add_row("shell loop (8 × chimera pgo)", f"{loop_s:.2f}", "1.00×", "", "", "")
