@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 
 from batch_helpers import VIO_GRID, pose_graphs, results, tiny_sequence, write_suite
-from chimera.batch import expand_jobs, load_suite, run_batch
+from chimera.batch import expand_jobs, load_suite, run_batch, run_job
 from chimera.batch.suite import resolve_datasets
 from chimera.cli import main
 from chimera.errors import ConfigError
@@ -238,3 +238,19 @@ def test_run_grid_matches_sequential_single_runs(tmp_path):
         assert m["pgo_ate_rmse_m"] == expected["pgo"]["ate"]["rmse"]
         assert m["map_accuracy_rmse"] == expected["map"]["accuracy_rmse"]
         assert m["loops_accepted"] == expected["loop_closure"]["accepted"]
+
+
+def test_bad_option_value_gives_the_job_one_error_line(tmp_path, graphs):
+    """A usage error inside a job (click's boxed message) becomes its one error line."""
+    suite_path = write_suite(
+        tmp_path / "s.yaml", command="pgo", datasets=[str(graphs[0])], grid={"--init": ["bogus"]}
+    )
+    suite = load_suite(suite_path)
+    (job,) = expand_jobs(suite, resolve_datasets(suite, suite_path, tmp_path))
+    result = run_job(job, str(tmp_path / "out"))
+    assert result["status"] == "failed" and result["exit_code"] == 2
+    assert result["error"].startswith("error: Invalid value for '--init'"), result["error"]
+    assert "bogus" in result["error"]
+    assert (
+        json.loads((tmp_path / "out" / "jobs" / job.job_id / "result.json").read_text()) == result
+    )

@@ -109,13 +109,14 @@ def command_line(job: Job, job_dir: Path) -> list[str]:
     # JSON is YAML: the per-job overrides, readable by `--config` and by a person
     (job_dir / "config.yaml").write_text(json.dumps(tree, indent=2) + "\n")
     out = job_dir if job.command == "run" else job_dir / "output"
+    if job.command != "map":  # the one command without a progress switch
+        options.append("--no-progress")
     return [
         *argv,
         "--output-dir",
         str(out),
         "--config",
         str(job_dir / "config.yaml"),
-        "--no-progress",
         *options,
     ]
 
@@ -221,9 +222,20 @@ def _invoke(argv: list[str], log_path: Path) -> tuple[int, str | None]:
     log_path.write_text(f"$ chimera {' '.join(argv)}\n{text}")
     if code == 0:
         return 0, None
-    lines = [ln.strip() for ln in text.splitlines() if ln.strip()]
-    errors = [ln for ln in lines if ln.startswith("error:") or ln.startswith("Error:")]
-    return code, (errors[0] if errors else (lines[-1] if lines else f"exit code {code}"))
+    return code, error_line(text, code)
+
+
+def error_line(text: str, code: int) -> str:
+    """The one line that says why: ``error: ...`` of a ChimeraError, or the message in the
+    boxed usage error of a bad option."""
+    lines = [ln.strip().strip("│╭╮╰╯─ ") for ln in text.splitlines()]
+    lines = [ln for ln in lines if ln]
+    errors = [ln for ln in lines if ln.startswith("error:")]
+    if errors:
+        return errors[0]
+    if "Error" in lines[:-1]:
+        return "error: " + lines[lines.index("Error") + 1]
+    return lines[-1] if lines else f"exit code {code}"
 
 
 def _reset_peak_rss() -> None:
