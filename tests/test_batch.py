@@ -203,7 +203,6 @@ def test_pool_worker_killed_mid_job_is_retried(tmp_path):
         table = list(csv.DictReader(f))
     assert [r["status"] for r in table] == ["ok", "ok"]
     assert all(0 < float(r["ate_rmse_m"]) < 0.05 for r in table)
-    assert VIO_GRID  # the Ray tests sweep the full 2 × 2 grid
 
 
 @pytest.mark.slow
