@@ -44,7 +44,9 @@ class Job:
         return asdict(self)
 
 
-def job_id(command: str, dataset: Path, overrides: dict[str, Any], repeat: int, args: list[str]):
+def job_id(
+    command: str, dataset: Path, overrides: dict[str, Any], repeat: int, args: list[str]
+) -> str:
     """Hash of what defines the job: stable across runs, so ``--resume`` finds the result."""
     key = json.dumps(
         [command, str(dataset), sorted(overrides.items()), repeat, args],
