@@ -34,6 +34,7 @@ EXAMPLES = "\n\n".join(
         "chimera eval ate data/room out/vio/trajectory.tum --align se3",
         "chimera eval rpe data/room out/vio/trajectory.tum --delta 1 --delta-unit m",
         "chimera eval map out/map/semantic_mesh.ply gt_labeled_points.npz --labels labels.csv",
+        "chimera batch suite.yaml --output-dir sweep --workers 2  [dim]# datasets × settings[/]",
         "chimera config dump chimera.yaml",
     ]
 )
