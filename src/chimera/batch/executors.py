@@ -35,8 +35,7 @@ class RayNotInstalled(MissingDependencyError):
         ChimeraError.__init__(
             self,
             "chimera batch runs its jobs on Ray, which is not installed: "
-            # the backslash: chimera.cli.main prints errors as rich markup, where [batch] is a tag
-            "pip install 'chimera-slam\\[batch]', or run them in a local process pool "
+            "pip install 'chimera-slam[batch]', or run them in a local process pool "
             "with --no-ray",
         )
 
