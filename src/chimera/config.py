@@ -9,7 +9,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any, TypeVar
 
-import yaml  # type: ignore[import-untyped]  # (types-PyYAML not in the venv)
+import yaml
 from pydantic import BaseModel, ConfigDict, ValidationError
 
 from chimera.errors import ConfigError

@@ -275,7 +275,9 @@ def exposure_flow(
     flow = flow.reshape(h, w, 2)
     if stride == 1:
         return flow
-    full = cv2.resize(flow.astype(np.float32), (depth.shape[1], depth.shape[0]), cv2.INTER_LINEAR)
+    full = cv2.resize(
+        flow.astype(np.float32), (depth.shape[1], depth.shape[0]), interpolation=cv2.INTER_LINEAR
+    )
     return full.astype(float)
 
 
