@@ -49,6 +49,7 @@ class MapMetrics:
     class_iou: dict[int, float] = field(default_factory=dict)
     class_names: dict[int, str] = field(default_factory=dict)
     unmatched_colors: int = 0
+    label_ece: float | None = None  # expected calibration error of the vertices' label_prob
 
     def summary(self) -> dict[str, Any]:
         """JSON-ready: every field, class IoUs keyed by name when known (``"3:chair"``)."""
@@ -68,6 +69,7 @@ class MapMetrics:
                 "semantic_accuracy",
                 "miou",
                 "unmatched_colors",
+                "label_ece",
             )
         }
         out["class_iou"] = {self._class_key(c): v for c, v in sorted(self.class_iou.items())}
@@ -108,6 +110,7 @@ def evaluate_map(
     gt_labels: np.ndarray | None,
     threshold: float = 0.05,
     class_names: dict[int, str] | None = None,
+    vertex_label_prob: np.ndarray | None = None,
 ) -> MapMetrics:
     """Score mesh ``vertices`` (V,3) (and their labels (V,), or None) against GT points (N,3)."""
     vertices = np.asarray(vertices, dtype=float).reshape(-1, 3)
@@ -131,6 +134,13 @@ def evaluate_map(
             raise ChimeraError(f"{len(gt_labels)} ground-truth labels for {len(gt_points)} points")
         scored = covered & (gt_labels != VOID)
         semantic = semantic_scores(gt_labels[scored], vertex_labels[nearest_vertex[scored]])
+        if vertex_label_prob is not None and scored.any():
+            from chimera.eval.calibration import expected_calibration_error
+
+            nv = nearest_vertex[scored]
+            correct = vertex_labels[nv] == gt_labels[scored]
+            prob = np.asarray(vertex_label_prob, dtype=float).reshape(-1)[nv]
+            semantic["label_ece"] = expected_calibration_error(prob, correct)
     return MapMetrics(
         threshold=float(threshold),
         vertices=len(vertices),
@@ -230,5 +240,8 @@ def evaluate_map_files(
             raise DataError("mesh has neither a per-vertex 'label' nor colours to score", mesh_path)
         vertex_labels, unmatched = labels_from_colors(mesh.colors, table.ids, table.colors)
     names = dict(zip(table.ids.tolist(), table.names, strict=True)) if table is not None else {}
-    metrics = evaluate_map(mesh.vertices, vertex_labels, points, gt_labels, threshold, names)
+    metrics = evaluate_map(
+        mesh.vertices, vertex_labels, points, gt_labels, threshold, names,
+        mesh.vertex_properties.get("label_prob"),
+    )  # fmt: skip
     return replace(metrics, unmatched_colors=unmatched)

@@ -58,6 +58,52 @@ class MappingConfig(Section):
         4.0, gt=0.0, description="Stereo depths beyond this are dropped [m]."
     )
 
+    # --- label fusion (confusion-aware, non-saturating) and stereo filtering -----------------
+    label_confusion: list[list[float]] | None = Field(
+        None,
+        description="P(2D label j | true class i), rows in label-table order without void "
+        "(null: label_probability on the diagonal, the rest spread evenly).",
+    )
+    label_max_evidence: float = Field(
+        4.0,
+        gt=0.0,
+        description="Log-posterior floor in independent views: this many contrary views "
+        "overturn any history (replaces min_log_prob when > 0).",
+    )
+    label_edge_radius_px: float = Field(
+        3.0, ge=0.0, description="Labels within this of a label/depth edge weigh less [px]."
+    )
+    label_edge_weight: float = Field(
+        0.1, ge=0.0, le=1.0, description="Weight of a label on a label or depth edge."
+    )
+    label_view_angle_deg: float = Field(
+        10.0, gt=0.0, description="Rotation that makes a frame's labels a new view [deg]."
+    )
+    label_view_distance: float = Field(
+        0.3, gt=0.0, description="Travel that makes a frame's labels a new view [m]."
+    )
+    label_min_view_weight: float = Field(
+        0.05, ge=0.0, le=1.0, description="Evidence weight of a frame from the same viewpoint."
+    )
+    label_band_voxels: float = Field(
+        3.0, gt=0.0, description="Labels are fused within this of the surface [voxels]."
+    )
+    stereo_mode: Literal["sgbm", "3way", "hh"] = Field(
+        "sgbm", description="OpenCV SGBM variant (3way is faster, hh the full 8-path)."
+    )
+    stereo_match_exposure: bool = Field(
+        True, description="Match the right image's gain/offset to the left before matching."
+    )
+    stereo_lr_check_px: float = Field(
+        1.0, ge=0.0, description="Left-right consistency tolerance [px] (0 = off)."
+    )
+    stereo_min_texture: float = Field(
+        4.0, ge=0.0, description="Drop pixels whose mean |d/dx| in the block is below this."
+    )
+    stereo_denoise_sigma: float = Field(
+        0.0, ge=0.0, description="Gaussian pre-smoothing of both images [px] (0 = auto by noise)."
+    )
+
     @model_validator(mode="after")
     def _check(self) -> MappingConfig:
         if self.stereo_num_disparities % 16:

@@ -20,10 +20,12 @@ from numba import njit
 
 from chimera.semantics.config import MappingConfig
 from chimera.semantics.label_fusion import (
+    bundle_evidence,
     class_index_table,
-    fuse_factors,
-    likelihood_factors,
-    measurement_gain,
+    confusion_matrix,
+    fuse_evidence,
+    label_weights,
+    single_view_gain,
 )
 from chimera.semantics.voxel_grid import EMPTY, VoxelGrid, hash_find, pack_key
 
@@ -83,8 +85,8 @@ def _pixel_point(depth, rays, R, t, v, u, min_range, max_range, pw):
 
 @njit(cache=True, nogil=True)
 def _bundle_points(
-    depth, rays, labels, class_of_id, intensity, R, t, voxel_size, min_range, max_range,
-    const_weight, bundle, num_classes,
+    depth, rays, labels, label_weight, class_of_id, intensity, R, t, voxel_size, min_range,
+    max_range, const_weight, bundle, num_classes,
 ):  # fmt: skip
     """Group pixels by end voxel; returns surface bundles and clearing rays (world frame).
 
@@ -138,6 +140,8 @@ def _bundle_points(
     gw = np.zeros(n_groups)
     gint = np.zeros(n_groups)
     ghist = np.zeros((n_groups, num_classes), np.float32)
+    gnpix = np.zeros(n_groups, np.float32)
+    has_lw = label_weight.shape[0] == h
     has_int = intensity.shape[0] == h
     has_lab = labels.shape[0] == h and num_classes > 0
     for v in range(h):
@@ -162,7 +166,8 @@ def _bundle_points(
             if has_lab:
                 c = class_of_id[labels[v, u]]
                 if c >= 0:
-                    ghist[g, c] += 1.0
+                    ghist[g, c] += label_weight[v, u] if has_lw else 1.0
+                    gnpix[g] += 1.0
     n_surf = 0
     for g in range(n_groups):
         n_surf += gkind[g] == 1
@@ -170,6 +175,7 @@ def _bundle_points(
     sw = np.empty(n_surf)
     sint = np.empty(n_surf)
     shist = np.empty((n_surf, num_classes), np.float32)
+    snpix = np.empty(n_surf, np.float32)
     cpt = np.empty((n_groups - n_surf, 3))
     cw = np.empty(n_groups - n_surf)
     js = 0
@@ -181,12 +187,13 @@ def _bundle_points(
             sw[js] = gw[g]
             sint[js] = gint[g] / gw[g]
             shist[js] = ghist[g]
+            snpix[js] = gnpix[g]
             js += 1
         else:
             cpt[jc] = gpt[g]
             cw[jc] = gw[g]
             jc += 1
-    return spt, sw, sint, shist, cpt, cw, n_valid
+    return spt, sw, sint, shist, snpix, cpt, cw, n_valid
 
 
 @njit(cache=True, nogil=True)
@@ -254,9 +261,10 @@ def _dda_axis(t_next):
 
 @njit(cache=True, nogil=True)
 def _cast_rays(
-    points, weights, intens, hists, clearing, clear_weights, origin, carve,
+    points, weights, intens, hists, npix, clearing, clear_weights, origin, carve,
     hkeys, hslots, tsdf, weight, intensity, intensity_weight, label_prob, label_count,
-    voxel_size, block_size, truncation, max_weight, const_weight, gain, floor,
+    voxel_size, block_size, truncation, max_weight, const_weight, log_lik, view_weight,
+    label_band, floor,
 ):  # fmt: skip
     """Cast surface rays (then clearing rays) through the grid, updating existing blocks.
 
@@ -282,12 +290,9 @@ def _cast_rays(
         for a in range(3):
             d[a] /= dist
         w_ray = clear_weights[j - n_surf] if is_clear else weights[j]
-        n_labels = 0.0
-        if not is_clear:
-            for c in range(num_classes):
-                n_labels += hists[j, c]
-        labelled = n_labels > 0
-        factors = likelihood_factors(hists[j], gain) if labelled else np.ones(0)
+        n_labels = 0.0 if is_clear else npix[j]
+        labelled = n_labels > 0 and view_weight > 0.0
+        evidence = bundle_evidence(hists[j], n_labels, log_lik) if labelled else np.zeros(0)
         t0 = 0.0 if (carve or is_clear) else max(dist - truncation, 0.0)
         t1 = dist if is_clear else dist + truncation
         bidx, bstep, bnext, bdelta = _dda_setup(origin, d, t0, block_len)
@@ -340,8 +345,11 @@ def _cast_rays(
                                     wi + w
                                 )
                                 intensity_weight[slot, lv] = wi + w
-                                if labelled:
-                                    fuse_factors(label_prob[slot, lv], factors, floor)
+                                w_lab = 1.0 - abs(sdf) / label_band
+                                if labelled and w_lab > 0.0:
+                                    fuse_evidence(
+                                        label_prob[slot, lv], evidence, view_weight * w_lab, floor
+                                    )
                                     label_count[slot, lv] += n_labels
                     va = _dda_axis(vnext)
                     if vnext[va] >= t_out:
@@ -367,10 +375,32 @@ class TsdfIntegrator:
         self.class_of_id = class_index_table(ids)
         self.class_ids = np.array([i for i in ids if i != 0], dtype=np.int64)
         self.num_classes = len(self.class_ids)
-        self.gain = measurement_gain(self.config.label_probability, self.num_classes)
         c = self.config
+        self.confusion = confusion_matrix(self.num_classes, c.label_probability, c.label_confusion)
+        self.log_lik = np.ascontiguousarray(np.log(self.confusion).T)  # [class, label]
+        self.view_gain = single_view_gain(self.confusion)
+        floor = c.label_max_evidence * self.view_gain if c.label_max_evidence > 0 else 0.0
+        self.label_floor = float(np.exp(-floor)) if floor > 0 else float(np.exp(c.min_log_prob))
+        self._last_view: np.ndarray | None = None
         self.grid = VoxelGrid(c.voxel_size, c.block_size, self.num_classes, c.truncation)
         self._ray_cache: dict[tuple, np.ndarray] = {}
+
+    def _view_weight(self, T: np.ndarray) -> float:
+        """Evidence weight of this frame's labels: the viewpoint change since the previous
+        labelled frame, in units of ``label_view_angle_deg`` / ``label_view_distance`` (at most
+        1, at least ``label_min_view_weight``).
+
+        Consecutive frames repeat a segmenter's mistakes (the same blob, the same shifted
+        boundary), so a burst of near-identical frames must count as about one vote."""
+        c = self.config
+        last, self._last_view = self._last_view, T.copy()
+        if last is None:
+            return 1.0
+        dist = float(np.linalg.norm(T[:3, 3] - last[:3, 3]))
+        cos = (np.trace(last[:3, :3].T @ T[:3, :3]) - 1.0) / 2.0
+        angle = float(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))))
+        novelty = angle / c.label_view_angle_deg + dist / c.label_view_distance
+        return float(min(1.0, max(c.label_min_view_weight, novelty)))
 
     def _rays_for(self, K: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
         key = (*np.asarray(K, float).ravel()[[0, 2, 4, 5]].tolist(), *shape)
@@ -418,10 +448,17 @@ class TsdfIntegrator:
             if intensity is not None
             else np.zeros((0, 0), np.float32)
         )
-        spt, sw, sint, shist, cpt, cw, n_valid = _bundle_points(
+        view_weight = self._view_weight(T) if labels is not None else 0.0
+        lab_w = (
+            label_weights(lab, depth, c.label_edge_radius_px, c.label_edge_weight)
+            if labels is not None and c.label_edge_weight < 1.0 and c.label_edge_radius_px > 0
+            else np.zeros((0, 0), np.float32)
+        )
+        spt, sw, sint, shist, snpix, cpt, cw, n_valid = _bundle_points(
             depth,
             np.ascontiguousarray(rays, np.float32),
             lab,
+            lab_w,
             self.class_of_id,
             inten,
             np.ascontiguousarray(T[:3, :3]),
@@ -441,6 +478,7 @@ class TsdfIntegrator:
             sw,
             sint,
             shist,
+            snpix,
             cpt,
             cw,
             origin,
@@ -458,8 +496,10 @@ class TsdfIntegrator:
             c.truncation,
             c.max_weight,
             c.constant_weight,
-            self.gain,
-            float(np.exp(c.min_log_prob)),
+            self.log_lik,
+            view_weight,
+            c.label_band_voxels * c.voxel_size,
+            self.label_floor,
         )
         return FrameStats(
             points=int(n_valid),
