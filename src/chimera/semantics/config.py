@@ -100,8 +100,8 @@ class MappingConfig(Section):
     stereo_min_texture: float = Field(
         4.0, ge=0.0, description="Drop pixels whose mean |d/dx| in the block is below this."
     )
-    stereo_denoise_sigma: float = Field(
-        0.0, ge=0.0, description="Gaussian pre-smoothing of both images [px] (0 = auto by noise)."
+    stereo_denoise_sigma: float | None = Field(
+        None, ge=0.0, description="Gaussian pre-smoothing of both images [px] (null: by noise)."
     )
 
     @model_validator(mode="after")

@@ -92,11 +92,21 @@ class StereoDepth:
         num_disp = min(config.stereo_num_disparities, 16 * ((w - b // 2 - 1) // 16))
         if num_disp < 16:
             raise DataError(f"cam0 images are {w} px wide: too narrow for stereo matching")
+        mode = {
+            "sgbm": cv2.STEREO_SGBM_MODE_SGBM,
+            "3way": cv2.STEREO_SGBM_MODE_SGBM_3WAY,
+            "hh": cv2.STEREO_SGBM_MODE_HH,
+        }[config.stereo_mode]
+        lr = config.stereo_lr_check_px
         self._sgbm = cv2.StereoSGBM_create(
             minDisparity=0, numDisparities=num_disp, blockSize=b,
-            P1=8 * b * b, P2=32 * b * b, disp12MaxDiff=1, uniquenessRatio=10,
-            speckleWindowSize=100, speckleRange=2, mode=cv2.STEREO_SGBM_MODE_SGBM,
+            P1=8 * b * b, P2=32 * b * b, disp12MaxDiff=max(1, round(lr)) if lr > 0 else -1,
+            uniquenessRatio=10, speckleWindowSize=100, speckleRange=2, mode=mode,
         )  # fmt: skip
+        self._block = b
+        self._match_exposure = config.stereo_match_exposure
+        self._min_texture = config.stereo_min_texture
+        self._denoise = config.stereo_denoise_sigma
         self._min_disp = config.stereo_min_disparity_px
         self._max_depth = config.stereo_max_depth
         self._edge_jump = config.stereo_edge_jump_px
@@ -108,9 +118,18 @@ class StereoDepth:
     ) -> DepthFrame:
         l_rect = cv2.remap(left, *self._map0, cv2.INTER_LINEAR)
         r_rect = cv2.remap(right, *self._map1, cv2.INTER_LINEAR)
-        disp = self._sgbm.compute(l_rect, r_rect).astype(np.float32) / 16.0
+        l_in, r_in = l_rect, r_rect
+        if self._match_exposure:
+            r_in = match_exposure(r_in, l_in, self._inside)
+        sigma = self._denoise if self._denoise is not None else auto_denoise_sigma(l_in)
+        if sigma > 0:
+            l_in = cv2.GaussianBlur(l_in, (0, 0), sigma)
+            r_in = cv2.GaussianBlur(r_in, (0, 0), sigma)
+        disp = self._sgbm.compute(l_in, r_in).astype(np.float32) / 16.0
         disp[disp < 0] = 0.0
         ok = (disp >= self._min_disp) & self._inside
+        if self._min_texture > 0:
+            ok &= texture_strength(l_in, self._block) >= self._min_texture
         if self._edge_jump > 0:
             # depth edges and the rims of unmatched regions: where the disparity jumps nearby
             k = np.ones((2 * self._edge_radius + 1,) * 2, np.uint8)
@@ -123,3 +142,36 @@ class StereoDepth:
         if labels is not None:
             lab = cv2.remap(labels, *self._map0, cv2.INTER_NEAREST)
         return DepthFrame(depth, self.rays, lab, l_rect)
+
+
+def match_exposure(img: np.ndarray, ref: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """``img`` with gain and offset set so its 2nd-98th percentile span matches ``ref``'s.
+
+    Two cameras with their own auto-exposure see the same scene at different gains; SGBM's
+    derivative prefilter removes an offset but not a gain, and a gain mismatch turns into
+    wrong matches. Percentiles (not min / max) ignore saturated and dead pixels."""
+    a = np.percentile(img[mask], [2.0, 98.0])
+    b = np.percentile(ref[mask], [2.0, 98.0])
+    if a[1] - a[0] < 1.0:
+        return img
+    gain = (b[1] - b[0]) / (a[1] - a[0])
+    out = (img.astype(np.float32) - a[0]) * gain + b[0]
+    return np.clip(np.rint(out), 0, 255).astype(np.uint8)
+
+
+def auto_denoise_sigma(img: np.ndarray) -> float:
+    """Gaussian pre-smoothing [px] for a noisy image: 0 when clean, up to 1.2 px.
+
+    Noise is estimated from the median absolute Laplacian (Immerkaer's estimator is the same
+    idea): texture raises it a little, sensor noise a lot."""
+    lap = cv2.Laplacian(img, cv2.CV_32F, ksize=1)
+    sigma_n = float(np.median(np.abs(lap))) * 1.4826 / np.sqrt(20.0)
+    if sigma_n < 1.5:
+        return 0.0
+    return float(min(1.2, 0.4 * sigma_n))
+
+
+def texture_strength(img: np.ndarray, block: int) -> np.ndarray:
+    """Mean |d/dx| over the matching block: too little and the match is a guess."""
+    gx = np.abs(cv2.Sobel(img, cv2.CV_32F, 1, 0, ksize=3)) / 4.0
+    return cv2.blur(gx, (block, block))
