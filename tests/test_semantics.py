@@ -104,9 +104,10 @@ def test_labels_fused_only_in_the_truncation_band() -> None:
     assert np.all(label_prob[band & (label_count > 0)].argmax(axis=1) == 1)  # class index of id 7
     mesh = extract_mesh(integ.grid, integ.class_ids)
     assert set(np.unique(mesh.labels)) == {7}
-    # one observation yields exactly p (the frustum's rim); many make the label near certain
-    assert mesh.label_prob.min() >= 0.9 - 1e-6
-    assert np.median(mesh.label_prob) > 0.999
+    # a frame's pixels in a voxel are one observation (p = 0.9), but the rays of neighbouring
+    # voxels cross its band too: two frames make a few observations, never certainty
+    assert mesh.label_prob.min() > 0.8
+    assert 0.99 < np.median(mesh.label_prob) < 1.0 - 1e-6
 
 
 def test_void_pixels_carry_geometry_but_no_label() -> None:
@@ -142,5 +143,5 @@ def test_noisy_labels_are_recovered_on_every_face() -> None:
     face = np.argmin(d, axis=1)
     truth = np.where(face % 2 == 0, 1, 2) + 2 * (face >= 4)
     acc = np.mean(mesh.labels[clear] == truth[clear])
-    assert acc > 0.99  # hundreds of noisy pixels per voxel: the posterior is decisive and right
-    assert np.mean(mesh.label_prob[clear]) > 0.98
+    assert acc > 0.98  # the mean of hundreds of noisy pixels is one strong observation per view
+    assert np.mean(mesh.label_prob[clear]) > 0.8  # per-pixel noise makes each view weaker

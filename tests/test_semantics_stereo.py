@@ -64,3 +64,77 @@ def test_raw_pixel_rays_reproject_through_the_distortion_model() -> None:
     )
     u, v = np.meshgrid(np.arange(W), np.arange(H))
     np.testing.assert_allclose(img.reshape(H, W, 2), np.dstack([u, v]), atol=0.01)
+
+
+def _impaired(img: np.ndarray, gain: float, offset: float, rng, blur=1.0, noise=3.0):
+    x = cv2.GaussianBlur(img.astype(np.float32) * gain + offset, (0, 0), blur)
+    return np.clip(np.rint(x + rng.normal(size=x.shape) * noise), 0, 255).astype(np.uint8)
+
+
+def test_exposure_mismatched_blurred_noisy_pair_still_gives_the_plane() -> None:
+    """Right camera at gain 0.6 + 25, the left at 1.3 - 10, both blurred and noisy."""
+    rng = np.random.default_rng(2)
+    texture = cv2.GaussianBlur(rng.integers(0, 256, (600, 800)).astype(np.uint8), (0, 0), 3.0)
+    T1 = np.eye(4)
+    T1[:3, 3] = [0.11, 0.0, 0.0]
+    cam0, cam1 = _camera(np.eye(4)), _camera(T1)
+    left = _impaired(_render_plane(cam0, texture), 1.3, -10.0, rng)
+    right = _impaired(_render_plane(cam1, texture), 0.6, 25.0, rng)
+    stereo = StereoDepth(cam0, cam1, MappingConfig())
+    df = stereo(left, right, None)
+    valid = df.depth > 0
+    err = (df.rays[valid] * df.depth[valid, None])[:, 2] - PLANE_Z
+    px = PLANE_Z**2 / stereo.focal_baseline  # depth error of one pixel of disparity
+    assert valid.mean() > 0.5
+    assert np.median(np.abs(err)) < 0.5 * px  # 2.4 cm at 2 m
+    assert np.mean(np.abs(err) < px) > 0.97
+
+
+def test_left_right_check_and_filters_remove_occluded_disparities() -> None:
+    """A near strip (1 m) in front of a far wall (3 m): the wall beside the strip's left edge is
+    seen by cam0 only; a disparity there is a guess that the LR check must drop."""
+    rng = np.random.default_rng(5)
+    tex_far = cv2.GaussianBlur(rng.integers(0, 256, (900, 1400)).astype(np.uint8), (0, 0), 2.0)
+    tex_near = cv2.GaussianBlur(rng.integers(0, 256, (400, 400)).astype(np.uint8), (0, 0), 2.0)
+    b = 0.11
+    fx, _, cx, cy = INTR
+
+    def render(ox: float) -> tuple[np.ndarray, np.ndarray]:
+        u, v = np.meshgrid(np.arange(W), np.arange(H))
+        dx, dy = (u - cx) / fx, (v - cy) / fx
+        xn = ox + 1.0 * dx  # strip x in [-0.15, 0.15] at z = 1 m
+        near = np.abs(xn) < 0.15
+        xf, yf = ox + 3.0 * dx, 3.0 * dy
+        far = cv2.remap(tex_far, (xf / 0.004 + 700).astype(np.float32), (yf / 0.004 + 450).astype(np.float32), cv2.INTER_LINEAR)  # fmt: skip  # noqa: E501
+        nr = cv2.remap(tex_near, (xn / 0.002 + 200).astype(np.float32), (1.0 * dy / 0.002 + 200).astype(np.float32), cv2.INTER_LINEAR)  # fmt: skip  # noqa: E501
+        return np.where(near, nr, far).astype(np.uint8), np.where(near, 1.0, 3.0)
+
+    left, z_true = render(0.0)
+    right, _ = render(b)
+    T1 = np.eye(4)
+    T1[:3, 3] = [b, 0.0, 0.0]
+    cam0, cam1 = _camera(np.eye(4)), _camera(T1)
+    # occluded in cam1: far-wall pixels whose 3-m point is hidden by the strip from cam1
+    u = np.arange(W)
+    x_far = 3.0 * (u - cx) / fx
+    x_at_1m_from_cam1 = b + (x_far - b) / 3.0
+    occluded_cols = (z_true[0] == 3.0) & (np.abs(x_at_1m_from_cam1) < 0.15)
+    assert occluded_cols.sum() > 10
+
+    def bad_in_occlusion(cfg: MappingConfig) -> tuple[float, int]:
+        df = StereoDepth(cam0, cam1, cfg)(left, right, None)
+        d = df.depth[20:-20][:, occluded_cols]
+        valid = d > 0
+        bad = valid & (np.abs(d - 3.0) > 0.3)
+        return float(bad.sum() / d.size), int((df.depth > 0).sum())
+
+    unfiltered = MappingConfig(
+        stereo_lr_check_px=0.0, stereo_edge_jump_px=0.0, stereo_uniqueness=0, stereo_min_texture=0
+    )
+    bad_off, n_off = bad_in_occlusion(unfiltered)
+    bad_lr, n_lr = bad_in_occlusion(unfiltered.model_copy(update={"stereo_lr_check_px": 1.0}))
+    assert bad_off > 0.1  # without the check, the occluded band takes the strip's depth
+    assert bad_lr < 0.5 * bad_off
+    assert n_lr > 0.7 * n_off  # and it removes little else
+    bad_all, _ = bad_in_occlusion(MappingConfig())
+    assert bad_all < 0.02  # the default filters together

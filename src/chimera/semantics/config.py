@@ -98,7 +98,7 @@ class MappingConfig(Section):
         1.0, ge=0.0, description="Left-right consistency tolerance [px] (0 = off)."
     )
     stereo_min_texture: float = Field(
-        4.0, ge=0.0, description="Drop pixels whose mean |d/dx| in the block is below this."
+        1.0, ge=0.0, description="Drop pixels whose mean |d/dx| in the block is below this."
     )
     stereo_denoise_sigma: float | None = Field(
         None, ge=0.0, description="Gaussian pre-smoothing of both images [px] (null: by noise)."

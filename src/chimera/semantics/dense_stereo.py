@@ -103,6 +103,7 @@ class StereoDepth:
             P1=8 * b * b, P2=32 * b * b, disp12MaxDiff=max(1, round(lr)) if lr > 0 else -1,
             uniquenessRatio=10, speckleWindowSize=100, speckleRange=2, mode=mode,
         )  # fmt: skip
+        self._lr_check = lr
         self._block = b
         self._match_exposure = config.stereo_match_exposure
         self._min_texture = config.stereo_min_texture
@@ -112,6 +113,11 @@ class StereoDepth:
         self._edge_jump = config.stereo_edge_jump_px
         self._edge_radius = config.stereo_edge_radius_px
         self._sgbm.setUniquenessRatio(config.stereo_uniqueness)
+
+    def _right_disparity(self, l_in: np.ndarray, r_in: np.ndarray) -> np.ndarray:
+        """Disparity of every right-image pixel: the same matcher on the mirrored pair."""
+        d = self._sgbm.compute(cv2.flip(r_in, 1), cv2.flip(l_in, 1))
+        return cv2.flip(d, 1).astype(np.float32) / 16.0
 
     def __call__(
         self, left: np.ndarray, right: np.ndarray, labels: np.ndarray | None
@@ -128,6 +134,8 @@ class StereoDepth:
         disp = self._sgbm.compute(l_in, r_in).astype(np.float32) / 16.0
         disp[disp < 0] = 0.0
         ok = (disp >= self._min_disp) & self._inside
+        if self._lr_check > 0:
+            ok &= left_right_consistent(disp, self._right_disparity(l_in, r_in), self._lr_check)
         if self._min_texture > 0:
             ok &= texture_strength(l_in, self._block) >= self._min_texture
         if self._edge_jump > 0:
@@ -175,3 +183,16 @@ def texture_strength(img: np.ndarray, block: int) -> np.ndarray:
     """Mean |d/dx| over the matching block: too little and the match is a guess."""
     gx = np.abs(cv2.Sobel(img, cv2.CV_32F, 1, 0, ksize=3)) / 4.0
     return cv2.blur(gx, (block, block))
+
+
+def left_right_consistent(disp_l: np.ndarray, disp_r: np.ndarray, tol: float) -> np.ndarray:
+    """Pixels whose left disparity ``d`` lands on a right pixel that maps back within ``tol``.
+
+    Half-occluded pixels (seen by the left camera only) have no true match: whatever SGBM picks
+    there is not confirmed by the right image's own best match."""
+    w = disp_l.shape[1]
+    u = np.arange(w, dtype=np.float32)[None, :]
+    ur = np.rint(u - disp_l).astype(np.int64)
+    inside = (ur >= 0) & (disp_l > 0)
+    back = np.take_along_axis(disp_r, np.clip(ur, 0, w - 1), axis=1)
+    return inside & (back > 0) & (np.abs(back - disp_l) <= tol)

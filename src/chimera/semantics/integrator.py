@@ -377,7 +377,7 @@ class TsdfIntegrator:
         self.num_classes = len(self.class_ids)
         c = self.config
         self.confusion = confusion_matrix(self.num_classes, c.label_probability, c.label_confusion)
-        self.log_lik = np.ascontiguousarray(np.log(self.confusion).T)  # [class, label]
+        self.log_lik = np.ascontiguousarray(np.log(self.confusion))  # [class, label]
         self.view_gain = single_view_gain(self.confusion)
         floor = c.label_max_evidence * self.view_gain if c.label_max_evidence > 0 else 0.0
         self.label_floor = float(np.exp(-floor)) if floor > 0 else float(np.exp(c.min_log_prob))

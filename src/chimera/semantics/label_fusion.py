@@ -105,7 +105,8 @@ def label_weights(
     Segmenters misplace outlines by a few pixels, and an edge pixel's ray may carry the
     foreground label onto the background (or the reverse), so labels near edges are the least
     reliable evidence."""
-    lab = np.asarray(labels)
+    # outlines of regions, not of isolated pixels (salt-and-pepper noise is no outline)
+    lab = cv2.medianBlur(np.ascontiguousarray(labels, np.uint8), 5)
     edge = np.zeros(lab.shape, bool)
     edge[:, 1:] |= lab[:, 1:] != lab[:, :-1]
     edge[1:, :] |= lab[1:, :] != lab[:-1, :]
