@@ -68,11 +68,11 @@ def test_floor_lets_m_contrary_views_overturn_any_history() -> None:
     for _ in range(200):  # a long history of class 0
         fuse_evidence(prob, bundle_evidence(one_hot[0] * 50, 50.0, log_lik), 1.0, floor)
     assert prob.min() >= floor and prob[0] < 1.0
-    for n in range(1, 6):
+    needed = 0
+    while prob.argmax() != 2 and needed < 10:
         fuse_evidence(prob, bundle_evidence(one_hot[2] * 50, 50.0, log_lik), 1.0, floor)
-        if prob.argmax() == 2:
-            break
-    assert n <= m + 1  # bounded by the floor, whatever the history's length
+        needed += 1
+    assert needed <= m + 1  # bounded by the floor, whatever the history's length
 
 
 def test_confusion_matrix_likelihood_follows_the_confusions() -> None:

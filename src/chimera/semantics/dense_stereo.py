@@ -98,7 +98,7 @@ class StereoDepth:
             "hh": cv2.STEREO_SGBM_MODE_HH,
         }[config.stereo_mode]
         lr = config.stereo_lr_check_px
-        self._sgbm = cv2.StereoSGBM_create(
+        self._sgbm = cv2.StereoSGBM.create(
             minDisparity=0, numDisparities=num_disp, blockSize=b,
             P1=8 * b * b, P2=32 * b * b, disp12MaxDiff=max(1, round(lr)) if lr > 0 else -1,
             uniquenessRatio=10, speckleWindowSize=100, speckleRange=2, mode=mode,

@@ -211,7 +211,7 @@ def _band_block_keys(points, origin, truncation, voxel_size, block_size):
             d[a] = points[j, a] - origin[a]
             dist += d[a] * d[a]
         dist = np.sqrt(dist)
-        last = EMPTY
+        last = int(EMPTY)
         for s in range(steps):
             # sample the band at half-voxel spacing: every voxel it crosses lies in a recorded block
             off = -truncation + (2.0 * truncation) * s / (steps - 1)
@@ -271,7 +271,6 @@ def _cast_rays(
     Two-level traversal: blocks along the ray first, voxels only inside blocks that exist, so
     the free space a ray crosses costs one hash lookup per block, not one step per voxel.
     """
-    num_classes = label_prob.shape[2]
     b = block_size
     block_len = b * voxel_size
     n_surf = points.shape[0]

@@ -59,7 +59,9 @@ def confusion_matrix(
     if confusion is not None:
         c = np.asarray(confusion, dtype=np.float64)
         if c.shape != (k, k):
-            raise ValueError(f"label confusion matrix is {c.shape}, the label table has {k} classes")
+            raise ValueError(
+                f"label confusion matrix is {c.shape}, the label table has {k} classes"
+            )
         if not np.isfinite(c).all() or (c < 0).any() or (c.sum(axis=1) <= 0).any():
             raise ValueError("label confusion matrix needs finite, non-negative, non-zero rows")
         c = np.maximum(c / c.sum(axis=1, keepdims=True), 1e-6)  # no label is impossible

@@ -19,7 +19,7 @@ _COORD_MASK = (1 << 21) - 1
 @njit(cache=True, inline="always")
 def pack_key(bx: int, by: int, bz: int) -> int:
     """One int64 per block coordinate triple."""
-    return (
+    return int(
         ((np.int64(bx) + _COORD_BIAS) << 42)
         | ((np.int64(by) + _COORD_BIAS) << 21)
         | (np.int64(bz) + _COORD_BIAS)
@@ -29,7 +29,7 @@ def pack_key(bx: int, by: int, bz: int) -> int:
 @njit(cache=True, inline="always")
 def _hash(key: int, mask: int) -> int:
     h = np.uint64(key) * np.uint64(0x9E3779B97F4A7C15)
-    return np.int64(h >> np.uint64(20)) & mask
+    return int(np.int64(h >> np.uint64(20)) & mask)
 
 
 @njit(cache=True, nogil=True)
@@ -87,6 +87,15 @@ class VoxelGrid:
     ``[x, y, z]``. Voxel ``(ix, iy, iz)`` has its centre at ``((ix, iy, iz) + 0.5) * voxel_size``.
     """
 
+    # per-block voxel fields, allocated by _alloc (see _fields)
+    tsdf: np.ndarray
+    weight: np.ndarray
+    intensity: np.ndarray
+    intensity_weight: np.ndarray
+    label_count: np.ndarray
+    label_prob: np.ndarray
+    block_coords: np.ndarray
+
     def __init__(self, voxel_size: float, block_size: int, num_classes: int, truncation: float):
         self.voxel_size = float(voxel_size)
         self.block_size = int(block_size)
@@ -116,7 +125,7 @@ class VoxelGrid:
         the map's memory follows the blocks in use, not the capacity doubling."""
         old = self.num_blocks
         for name, (dtype, shape, _) in self._fields().items():
-            arr = np.empty((capacity, *shape), dtype)
+            arr: np.ndarray = np.empty((capacity, *shape), dtype)
             if old:
                 arr[:old] = getattr(self, name)[:old]
             setattr(self, name, arr)
