@@ -7,19 +7,21 @@ Usage::
 
 ``--rgbd``: a 7-Scenes / tsdf-fusion folder (default: the shared 7-Scenes excerpt); reports time
 per frame, memory, MB per m^2 and the mean distance between the two meshes. ``--euroc``: a
-synthetic EuRoC-format sequence with depth0 / semantic0 / gt_labeled_points.npz (from
-``chimera synth``); reports time per 752x480 frame and accuracy against the ground-truth
-points (RMSE, completeness, semantic accuracy, mIoU) for depth0 and (``--stereo``) SGBM depth
-with ground-truth poses, and SGBM depth with ``--trajectory`` poses (aligned onto the ground
-truth first, as for ATE). Open3D (``open3d-cpu==0.19.0``:
-ScalableTSDFVolume; 0.20: VoxelBlockGrid) is optional: its column is skipped when it is not
-importable. Both run on ``--threads`` cores (OpenMP / TBB limited before the import); Chimera's
-integrator is single-threaded. Timings on a shared machine are noisy: compare within one run.
+synthetic EuRoC-format sequence with depth0 / semantic0 / gt_labeled_points.npz (from ``chimera
+synth``; with ``--impair difficult`` the rows compare clean labels, the corrupted ``semantic0`` and
+SGBM on the impaired images); reports time per 752x480 frame and accuracy against the ground-truth
+points (RMSE, completeness, semantic accuracy, mIoU, label ECE) for depth0 and (``--stereo``) SGBM
+depth with ground-truth poses, and SGBM depth with ``--trajectory`` poses (aligned onto the ground
+truth first, as for ATE). Open3D (``open3d-cpu==0.19.0``: ScalableTSDFVolume; 0.20: VoxelBlockGrid)
+is optional: its column is skipped when it is not importable. Both run on ``--threads`` cores
+(OpenMP / TBB limited before the import); Chimera's integrator is single-threaded. Timings on a
+shared machine are noisy: compare within one run.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import sys
 import time
@@ -43,6 +45,7 @@ class Run:
     vertices: np.ndarray | None = None
     faces: np.ndarray | None = None
     labels: np.ndarray | None = None
+    label_prob: np.ndarray | None = None
     memory_mb: float | None = None
     area_m2: float | None = None
 
@@ -176,6 +179,7 @@ def run_chimera(frames, cfg, label_ids, name: str) -> tuple[Run, object]:
     mesh = extract_mesh(integ.grid, integ.class_ids, cfg.mesh_min_weight)
     run.mesh_s = time.perf_counter() - t0
     run.vertices, run.faces, run.labels = mesh.vertices, mesh.faces, mesh.labels
+    run.label_prob = mesh.label_prob
     run.memory_mb = integ.grid.memory_bytes() / 1e6
     run.area_m2 = mesh.area()
     return run, integ
@@ -287,11 +291,17 @@ def bench_euroc(args, o3d) -> None:
     raw = RawDepth(cam)
     cfg = MappingConfig(voxel_size=args.voxel, max_ray_length=args.depth_max)
     stereo = StereoDepth(ds.cam0, ds.cam1, cfg) if args.stereo or args.trajectory else None
+    # a `chimera synth --impair` dataset keeps the uncorrupted labels beside the corrupted ones
+    clean_dir = Path(args.euroc) / "mav0" / "semantic0_clean" / "data"
+    clean_labels: dict[int, np.ndarray] = {}
     depth_frames, stereo_frames = [], []
     idx = [k for k in range(0, len(ds), args.stride) if ok[k]][: args.max_frames]
     for k in idx:
         f = ds.frame(k)
         df = raw(f.depth, f.semantic, f.left)
+        clean_png = clean_dir / f"{int(ds.stereo_stamps_ns[k])}.png"
+        if clean_png.is_file():
+            clean_labels[k] = cv2.imread(str(clean_png), cv2.IMREAD_UNCHANGED)
         depth_frames.append(
             {"k": k, "depth": df.depth, "rays": df.rays, "labels": df.labels,
              "gray": df.intensity,
@@ -309,13 +319,24 @@ def bench_euroc(args, o3d) -> None:
 
     label_ids = ds.labels.ids if ds.labels is not None else None
     names = dict(zip(ds.labels.ids.tolist(), ds.labels.names, strict=True)) if ds.labels else None
-    runs = [
-        run_chimera(posed(depth_frames, gt_poses), cfg, label_ids, "Chimera depth0, GT poses")[0]
-    ]
+    quality = Path(args.euroc) / "semantics" / "labels_2d_quality.json"
+    miou_2d = json.loads(quality.read_text()).get("miou_2d") if quality.is_file() else None
+    corrupted = " (corrupted labels)" if clean_labels else ""
+    runs = []
+    if len(clean_labels) == len(depth_frames) and clean_labels:
+        frames = [{**f, "labels": clean_labels[f["k"]]} for f in posed(depth_frames, gt_poses)]
+        name = "Chimera depth0, GT poses, clean labels"
+        runs.append(run_chimera(frames, cfg, label_ids, name)[0])
+    runs.append(
+        run_chimera(
+            posed(depth_frames, gt_poses), cfg, label_ids, f"Chimera depth0, GT poses{corrupted}"
+        )[0]
+    )
     for src, poses in pose_sets.items():
         if stereo_frames:
             frames = posed(stereo_frames, poses)
-            runs.append(run_chimera(frames, cfg, label_ids, f"Chimera SGBM stereo, {src}")[0])
+            name = f"Chimera SGBM stereo, {src}{corrupted}"
+            runs.append(run_chimera(frames, cfg, label_ids, name)[0])
     if o3d is not None:
         frames = posed(depth_frames, gt_poses)
         runs.append(run_open3d(o3d, frames, args.voxel, cfg.truncation, args.depth_max, K, (h, w)))
@@ -323,11 +344,17 @@ def bench_euroc(args, o3d) -> None:
     for r in runs:
         row = r.row()
         if gt is not None and r.vertices is not None and len(r.vertices):
-            m = evaluate_map(r.vertices, r.labels, gt[0], gt[1], class_names=names)
+            m = evaluate_map(
+                r.vertices, r.labels, gt[0], gt[1], class_names=names,
+                vertex_label_prob=r.label_prob,
+            )  # fmt: skip
+            clean = "clean labels" in r.name or not corrupted
+            row["2D mIoU %"] = "100" if clean else (f"{miou_2d * 100:.1f}" if miou_2d else "-")
             row["RMSE cm"] = f"{m.accuracy_rmse * 100:.2f}"
             row["completeness %"] = f"{m.completeness * 100:.1f}"
             row["sem. acc %"] = f"{m.semantic_accuracy * 100:.1f}" if m.semantic_accuracy else "-"
             row["mIoU %"] = f"{m.miou * 100:.1f}" if m.miou else "-"
+            row["label ECE"] = f"{m.label_ece:.3f}" if m.label_ece is not None else "-"
         rows.append(row)
     print_table(f"{Path(args.euroc).name}: {len(idx)} frames {w}x{h}, voxel {args.voxel} m", rows)
     print(
