@@ -349,7 +349,8 @@ def bench_euroc(args, o3d) -> None:
                 vertex_label_prob=r.label_prob,
             )  # fmt: skip
             clean = "clean labels" in r.name or not corrupted
-            row["2D mIoU %"] = "100" if clean else (f"{miou_2d * 100:.1f}" if miou_2d else "-")
+            if r.labels is not None:
+                row["2D mIoU %"] = "100" if clean else f"{miou_2d * 100:.1f}" if miou_2d else "-"
             row["RMSE cm"] = f"{m.accuracy_rmse * 100:.2f}"
             row["completeness %"] = f"{m.completeness * 100:.1f}"
             row["sem. acc %"] = f"{m.semantic_accuracy * 100:.1f}" if m.semantic_accuracy else "-"
