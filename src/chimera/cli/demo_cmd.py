@@ -37,12 +37,15 @@ def demo(
     from chimera.cli.progress import progress_bar
     from chimera.cli.run_cmd import print_summary
     from chimera.datasets import generate
+    from chimera.io.atomic import check_output_dir
     from chimera.io.euroc import EurocDataset
     from chimera.system.config import ChimeraConfig
-    from chimera.system.run_folder import create_run_folder
+    from chimera.system.run_folder import check_run_base, completed_run, create_run_folder
     from chimera.system.runner import run_system
 
-    dataset = output_dir / "dataset"
+    dataset, runs = output_dir / "dataset", output_dir / "runs"
+    check_output_dir(dataset)  # before any work
+    check_run_base(runs)
     start = time.perf_counter()
     columns = (BarColumn(), MofNCompleteColumn(), TimeRemainingColumn())
     with Progress(*Progress.get_default_columns()[:1], *columns, console=console) as progress:
@@ -58,11 +61,10 @@ def demo(
         )
     synthesis_s = time.perf_counter() - start
 
-    runs = output_dir / "runs"
     run_dir = create_run_folder(runs)
     cfg = ChimeraConfig()
     configure_process(cfg.system)
-    with progress_bar("run") as on_progress:
+    with completed_run(run_dir), progress_bar("run") as on_progress:  # latest: complete runs only
         res = run_system(
             EurocDataset.open(dataset), cfg, run_dir, on_progress=on_progress,
             on_checkpoint=release_free_memory, evaluate=True,

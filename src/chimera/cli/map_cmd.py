@@ -32,7 +32,15 @@ def map_command(
         None, "--voxel-size", help="Voxel edge in metres (default 0.05)."
     ),
     output_dir: Path = typer.Option(
-        Path("map_output"), "--output-dir", help="Folder for the outputs."
+        Path("map_output"),
+        "--output-dir",
+        help="Folder for the outputs; written beside it and moved in only when the run succeeded.",
+    ),
+    overwrite: bool = typer.Option(
+        False,
+        "--overwrite",
+        help="Replace an --output-dir holding other files than a finished run (only once this "
+        "run has succeeded).",
     ),
     config: Path | None = typer.Option(
         None, "--config", help="YAML MappingConfig overriding defaults."
@@ -51,12 +59,13 @@ def map_command(
     from chimera.cli.process import configure_process, release_free_memory
     from chimera.cli.progress import progress_bar
     from chimera.config import dump_yaml, format_validation_error, load_section
-    from chimera.errors import ConfigError, DataError
+    from chimera.errors import ConfigError, DataError, SolverError
     from chimera.io.euroc import EurocDataset, ns_to_seconds
     from chimera.io.tum import read_tum
     from chimera.semantics.config import MappingConfig
     from chimera.semantics.poses import interpolate_poses
     from chimera.system.config import ChimeraConfig, SystemConfig
+    from chimera.system.output_folder import OutputFolder
     from chimera.system.runner import run_system
     from chimera.system.stages import PoseSourceStage
 
@@ -65,6 +74,7 @@ def map_command(
     if depth not in (None, "depth0", "stereo"):
         raise ConfigError(f"--depth must be depth0 or stereo, got {depth!r}")
     cfg = load_section(MappingConfig, config)
+    out = OutputFolder(output_dir, overwrite, inputs=(dataset, trajectory))  # before any work
     overrides: dict[str, object] = {}
     if depth is not None:
         overrides["depth_source"] = depth
@@ -100,13 +110,16 @@ def map_command(
     )  # fmt: skip
     full = ChimeraConfig(mapping=cfg, system=system)
     configure_process(system)
-    with progress_bar("map", progress) as on_progress:
-        res = run_system(
-            ds, full, output_dir, poses=PoseSourceStage(poses, have_pose, source),
-            on_progress=on_progress, on_checkpoint=release_free_memory, config_name=None,
-        )  # fmt: skip
-    dump_yaml(cfg, output_dir / "map_config.yaml")
-    stats = json.loads((output_dir / "map_stats.json").read_text())
+    with out.staged() as work:
+        with progress_bar("map", progress) as on_progress:
+            res = run_system(
+                ds, full, work, poses=PoseSourceStage(poses, have_pose, source),
+                on_progress=on_progress, on_checkpoint=release_free_memory, config_name=None,
+            )  # fmt: skip
+        dump_yaml(cfg, work / "map_config.yaml")
+        if not (work / "map_stats.json").is_file():
+            raise SolverError("no frame could be integrated into the map (see status.json)")
+        stats = json.loads((work / "map_stats.json").read_text())
     console.print(
         f"{stats['frames']} frames, {stats['ms_per_frame_mean']:.1f} ms/frame mean "
         f"({stats['ms_per_frame_p95']:.1f} p95; CPU {stats['cpu_ms_per_frame_mean']:.1f}), "

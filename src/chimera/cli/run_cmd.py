@@ -23,7 +23,9 @@ def run(
         ..., help="EuRoC-format dataset root (the folder holding mav0/)."
     ),
     output_dir: Path = typer.Option(
-        Path("runs"), "--output-dir", help="Each run goes to DIR/<timestamp>/; DIR/latest links it."
+        Path("runs"),
+        "--output-dir",
+        help="Each run goes to a new DIR/<timestamp>/; DIR/latest links the newest complete one.",
     ),
     config: Path | None = typer.Option(
         None,
@@ -48,11 +50,12 @@ def run(
     from chimera.errors import SolverError
     from chimera.io.euroc import EurocDataset
     from chimera.system.config import load_config
-    from chimera.system.run_folder import create_run_folder
+    from chimera.system.run_folder import check_run_base, completed_run, create_run_folder
     from chimera.system.runner import run_system
     from chimera.viz.visualizer import make_visualizer
 
     cfg = load_config(config)
+    check_run_base(output_dir)  # before any work
     if sequential:
         cfg.system.sequential = True
     ds = EurocDataset.open(dataset)
@@ -62,23 +65,20 @@ def run(
     run_dir = create_run_folder(output_dir)
     console.print(f"run folder {run_dir}", highlight=False, soft_wrap=True)
     configure_process(cfg.system)
-    try:
+    with completed_run(run_dir):  # latest moves here only if the run succeeds
         with progress_bar("run", progress) as on_progress:
             res = run_system(
                 ds, cfg, run_dir, viz=visualizer, on_progress=on_progress,
                 on_checkpoint=release_free_memory, max_frames=max_frames, evaluate=True,
             )  # fmt: skip
-    except KeyboardInterrupt:
-        console.print(f"interrupted: partial outputs in {run_dir}", highlight=False, soft_wrap=True)
-        raise
-    for note in res.notes:
-        console.print(f"note: {note}", highlight=False, soft_wrap=True)
-    print_summary(res)
-    if res.trajectories.vio is None:
-        raise SolverError(
-            f"VIO never initialized on {dataset} (see {run_dir / 'status.json'}): the start was "
-            "neither still nor trackable by stereo VO"
-        )
+        for note in res.notes:
+            console.print(f"note: {note}", highlight=False, soft_wrap=True)
+        print_summary(res)
+        if res.trajectories.vio is None:
+            raise SolverError(
+                f"VIO never initialized on {dataset} (see {run_dir / 'status.json'}): the start "
+                "was neither still nor trackable by stereo VO"
+            )
 
 
 def print_summary(res: RunResult) -> None:

@@ -13,6 +13,7 @@ from chimera.cli.app import app, console
 
 if TYPE_CHECKING:
     from chimera.system.config import ChimeraConfig
+    from chimera.system.runner import RunResult
 
 
 class InitChoice(StrEnum):
@@ -34,7 +35,8 @@ def _load_config(path: Path | None) -> ChimeraConfig:
 @app.command(
     epilog="Example: [bold]chimera vio data/room --output-dir runs/room --mesh[/]  "
     "(writes trajectory.tum, trajectory_frames.tum, trajectory_imu.tum, timing.json, "
-    "config.yaml, status.json)",
+    "config.yaml, status.json; a failed or interrupted run keeps its outputs in "
+    "DIR.failed-<time> / DIR.interrupted-<time>)",
 )
 def vio(
     dataset: Path = typer.Argument(
@@ -46,7 +48,17 @@ def vio(
         help="YAML with frontend/backend/imu/init/incidents sections, or a whole "
         "`chimera config dump` file; unset keys keep their defaults.",
     ),
-    output_dir: Path = typer.Option(Path("vio_output"), "--output-dir", help="Where outputs go."),
+    output_dir: Path = typer.Option(
+        Path("vio_output"),
+        "--output-dir",
+        help="Where outputs go; written beside it and moved in only when the run succeeded.",
+    ),
+    overwrite: bool = typer.Option(
+        False,
+        "--overwrite",
+        help="Replace an --output-dir holding other files than a finished run (only once this "
+        "run has succeeded).",
+    ),
     init: InitChoice = typer.Option(
         InitChoice.auto,
         "--init",
@@ -70,9 +82,11 @@ def vio(
     from chimera.cli.progress import progress_bar
     from chimera.errors import SolverError
     from chimera.io.euroc import EurocDataset
+    from chimera.system.output_folder import OutputFolder
     from chimera.system.runner import run_system
 
     cfg = _load_config(config)
+    out = OutputFolder(output_dir, overwrite, inputs=(dataset, config))  # before any work
     cfg.vio.init.method = init.value
     mesher = mesh or mesh_per_keyframe
     sc = cfg.system
@@ -83,11 +97,22 @@ def vio(
     for line in ds.problems:
         console.print(f"[yellow]warning:[/] {line}", highlight=False, soft_wrap=True)
     configure_process(sc)
-    with progress_bar("vio", progress) as on_progress:
-        res = run_system(
-            ds, cfg, output_dir, on_progress=on_progress, on_checkpoint=release_free_memory,
-            keep_meshes=mesh_per_keyframe,
-        )  # fmt: skip
+    with out.staged() as work:
+        with progress_bar("vio", progress) as on_progress:
+            res = run_system(
+                ds, cfg, work, on_progress=on_progress, on_checkpoint=release_free_memory,
+                keep_meshes=mesh_per_keyframe,
+            )  # fmt: skip
+        _print_summary(res)
+        if res.trajectories.vio is None:
+            raise SolverError(
+                f"VIO never initialized on {dataset} (see status.json): the start was neither "
+                "still nor trackable by stereo VO"
+            )
+    console.print(f"outputs in {output_dir}", highlight=False, soft_wrap=True)
+
+
+def _print_summary(res: RunResult) -> None:
     t, s = res.timing, res.status
     inc = {k: v for k, v in s["incidents"].items() if v}
     console.print(
@@ -104,10 +129,4 @@ def vio(
             f"local mesh: {m['vertices']} vertices, {m['faces']} faces; mesher "
             f"{m['mesher_per_keyframe'].get('mean_ms', 0):.1f} ms/KF (mesh_stats.json)",
             highlight=False,
-        )
-    console.print(f"outputs in {output_dir}", highlight=False)
-    if res.trajectories.vio is None:
-        raise SolverError(
-            f"VIO never initialized on {dataset} (see {output_dir / 'status.json'}): the start "
-            "was neither still nor trackable by stereo VO"
         )

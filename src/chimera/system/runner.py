@@ -5,8 +5,9 @@ Frames are read ahead (their PNGs decoded) in a worker thread, and fed either to
 system or to the stage threads. Every output is rewritten atomically every
 ``system.checkpoint_period_s`` of wall time and once more at the end; on Ctrl-C the stages stop,
 the outputs of what was processed are written with ``interrupted: true`` in status.json, and the
-interrupt propagates. Progress goes to a callback (the CLI draws it); the runner changes nothing
-process-wide (heap and thread-pool settings belong to the command line).
+interrupt propagates (the commands keep that folder apart from complete runs:
+:mod:`chimera.system.output_folder`). Progress goes to a callback (the CLI draws it); the runner
+changes nothing process-wide (heap and thread-pool settings belong to the command line).
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ from typing import Any
 
 from chimera.io.euroc import EurocDataset, StereoFrame
 from chimera.system.config import ChimeraConfig, save_config
+from chimera.system.output_folder import deferred_interrupts
 from chimera.system.outputs import MemoryMonitor, RunTrajectories, status, timing, write_outputs
 from chimera.system.stages import PoseSourceStage
 from chimera.system.system import SlamSystem
@@ -159,8 +161,10 @@ def run_system(
         with contextlib.suppress(Exception):
             system.close(abort=True)
         interrupted = isinstance(e, KeyboardInterrupt)
-        with contextlib.suppress(Exception) if not interrupted else contextlib.nullcontext():
-            write(finished=False, interrupted=interrupted)
+        # written in full before the interrupt goes on: a second Ctrl-C waits for it
+        with deferred_interrupts():
+            with contextlib.suppress(Exception) if not interrupted else contextlib.nullcontext():
+                write(finished=False, interrupted=interrupted)
         raise
     finally:
         memory.stop()
