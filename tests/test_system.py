@@ -3,6 +3,7 @@ on a synthetic loop, and the threaded runner's ordering, back-pressure and error
 
 from __future__ import annotations
 
+import os
 import threading
 import time
 from pathlib import Path
@@ -22,6 +23,7 @@ from chimera.system import (
     load_config,
     save_config,
 )
+from chimera.system.run_folder import completed_run
 
 # -- configuration ----------------------------------------------------------------------
 
@@ -65,13 +67,15 @@ def test_config_error_names_the_key(tmp_path: Path, text: str, key: str) -> None
 # -- run folders ------------------------------------------------------------------------
 
 
-def test_run_folders_are_unique_and_latest_follows(tmp_path: Path) -> None:
+def test_run_folders_are_unique_and_latest_follows_completed_runs(tmp_path: Path) -> None:
     a = create_run_folder(tmp_path / "runs", now=1_700_000_000.0)
     b = create_run_folder(tmp_path / "runs", now=1_700_000_000.0)
     assert a.name == "20231114-221320" and b.name == "20231114-221320-2"
     latest = tmp_path / "runs" / "latest"
+    assert not os.path.lexists(latest)  # no run has completed yet
+    with completed_run(b):
+        (b / "x.txt").write_text("ok")
     assert latest.is_symlink() and latest.resolve() == b.resolve()
-    (b / "x.txt").write_text("ok")
     assert (latest / "x.txt").read_text() == "ok"
 
 
