@@ -131,28 +131,30 @@ class OutputFolder:
         from chimera.io.atomic import check_output_dir
 
         self.path = Path(path)
-        self.overwrite = overwrite
         check_output_dir(self.path)
         # the run is written beside the folder and renamed: its parent must be writable too
         check_output_dir(self.path.absolute().parent)
-        # a symlink to a folder: swap the folder it names, keep the link
-        self.target = self.path.resolve() if self.path.is_symlink() else self.path
-        here = self.target.resolve()
+        # absolute, so that ``.`` has a name and a parent; a symlink: swap the folder it names
+        target = Path(os.path.abspath(self.path))
+        self.target = target.resolve() if target.is_symlink() else target
         for p in inputs:
-            if p is not None and here in (p.resolve(), *p.resolve().parents):
+            if p is not None and self.target.resolve() in (p.resolve(), *p.resolve().parents):
                 raise DataError(
                     f"the output folder holds the input {p}, which the new outputs would replace: "
                     "choose another --output-dir",
                     self.path,
                 )
-        if self.target.is_dir() and any(self.target.iterdir()) and not overwrite:
-            if not finished_run(self.target):
-                raise DataError(
-                    "the output folder is not empty and holds no finished Chimera run: pass "
-                    "--overwrite to replace it (only once the new run has succeeded), or "
-                    "choose another --output-dir",
-                    self.path,
-                )
+        try:
+            empty = not self.target.is_dir() or not any(self.target.iterdir())
+        except OSError as e:
+            raise DataError(f"cannot list the output folder: {e.strerror}", self.path) from None
+        if not empty and not overwrite and not finished_run(self.target):
+            raise DataError(
+                "the output folder is not empty and holds no finished Chimera run: pass "
+                "--overwrite to replace it (only once the new run has succeeded), or choose "
+                "another --output-dir",
+                self.path,
+            )
 
     @contextlib.contextmanager
     def staged(self) -> Iterator[Path]:
