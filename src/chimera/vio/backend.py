@@ -4,7 +4,9 @@ Per keyframe k the state is X(k) (Pose3, body in world), V(k) (world velocity) a
 bias). Consecutive states are linked by a preintegrated ``ImuFactor`` plus a bias random-walk
 ``BetweenFactorConstantBias``. Vision enters through one of two strategies
 (:mod:`chimera.vio.vision_factors`), chosen once from ``BackendConfig.mode``: structureless smart
-stereo factors (default) or projection factors with explicit landmarks.
+stereo factors (default) or projection factors with explicit landmarks; with
+``BackendConfig.regularities``, Regular VIO (:mod:`chimera.vio.regular_factors`): smart factors,
+and explicit landmarks constrained to the planes of the local mesh.
 
 The smoother is ``IncrementalFixedLagSmoother`` with keyframe indices as timestamps (integers as
 floats: no boundary round-off). It is not transactional after an exception, so every new
@@ -68,9 +70,11 @@ class BackendStats:
     active_vision_factors: int = 0
     max_active_vision_factors: int = 0
     failure_reasons: list[str] = field(default_factory=list)
+    #: Regular VIO's counters (planes detected/active/merged, landmarks constrained), or None
+    regularity: dict[str, int] | None = None
 
-    def as_dict(self) -> dict[str, int | list[str]]:
-        return {
+    def as_dict(self) -> dict[str, int | list[str] | dict[str, int]]:
+        out: dict[str, int | list[str] | dict[str, int]] = {
             "keyframes": self.keyframes,
             "updates": self.updates,
             "failures": self.failures,
@@ -81,6 +85,9 @@ class BackendStats:
             "max_active_vision_factors": self.max_active_vision_factors,
             "failure_reasons": list(self.failure_reasons),
         }
+        if self.regularity is not None:
+            out["regularity"] = dict(self.regularity)
+        return out
 
 
 class VioBackend:
@@ -176,6 +183,7 @@ class VioBackend:
             if self._diverged(self.latest):
                 self.stats.divergences += 1
                 raise RuntimeError("estimate diverged")
+            self._vision.observe_structure(self._k, kf, self._window)
         except GTSAM_FAILURES as e:
             self.stats.failures += 1
             self._k = k_before  # the failed keyframe is re-added by the recovery

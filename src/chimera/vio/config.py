@@ -11,6 +11,7 @@ from typing import Literal
 from pydantic import AliasChoices, Field, model_validator
 
 from chimera.config import Section
+from chimera.mesher.config import MesherConfig, PlaneConfig
 
 GRAVITY = 9.81
 
@@ -92,6 +93,25 @@ class FrontendConfig(Section):
         return self
 
 
+class RegularityConfig(Section):
+    """Regular VIO: planes of the backend's own local mesh as smoother variables."""
+
+    planes: PlaneConfig = Field(default_factory=PlaneConfig, description=PlaneConfig.__doc__)
+    mesher: MesherConfig = Field(
+        default_factory=MesherConfig, description="the backend's local mesh the planes come from"
+    )
+    min_plane_landmarks: int = Field(
+        12, ge=3, description="landmarks a tracked plane needs before it becomes a variable"
+    )
+    min_landmark_observations: int = Field(
+        3, ge=2, description="keyframes seeing a landmark before it may join a plane"
+    )
+    point_plane_sigma_m: float = Field(0.02, gt=0.0, description="point-on-plane residual sigma")
+    point_plane_huber_k: float = Field(1.345, gt=0.0, description="in sigmas")
+    plane_prior_normal_sigma: float = Field(0.1, gt=0.0, description="rad, at creation")
+    plane_prior_distance_sigma: float = Field(0.1, gt=0.0, description="m, at creation")
+
+
 class BackendConfig(Section):
     """Smoother, vision-factor and recovery settings (defaults follow Kimera's EuRoC values)."""
 
@@ -135,6 +155,19 @@ class BackendConfig(Section):
     max_speed: float = Field(30.0, gt=0.0, description="faster estimates count as divergence")
     max_acc_bias: float = Field(2.0, gt=0.0)
     max_gyro_bias: float = Field(0.3, gt=0.0)
+    # Regular VIO (structureless mode only)
+    regularities: bool = Field(
+        False, description="planes of the local mesh constrain the landmarks on them"
+    )
+    regularity: RegularityConfig = Field(
+        default_factory=RegularityConfig, description=RegularityConfig.__doc__
+    )
+
+    @model_validator(mode="after")
+    def _check_regularities(self) -> BackendConfig:
+        if self.regularities and self.mode != "structureless":
+            raise ValueError("regularities need mode 'structureless'")
+        return self
 
 
 class ImuConfig(Section):

@@ -63,6 +63,7 @@ class VisionStats(Protocol):
     rejected_observations: int
     active_vision_factors: int
     max_active_vision_factors: int
+    regularity: dict[str, int] | None
 
 
 class Observations(Protocol):
@@ -92,6 +93,7 @@ class Track:
     # projection mode
     var: int | None = None  # index of the live L(.) variable
     last_kf: int = -1
+    plane: int | None = None  # regularities: index of the P(.) plane the landmark is held to
 
     def add(self, k: int, m: np.ndarray) -> None:
         self.kfs.append(k)
@@ -156,6 +158,9 @@ class VisionFactors(ABC):
             if tr is not None and pos < len(new_idx):
                 tr.slot = int(new_idx[pos])
 
+    def observe_structure(self, k: int, kf: Observations, window: Mapping[int, Pose]) -> None:
+        """After keyframe ``k``'s estimate: look at the scene structure (Regular VIO only)."""
+
     @abstractmethod
     def check_outliers(self, window: Mapping[int, Pose]) -> None:
         """Drop observations the current estimate (``window``: keyframe poses) rejects."""
@@ -216,17 +221,24 @@ class SmartStereoFactors(VisionFactors):
         return out
 
     def _add(self, u: SmootherUpdate, k: int, kf: Observations, guess: Pose) -> list[int]:
-        graph = u.graph
-        remove: list[int] = []
         meas = np.asarray(kf.stereo_meas, dtype=float)
         for lid, m in zip(kf.landmark_ids.tolist(), meas, strict=True):
-            if not (np.isfinite(m[0]) and np.isfinite(m[2])):
-                continue
-            tr = self.tracks.setdefault(lid, Track())
-            if tr.kfs and tr.kfs[-1] == k:
-                continue  # duplicate id in one keyframe
-            tr.add(k, m)
-            tr.dirty = True
+            self._observe(lid, k, m)
+        return self._rebuild(u.graph)
+
+    def _observe(self, lid: int, k: int, m: np.ndarray) -> None:
+        """Append one observation to landmark ``lid``'s track (its factor is rebuilt)."""
+        if not (np.isfinite(m[0]) and np.isfinite(m[2])):
+            return
+        tr = self.tracks.setdefault(lid, Track())
+        if tr.kfs and tr.kfs[-1] == k:
+            return  # duplicate id in one keyframe
+        tr.add(k, m)
+        tr.dirty = True
+
+    def _rebuild(self, graph: gtsam.NonlinearFactorGraph) -> list[int]:
+        """New smart factors for the tracks that changed; the slots of the ones they replace."""
+        remove: list[int] = []
         for lid, tr in self.tracks.items():
             if not tr.dirty:
                 continue
@@ -432,6 +444,10 @@ class ProjectionFactors(VisionFactors):
 def vision_factors(
     camera: RectifiedStereo, config: BackendConfig, stats: VisionStats
 ) -> VisionFactors:
-    """The strategy for ``config.mode``."""
+    """The strategy for ``config.mode`` (and ``config.regularities``)."""
+    if config.regularities:
+        from chimera.vio.regular_factors import RegularFactors
+
+        return RegularFactors(camera, config, stats)
     cls = ProjectionFactors if config.mode == "projection" else SmartStereoFactors
     return cls(camera, config, stats)
