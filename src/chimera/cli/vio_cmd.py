@@ -59,6 +59,12 @@ def vio(
     mesh_per_keyframe: bool = typer.Option(
         False, "--mesh-per-keyframe", help="With --mesh, also keep DIR/meshes/mesh_<stamp>.ply."
     ),
+    regularities: bool = typer.Option(
+        False,
+        "--regularities",
+        help="Regular VIO: planes of the local mesh hold the landmarks on them (implies --mesh; "
+        "config key vio.backend.regularities).",
+    ),
     sequential: bool = typer.Option(
         False,
         "--sequential",
@@ -68,13 +74,17 @@ def vio(
     """Track stereo features, fuse them with the IMU in a fixed-lag smoother, write trajectories."""
     from chimera.cli.process import configure_process, release_free_memory
     from chimera.cli.progress import progress_bar
-    from chimera.errors import SolverError
+    from chimera.errors import ConfigError, SolverError
     from chimera.io.euroc import EurocDataset
     from chimera.system.runner import run_system
 
     cfg = _load_config(config)
     cfg.vio.init.method = init.value
-    mesher = mesh or mesh_per_keyframe
+    if regularities:
+        if cfg.vio.backend.mode != "structureless":
+            raise ConfigError("--regularities needs vio.backend.mode 'structureless'")
+        cfg.vio.backend.regularities = True
+    mesher = mesh or mesh_per_keyframe or cfg.vio.backend.regularities
     sc = cfg.system
     sc.mesher, sc.pose_graph, sc.loop_closure, sc.mapping = mesher, False, False, False
     if sequential:

@@ -12,10 +12,11 @@ Planes are ``n·x = d`` with unit ``n`` pointing to the side the camera saw them
 
 from __future__ import annotations
 
-from collections import defaultdict
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
 
 from chimera.mesher.config import PlaneConfig
 from chimera.mesher.mesher import Mesh3D
@@ -51,60 +52,52 @@ def _face_geometry(mesh: Mesh3D) -> tuple[np.ndarray, np.ndarray]:
     return normals, 0.5 * area2
 
 
-def _face_neighbours(faces: np.ndarray) -> list[list[int]]:
-    by_edge: dict[tuple[int, int], list[int]] = defaultdict(list)
-    for f, (a, b, c) in enumerate(faces.tolist()):
-        for e in ((a, b), (b, c), (a, c)):
-            by_edge[(min(e), max(e))].append(f)
-    nbrs: list[list[int]] = [[] for _ in range(len(faces))]
-    for fs in by_edge.values():
-        for f in fs:
-            nbrs[f].extend(g for g in fs if g != f)
-    return nbrs
+def _face_pairs(faces: np.ndarray) -> np.ndarray:
+    """(M, 2) pairs of faces that share an edge."""
+    F = len(faces)
+    edges = np.sort(faces[:, [0, 1, 1, 2, 0, 2]].reshape(-1, 2), axis=1)  # 3 per face
+    owner = np.repeat(np.arange(F), 3)
+    order = np.lexsort((edges[:, 1], edges[:, 0]))
+    e, o = edges[order], owner[order]
+    same = np.all(e[1:] == e[:-1], axis=1)  # consecutive equal edges: neighbouring faces
+    return np.c_[o[:-1][same], o[1:][same]]
 
 
 def _grow_regions(mesh: Mesh3D, c: PlaneConfig) -> list[np.ndarray]:
-    """Face index sets of edge-connected faces whose normals agree (largest faces seed first)."""
+    """Face index sets of edge-connected faces whose normals agree pairwise (the connected
+    components of the agreeing-neighbour graph; the RANSAC check then refuses regions that
+    bend slowly)."""
     normals, area = _face_geometry(mesh)
-    nbrs = _face_neighbours(mesh.faces)
+    pairs = _face_pairs(mesh.faces)
+    ok = area > 0
     cos_tol = np.cos(np.radians(c.max_normal_angle_deg))
-    region = np.full(len(mesh.faces), -1)
-    out = []
-    for seed in np.argsort(-area, kind="stable").tolist():
-        if region[seed] >= 0 or area[seed] <= 0:
-            continue
-        rid = len(out)
-        region[seed] = rid
-        members, frontier = [seed], [seed]
-        n_sum = normals[seed] * area[seed]
-        while frontier:
-            f = frontier.pop()
-            n_reg = n_sum / np.linalg.norm(n_sum)
-            for g in nbrs[f]:
-                if region[g] < 0 and area[g] > 0 and abs(normals[g] @ n_reg) >= cos_tol:
-                    region[g] = rid
-                    members.append(g)
-                    frontier.append(g)
-                    sgn = 1.0 if normals[g] @ n_reg >= 0 else -1.0
-                    n_sum = n_sum + sgn * normals[g] * area[g]
-        out.append(np.asarray(members))
-    return out
+    agree = np.abs(np.einsum("ij,ij->i", normals[pairs[:, 0]], normals[pairs[:, 1]])) >= cos_tol
+    pairs = pairs[agree & ok[pairs[:, 0]] & ok[pairs[:, 1]]]
+    F = len(mesh.faces)
+    graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(F, F))
+    _, label = connected_components(graph, directed=False)
+    label = np.where(ok, label, -1)
+    order = np.argsort(label, kind="stable")
+    label_sorted = label[order]
+    starts = np.flatnonzero(np.r_[True, label_sorted[1:] != label_sorted[:-1]])
+    groups = np.split(order, starts[1:])
+    return [g for g in groups if label[g[0]] >= 0]
 
 
 def _ransac(points: np.ndarray, c: PlaneConfig, rng: np.random.Generator) -> np.ndarray:
-    """Inlier mask of the best 3-point plane (the check that a region is one flat surface)."""
-    best = np.zeros(len(points), dtype=bool)
-    for _ in range(c.ransac_iterations):
-        a, b, e = points[rng.choice(len(points), 3, replace=False)]
-        n = np.cross(b - a, e - a)
-        norm = np.linalg.norm(n)
-        if norm < 1e-9:
-            continue
-        n /= norm
-        inl = np.abs((points - a) @ n) < c.inlier_distance_m
-        if inl.sum() > best.sum():
-            best = inl
-    return best
+    """Inlier mask of the best 3-point plane (the check that a region is one flat surface);
+    every hypothesis is scored at once."""
+    idx = np.argsort(rng.random((c.ransac_iterations, len(points))), axis=1)[:, :3]
+    a, b, e = points[idx[:, 0]], points[idx[:, 1]], points[idx[:, 2]]
+    n = np.cross(b - a, e - a)
+    norm = np.linalg.norm(n, axis=1)
+    ok = norm > 1e-9
+    if not ok.any():
+        return np.zeros(len(points), dtype=bool)
+    n = n[ok] / norm[ok, None]
+    dist = np.abs(points @ n.T - np.einsum("ij,ij->i", a[ok], n))  # (N, hypotheses)
+    inl = dist < c.inlier_distance_m
+    return inl[:, int(np.argmax(inl.sum(axis=0)))]
 
 
 def detect_planes(mesh: Mesh3D, config: PlaneConfig | None = None, seed: int = 0) -> list[PlaneFit]:
