@@ -1,0 +1,189 @@
+"""Regular VIO: the point-on-plane factor, the landmark error it must reduce on a planar room,
+the CLI's counters and plane-snapped mesh, and the default staying bit-identical."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import gtsam
+import numpy as np
+import pytest
+
+from chimera.errors import ConfigError
+
+ORACLE = Path("/work/oracle")
+
+
+def surface_distance(scene, points: np.ndarray) -> np.ndarray:
+    """Exact distance of (N, 3) points to the scene's surfaces: the room's shell and every
+    box's faces, from outside or from inside a solid (``Scene.distance_to_obstacles`` is signed
+    at the shell and 0 inside boxes)."""
+    p = np.asarray(points, dtype=float)
+    d = np.abs(np.minimum(p - scene.bounds_min, scene.bounds_max - p).min(axis=1))
+    for i in range(0, len(p), 2048):
+        q = p[i : i + 2048, None]
+        lo, hi = scene.box_min[None], scene.box_max[None]
+        gap = np.maximum(np.maximum(lo - q, q - hi), 0.0)
+        outside = np.sqrt((gap * gap).sum(axis=2))
+        inside = np.minimum(q - lo, hi - q).min(axis=2)
+        box = np.where(outside > 0, outside, np.abs(inside))
+        d[i : i + 2048] = np.minimum(d[i : i + 2048], box.min(axis=1))
+    return d
+
+
+def test_point_plane_factor_matches_numerical_jacobians() -> None:
+    from chimera.vio.regular_factors import plane_prior_factor, point_plane_factor
+
+    noise = gtsam.noiseModel.Isotropic.Sigma(1, 0.02)
+    n = np.array([0.3, -0.2, 0.93])
+    plane = gtsam.OrientedPlane3(gtsam.Unit3(n / np.linalg.norm(n)), 1.7)
+    p = np.array([0.4, 1.1, 2.5])
+    v = gtsam.Values()
+    v.insert(0, plane)
+    v.insert(1, p)
+    f = point_plane_factor(noise, 0, 1)
+    unit = n / np.linalg.norm(n)
+    assert f.unwhitenedError(v)[0] == pytest.approx(unit @ p - 1.7, abs=1e-12)
+    lin = f.linearize(v)
+    A, _ = lin.jacobian()
+    eps = 1e-6
+    num = np.zeros((1, 6))
+    for j in range(3):
+        dv = np.zeros(3)
+        dv[j] = eps
+        vp = gtsam.Values()
+        vp.insert(0, plane.retract(dv))
+        vp.insert(1, p)
+        num[0, j] = (f.unwhitenedError(vp)[0] - f.unwhitenedError(v)[0]) / eps
+        vq = gtsam.Values()
+        vq.insert(0, plane)
+        vq.insert(1, p + dv)
+        num[0, 3 + j] = (f.unwhitenedError(vq)[0] - f.unwhitenedError(v)[0]) / eps
+    np.testing.assert_allclose(A * 0.02, num, atol=1e-5)  # A is whitened by 1/sigma
+    prior = plane_prior_factor(gtsam.noiseModel.Isotropic.Sigma(3, 1.0), 0, plane)
+    assert np.abs(prior.unwhitenedError(v)).max() < 1e-12
+    moved = gtsam.Values()
+    moved.insert(0, plane.retract(np.array([0.01, -0.02, 0.05])))
+    np.testing.assert_allclose(prior.unwhitenedError(moved), [0.01, -0.02, 0.05], atol=2e-4)
+
+
+def test_regularities_need_the_structureless_mode() -> None:
+    from chimera.vio.config import BackendConfig
+
+    assert BackendConfig().regularities is False
+    with pytest.raises(ValueError, match="structureless"):
+        BackendConfig(mode="projection", regularities=True)
+
+
+def test_a_bad_regularities_config_is_one_line(tmp_path: Path) -> None:
+    cfg = tmp_path / "c.yaml"
+    cfg.write_text("backend:\n  mode: projection\n  regularities: true\n")
+    from chimera.config import load_section
+    from chimera.vio.config import VioConfig
+
+    with pytest.raises(ConfigError, match="structureless"):
+        load_section(VioConfig, cfg)
+
+
+@pytest.fixture(scope="module")
+def planar_room(tmp_path_factory) -> Path:
+    from chimera.datasets import generate
+
+    path = tmp_path_factory.mktemp("regular") / "room"
+    generate(path, scene="room", duration=6.0, seed=21, scale=0.5)
+    return path
+
+
+def _landmark_errors(root: Path, regularities: bool) -> tuple[np.ndarray, dict, float]:
+    """Every keyframe's live landmarks vs the true surfaces (ground-truth start: the VIO world
+    is the scene's frame), the backend counters, and the keyframe position RMSE."""
+    from chimera.datasets import make_scene
+    from chimera.io.euroc import EurocDataset
+    from chimera.vio.config import VioConfig
+    from chimera.vio.stereo_vio import StereoVio
+
+    meta = json.loads((root / "chimera_synth.json").read_text())
+    scene = make_scene(meta["scene"], meta["seed"])
+    ds = EurocDataset.open(root)
+    cfg = VioConfig()
+    cfg.init.method = "ground-truth"
+    cfg.backend.regularities = regularities
+    vio = StereoVio.from_dataset(ds, cfg)
+    gt = ds.ground_truth
+    assert gt is not None
+    errors, pos_err = [], []
+    for i in range(len(ds)):
+        s = vio.process(ds.frame(i))
+        if s.initialized and s.is_keyframe:
+            lm = vio.backend.landmarks(3)
+            if lm:
+                errors.append(surface_distance(scene, np.array(list(lm.values()))))
+            j = int(np.argmin(np.abs(gt.stamps_ns - s.stamp_ns)))
+            pos_err.append(np.linalg.norm(s.pose[:3, 3] - gt.positions[j]))
+    rmse = float(np.sqrt(np.mean(np.square(pos_err))))
+    return np.concatenate(errors), vio.backend.stats.as_dict(), rmse
+
+
+@pytest.mark.slow
+def test_regularities_reduce_the_landmark_error_in_a_planar_room(planar_room: Path) -> None:
+    off, stats_off, rmse_off = _landmark_errors(planar_room, False)
+    on, stats_on, rmse_on = _landmark_errors(planar_room, True)
+    assert "regularity" not in stats_off
+    reg = stats_on["regularity"]
+    assert reg["planes_detected"] >= 2 and reg["landmarks_constrained"] >= 50
+    assert stats_on["failures"] == 0
+    # measured (seed 21): median 2.9 cm -> 1.5 cm, mean 4.7 -> 3.2 cm
+    assert np.median(on) < 0.75 * np.median(off)
+    assert np.mean(on) < 0.9 * np.mean(off)
+    assert rmse_on < 1.2 * rmse_off + 0.002  # the trajectory is no worse
+
+
+@pytest.mark.slow
+def test_cli_reports_planes_and_writes_the_snapped_mesh(planar_room: Path, tmp_path: Path) -> None:
+    from chimera.io.ply import read_ply
+    from chimera.mesher.config import PlaneConfig
+    from chimera.mesher.mesher import Mesh3D
+    from chimera.mesher.planes import detect_planes
+
+    out = tmp_path / "vio"
+    r = subprocess.run(
+        [sys.executable, "-m", "chimera", "vio", str(planar_room), "--output-dir", str(out),
+         "--regularities", "--no-progress", "--sequential"],
+        capture_output=True, text=True, timeout=900,
+    )  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    reg = json.loads((out / "status.json").read_text())["backend"]["regularity"]
+    assert set(reg) >= {"planes_detected", "planes_active", "planes_merged"}
+    assert reg["planes_active"] >= 1 and reg["landmarks_constrained"] > 0
+    mesh = read_ply(out / "mesh_local.ply")  # --regularities implies the mesher
+    m = Mesh3D(np.arange(len(mesh.vertices)), np.asarray(mesh.vertices, float), mesh.faces)
+    # snapped vertices lie on their plane to round-off: a 0.1 mm tolerance still finds one
+    tight = PlaneConfig(inlier_distance_m=1e-4, min_inliers=10, min_inlier_ratio=0.3)
+    assert detect_planes(m, tight)
+
+
+def _sha(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not (ORACLE / "SHA").exists(), reason="no oracle run on this machine")
+def test_regularities_off_is_bit_identical_to_the_oracle(tmp_path: Path) -> None:
+    out = tmp_path / "vio"
+    r = subprocess.run(
+        [sys.executable, "-m", "chimera", "vio", str(ORACLE / "ds"), "--output-dir", str(out),
+         "--mesh", "--no-progress", "--sequential"],
+        capture_output=True, text=True, timeout=900,
+    )  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    expected = {}
+    for line in (ORACLE / "SHA").read_text().splitlines():
+        digest, name = line.split()
+        if name.startswith("vio/trajectory"):
+            expected[name.removeprefix("vio/")] = digest
+    assert len(expected) == 3
+    assert {name: _sha(out / name) for name in expected} == expected
