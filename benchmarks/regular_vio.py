@@ -60,9 +60,7 @@ def dataset(work: Path, case: str, duration: float, scale: float) -> Path | None
         imu = EXTRAS / "V1_02_medium_excerpt_40s" / "mav0" / "imu0" / "data.csv"
         if not (gt.exists() and imu.exists()):
             return None
-        generate(
-            out, parts[1], duration, int(parts[2]), scale=scale, motion_from=gt, imu_from=imu
-        )
+        generate(out, parts[1], duration, int(parts[2]), scale=scale, motion_from=gt, imu_from=imu)
     else:
         impair = load_impairments(parts[2]) if len(parts) > 2 else None
         generate(out, parts[0], duration, int(parts[1]), scale=scale, impairments=impair)

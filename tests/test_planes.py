@@ -87,12 +87,12 @@ def test_tracker_associates_merges_and_retires() -> None:
     (p0,) = tracker.planes.values()
     assert p0.normal @ ez > 0.999  # oriented toward the camera above the floor
     # the same floor seen again, shifted 2 cm: the same plane continues
-    b = Mesh3D(a.vertex_ids + 500, a.vertices + [0, 0, 0.02], a.faces)
+    b = Mesh3D(a.vertex_ids + 500, a.vertices + np.array([0, 0, 0.02]), a.faces)
     tracker.update(1, detect_planes(b), cam)
     assert list(tracker.planes) == [p0.plane_id] and abs(p0.d - 0.02) < 0.005
     assert tracker.counters.detected == 1
     # a plane 0.3 m above is new; then its estimate drops onto the floor and they merge
-    c = Mesh3D(a.vertex_ids + 900, a.vertices + [0, 0, 0.3], a.faces)
+    c = Mesh3D(a.vertex_ids + 900, a.vertices + np.array([0, 0, 0.3]), a.faces)
     tracker.update(2, detect_planes(c), cam)
     assert len(tracker.planes) == 2 and tracker.counters.detected == 2
     other = max(tracker.planes)

@@ -160,6 +160,7 @@ def test_cli_reports_planes_and_writes_the_snapped_mesh(planar_room: Path, tmp_p
     assert set(reg) >= {"planes_detected", "planes_active", "planes_merged"}
     assert reg["planes_active"] >= 1 and reg["landmarks_constrained"] > 0
     mesh = read_ply(out / "mesh_local.ply")  # --regularities implies the mesher
+    assert mesh.faces is not None
     m = Mesh3D(np.arange(len(mesh.vertices)), np.asarray(mesh.vertices, float), mesh.faces)
     # snapped vertices lie on their plane to round-off: a 0.1 mm tolerance still finds one
     tight = PlaneConfig(inlier_distance_m=1e-4, min_inliers=10, min_inlier_ratio=0.3)

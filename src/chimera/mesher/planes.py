@@ -122,9 +122,7 @@ def detect_planes(mesh: Mesh3D, config: PlaneConfig | None = None, seed: int = 0
             continue
         n, d = fit_plane(pts[inl])
         res = pts[inl] @ n - d
-        fits.append(
-            PlaneFit(n, d, mesh.vertex_ids[vidx[inl]], float(np.sqrt(np.mean(res**2))))
-        )
+        fits.append(PlaneFit(n, d, mesh.vertex_ids[vidx[inl]], float(np.sqrt(np.mean(res**2)))))
     return _merge_fits(fits, mesh, c)
 
 

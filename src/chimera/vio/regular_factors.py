@@ -271,16 +271,16 @@ class RegularFactors(SmartStereoFactors):
         )
         for pid, pv in list(self._plane_var.items()):
             if pid in self.tracker.planes and est.exists(P(pv)):
-                c = est.atOrientedPlane3(P(pv)).planeCoefficients()
-                self.tracker.set_estimate(pid, c[:3], float(c[3]))
+                coef = est.atOrientedPlane3(P(pv)).planeCoefficients()
+                self.tracker.set_estimate(pid, coef[:3], float(coef[3]))
             else:
                 del self._plane_var[pid]
         fits = detect_planes(mesh, self.rcfg.planes, seed=k)
         self.tracker.update(k, fits, T_wc[:3, 3], set(points))
         for older, younger in self.tracker.last_merges:
-            pv = self._plane_var.pop(younger, None)
-            if pv is not None and older not in self._plane_var:
-                self._plane_var[older] = pv  # the younger variable carries on for both
+            moved = self._plane_var.pop(younger, None)
+            if moved is not None and older not in self._plane_var:
+                self._plane_var[older] = moved  # the younger variable carries on for both
         c = self.tracker.counters
         self._live_planes = {j for j in self._live_planes if est.exists(P(j))}
         active = len(self._live_planes)

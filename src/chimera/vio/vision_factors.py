@@ -158,7 +158,9 @@ class VisionFactors(ABC):
             if tr is not None and pos < len(new_idx):
                 tr.slot = int(new_idx[pos])
 
-    def observe_structure(self, k: int, kf: Observations, window: Mapping[int, Pose]) -> None:
+    def observe_structure(  # noqa: B027 (a hook: only Regular VIO looks at the structure)
+        self, k: int, kf: Observations, window: Mapping[int, Pose]
+    ) -> None:
         """After keyframe ``k``'s estimate: look at the scene structure (Regular VIO only)."""
 
     @abstractmethod
