@@ -15,7 +15,7 @@ Columns: keyframe ATE after SE(3) alignment (the baseline is regularities off), 
 error (median distance of every keyframe's live landmarks, moved by the same alignment, to the
 dataset's ground-truth surface points ``semantics/gt_labeled_points.npz``, which lie on a 2 cm
 grid: the distances carry up to ~1.4 cm of grid quantization in both columns), the planes and
-constrained landmarks, and the backend's mean time per keyframe, on over off (relative only: the
+constrained landmarks, and the backend's mean time per keyframe off and on (relative only: the
 machine is shared).
 """
 
@@ -25,6 +25,7 @@ import argparse
 import json
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -35,7 +36,8 @@ from chimera.eval import ate
 from chimera.io.euroc import EurocDataset
 from chimera.io.gt_points import read_gt_points
 from chimera.vio.config import VioConfig
-from chimera.vio.stereo_vio import StereoVio
+from chimera.vio.regular_factors import RegularFactors
+from chimera.vio.stereo_vio import State, StereoVio
 
 EXTRAS = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "euroc_extras"
 DEFAULT_CASES = [
@@ -67,14 +69,39 @@ def dataset(work: Path, case: str, duration: float, scale: float) -> Path | None
     return out
 
 
+def _time_structure(vio: StereoVio) -> list[float]:
+    """CPU ms of each keyframe's plane step (mesh, detection, tracking), if regularities are on."""
+    vision = vio.backend._vision
+    out: list[float] = []
+    if not isinstance(vision, RegularFactors):
+        return out
+    step = vision.observe_structure
+
+    def timed(*args: Any) -> None:
+        t0 = time.thread_time()
+        step(*args)
+        out.append((time.thread_time() - t0) * 1e3)
+
+    vision.observe_structure = timed  # type: ignore[method-assign,assignment]
+    return out
+
+
 def run(root: Path, regularities: bool, tree: cKDTree) -> dict[str, float]:
     ds = EurocDataset.open(root)
     cfg = VioConfig()
     cfg.backend.regularities = regularities
     vio = StereoVio.from_dataset(ds, cfg)
     stamps, poses, clouds = [], [], []
+    cpu_ms: list[float] = []  # backend step, this thread's CPU time (other processes excluded)
+    structure_ms = _time_structure(vio)
     for i in range(len(ds)):
-        s = vio.process(ds.frame(i))
+        job = vio.track(ds.frame(i))
+        if isinstance(job, State):
+            s = job
+        else:
+            t0 = time.thread_time()
+            s = vio.estimate(job)
+            cpu_ms.append((time.thread_time() - t0) * 1e3)
         if s.initialized and s.is_keyframe:
             stamps.append(s.stamp_ns * 1e-9)
             poses.append(s.pose)
@@ -93,7 +120,8 @@ def run(root: Path, regularities: bool, tree: cKDTree) -> dict[str, float]:
         "ate_rmse_m": float(np.sqrt(np.mean(err.errors**2))),
         "landmark_median_m": float(np.median(dist)),
         "landmark_mean_m": float(np.mean(dist)),
-        "backend_ms": float(np.mean(vio.backend_ms)),
+        "backend_cpu_ms": float(np.mean(cpu_ms)),
+        "structure_cpu_ms": float(np.mean(structure_ms)) if structure_ms else 0.0,
         "planes": int(reg.get("planes_detected", 0)),
         "constrained": int(reg.get("landmarks_constrained", 0)),
         "failures": int(vio.backend.stats.failures),
@@ -112,14 +140,14 @@ def main() -> None:
     rows = {}
     print(
         "| case | ATE off [cm] | ATE on [cm] | landmarks off [cm] | landmarks on [cm] "
-        "| planes | constrained | backend on/off |"
+        "| planes | constrained | backend CPU ms/KF off → on | of which planes |"
     )
-    print("|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|")
     for case in a.cases:
         t0 = time.perf_counter()
         root = dataset(a.work, case, a.duration, a.scale)
         if root is None:
-            print(f"| {case} | skipped: ../shared/data/euroc_extras absent | | | | | | |")
+            print(f"| {case} | skipped: ../shared/data/euroc_extras absent | | | | | | | |")
             continue
         tree = cKDTree(read_gt_points(root / "semantics" / "gt_labeled_points.npz")[0])
         off, on = run(root, False, tree), run(root, True, tree)
@@ -128,7 +156,8 @@ def main() -> None:
             f"| {case} | {off['ate_rmse_m'] * 100:.2f} | {on['ate_rmse_m'] * 100:.2f} "
             f"| {off['landmark_median_m'] * 100:.2f} | {on['landmark_median_m'] * 100:.2f} "
             f"| {on['planes']} | {on['constrained']} "
-            f"| {on['backend_ms'] / max(off['backend_ms'], 1e-9):.2f}x |",
+            f"| {off['backend_cpu_ms']:.1f} → {on['backend_cpu_ms']:.1f} "
+            f"| {on['structure_cpu_ms']:.1f} |",
             flush=True,
         )
     if a.json is not None:
