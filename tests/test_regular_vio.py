@@ -136,7 +136,7 @@ def test_regularities_reduce_the_landmark_error_in_a_planar_room(planar_room: Pa
     reg = stats_on["regularity"]
     assert reg["planes_detected"] >= 2 and reg["landmarks_constrained"] >= 50
     assert stats_on["failures"] == 0
-    # measured (seed 21): median 2.9 cm -> 1.5 cm, mean 4.7 -> 3.2 cm
+    # measured (seed 21): median 3.2 -> 1.7 cm, mean 5.0 -> 3.4 cm; keyframe RMSE 0.77 -> 0.74 cm
     assert np.median(on) < 0.75 * np.median(off)
     assert np.mean(on) < 0.9 * np.mean(off)
     assert rmse_on < 1.2 * rmse_off + 0.002  # the trajectory is no worse
