@@ -14,6 +14,7 @@ import numpy as np
 from chimera.errors import DataError
 from chimera.io.limits import LIMITS, MAX_ABS_VALUE, shorten
 from chimera.io.safe_open import read_text
+from chimera.io.tokens import data_lines, to_float
 
 
 @dataclass(frozen=True)
@@ -30,13 +31,9 @@ class CsvTable:
 
 
 def _split_rows(path: Path, ncols: tuple[int, ...], what: str) -> tuple[list[list[str]], list[int]]:
-    text = read_text(path)
     rows: list[list[str]] = []
     line_numbers: list[int] = []
-    for lineno, raw in enumerate(text.splitlines(), start=1):
-        line = raw.strip()
-        if not line or line.startswith("#"):
-            continue
+    for lineno, line in data_lines(read_text(path)):
         parts = [p.strip() for p in line.split(",")]
         if not rows and not parts[0][:1].isdigit() and parts[0].lower().startswith("timestamp"):
             continue  # a header line written without the leading '#'
@@ -95,16 +92,8 @@ def read_numeric_csv(path: str | Path, ncols: int | tuple[int, ...], what: str) 
             f"{len(rows[i])} columns, but line {line_numbers[0]} has {first}", path, line_numbers[i]
         )
     stamps = _parse_stamps(path, rows, line_numbers)
-    try:
-        values = np.array([r[1:] for r in rows]).astype(np.float64)
-    except ValueError:
-        for r, lineno in zip(rows, line_numbers, strict=True):
-            for v in r[1:]:
-                try:
-                    float(v)
-                except ValueError:
-                    raise DataError(f"not a number: {shorten(v)!r}", path, lineno) from None
-        raise DataError("values that cannot be parsed as numbers", path) from None
+    values = to_float(path, [r[1:] for r in rows], line_numbers)
+    values = values.reshape(len(rows), len(rows[0]) - 1)
     finite = np.isfinite(values).all(axis=1)
     if not finite.all():
         i = int(np.flatnonzero(~finite)[0])

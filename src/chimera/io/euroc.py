@@ -34,6 +34,7 @@ from chimera.io.sensor_yaml import (
     read_camera_yaml,
     read_imu_yaml,
 )
+from chimera.io.tokens import data_lines
 
 __all__ = [
     "CameraCalibration",
@@ -148,10 +149,7 @@ def read_labels_csv(path: str | Path) -> LabelTable:
     ids: list[int] = []
     names: list[str] = []
     colors: list[list[int]] = []
-    for lineno, raw in enumerate(read_text(path).splitlines(), start=1):
-        line = raw.strip()
-        if not line or line.startswith("#"):
-            continue
+    for lineno, line in data_lines(read_text(path)):
         parts = [p.strip() for p in line.split(",")]
         if len(parts) != 5:
             raise DataError(

@@ -27,6 +27,7 @@ from chimera.errors import DataError
 from chimera.io.atomic import atomic_open
 from chimera.io.limits import MAX_ABS_VALUE, shorten
 from chimera.io.safe_open import read_text
+from chimera.io.tokens import to_float
 
 _VERTEX = {2: "VERTEX_SE2", 3: "VERTEX_SE3:QUAT"}
 _EDGE = {2: "EDGE_SE2", 3: "EDGE_SE3:QUAT"}
@@ -97,16 +98,8 @@ def _numbers(rows: list[list[str]], lines: list[int], tag: str, path: Path) -> n
     for toks, ln in zip(rows, lines, strict=True):
         if len(toks) != want:
             raise DataError(f"{tag} needs {want} values after the tag, found {len(toks)}", path, ln)
-    try:
-        arr = np.array(rows, dtype=float).reshape(len(rows), want)
-    except ValueError:
-        for toks, ln in zip(rows, lines, strict=True):
-            for tok in toks:
-                try:
-                    float(tok)
-                except ValueError:
-                    raise DataError(f"{tag}: {shorten(tok)!r} is not a number", path, ln) from None
-        raise DataError("values that cannot be parsed as numbers", path) from None
+    arr = to_float(path, rows, lines, lambda tok: f"{tag}: {shorten(tok)!r} is not a number")
+    arr = arr.reshape(len(rows), want)
     finite = np.isfinite(arr).all(axis=1)
     if not finite.all():
         raise DataError(f"{tag}: non-finite value", path, lines[int(np.argmin(finite))])

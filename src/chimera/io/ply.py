@@ -18,6 +18,7 @@ from chimera.errors import DataError
 from chimera.io.atomic import atomic_open
 from chimera.io.limits import LIMITS, MAX_ABS_VALUE, shorten
 from chimera.io.safe_open import check_line_lengths, read_bytes
+from chimera.io.tokens import to_float
 
 #: PLY scalar type names (both spellings) → numpy type codes (endianness added later).
 PLY_TYPES = {
@@ -279,7 +280,7 @@ def _read_ascii(
         for tok, ln in zip(rows, line_numbers, strict=True):
             if len(tok) != n:
                 raise DataError(f"expected {n} values for '{el.name}', got {len(tok)}", path, ln)
-        table = _to_float(path, rows, line_numbers).reshape(el.count, n)
+        table = to_float(path, rows, line_numbers).reshape(el.count, n)
         for j, p in enumerate(el.properties):
             out[p.name] = _ascii_cast(table[:, j], p.dtype)
         return out, pos
@@ -289,7 +290,7 @@ def _read_ascii(
     lists: dict[str, list[np.ndarray]] = {p.name: [] for p in el.properties if p.count_dtype}
     scalars: dict[str, list[float]] = {p.name: [] for p in el.properties if not p.count_dtype}
     for tok, ln in zip(rows, line_numbers, strict=True):
-        vals = _to_float(path, [tok], [ln])
+        vals = to_float(path, [tok], [ln])
         i = 0
         for p in el.properties:
             if i >= len(vals):
@@ -318,7 +319,7 @@ def _ascii_fixed_lists(
     """Vectorized path when every row has the first row's list lengths (all-triangle meshes)."""
     if not rows or len({len(r) for r in rows}) != 1:
         return None
-    first = _to_float(path, rows[:1], line_numbers[:1])
+    first = to_float(path, rows[:1], line_numbers[:1])
     layout: list[tuple[_Property, int, int]] = []  # property, column, list length (-1: scalar)
     col = 0
     for p in el.properties:
@@ -331,7 +332,7 @@ def _ascii_fixed_lists(
         col += 1 + max(n, 0)
     if col != len(first):
         return None
-    table = _to_float(path, rows, line_numbers).reshape(len(rows), -1)
+    table = to_float(path, rows, line_numbers).reshape(len(rows), -1)
     out: _Rows = {}
     for p, c, n in layout:
         if n < 0:
@@ -341,19 +342,6 @@ def _ascii_fixed_lists(
         else:
             out[p.name] = table[:, c + 1 : c + 1 + n].astype(p.dtype)
     return out
-
-
-def _to_float(path: Path, rows: list[list[str]], line_numbers: list[int]) -> np.ndarray:
-    try:
-        return np.array([v for r in rows for v in r]).astype(np.float64)
-    except ValueError:
-        for r, ln in zip(rows, line_numbers, strict=True):
-            for v in r:
-                try:
-                    float(v)
-                except ValueError:
-                    raise DataError(f"not a number: {shorten(v)!r}", path, ln) from None
-        raise DataError("values that cannot be parsed as numbers", path) from None
 
 
 def _ascii_cast(values: np.ndarray, code: str) -> np.ndarray:

@@ -12,6 +12,7 @@ from chimera.errors import DataError
 from chimera.io.atomic import atomic_open
 from chimera.io.limits import MAX_ABS_VALUE, shorten
 from chimera.io.safe_open import read_text
+from chimera.io.tokens import data_lines
 
 
 def read_tum(path: str | Path, skip_duplicate_stamps: bool = False) -> Trajectory:
@@ -21,13 +22,9 @@ def read_tum(path: str | Path, skip_duplicate_stamps: bool = False) -> Trajector
     ``skip_duplicate_stamps`` keeps the first pose of each repeated stamp instead of failing.
     """
     path = Path(path)
-    text = read_text(path)
     rows: list[list[float]] = []
     lines: list[int] = []
-    for lineno, raw in enumerate(text.splitlines(), start=1):
-        line = raw.strip()
-        if not line or line.startswith("#"):
-            continue
+    for lineno, line in data_lines(read_text(path)):
         parts = line.replace(",", " ").split()
         if len(parts) != 8:
             raise DataError(
