@@ -3,10 +3,8 @@
 from chimera.core.pose_graph import PoseGraph
 from chimera.core.trajectory import Trajectory
 from chimera.io.euroc import (
-    CameraCalibration,
     EurocDataset,
     GroundTruth,
-    ImuCalibration,
     LabelTable,
     StereoFrame,
     read_euroc_ground_truth,
@@ -15,7 +13,12 @@ from chimera.io.euroc import (
 )
 from chimera.io.g2o import read_g2o, write_g2o
 from chimera.io.ply import PlyData, read_ply, write_ply
-from chimera.io.sensor_yaml import read_camera_yaml, read_imu_yaml
+from chimera.io.sensor_yaml import (
+    CameraCalibration,
+    ImuCalibration,
+    read_camera_yaml,
+    read_imu_yaml,
+)
 from chimera.io.tum import read_tum, write_tum
 
 __all__ = [

@@ -36,18 +36,6 @@ from chimera.io.sensor_yaml import (
 )
 from chimera.io.tokens import data_lines
 
-__all__ = [
-    "CameraCalibration",
-    "EurocDataset",
-    "GroundTruth",
-    "ImuCalibration",
-    "LabelTable",
-    "StereoFrame",
-    "read_euroc_ground_truth",
-    "read_euroc_imu",
-    "read_labels_csv",
-]
-
 _T = TypeVar("_T")
 
 GT_FOLDER = "state_groundtruth_estimate0"
