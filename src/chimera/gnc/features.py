@@ -109,18 +109,15 @@ def _bin_angle(x: float) -> int:
 
 
 @njit(cache=True, nogil=True)
-def _spfh_kernel(points: np.ndarray, normals: np.ndarray, idx: np.ndarray) -> np.ndarray:
-    """SPFH of every point against its own neighbours (column 0 of ``idx`` is the point)."""
+def _spfh_kernel(
+    points: np.ndarray, normals: np.ndarray, idx: np.ndarray, counts: np.ndarray
+) -> np.ndarray:
+    """SPFH of every point against its own neighbours (column 0 of ``idx`` is the point; rows
+    with ``counts`` <= 1, the point alone, stay zero)."""
     n, kmax = idx.shape
     out = np.zeros((n, FPFH_DIM))
-    for i in range(n):
-        k_count = 0
-        for k in range(kmax):
-            if idx[i, k] >= 0:
-                k_count += 1
-        if k_count <= 1:
-            continue
-        incr = 100.0 / (k_count - 1)
+    for i in np.flatnonzero(counts > 1):
+        incr = 100.0 / (counts[i] - 1)
         p1 = points[i]
         n1 = normals[i]
         for k in range(1, kmax):
@@ -165,16 +162,12 @@ def _spfh_kernel(points: np.ndarray, normals: np.ndarray, idx: np.ndarray) -> np
 
 
 @njit(cache=True, nogil=True)
-def _fpfh_kernel(spfh: np.ndarray, idx: np.ndarray, d2: np.ndarray) -> np.ndarray:
+def _fpfh_kernel(
+    spfh: np.ndarray, idx: np.ndarray, d2: np.ndarray, counts: np.ndarray
+) -> np.ndarray:
     n, kmax = idx.shape
     out = np.zeros((n, FPFH_DIM))
-    for i in range(n):
-        k_count = 0
-        for k in range(kmax):
-            if idx[i, k] >= 0:
-                k_count += 1
-        if k_count <= 1:
-            continue
+    for i in np.flatnonzero(counts > 1):
         sums = np.zeros(3)
         for k in range(1, kmax):
             j = idx[i, k]
@@ -201,4 +194,5 @@ def fpfh(points: np.ndarray, normals: np.ndarray, radius: float, max_nn: int = 1
     if len(p) == 0:
         return np.zeros((0, FPFH_DIM))
     idx, d2 = hybrid_neighbours(p, radius, max_nn)
-    return _fpfh_kernel(_spfh_kernel(p, nr, idx), idx, d2)
+    counts = (idx >= 0).sum(axis=1)  # neighbours per point, itself included
+    return _fpfh_kernel(_spfh_kernel(p, nr, idx, counts), idx, d2, counts)
