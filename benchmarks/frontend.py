@@ -74,22 +74,10 @@ class Rendered:
 
     def true_disparity(self, k: int, pts_rect: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Ground-truth disparity at rectified-left points, and which lie on smooth depth."""
-        rig, depth = self.rig, self.depth[k]
-        raw = rig.unrectify_points_left(pts_rect)
-        xi = np.clip(np.rint(raw).astype(int), 1, [rig.width - 2, rig.height - 2])
-        nb = np.stack(
-            [depth[xi[:, 1] + dy, xi[:, 0] + dx] for dy in (-1, 0, 1) for dx in (-1, 0, 1)]
-        )
-        smooth = (nb.min(0) > 0) & (np.ptp(nb, axis=0) < 0.02 * nb.mean(0))
-        rays = cv2.undistortPoints(raw.reshape(-1, 1, 2), rig.K_left, rig.dist_left).reshape(-1, 2)
-        z_raw = cv2.remap(
-            depth,
-            raw[:, 0].astype(np.float32)[None],
-            raw[:, 1].astype(np.float32)[None],
-            cv2.INTER_LINEAR,
-        )[0]
-        z_rect = (np.column_stack([rays, np.ones(len(rays))]) * z_raw[:, None]) @ rig.R1[2]
-        return rig.fx_baseline / z_rect, smooth
+        from chimera.datasets.depth_truth import rectified_depth
+
+        z_rect, smooth = rectified_depth(self.rig, self.depth[k], pts_rect)
+        return self.rig.fx_baseline / z_rect, smooth
 
 
 # ---------------------------------------------------------------------------- stereo matching

@@ -140,6 +140,7 @@ def test_against_rendered_depth() -> None:
     distortion) vs its depth map: sub-pixel disparity, few invalid, no gross errors."""
     renderer = pytest.importorskip("chimera.datasets.renderer")
     from chimera.datasets.camera_model import EUROC_CAM0, EUROC_CAM1
+    from chimera.datasets.depth_truth import rectified_depth
     from chimera.datasets.scene import make_scene
     from chimera.datasets.trajectory import make_trajectory
     from chimera.io.sensor_yaml import CameraCalibration
@@ -165,18 +166,7 @@ def test_against_rendered_depth() -> None:
         L, R, pts, min_disparity=rig.fx_baseline / 15, max_disparity=rig.fx_baseline / 0.3
     )
     # Ground-truth disparity: rendered depth at the raw pixel, rotated into the rectified frame.
-    raw = rig.unrectify_points_left(pts)
-    xi = np.clip(np.rint(raw).astype(int), 1, [rig.width - 2, rig.height - 2])
-    nbhd = np.stack([depth[xi[:, 1] + dy, xi[:, 0] + dx] for dy in (-1, 0, 1) for dx in (-1, 0, 1)])
-    smooth = (nbhd.min(0) > 0) & (np.ptp(nbhd, axis=0) < 0.02 * nbhd.mean(0))
-    rays = cv2.undistortPoints(raw.reshape(-1, 1, 2), rig.K_left, rig.dist_left).reshape(-1, 2)
-    z_raw = cv2.remap(
-        depth,
-        raw[:, 0].astype(np.float32)[None],
-        raw[:, 1].astype(np.float32)[None],
-        cv2.INTER_LINEAR,
-    )[0]
-    z_rect = (np.column_stack([rays, np.ones(len(rays))]) * z_raw[:, None]) @ rig.R1[2]
+    z_rect, smooth = rectified_depth(rig, depth, pts)
     err = (pts[:, 0] - uR) - rig.fx_baseline / z_rect
     valid = status == StereoStatus.VALID
     assert valid[smooth].mean() > 0.9
