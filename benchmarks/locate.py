@@ -62,13 +62,12 @@ def o3d_cloud(o3d, c: DescribedCloud):
     return pc, f
 
 
-def o3d_ransac_corr(o3d, src, dst, corr, thr):
+def _o3d_ransac(o3d, thr, run):
+    """Open3D's RANSAC with one set of options; ``run(reg, *options)`` picks the variant."""
     reg = o3d.pipelines.registration
     tic = time.perf_counter()
-    res = reg.registration_ransac_based_on_correspondence(
-        src,
-        dst,
-        o3d.utility.Vector2iVector(corr),
+    res = run(
+        reg,
         thr,
         reg.TransformationEstimationPointToPoint(False),
         3,
@@ -80,28 +79,26 @@ def o3d_ransac_corr(o3d, src, dst, corr, thr):
     )
     T = np.asarray(res.transformation)
     return T[:3, :3], T[:3, 3], time.perf_counter() - tic, res
+
+
+def o3d_ransac_corr(o3d, src, dst, corr, thr):
+    return _o3d_ransac(
+        o3d,
+        thr,
+        lambda reg, *options: reg.registration_ransac_based_on_correspondence(
+            src, dst, o3d.utility.Vector2iVector(corr), *options
+        ),
+    )
 
 
 def o3d_ransac_feat(o3d, src, dst, fs, fd, thr):
-    reg = o3d.pipelines.registration
-    tic = time.perf_counter()
-    res = reg.registration_ransac_based_on_feature_matching(
-        src,
-        dst,
-        fs,
-        fd,
-        True,
+    return _o3d_ransac(
+        o3d,
         thr,
-        reg.TransformationEstimationPointToPoint(False),
-        3,
-        [
-            reg.CorrespondenceCheckerBasedOnEdgeLength(0.9),
-            reg.CorrespondenceCheckerBasedOnDistance(thr),
-        ],
-        reg.RANSACConvergenceCriteria(100000, 0.999),
+        lambda reg, *options: reg.registration_ransac_based_on_feature_matching(
+            src, dst, fs, fd, True, *options
+        ),
     )
-    T = np.asarray(res.transformation)
-    return T[:3, :3], T[:3, 3], time.perf_counter() - tic, res
 
 
 def bunny_scene(bunny, rng, v):
