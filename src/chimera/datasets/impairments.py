@@ -22,11 +22,9 @@ from chimera.config import Section, format_validation_error, load_yaml
 from chimera.core.geometry import so3_exp
 from chimera.datasets.camera_model import CameraModel, ImuModel
 from chimera.datasets.scene import Scene
-from chimera.datasets.texture import mix64
+from chimera.datasets.texture import noise_key, pixel_noise
 from chimera.errors import ConfigError
 
-_GOLDEN = np.uint64(0x9E3779B97F4A7C15)
-_LOW16 = np.uint64(0xFFFF)
 _REFERENCE_WIDTH = 752.0
 
 
@@ -306,19 +304,12 @@ def sensor_expose(radiance, scale, read_sigma, shot_gain, seed, gray):
     """gray = quantize(s + n), s = radiance x scale (gain x vignetting), n ~ N(0, read² + k·s):
     hashed near-Gaussian noise (Irwin-Hall of four uniforms), a pure function of (seed, pixel)."""
     h, w = radiance.shape
-    key = mix64(seed ^ _GOLDEN)
+    key = noise_key(seed)
     for r in prange(h):
         for c in range(w):
             s = radiance[r, c] * scale[r, c]
             sigma = math.sqrt(read_sigma * read_sigma + shot_gain * max(s, 0.0))
-            x = mix64(key + np.uint64(r * w + c) * _GOLDEN)
-            u = (
-                float(x & _LOW16)
-                + float((x >> np.uint64(16)) & _LOW16)
-                + float((x >> np.uint64(32)) & _LOW16)
-                + float(x >> np.uint64(48))
-            )
-            v = s + sigma * (u / 65536.0 - 2.0) * 1.7320508075688772
+            v = s + pixel_noise(key, r * w + c, sigma)
             gray[r, c] = np.uint8(min(max(math.floor(v + 0.5), 0.0), 255.0))
 
 

@@ -18,12 +18,10 @@ from numba import njit, parallel_chunksize, prange
 
 from chimera.datasets.camera_model import CameraModel
 from chimera.datasets.scene import Scene
-from chimera.datasets.texture import mix64, surface_value
+from chimera.datasets.texture import noise_key, pixel_noise, surface_value
 
 _EPS = 1e-12
 _INF = 1e30
-_GOLDEN = np.uint64(0x9E3779B97F4A7C15)
-_LOW16 = np.uint64(0xFFFF)
 
 
 @dataclass(frozen=True)
@@ -102,19 +100,18 @@ def render_raw(
             table.footprint,
             np.ascontiguousarray(T[:3, :3]),
             origin.copy(),
-            scene.bounds_min,
-            scene.bounds_max,
-            scene.box_min,
-            scene.box_max,
-            scene.grid_origin,
-            scene.grid_cell,
-            scene.grid_dims,
-            scene.cell_start,
-            scene.cell_items,
-            scene.face_label,
-            scene.face_seed,
-            scene.face_surface,
-            scene.face_layers,
+            (
+                scene.bounds_min,
+                scene.bounds_max,
+                scene.box_min,
+                scene.box_max,
+                scene.grid_origin,
+                scene.grid_cell,
+                scene.grid_dims,
+                scene.cell_start,
+                scene.cell_items,
+            ),
+            (scene.face_label, scene.face_seed, scene.face_surface, scene.face_layers),
             radiance,
             depth,
             labels,
@@ -138,6 +135,16 @@ def _boundary(o: float, origin: float, cell: float, i: int, step: int, inv: floa
 
 
 @njit(cache=True, inline="always")
+def _advance(c: int, step: int, n: int, t_next: float, best_t: float, t_exit: float) -> int:
+    """Cell index after crossing the boundary at ``t_next``, or -1 where the walk ends: a hit
+    nearer than that boundary, the shell reached first, or the grid left."""
+    if best_t <= t_next or t_next >= t_exit:
+        return -1
+    c += step
+    return c if 0 <= c < n else -1
+
+
+@njit(cache=True, inline="always")
 def _sign(x: float) -> int:
     return 1 if x > _EPS else (-1 if x < -_EPS else 0)
 
@@ -148,28 +155,14 @@ def _inverse(x: float) -> float:
 
 
 @njit(cache=True, inline="always")
-def _cast(
-    ox,
-    oy,
-    oz,
-    dx,
-    dy,
-    dz,
-    bmin,
-    bmax,
-    box_min,
-    box_max,
-    origin,
-    cell,
-    dims,
-    cell_start,
-    cell_items,
-):
+def _cast(ox, oy, oz, dx, dy, dz, grid):
     """Nearest hit (t, face) of the ray o + t d; the shell guarantees a hit from inside.
 
     Amanatides-Woo grid walk, written with scalars so that numba keeps the state in registers
-    (twice as fast as the same walk over small state arrays).
+    (twice as fast as the same walk over small state arrays). ``grid`` holds the scene's shell,
+    boxes and cell lists, packed once by :func:`render_raw`.
     """
+    bmin, bmax, box_min, box_max, origin, cell, dims, cell_start, cell_items = grid
     ix, iy, iz = _inverse(dx), _inverse(dy), _inverse(dz)
     sx, sy, sz = _sign(dx), _sign(dy), _sign(dz)
     # Exit through the shell: the farthest any hit can be.
@@ -215,24 +208,18 @@ def _cast(
                 else:
                     best_f = 6 + 6 * b + (4 if sz > 0 else 5)
         if tnx <= tny and tnx <= tnz:
-            if best_t <= tnx or tnx >= t_exit:
-                break
-            cx += sx
-            if cx < 0 or cx >= nx:
+            cx = _advance(cx, sx, nx, tnx, best_t, t_exit)
+            if cx < 0:
                 break
             tnx += dtx
         elif tny <= tnz:
-            if best_t <= tny or tny >= t_exit:
-                break
-            cy += sy
-            if cy < 0 or cy >= ny:
+            cy = _advance(cy, sy, ny, tny, best_t, t_exit)
+            if cy < 0:
                 break
             tny += dty
         else:
-            if best_t <= tnz or tnz >= t_exit:
-                break
-            cz += sz
-            if cz < 0 or cz >= nz:
+            cz = _advance(cz, sz, nz, tnz, best_t, t_exit)
+            if cz < 0:
                 break
             tnz += dtz
     return best_t, best_f
@@ -240,28 +227,8 @@ def _cast(
 
 # fastmath: ~13% faster, and safe here: no NaN or inf ever occurs (1e30 stands for infinity).
 @njit(parallel=True, cache=True, nogil=True, fastmath=True)
-def _render_kernel(
-    rays,
-    footprint,
-    R,
-    o,
-    bmin,
-    bmax,
-    box_min,
-    box_max,
-    origin,
-    cell,
-    dims,
-    cell_start,
-    cell_items,
-    face_label,
-    face_seed,
-    face_surface,
-    face_layers,
-    radiance,
-    depth,
-    labels,
-):
+def _render_kernel(rays, footprint, R, o, grid, faces, radiance, depth, labels):
+    face_label, face_seed, face_surface, face_layers = faces
     h, w = footprint.shape
     for r in prange(h):
         for col in range(w):
@@ -270,23 +237,7 @@ def _render_kernel(
             d0 = R[0, 0] * x + R[0, 1] * y + R[0, 2]
             d1 = R[1, 0] * x + R[1, 1] * y + R[1, 2]
             d2 = R[2, 0] * x + R[2, 1] * y + R[2, 2]
-            t, f = _cast(
-                o[0],
-                o[1],
-                o[2],
-                d0,
-                d1,
-                d2,
-                bmin,
-                bmax,
-                box_min,
-                box_max,
-                origin,
-                cell,
-                dims,
-                cell_start,
-                cell_items,
-            )
+            t, f = _cast(o[0], o[1], o[2], d0, d1, d2, grid)
             if f < 0:
                 radiance[r, col] = 0.0
                 depth[r, col] = 0.0
@@ -318,17 +269,10 @@ def _expose(radiance, sigma, seed, gray):
     """Add hashed zero-mean, unit-variance sensor noise (Irwin-Hall of four uniforms) x sigma,
     then quantize to 8 bits. A pure function of (seed, pixel), so frames are reproducible."""
     h, w = radiance.shape
-    key = mix64(seed ^ _GOLDEN)
+    key = noise_key(seed)
     for r in prange(h):
         for c in range(w):
             v = radiance[r, c]
             if sigma > 0.0:
-                x = mix64(key + np.uint64(r * w + c) * _GOLDEN)
-                u = (
-                    float(x & _LOW16)
-                    + float((x >> np.uint64(16)) & _LOW16)
-                    + float((x >> np.uint64(32)) & _LOW16)
-                    + float(x >> np.uint64(48))
-                )
-                v += sigma * (u / 65536.0 - 2.0) * 1.7320508075688772
+                v += pixel_noise(key, r * w + c, sigma)
             gray[r, c] = np.uint8(min(max(math.floor(v + 0.5), 0.0), 255.0))

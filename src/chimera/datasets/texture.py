@@ -45,6 +45,7 @@ _S31 = np.uint64(31)
 _S11 = np.uint64(11)
 _CELL_OFFSET = 1 << 24  # keeps hashed cell indices non-negative
 _INV53 = 1.0 / 9007199254740992.0
+_LOW16 = np.uint64(0xFFFF)
 
 
 @njit(cache=True, inline="always")
@@ -53,6 +54,26 @@ def mix64(x: np.uint64) -> np.uint64:
     x = (x ^ (x >> _S30)) * _M1
     x = (x ^ (x >> _S27)) * _M2
     return x ^ (x >> _S31)
+
+
+@njit(cache=True, inline="always")
+def noise_key(seed: np.uint64) -> np.uint64:
+    """Per-frame key of :func:`pixel_noise` from the frame's noise seed."""
+    return mix64(seed ^ _GOLDEN)
+
+
+@njit(cache=True, inline="always")
+def pixel_noise(key: np.uint64, index: int, sigma: float) -> float:
+    """``sigma`` x hashed zero-mean, unit-variance noise (Irwin-Hall of four 16-bit uniforms) of
+    pixel ``index``: a pure function of (key, pixel), so frames are reproducible."""
+    x = mix64(key + np.uint64(index) * _GOLDEN)
+    u = (
+        float(x & _LOW16)
+        + float((x >> np.uint64(16)) & _LOW16)
+        + float((x >> np.uint64(32)) & _LOW16)
+        + float(x >> np.uint64(48))
+    )
+    return sigma * (u / 65536.0 - 2.0) * 1.7320508075688772
 
 
 @njit(cache=True, inline="always")
