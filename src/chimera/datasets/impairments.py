@@ -80,25 +80,19 @@ class ImpairmentConfig(Section):
     @property
     def images_clean(self) -> bool:
         """True when the renderer's clean path (Gaussian noise only) produces the images."""
-        e = self.exposure
-        return (
-            e.drift_sigma == 0
-            and e.jump_rate_hz == 0
-            and e.right_offset == 0
-            and self.vignetting == 0
-            and self.exposure_time_s == 0
-            and self.shot_noise_gain == 0
-        )
+        exposure_off = _all_zero(self.exposure, "drift_sigma", "jump_rate_hz", "right_offset")
+        return exposure_off and _all_zero(self, "vignetting", "exposure_time_s", "shot_noise_gain")
 
     @property
     def labels_clean(self) -> bool:
-        lab = self.labels
-        return (
-            lab.boundary_shift_px == 0
-            and lab.dilate_px == 0
-            and lab.blob_rate == 0
-            and lab.region_confusion_prob == 0
+        return _all_zero(
+            self.labels, "boundary_shift_px", "dilate_px", "blob_rate", "region_confusion_prob"
         )
+
+
+def _all_zero(section: Section, *names: str) -> bool:
+    """True when every named impairment of ``section`` is switched off (0)."""
+    return all(getattr(section, name) == 0 for name in names)
 
 
 def _difficult() -> ImpairmentConfig:

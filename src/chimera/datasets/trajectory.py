@@ -167,23 +167,24 @@ class PatrolTrajectory:
         omega_b = omega_l @ self.R_level_body  # R_lb^T ω_l, batched
         return MotionState(t, position, velocity, acceleration, rotation, omega_b)
 
+    def _field(self, t: np.ndarray | float, name: str) -> np.ndarray:
+        """One :class:`MotionState` field at ``t``, without the batch axis for a scalar t."""
+        x = getattr(self.state(t), name)
+        return x[0] if np.ndim(t) == 0 else x
+
     def pose(self, t: np.ndarray | float) -> np.ndarray:
         """(N, 4, 4) T_world_body (or (4, 4) for a scalar t)."""
-        T = self.state(t).poses
-        return T[0] if np.ndim(t) == 0 else T
+        return self._field(t, "poses")
 
     def velocity(self, t: np.ndarray | float) -> np.ndarray:
-        v = self.state(t).velocity
-        return v[0] if np.ndim(t) == 0 else v
+        return self._field(t, "velocity")
 
     def acceleration(self, t: np.ndarray | float) -> np.ndarray:
-        a = self.state(t).acceleration
-        return a[0] if np.ndim(t) == 0 else a
+        return self._field(t, "acceleration")
 
     def angular_velocity(self, t: np.ndarray | float) -> np.ndarray:
         """Body-frame angular velocity [rad/s]."""
-        w = self.state(t).angular_velocity
-        return w[0] if np.ndim(t) == 0 else w
+        return self._field(t, "angular_velocity")
 
     def first_revisit_delay(self) -> float:
         """Seconds of cruising for one full lap: places seen are seen again after this long."""
