@@ -4,26 +4,14 @@ one-line errors for bad input."""
 from __future__ import annotations
 
 import json
-import os
 import subprocess
-import sys
 
 import numpy as np
 
 from chimera.core.geometry import rotation_angle
 from chimera.io.ply import write_ply
+from cli_helpers import run_cli
 from locate_scenes import cluttered_scene, compound_object, random_poses
-
-
-def run_cli(*args: str, cwd=None) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(
-        [sys.executable, "-m", "chimera", *args],
-        capture_output=True,
-        text=True,
-        timeout=600,
-        cwd=cwd,
-        env=os.environ.copy(),
-    )
 
 
 def one_line_error(r: subprocess.CompletedProcess[str], *needles: str) -> None:

@@ -90,32 +90,32 @@ def _text_or_bytes(text: st.SearchStrategy[str]) -> st.SearchStrategy[bytes]:
     return text.map(lambda s: s.encode("utf-8", "surrogatepass")) | st.binary(max_size=512)
 
 
-@given(_text_or_bytes(G2O_TEXT))
-def test_g2o(data: bytes) -> None:
-    _bounded(read_g2o, data, ".g2o")
+#: Every text format: its input vocabulary, its readers, and the file suffix they expect.
+TEXT_READERS: dict[str, tuple[st.SearchStrategy[str], list[Callable[[Path], object]], str]] = {
+    "g2o": (G2O_TEXT, [read_g2o], ".g2o"),
+    "tum": (TUM_TEXT, [read_tum], ".tum"),
+    "euroc_csv_tables": (
+        CSV_TEXT,
+        [
+            lambda p: read_numeric_csv(p, 7, "imu"),
+            lambda p: read_numeric_csv(p, (17, 8), "ground truth"),
+            read_filename_csv,
+        ],
+        ".csv",
+    ),
+    "labels_csv": (LABELS_TEXT, [read_labels_csv], ".csv"),
+    "yaml": (YAML_TEXT, [load_yaml, read_camera_yaml], ".yaml"),
+    "correspondences": (CSV_TEXT, [lambda p: read_correspondences(p, 10, 10)], ".csv"),
+}
 
 
-@given(_text_or_bytes(TUM_TEXT))
-def test_tum(data: bytes) -> None:
-    _bounded(read_tum, data, ".tum")
-
-
-@given(_text_or_bytes(CSV_TEXT))
-def test_euroc_csv_tables(data: bytes) -> None:
-    _bounded(lambda p: read_numeric_csv(p, 7, "imu"), data, ".csv")
-    _bounded(lambda p: read_numeric_csv(p, (17, 8), "ground truth"), data, ".csv")
-    _bounded(read_filename_csv, data, ".csv")
-
-
-@given(_text_or_bytes(LABELS_TEXT))
-def test_labels_csv(data: bytes) -> None:
-    _bounded(read_labels_csv, data, ".csv")
-
-
-@given(_text_or_bytes(YAML_TEXT))
-def test_yaml(data: bytes) -> None:
-    _bounded(load_yaml, data, ".yaml")
-    _bounded(read_camera_yaml, data, ".yaml")
+@pytest.mark.parametrize("fmt", list(TEXT_READERS))
+@given(data=st.data())
+def test_text_reader(fmt: str, data: st.DataObject) -> None:
+    vocabulary, readers, suffix = TEXT_READERS[fmt]
+    raw = data.draw(_text_or_bytes(vocabulary))
+    for reader in readers:
+        _bounded(reader, raw, suffix)
 
 
 @given(PLY_HEADER, st.binary(max_size=256), st.booleans())
@@ -125,11 +125,6 @@ def test_ply(header: str, body: bytes, ascii_body: bool) -> None:
         head += b"\nend_header\n"
     data = head + (body.decode("latin-1").encode("ascii", "replace") if ascii_body else body)
     _bounded(read_ply, b"ply\n" + data, ".ply")
-
-
-@given(_text_or_bytes(CSV_TEXT))
-def test_correspondences(data: bytes) -> None:
-    _bounded(lambda p: read_correspondences(p, 10, 10), data, ".csv")
 
 
 def _npz(arrays: dict[str, np.ndarray]) -> bytes:

@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import json
 import subprocess
-import sys
 
 import numpy as np
 import pytest
 
+import cli_helpers
 from chimera.gnc import weighted_umeyama
 from chimera.io.g2o import read_g2o, write_g2o
 from chimera.pgo import robust_pgo
@@ -17,13 +17,7 @@ from chimera.pgo.synthetic import make_outlier_graph
 
 
 def run_cli(*args: str, cwd=None) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(
-        [sys.executable, "-m", "chimera", *args],
-        capture_output=True,
-        text=True,
-        timeout=300,
-        cwd=cwd,
-    )
+    return cli_helpers.run_cli(*args, cwd=cwd, timeout=300)
 
 
 def ate(t: np.ndarray, gt: np.ndarray) -> float:

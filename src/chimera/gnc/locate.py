@@ -36,7 +36,13 @@ from chimera.gnc.core import gnc
 from chimera.gnc.correspondences import match_features
 from chimera.gnc.features import estimate_normals, fpfh, voxel_downsample
 from chimera.gnc.max_clique import max_clique
-from chimera.gnc.registration import weighted_horn_rotation, weighted_umeyama
+from chimera.gnc.registration import (
+    as_correspondences,
+    consistency_adjacency,
+    polish,
+    sample_tims,
+    weighted_horn_rotation,
+)
 
 
 def tls_voting(values: np.ndarray, bounds: np.ndarray | float, cbar2: float = 1.0):
@@ -101,10 +107,7 @@ def estimate_pose(
     seed: int = 0,
 ) -> PoseEstimate:
     """TEASER-style robust pose from correspondences ``src[i] ↔ dst[i]`` (see the module doc)."""
-    src = np.asarray(src, dtype=float)
-    dst = np.asarray(dst, dtype=float)
-    if src.shape != dst.shape or src.ndim != 2 or src.shape[1] != 3:
-        raise ValueError(f"src and dst must both be (N, 3), got {src.shape} and {dst.shape}")
+    src, dst = as_correspondences(src, dst)
     if not noise_bound > 0:
         raise ValueError(f"noise bound must be positive, got {noise_bound}")
     n = len(src)
@@ -123,10 +126,7 @@ def estimate_pose(
         ok = np.abs(dd - scale * ds) <= bound2 * np.maximum(scale, 1.0)
     else:
         ok = np.abs(dd - ds) <= bound2
-    iu = np.triu_indices(n, 1)
-    A = np.zeros((n, n), dtype=bool)
-    A[iu[0][ok], iu[1][ok]] = True
-    A |= A.T
+    A = consistency_adjacency(ok, n)
     timings["graph"] = time.perf_counter() - t0
     clique = max_clique(A, time_limit=clique_time_limit)
     members = clique.members
@@ -136,14 +136,7 @@ def estimate_pose(
 
     t1 = time.perf_counter()
     k = len(members)
-    if k * (k - 1) // 2 <= max_tims:
-        pi, pj = np.triu_indices(k, 1)
-    else:
-        rng = np.random.default_rng(seed)
-        pi = rng.integers(0, k, max_tims)
-        pj = (pi + rng.integers(1, k, max_tims)) % k
-    a = src[members[pj]] - src[members[pi]]
-    b = dst[members[pj]] - dst[members[pi]]
+    a, b = sample_tims(src, dst, members, max_tims, seed)
     if estimate_scale:  # LS scale on the clique's TIMs refines the voted one
         scale = float(np.sum(np.linalg.norm(a, axis=1) * np.linalg.norm(b, axis=1)) / np.sum(a * a))
     b = b / scale
@@ -161,12 +154,7 @@ def estimate_pose(
     t2 = time.perf_counter()
     cand = dst[members] - scale * src[members] @ R.T
     t = np.array([tls_voting(cand[:, ax], noise_bound)[0] for ax in range(3)])
-    residual = np.linalg.norm(dst - (scale * src @ R.T + t), axis=1)
-    inliers = np.flatnonzero(residual <= noise_bound)
-    if len(inliers) >= 3:
-        scale, R, t = weighted_umeyama(src[inliers], dst[inliers], with_scale=estimate_scale)
-        residual = np.linalg.norm(dst - (scale * src @ R.T + t), axis=1)
-        inliers = np.flatnonzero(residual <= noise_bound)
+    scale, R, t, inliers = polish(src, dst, (scale, R, t), noise_bound, estimate_scale)
     timings["translation"] = time.perf_counter() - t2
 
     certified, gap = False, float("nan")

@@ -107,16 +107,61 @@ def interval_voting(
 
 def _consistency_graph(ds: np.ndarray, dd: np.ndarray, n: int, scale: float, bound2: float):
     """Adjacency of pairwise-consistent correspondences from condensed pair distances."""
-    ok = np.abs(dd - scale * ds) <= bound2
+    return consistency_adjacency(np.abs(dd - scale * ds) <= bound2, n)
+
+
+def consistency_adjacency(ok: np.ndarray, n: int) -> np.ndarray:
+    """Symmetric (n, n) adjacency from the condensed (pdist-order) consistency of every pair."""
     iu = np.triu_indices(n, 1)
     A = np.zeros((n, n), dtype=bool)
     A[iu[0][ok], iu[1][ok]] = True
     return A | A.T
 
 
-def _check_inputs(src: np.ndarray, dst: np.ndarray, noise_bound: float) -> None:
+def sample_tims(
+    src: np.ndarray, dst: np.ndarray, members: np.ndarray, max_tims: int, seed: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Translation-invariant measurements (a, b) of the clique ``members``: every pair, or
+    ``max_tims`` random distinct pairs (drawn from ``seed``) when there are more."""
+    k = len(members)
+    if k * (k - 1) // 2 <= max_tims:
+        pi, pj = np.triu_indices(k, 1)
+    else:
+        rng = np.random.default_rng(seed)
+        pi = rng.integers(0, k, max_tims)
+        pj = (pi + rng.integers(1, k, max_tims)) % k
+    return src[members[pj]] - src[members[pi]], dst[members[pj]] - dst[members[pi]]
+
+
+def polish(
+    src: np.ndarray,
+    dst: np.ndarray,
+    estimate: tuple[float, np.ndarray, np.ndarray],
+    noise_bound: float,
+    estimate_scale: bool,
+) -> tuple[float, np.ndarray, np.ndarray, np.ndarray]:
+    """(s, R, t, inliers): the inliers of ``estimate`` = (s, R, t), then, given 3 or more, the
+    least-squares transform on them and its own inliers."""
+    scale, R, t = estimate
+    residual = np.linalg.norm(dst - (scale * src @ R.T + t), axis=1)
+    inliers = np.flatnonzero(residual <= noise_bound)
+    if len(inliers) >= 3:
+        scale, R, t = weighted_umeyama(src[inliers], dst[inliers], with_scale=estimate_scale)
+        residual = np.linalg.norm(dst - (scale * src @ R.T + t), axis=1)
+        inliers = np.flatnonzero(residual <= noise_bound)
+    return scale, R, t, inliers
+
+
+def as_correspondences(src: np.ndarray, dst: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``src[i] ↔ dst[i]`` as float arrays, both (N, 3) or a ValueError."""
+    src = np.asarray(src, dtype=float)
+    dst = np.asarray(dst, dtype=float)
     if src.ndim != 2 or src.shape[1] != 3 or src.shape != dst.shape:
         raise ValueError(f"src and dst must both be (N, 3), got {src.shape} and {dst.shape}")
+    return src, dst
+
+
+def _check_inputs(src: np.ndarray, dst: np.ndarray, noise_bound: float) -> None:
     if len(src) < 3:
         raise ValueError(f"registration needs at least 3 correspondences, got {len(src)}")
     if not (np.isfinite(src).all() and np.isfinite(dst).all()):
@@ -141,8 +186,7 @@ def register(
     ``noise_bound`` bounds the inlier residual norm. Memory grows with N^2 (all pairs are
     tested), so keep N to a few thousand correspondences.
     """
-    src = np.asarray(src, dtype=float)
-    dst = np.asarray(dst, dtype=float)
+    src, dst = as_correspondences(src, dst)
     _check_inputs(src, dst, noise_bound)
     n = len(src)
     timings: dict[str, float] = {}
@@ -172,15 +216,7 @@ def register(
 
     # 3: rotation by GNC-TLS on TIMs of the clique
     t1 = time.perf_counter()
-    rng = np.random.default_rng(seed)
-    k = len(members)
-    if k * (k - 1) // 2 <= max_tims:
-        pi, pj = np.triu_indices(k, 1)
-    else:
-        pi = rng.integers(0, k, max_tims)
-        pj = (pi + rng.integers(1, k, max_tims)) % k
-    a = src[members[pj]] - src[members[pi]]
-    b = dst[members[pj]] - dst[members[pi]]
+    a, b = sample_tims(src, dst, members, max_tims, seed)
     if estimate_scale:
         scale = float(np.sum(np.linalg.norm(a, axis=1) * np.linalg.norm(b, axis=1))) / float(
             np.sum(a * a)
@@ -202,11 +238,6 @@ def register(
     timings["translation"] = time.perf_counter() - t2
 
     # 5: polish on the inliers of the estimate
-    residual = np.linalg.norm(dst - (scale * src @ R.T + t), axis=1)
-    inliers = np.flatnonzero(residual <= noise_bound)
-    if len(inliers) >= 3:
-        scale, R, t = weighted_umeyama(src[inliers], dst[inliers], with_scale=estimate_scale)
-        residual = np.linalg.norm(dst - (scale * src @ R.T + t), axis=1)
-        inliers = np.flatnonzero(residual <= noise_bound)
+    scale, R, t, inliers = polish(src, dst, (scale, R, t), noise_bound, estimate_scale)
     timings["total"] = time.perf_counter() - t0
     return RegistrationResult(R, t, float(scale), inliers, members, clique.optimal, timings)
