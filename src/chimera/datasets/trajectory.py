@@ -48,6 +48,21 @@ class _Sinusoids:
     freq: np.ndarray
     phase: np.ndarray
 
+    @classmethod
+    def random(
+        cls,
+        rng: np.random.Generator,
+        amp: np.ndarray | list[float],
+        lo: list[float],
+        hi: list[float],
+    ) -> _Sinusoids:
+        """Sines of random periods in [lo, hi] seconds and random phases."""
+        return cls(
+            np.asarray(amp, dtype=float),
+            2 * np.pi / rng.uniform(lo, hi),
+            rng.uniform(0, 2 * np.pi, len(lo)),
+        )
+
     def __call__(self, x: np.ndarray, order: int = 0) -> np.ndarray:
         arg = np.outer(x, self.freq) + self.phase
         if order == 0:
@@ -88,27 +103,11 @@ class PatrolTrajectory:
         lo, hi = scene.fly_height
         mid, half = (lo + hi) / 2, (hi - lo) / 2
         self._mid_height = mid
-        self._height = _Sinusoids(
-            np.array([0.6, 0.35]) * half,
-            2 * np.pi / rng.uniform([9.0, 4.0], [14.0, 6.0]),
-            rng.uniform(0, 2 * np.pi, 2),
-        )
-        self._yaw = _Sinusoids(
-            np.array([0.22, 0.08]),
-            2 * np.pi / rng.uniform([7.0, 3.0], [10.0, 4.5]),
-            rng.uniform(0, 2 * np.pi, 2),
-        )
+        self._height = _Sinusoids.random(rng, np.array([0.6, 0.35]) * half, [9.0, 4.0], [14.0, 6.0])
+        self._yaw = _Sinusoids.random(rng, [0.22, 0.08], [7.0, 3.0], [10.0, 4.5])
         self._pitch0 = rng.uniform(0.0, 0.08)  # slightly nose-down
-        self._pitch = _Sinusoids(
-            np.array([0.05, 0.02]),
-            2 * np.pi / rng.uniform([5.0, 2.5], [8.0, 3.5]),
-            rng.uniform(0, 2 * np.pi, 2),
-        )
-        self._roll = _Sinusoids(
-            np.array([0.05, 0.02]),
-            2 * np.pi / rng.uniform([6.0, 2.0], [9.0, 3.0]),
-            rng.uniform(0, 2 * np.pi, 2),
-        )
+        self._pitch = _Sinusoids.random(rng, [0.05, 0.02], [5.0, 2.5], [8.0, 3.5])
+        self._roll = _Sinusoids.random(rng, [0.05, 0.02], [6.0, 2.0], [9.0, 3.0])
         R_BS = EUROC_CAM0.T_BS[:3, :3] if R_BS_cam0 is None else np.asarray(R_BS_cam0)[:3, :3]
         self.R_level_body = _R_L_CAM @ R_BS.T
 
