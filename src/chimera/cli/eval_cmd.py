@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from enum import StrEnum
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import typer
 from rich.console import Console
@@ -90,13 +90,8 @@ def ate(
 ) -> None:
     """Absolute trajectory error: associate stamps, align (Umeyama), score every pose."""
     from chimera.eval.trajectory_metrics import ate as compute_ate
-    from chimera.eval.trajectory_metrics import load_trajectory
-    from chimera.io.atomic import check_output_dir
 
-    check_output_dir(output_dir)
-
-    result = compute_ate(load_trajectory(gt), load_trajectory(est), align.value, max_time_diff)
-    _report(result, output_dir, gt, est)
+    _score(compute_ate, gt, est, output_dir, align=align.value, max_time_diff=max_time_diff)
 
 
 @eval_app.command(
@@ -116,21 +111,30 @@ def rpe(
     output_dir: Path = typer.Option(Path("."), "--output-dir", "-o", help="Where rpe.json/png go."),
 ) -> None:
     """Relative pose error (drift) over consecutive pose pairs DELTA apart."""
-    from chimera.eval.trajectory_metrics import load_trajectory
     from chimera.eval.trajectory_metrics import rpe as compute_rpe
-    from chimera.io.atomic import check_output_dir
 
-    check_output_dir(output_dir)
-
-    result = compute_rpe(
-        load_trajectory(gt),
-        load_trajectory(est),
+    _score(
+        compute_rpe,
+        gt,
+        est,
+        output_dir,
         delta=delta,
         delta_unit=delta_unit.value,
         align=align.value,
         max_time_diff=max_time_diff,
     )
-    _report(result, output_dir, gt, est)
+
+
+def _score(
+    compute: Callable[..., TrajectoryErrors], gt: Path, est: Path, output_dir: Path, **options: Any
+) -> None:
+    """Score ``est`` against ``gt`` with ``compute`` (ate or rpe) and report; the output folder is
+    checked before any trajectory is read."""
+    from chimera.eval.trajectory_metrics import load_trajectory
+    from chimera.io.atomic import check_output_dir
+
+    check_output_dir(output_dir)
+    _report(compute(load_trajectory(gt), load_trajectory(est), **options), output_dir, gt, est)
 
 
 def _report(result: TrajectoryErrors, output_dir: Path, gt: Path, est: Path) -> None:
