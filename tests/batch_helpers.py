@@ -3,6 +3,10 @@
 from __future__ import annotations
 
 import json
+import os
+import signal
+import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -44,3 +48,20 @@ def results(out: Path) -> dict[str, dict[str, Any]]:
     return {
         p.parent.name: json.loads(p.read_text()) for p in sorted(out.glob("jobs/*/result.json"))
     }
+
+
+def kill_first_attempt(jobs_dir: Path, keep_going: Callable[[], bool]) -> int | None:
+    """Poll for the first job to start, then SIGKILL its worker process (once): its pid, or None
+    when ``keep_going()`` turns false first."""
+    while keep_going():
+        for p in jobs_dir.glob("*/attempt.json"):
+            try:
+                pid = json.loads(p.read_text())["pid"]
+            except ValueError:
+                continue
+            time.sleep(0.5)  # well inside the job (a few seconds of VIO)
+            if not (p.parent / "result.json").exists():
+                os.kill(pid, signal.SIGKILL)
+                return pid
+        time.sleep(0.05)
+    return None

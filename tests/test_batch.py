@@ -5,16 +5,20 @@ from __future__ import annotations
 
 import csv
 import json
-import os
-import signal
 import sys
 import threading
-import time
 from pathlib import Path
 
 import pytest
 
-from batch_helpers import VIO_GRID, pose_graphs, results, tiny_sequence, write_suite
+from batch_helpers import (
+    VIO_GRID,
+    kill_first_attempt,
+    pose_graphs,
+    results,
+    tiny_sequence,
+    write_suite,
+)
 from chimera.batch import expand_jobs, load_suite, run_batch, run_job
 from chimera.batch.suite import resolve_datasets
 from chimera.cli import main
@@ -160,22 +164,6 @@ def test_missing_ray_gives_one_line_hint(tmp_path, graphs, capsys, monkeypatch):
     assert "pip install 'chimera-slam[batch]'" in err and "--no-ray" in err
 
 
-def kill_first_attempt(jobs_dir: Path, stop: threading.Event, killed: list[int]) -> None:
-    """Poll for the first job to start, then SIGKILL its worker process (once)."""
-    while not stop.is_set():
-        for p in jobs_dir.glob("*/attempt.json"):
-            try:
-                info = json.loads(p.read_text())
-            except ValueError:
-                continue
-            time.sleep(0.5)  # well inside the job (a few seconds of VIO)
-            if not (p.parent / "result.json").exists():
-                os.kill(info["pid"], signal.SIGKILL)
-                killed.append(info["pid"])
-                return
-        time.sleep(0.05)
-
-
 def test_pool_worker_killed_mid_job_is_retried(tmp_path):
     data = tiny_sequence(tmp_path / "room")
     suite = write_suite(
@@ -188,7 +176,13 @@ def test_pool_worker_killed_mid_job_is_retried(tmp_path):
     )
     out = tmp_path / "out"
     stop, killed = threading.Event(), []
-    watcher = threading.Thread(target=kill_first_attempt, args=(out / "jobs", stop, killed))
+
+    def watch() -> None:
+        pid = kill_first_attempt(out / "jobs", lambda: not stop.is_set())
+        if pid is not None:
+            killed.append(pid)
+
+    watcher = threading.Thread(target=watch)
     watcher.start()
     try:
         outcome = run_batch(suite, out, workers=1, use_ray=False)

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import csv
 import ipaddress
-import json
 import os
 import signal
 import subprocess
@@ -19,7 +18,14 @@ from pathlib import Path
 
 import pytest
 
-from batch_helpers import VIO_GRID, pose_graphs, results, tiny_sequence, write_suite
+from batch_helpers import (
+    VIO_GRID,
+    kill_first_attempt,
+    pose_graphs,
+    results,
+    tiny_sequence,
+    write_suite,
+)
 
 ray = pytest.importorskip("ray", reason="Ray is optional: pip install 'chimera-slam[batch]'")
 
@@ -174,20 +180,10 @@ def test_worker_killed_mid_job_is_retried(tmp_path, room):
     )
     out = tmp_path / "out"
     proc = chimera("batch", str(suite), "--output-dir", str(out), "--workers", "1", "--no-progress")
-    killed = None
     deadline = time.monotonic() + 240
-    while killed is None and time.monotonic() < deadline and proc.poll() is None:
-        for p in out.glob("jobs/*/attempt.json"):
-            try:
-                pid = json.loads(p.read_text())["pid"]
-            except ValueError:
-                continue
-            time.sleep(0.5)  # inside the job's few seconds of VIO
-            if not (p.parent / "result.json").exists():
-                os.kill(pid, signal.SIGKILL)
-                killed = pid
-                break
-        time.sleep(0.05)
+    killed = kill_first_attempt(
+        out / "jobs", lambda: time.monotonic() < deadline and proc.poll() is None
+    )
     _, err = proc.communicate(timeout=300)
     assert killed is not None, err.decode()
     assert proc.returncode == 0, err.decode()
