@@ -65,3 +65,15 @@ def kill_first_attempt(jobs_dir: Path, keep_going: Callable[[], bool]) -> int | 
                 return pid
         time.sleep(0.05)
     return None
+
+
+def retry_suite(path: Path, dataset: Path, max_retries: int) -> Path:
+    """The suite of the worker-killed tests: two short VIO jobs scored by ATE, retried."""
+    return write_suite(
+        path,
+        command="vio",
+        datasets=[str(dataset)],
+        grid={"vio.frontend.max_features": [150, 300]},
+        evaluate=["ate"],
+        max_retries=max_retries,
+    )

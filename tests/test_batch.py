@@ -11,14 +11,8 @@ from pathlib import Path
 
 import pytest
 
-from batch_helpers import (
-    VIO_GRID,
-    kill_first_attempt,
-    pose_graphs,
-    results,
-    tiny_sequence,
-    write_suite,
-)
+import batch_helpers
+from batch_helpers import VIO_GRID, pose_graphs, results, tiny_sequence, write_suite
 from chimera.batch import expand_jobs, load_suite, run_batch, run_job
 from chimera.batch.suite import resolve_datasets
 from chimera.cli import main
@@ -166,19 +160,12 @@ def test_missing_ray_gives_one_line_hint(tmp_path, graphs, capsys, monkeypatch):
 
 def test_pool_worker_killed_mid_job_is_retried(tmp_path):
     data = tiny_sequence(tmp_path / "room")
-    suite = write_suite(
-        tmp_path / "s.yaml",
-        command="vio",
-        datasets=[str(data)],
-        grid={"vio.frontend.max_features": [150, 300]},
-        evaluate=["ate"],
-        max_retries=1,
-    )
+    suite = batch_helpers.retry_suite(tmp_path / "s.yaml", data, max_retries=1)
     out = tmp_path / "out"
     stop, killed = threading.Event(), []
 
     def watch() -> None:
-        pid = kill_first_attempt(out / "jobs", lambda: not stop.is_set())
+        pid = batch_helpers.kill_first_attempt(out / "jobs", lambda: not stop.is_set())
         if pid is not None:
             killed.append(pid)
 

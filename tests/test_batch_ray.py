@@ -18,14 +18,8 @@ from pathlib import Path
 
 import pytest
 
-from batch_helpers import (
-    VIO_GRID,
-    kill_first_attempt,
-    pose_graphs,
-    results,
-    tiny_sequence,
-    write_suite,
-)
+import batch_helpers
+from batch_helpers import VIO_GRID, pose_graphs, results, tiny_sequence, write_suite
 
 ray = pytest.importorskip("ray", reason="Ray is optional: pip install 'chimera-slam[batch]'")
 
@@ -170,18 +164,11 @@ def test_grid_matches_four_single_runs(tmp_path, room):
 
 
 def test_worker_killed_mid_job_is_retried(tmp_path, room):
-    suite = write_suite(
-        tmp_path / "s.yaml",
-        command="vio",
-        datasets=[str(room)],
-        grid={"vio.frontend.max_features": [150, 300]},
-        evaluate=["ate"],
-        max_retries=2,
-    )
+    suite = batch_helpers.retry_suite(tmp_path / "s.yaml", room, max_retries=2)
     out = tmp_path / "out"
     proc = chimera("batch", str(suite), "--output-dir", str(out), "--workers", "1", "--no-progress")
     deadline = time.monotonic() + 240
-    killed = kill_first_attempt(
+    killed = batch_helpers.kill_first_attempt(
         out / "jobs", lambda: time.monotonic() < deadline and proc.poll() is None
     )
     _, err = proc.communicate(timeout=300)
