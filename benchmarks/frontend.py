@@ -32,7 +32,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from chimera.core.geometry import invert_pose, so3_exp
+from chimera.core.geometry import integrate_gyro, invert_pose
 from chimera.vio.camera import StereoRig
 from chimera.vio.config import FrontendConfig
 from chimera.vio.frontend import FrontendOutput, StereoFrontend, TrackingStatus
@@ -200,12 +200,7 @@ def euroc_frames(root: Path):
     R_BI = ds.imu.T_BS[:3, :3]
     frames, prev = [], None
     for f in ds:
-        R = None
-        if prev is not None:
-            R = np.eye(3)
-            st = np.concatenate([[prev], f.imu_stamps_ns])
-            for w, dt in zip(f.imu_gyro, np.diff(st) * 1e-9, strict=True):
-                R = R @ so3_exp(R_BI @ (w - bias) * dt)
+        R = None if prev is None else integrate_gyro(f.imu_gyro, f.imu_stamps_ns, prev, bias, R_BI)
         frames.append((f.stamp_ns, f.left, f.right, R))
         prev = f.stamp_ns
     return StereoRig.from_calibration(ds.cam0, ds.cam1), frames

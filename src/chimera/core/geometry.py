@@ -66,6 +66,19 @@ def so3_exp(w: np.ndarray) -> np.ndarray:
     return Rotation.from_rotvec(w.reshape(-1, 3)).as_matrix().reshape((*w.shape[:-1], 3, 3))
 
 
+def integrate_gyro(
+    gyro: np.ndarray, stamps_ns: np.ndarray, start_ns: int, bias: np.ndarray, R_BI: np.ndarray
+) -> np.ndarray:
+    """Body rotation from ``start_ns`` to the last of ``stamps_ns``: the product of the
+    bias-corrected gyro samples (IMU frame, rotated into the body by ``R_BI``), each held until
+    its stamp. The rotation prior a frontend takes between two frames."""
+    R = np.eye(3)
+    stamps = np.concatenate([[start_ns], stamps_ns])
+    for w, dt in zip(gyro, np.diff(stamps) * 1e-9, strict=True):
+        R = R @ so3_exp(R_BI @ (w - bias) * dt)
+    return R
+
+
 def so3_log(R: np.ndarray) -> np.ndarray:
     """(..., 3, 3) rotations → (..., 3) rotation vectors."""
     R = np.asarray(R, dtype=float)
