@@ -22,11 +22,9 @@ from chimera.config import Section, format_validation_error, load_yaml
 from chimera.core.geometry import so3_exp
 from chimera.datasets.camera_model import CameraModel, ImuModel
 from chimera.datasets.scene import Scene
-from chimera.datasets.texture import mix64
+from chimera.datasets.texture import noise_key, pixel_noise
 from chimera.errors import ConfigError
 
-_GOLDEN = np.uint64(0x9E3779B97F4A7C15)
-_LOW16 = np.uint64(0xFFFF)
 _REFERENCE_WIDTH = 752.0
 
 
@@ -82,25 +80,19 @@ class ImpairmentConfig(Section):
     @property
     def images_clean(self) -> bool:
         """True when the renderer's clean path (Gaussian noise only) produces the images."""
-        e = self.exposure
-        return (
-            e.drift_sigma == 0
-            and e.jump_rate_hz == 0
-            and e.right_offset == 0
-            and self.vignetting == 0
-            and self.exposure_time_s == 0
-            and self.shot_noise_gain == 0
-        )
+        exposure_off = _all_zero(self.exposure, "drift_sigma", "jump_rate_hz", "right_offset")
+        return exposure_off and _all_zero(self, "vignetting", "exposure_time_s", "shot_noise_gain")
 
     @property
     def labels_clean(self) -> bool:
-        lab = self.labels
-        return (
-            lab.boundary_shift_px == 0
-            and lab.dilate_px == 0
-            and lab.blob_rate == 0
-            and lab.region_confusion_prob == 0
+        return _all_zero(
+            self.labels, "boundary_shift_px", "dilate_px", "blob_rate", "region_confusion_prob"
         )
+
+
+def _all_zero(section: Section, *names: str) -> bool:
+    """True when every named impairment of ``section`` is switched off (0)."""
+    return all(getattr(section, name) == 0 for name in names)
 
 
 def _difficult() -> ImpairmentConfig:
@@ -306,19 +298,12 @@ def sensor_expose(radiance, scale, read_sigma, shot_gain, seed, gray):
     """gray = quantize(s + n), s = radiance x scale (gain x vignetting), n ~ N(0, read² + k·s):
     hashed near-Gaussian noise (Irwin-Hall of four uniforms), a pure function of (seed, pixel)."""
     h, w = radiance.shape
-    key = mix64(seed ^ _GOLDEN)
+    key = noise_key(seed)
     for r in prange(h):
         for c in range(w):
             s = radiance[r, c] * scale[r, c]
             sigma = math.sqrt(read_sigma * read_sigma + shot_gain * max(s, 0.0))
-            x = mix64(key + np.uint64(r * w + c) * _GOLDEN)
-            u = (
-                float(x & _LOW16)
-                + float((x >> np.uint64(16)) & _LOW16)
-                + float((x >> np.uint64(32)) & _LOW16)
-                + float(x >> np.uint64(48))
-            )
-            v = s + sigma * (u / 65536.0 - 2.0) * 1.7320508075688772
+            v = s + pixel_noise(key, r * w + c, sigma)
             gray[r, c] = np.uint8(min(max(math.floor(v + 0.5), 0.0), 255.0))
 
 

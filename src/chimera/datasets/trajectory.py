@@ -48,6 +48,21 @@ class _Sinusoids:
     freq: np.ndarray
     phase: np.ndarray
 
+    @classmethod
+    def random(
+        cls,
+        rng: np.random.Generator,
+        amp: np.ndarray | list[float],
+        lo: list[float],
+        hi: list[float],
+    ) -> _Sinusoids:
+        """Sines of random periods in [lo, hi] seconds and random phases."""
+        return cls(
+            np.asarray(amp, dtype=float),
+            2 * np.pi / rng.uniform(lo, hi),
+            rng.uniform(0, 2 * np.pi, len(lo)),
+        )
+
     def __call__(self, x: np.ndarray, order: int = 0) -> np.ndarray:
         arg = np.outer(x, self.freq) + self.phase
         if order == 0:
@@ -88,27 +103,11 @@ class PatrolTrajectory:
         lo, hi = scene.fly_height
         mid, half = (lo + hi) / 2, (hi - lo) / 2
         self._mid_height = mid
-        self._height = _Sinusoids(
-            np.array([0.6, 0.35]) * half,
-            2 * np.pi / rng.uniform([9.0, 4.0], [14.0, 6.0]),
-            rng.uniform(0, 2 * np.pi, 2),
-        )
-        self._yaw = _Sinusoids(
-            np.array([0.22, 0.08]),
-            2 * np.pi / rng.uniform([7.0, 3.0], [10.0, 4.5]),
-            rng.uniform(0, 2 * np.pi, 2),
-        )
+        self._height = _Sinusoids.random(rng, np.array([0.6, 0.35]) * half, [9.0, 4.0], [14.0, 6.0])
+        self._yaw = _Sinusoids.random(rng, [0.22, 0.08], [7.0, 3.0], [10.0, 4.5])
         self._pitch0 = rng.uniform(0.0, 0.08)  # slightly nose-down
-        self._pitch = _Sinusoids(
-            np.array([0.05, 0.02]),
-            2 * np.pi / rng.uniform([5.0, 2.5], [8.0, 3.5]),
-            rng.uniform(0, 2 * np.pi, 2),
-        )
-        self._roll = _Sinusoids(
-            np.array([0.05, 0.02]),
-            2 * np.pi / rng.uniform([6.0, 2.0], [9.0, 3.0]),
-            rng.uniform(0, 2 * np.pi, 2),
-        )
+        self._pitch = _Sinusoids.random(rng, [0.05, 0.02], [5.0, 2.5], [8.0, 3.5])
+        self._roll = _Sinusoids.random(rng, [0.05, 0.02], [6.0, 2.0], [9.0, 3.0])
         R_BS = EUROC_CAM0.T_BS[:3, :3] if R_BS_cam0 is None else np.asarray(R_BS_cam0)[:3, :3]
         self.R_level_body = _R_L_CAM @ R_BS.T
 
@@ -167,23 +166,24 @@ class PatrolTrajectory:
         omega_b = omega_l @ self.R_level_body  # R_lb^T ω_l, batched
         return MotionState(t, position, velocity, acceleration, rotation, omega_b)
 
+    def _field(self, t: np.ndarray | float, name: str) -> np.ndarray:
+        """One :class:`MotionState` field at ``t``, without the batch axis for a scalar t."""
+        x = getattr(self.state(t), name)
+        return x[0] if np.ndim(t) == 0 else x
+
     def pose(self, t: np.ndarray | float) -> np.ndarray:
         """(N, 4, 4) T_world_body (or (4, 4) for a scalar t)."""
-        T = self.state(t).poses
-        return T[0] if np.ndim(t) == 0 else T
+        return self._field(t, "poses")
 
     def velocity(self, t: np.ndarray | float) -> np.ndarray:
-        v = self.state(t).velocity
-        return v[0] if np.ndim(t) == 0 else v
+        return self._field(t, "velocity")
 
     def acceleration(self, t: np.ndarray | float) -> np.ndarray:
-        a = self.state(t).acceleration
-        return a[0] if np.ndim(t) == 0 else a
+        return self._field(t, "acceleration")
 
     def angular_velocity(self, t: np.ndarray | float) -> np.ndarray:
         """Body-frame angular velocity [rad/s]."""
-        w = self.state(t).angular_velocity
-        return w[0] if np.ndim(t) == 0 else w
+        return self._field(t, "angular_velocity")
 
     def first_revisit_delay(self) -> float:
         """Seconds of cruising for one full lap: places seen are seen again after this long."""
