@@ -41,6 +41,9 @@ def run(
         None, "--max-frames", min=1, help="Stop after this many frames."
     ),
     progress: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar."),
+    no_eval: bool = typer.Option(
+        False, "--no-eval", help="Skip the metrics against ground truth (the report is written)."
+    ),
 ) -> None:
     """VIO, local mesh, loop closures with robust PGO and the metric-semantic map, evaluated."""
     from chimera.cli.process import configure_process, release_free_memory
@@ -66,11 +69,15 @@ def run(
         with progress_bar("run", progress) as on_progress:
             res = run_system(
                 ds, cfg, run_dir, viz=visualizer, on_progress=on_progress,
-                on_checkpoint=release_free_memory, max_frames=max_frames, evaluate=True,
+                on_checkpoint=release_free_memory, max_frames=max_frames, evaluate=not no_eval,
             )  # fmt: skip
     except KeyboardInterrupt:
         console.print(f"interrupted: partial outputs in {run_dir}", highlight=False, soft_wrap=True)
         raise
+    if no_eval:
+        from chimera.system.evaluation import write_run_report
+
+        write_run_report(run_dir, res.system, res.timing)
     for note in res.notes:
         console.print(f"note: {note}", highlight=False, soft_wrap=True)
     print_summary(res)

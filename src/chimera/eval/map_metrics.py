@@ -9,6 +9,14 @@ the scores are weighted by surface area (the points lie on a regular ~2 cm grid)
 how densely the mesher happened to place vertices, and missing surface is left to completeness.
 Void (id 0) ground-truth points are not scored and void is never a class; a void prediction on a
 labelled point counts as a miss for that point's class.
+
+A large ground truth (millions of points) is thinned first to one point per voxel of
+``gt_resolution``: the points scored then follow the surface area at that resolution, not the
+density the ground truth was written at, so the evaluation's cost is bounded by the scene's size.
+Thinning applies to what is looked up from the truth (completeness and the semantic scores,
+shares of surface that stay unbiased); accuracy looks from the mesh at every ground-truth point,
+since the spacing of thinned points would add to each distance (README, "Evaluation cost", gives
+the measured difference).
 """
 
 from __future__ import annotations
@@ -50,6 +58,9 @@ class MapMetrics:
     class_iou: dict[int, float] = field(default_factory=dict)
     class_names: dict[int, str] = field(default_factory=dict)
     unmatched_colors: int = 0
+    gt_resolution: float = 0.0  # voxel size the ground truth was thinned at (0: every point)
+    gt_points_scored: int = 0  # ground-truth points kept after thinning
+    queried_points: int = 0  # nearest-neighbour queries made (the evaluation's work)
 
     def summary(self) -> dict[str, Any]:
         """JSON-ready: every field, class IoUs keyed by name when known (``"3:chair"``)."""
@@ -69,6 +80,9 @@ class MapMetrics:
                 "semantic_accuracy",
                 "miou",
                 "unmatched_colors",
+                "gt_resolution",
+                "gt_points_scored",
+                "queried_points",
             )
         }
         out["class_iou"] = {self._class_key(c): v for c, v in sorted(self.class_iou.items())}
@@ -84,6 +98,13 @@ class MapMetrics:
             ("completeness mean distance", f"{self.completeness_mean:.4f} m"),
             ("mesh vertices / GT points", f"{self.vertices} / {self.gt_points}"),
         ]
+        if self.gt_resolution > 0:
+            rows.append(
+                (
+                    "GT points scored",
+                    f"{self.gt_points_scored} (one per {100 * self.gt_resolution:g} cm voxel)",
+                )
+            )
         if self.unmatched_colors:
             rows.append(("vertices of unknown colour (void)", str(self.unmatched_colors)))
         if self.semantic_accuracy is not None and self.miou is not None:
@@ -109,8 +130,10 @@ def evaluate_map(
     gt_labels: np.ndarray | None,
     threshold: float = 0.05,
     class_names: dict[int, str] | None = None,
+    gt_resolution: float = 0.0,
 ) -> MapMetrics:
-    """Score mesh ``vertices`` (V,3) (and their labels (V,), or None) against GT points (N,3)."""
+    """Score mesh ``vertices`` (V,3) (and their labels (V,), or None) against GT points (N,3),
+    thinned to one per ``gt_resolution`` voxel first (0: every point)."""
     vertices = np.asarray(vertices, dtype=float).reshape(-1, 3)
     gt_points = np.asarray(gt_points, dtype=float).reshape(-1, 3)
     if not threshold > 0:
@@ -119,7 +142,19 @@ def evaluate_map(
         raise ChimeraError("the mesh has no vertices: nothing to evaluate")
     if len(gt_points) == 0:
         raise ChimeraError("the ground truth has no points: nothing to evaluate against")
-    d_mesh, _ = cKDTree(gt_points).query(vertices, workers=-1)
+    if not gt_resolution >= 0:
+        raise ChimeraError(f"ground-truth resolution must be >= 0, got {gt_resolution}")
+    n_gt = len(gt_points)
+    # accuracy against every point (thinning would add the kept points' spacing to each
+    # distance); an unbalanced tree builds in a third of the time and is queried only V times
+    d_mesh, _ = cKDTree(gt_points, balanced_tree=False, compact_nodes=False).query(
+        vertices, workers=-1
+    )
+    if gt_resolution > 0:
+        keep = voxel_subsample(gt_points, gt_resolution)
+        gt_points = gt_points[keep]
+        if gt_labels is not None and len(np.asarray(gt_labels).reshape(-1)) == n_gt:
+            gt_labels = np.asarray(gt_labels).reshape(-1)[keep]
     d_gt, nearest_vertex = cKDTree(vertices).query(gt_points, workers=-1)
     covered = d_gt <= threshold
     semantic: dict[str, Any] = {}
@@ -129,13 +164,13 @@ def evaluate_map(
             raise ChimeraError(f"{len(vertex_labels)} vertex labels for {len(vertices)} vertices")
         gt_labels = np.asarray(gt_labels).reshape(-1)
         if len(gt_labels) != len(gt_points):
-            raise ChimeraError(f"{len(gt_labels)} ground-truth labels for {len(gt_points)} points")
+            raise ChimeraError(f"{len(gt_labels)} ground-truth labels for {n_gt} points")
         scored = covered & (gt_labels != VOID)
         semantic = semantic_scores(gt_labels[scored], vertex_labels[nearest_vertex[scored]])
     return MapMetrics(
         threshold=float(threshold),
         vertices=len(vertices),
-        gt_points=len(gt_points),
+        gt_points=n_gt,
         accuracy_rmse=float(np.sqrt(np.mean(d_mesh**2))),
         accuracy_mean=float(np.mean(d_mesh)),
         accuracy_median=float(np.median(d_mesh)),
@@ -143,8 +178,32 @@ def evaluate_map(
         completeness=float(np.mean(covered)),
         completeness_mean=float(np.mean(d_gt)),
         class_names=dict(class_names or {}),
+        gt_resolution=float(gt_resolution),
+        gt_points_scored=len(gt_points),
+        queried_points=len(vertices) + len(gt_points),
         **semantic,
     )
+
+
+def voxel_subsample(points: np.ndarray, resolution: float) -> np.ndarray:
+    """Indices (increasing) of one point per occupied voxel of size ``resolution``: the one
+    nearest the voxel's centre (the first of those in input order on a tie), so the kept points
+    keep their exact positions and are not drawn towards a corner of their voxels."""
+    scaled = np.asarray(points, dtype=float) / resolution
+    cells = np.floor(scaled)
+    off_centre = np.sum((scaled - cells - 0.5) ** 2, axis=1)
+    cells_i = cells.astype(np.int64)
+    cells_i -= cells_i.min(axis=0)
+    dims = cells_i.max(axis=0) + 1
+    if float(np.prod(dims.astype(float))) < 2.0**62:
+        keys = (cells_i[:, 0] * dims[1] + cells_i[:, 1]) * dims[2] + cells_i[:, 2]
+    else:  # a scene too large for one packed key: rank the voxels instead
+        _, keys = np.unique(cells_i, axis=0, return_inverse=True)
+        keys = keys.reshape(-1)
+    order = np.lexsort((off_centre, keys))  # by voxel, nearest the centre first (stable)
+    k = keys[order]
+    first = order[np.r_[True, k[1:] != k[:-1]]]
+    return np.sort(first)
 
 
 def semantic_scores(truth: np.ndarray, predicted: np.ndarray) -> dict[str, Any]:
@@ -153,11 +212,14 @@ def semantic_scores(truth: np.ndarray, predicted: np.ndarray) -> dict[str, Any]:
     predicted = np.asarray(predicted, dtype=np.int64)
     if truth.size == 0:
         return {"semantic_points": 0}
-    classes = np.setdiff1d(np.union1d(truth, predicted), [VOID])
-    iou: dict[int, float] = {}
-    for c in classes:
-        t, p = truth == c, predicted == c
-        iou[int(c)] = float(np.sum(t & p) / np.sum(t | p))
+    # one pass over the points: the confusion counts per (truth, prediction) pair
+    classes, inverse = np.unique(np.concatenate([truth, predicted]), return_inverse=True)
+    k = len(classes)
+    ti, pi = inverse[: truth.size], inverse[truth.size :]
+    confusion = np.bincount(ti * k + pi, minlength=k * k).reshape(k, k)
+    hits = np.diag(confusion)
+    union = confusion.sum(axis=0) + confusion.sum(axis=1) - hits
+    iou = {int(c): float(hits[i] / union[i]) for i, c in enumerate(classes) if c != VOID}
     return {
         "semantic_points": int(truth.size),
         "semantic_accuracy": float(np.mean(truth == predicted)),

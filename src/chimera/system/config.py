@@ -15,6 +15,7 @@ from typing import Literal
 from pydantic import Field
 
 from chimera.config import Section, load_section, save_commented
+from chimera.eval.config import EvalConfig
 from chimera.lcd.config import LoopClosureConfig
 from chimera.mesher.config import MesherConfig
 from chimera.pgo.config import OnlinePgoConfig
@@ -89,6 +90,7 @@ class ChimeraConfig(Section):
     )
     mapping: MappingConfig = Field(default_factory=MappingConfig, description=MappingConfig.__doc__)
     system: SystemConfig = Field(default_factory=SystemConfig, description=SystemConfig.__doc__)
+    eval: EvalConfig = Field(default_factory=EvalConfig, description=EvalConfig.__doc__)
 
 
 def load_config(path: str | Path | None) -> ChimeraConfig:

@@ -3,11 +3,15 @@
 Trajectories: ATE (SE(3)-aligned) and RPE (1 s pairs) of the VIO keyframes and of the PGO
 trajectory; map: accuracy / completeness of the global mesh and, when the ground-truth points
 are labelled, semantic accuracy and mIoU. A metric that cannot be computed (too short a run,
-an empty mesh) is recorded with its reason instead of failing the run.
+an empty mesh) is recorded with its reason instead of failing the run. The map metrics thin the
+ground truth to ``eval.gt_resolution`` (see :mod:`chimera.eval.map_metrics`), so the evaluation
+stays short beside the run; ``chimera run --no-eval`` skips it and writes the report without
+metrics (:func:`write_run_report`).
 """
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 from typing import Any
 
@@ -30,6 +34,7 @@ def evaluate_run(
     ds = system.dataset
     if ds.ground_truth is None:
         return None
+    t0 = time.perf_counter()
     gt = ds.ground_truth.trajectory()
     metrics: dict[str, Any] = {}
     plotted: list[tuple[str, TrajectoryErrors]] = []
@@ -63,20 +68,41 @@ def evaluate_run(
         "rss_growth_after_warmup_mb": timing_info["memory"]["rss_growth_after_warmup_mb"],
         "sequence_duration_s": timing_info["sequence_duration_s"],
         "total_wall_s": timing_info["total_wall_s"],
+        "evaluation_wall_s": time.perf_counter() - t0,
     }
     atomic_write_json(run_dir / "metrics.json", metrics)
     headline = {k: v for k, v in metrics.items() if k not in ("vio", "pgo")}
     headline["map"] = {k: v for k, v in headline["map"].items() if k != "class_iou"}
+    write_run_report(run_dir, system, timing_info, headline, plotted)
+    return metrics
+
+
+def write_run_report(
+    run_dir: Path,
+    system: SlamSystem,
+    timing_info: dict[str, Any],
+    headline: dict[str, Any] | None = None,
+    plotted: list[tuple[str, TrajectoryErrors]] | None = None,
+) -> None:
+    """``report.md``/``.html``: the run's facts, stage times and output lags, with the metrics
+    when they were computed (``headline`` None: the report says they were skipped)."""
+    ds = system.dataset
+    sections: dict[str, Any] = dict(headline or {})
+    if headline is None:
+        sections["evaluation"] = {"metrics": "skipped (--no-eval)"}
+    lags = timing_info.get("output_lag_s")
+    if lags:
+        sections["output lag behind the data clock [s]"] = lags
     write_report(
-        run_dir, headline, plotted, timing_info["stage_seconds"], "Chimera run report",
+        run_dir, sections, plotted or [], timing_info["stage_seconds"], "Chimera run report",
         {
             "dataset": str(ds.root),
             "mode": timing_info["mode"],
             "frames": system.frames_done,
             "keyframes": system.keyframes,
+            "real_time_factor": timing_info["real_time_factor"],
         },
     )  # fmt: skip
-    return metrics
 
 
 def _map_metrics(system: SlamSystem, alignment: np.ndarray | None) -> dict[str, Any]:
@@ -97,8 +123,10 @@ def _map_metrics(system: SlamSystem, alignment: np.ndarray | None) -> dict[str, 
     names = dict(zip(table.ids.tolist(), table.names, strict=True)) if table is not None else {}
     semantic = system.dataset.has_semantics
     V = mp.latest.vertices @ alignment[:3, :3].T + alignment[:3, 3]
+    ec = system.config.eval
     m = evaluate_map(
         V, mp.latest.labels if semantic else None, points,
-        labels.astype("int64") if semantic else None, 0.05, names,
+        labels.astype("int64") if semantic else None, ec.map_threshold, names,
+        gt_resolution=ec.gt_resolution,
     )  # fmt: skip
     return m.summary()

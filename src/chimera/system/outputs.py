@@ -126,6 +126,7 @@ def timing(
         merged.stages.update(t.stages)
         merged.seconds.update(t.seconds)
         merged.outputs.update(t.outputs)
+        merged.lags.update(t.lags)
         merged.extra.update(t.extra)
     duration = _duration_s(system)
     rates = {k: (n / duration if duration > 0 else None) for k, n in merged.outputs.items()}
@@ -136,6 +137,8 @@ def timing(
         "stage_seconds": merged.seconds,
         "output_counts": merged.outputs,
         "output_rates_hz": rates,
+        # how far behind a live stream each output appeared (wall vs data clock; < 0: ahead)
+        "output_lag_s": merged.lags,
         "total_wall_s": wall_s,
         "sequence_duration_s": duration,
         "real_time_factor": duration / wall_s if wall_s > 0 else None,

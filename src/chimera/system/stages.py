@@ -66,15 +66,48 @@ def timing_stats(ms: list[float]) -> dict[str, float | int]:
     }
 
 
+class DataClock:
+    """The data clock against the wall: started by the source at the first frame it receives,
+    so an output's lag is how far behind a live sensor stream it appeared (negative: ahead)."""
+
+    def __init__(self) -> None:
+        self.origin: tuple[float, float] | None = None  # (wall perf_counter, data stamp)
+
+    def start(self, stamp: float) -> None:
+        if self.origin is None:
+            self.origin = (time.perf_counter(), stamp)
+
+    def lags(self, stamps: list[float], walls: list[float]) -> dict[str, float | int]:
+        """Median, 95th percentile, maximum and last lag [s] of outputs (stamps, wall times)."""
+        n = min(len(stamps), len(walls))
+        if self.origin is None or n == 0:
+            return {"count": 0}
+        w0, t0 = self.origin
+        lag = (np.asarray(walls[:n]) - w0) - (np.asarray(stamps[:n]) - t0)
+        return {
+            "count": n,
+            "median_s": float(np.median(lag)),
+            "p95_s": float(np.percentile(lag, 95)),
+            "max_s": float(lag.max()),
+            "last_s": float(lag[-1]),
+        }
+
+
 @dataclass
 class StageStats:
-    """Wall time per call and the sequence stamps [s] of each output the stage produced."""
+    """Wall time per call, and the sequence stamp [s] and wall time of each output."""
 
     ms: list[float] = field(default_factory=list)
     outputs: list[float] = field(default_factory=list)
+    walls: list[float] = field(default_factory=list)  # perf_counter when each output appeared
 
     def timed(self) -> _Timer:
         return _Timer(self.ms)
+
+    def emit(self, stamp: float) -> None:
+        """Record one output of sequence time ``stamp``, produced now."""
+        self.outputs.append(stamp)
+        self.walls.append(time.perf_counter())
 
     @property
     def seconds(self) -> float:
@@ -89,6 +122,7 @@ class StageTiming:
     stages: dict[str, Any] = field(default_factory=dict)
     seconds: dict[str, float] = field(default_factory=dict)
     outputs: dict[str, int] = field(default_factory=dict)
+    lags: dict[str, Any] = field(default_factory=dict)  # output name -> lag statistics
     extra: dict[str, Any] = field(default_factory=dict)  # top-level keys of timing.json
 
 
@@ -134,6 +168,8 @@ class KeyframePacket:
     keypoints_rect: np.ndarray  # (N, 2) rectified left pixels of the tracked features
     keypoint_ids: np.ndarray  # (N,) landmark ids
     landmarks: dict[int, np.ndarray]  # world points of the landmarks in the smoother horizon
+    clock: DataClock | None = None  # the source's data clock (for output lags)
+    detect: bool = True  # False: loop closure is behind; add the pose, skip detection
 
 
 @dataclass
@@ -155,10 +191,12 @@ class VioStage:
         self.viz = viz
         self.min_observations = min_observations  # of the landmarks handed to the mesher
         self.stats = StageStats()  # per frame: both steps
+        self.clock = DataClock()
         self.imu_states = 0
         self.keyframes = 0
 
     def track(self, frame: StereoFrame) -> TrackedFrame:
+        self.clock.start(frame.t)
         t0 = time.perf_counter()
         result = self.pipeline.track(frame)
         return TrackedFrame(frame, result, (time.perf_counter() - t0) * 1e3)
@@ -176,7 +214,7 @@ class VioStage:
         self.stats.ms.append(tracked.ms + (time.perf_counter() - t0) * 1e3)
         stamp = state.stamp_ns * 1e-9
         self.imu_states += len(state.imu_stamps_ns)
-        self.stats.outputs.append(stamp)
+        self.stats.emit(stamp)
         out = state.frontend
         if self.viz.enabled and out is not None and out.left_rect is not None:
             with self.viz.at(stamp) as v:
@@ -196,6 +234,7 @@ class VioStage:
             keypoints_rect=np.asarray(out.stereo_meas, dtype=float)[:, [0, 2]],
             keypoint_ids=np.asarray(out.landmark_ids, dtype=np.int64),
             landmarks=landmarks,
+            clock=self.clock,
         )
         self.keyframes += 1
         if self.viz.enabled and landmarks:
@@ -219,6 +258,7 @@ class VioStage:
                 "frame_state": self.frames,
                 "keyframe_state": self.keyframes,
             },
+            lags={"frame_state": self.clock.lags(self.stats.outputs, self.stats.walls)},
             # the keys `chimera vio` wrote before the runners were one
             extra={
                 "frontend_per_frame": frontend,
@@ -275,6 +315,7 @@ class PoseSourceStage:
         self.have_pose = have_pose
         self.source = source  # where the poses came from, for status.json
         self.stats = StageStats()
+        self.clock = DataClock()
         self.keyframes = 0
         self.without_pose = 0
 
@@ -283,18 +324,19 @@ class PoseSourceStage:
         return len(self.stats.outputs)
 
     def track(self, frame: StereoFrame) -> TrackedFrame:
+        self.clock.start(frame.t)
         return TrackedFrame(frame, None, 0.0)
 
     def complete(self, tracked: TrackedFrame) -> tuple[State | None, KeyframePacket | None]:
         f = tracked.frame
-        self.stats.outputs.append(f.t)
+        self.stats.emit(f.t)
         if not self.have_pose[f.index]:
             self.without_pose += 1
             return None, None
         empty = np.zeros((0, 2))
         packet = KeyframePacket(
             self.keyframes, f.t, self.T_world_body[f.index], f, empty, None, empty,
-            np.zeros(0, np.int64), {},
+            np.zeros(0, np.int64), {}, self.clock,
         )  # fmt: skip
         self.keyframes += 1
         return None, packet
@@ -325,6 +367,7 @@ class MesherStage:
         self.viz = viz
         self.keep_dir = keep_dir  # keep every keyframe's mesh as keep_dir/mesh_<stamp_ns>.ply
         self.stats = StageStats()
+        self.clock: DataClock | None = None
         self.latest: Mesh3D = Mesh3D.empty()
 
     def handle(self, p: KeyframePacket) -> None:
@@ -333,7 +376,8 @@ class MesherStage:
                 p.keypoints_rect, p.keypoint_ids, p.landmarks, p.T_world_body @ self.T_body_cam
             )
         self.latest = mesh
-        self.stats.outputs.append(p.stamp)
+        self.clock = p.clock
+        self.stats.emit(p.stamp)
         if self.keep_dir is not None:
             write_mesh(self.keep_dir / f"mesh_{p.frame.stamp_ns}.ply", mesh)
         if self.viz.enabled:
@@ -345,6 +389,7 @@ class MesherStage:
             stages={"mesher_per_keyframe": timing_stats(self.stats.ms)},
             seconds={"mesher": self.stats.seconds},
             outputs={"local_mesh": len(self.stats.outputs)},
+            lags={"local_mesh": _lags(self.clock, self.stats)},
         )
 
     def status(self) -> dict[str, Any]:
@@ -359,6 +404,10 @@ class MesherStage:
             "faces": len(mesh.faces),
             "mesher_per_keyframe": timing_stats(self.stats.ms),
         }
+
+
+def _lags(clock: DataClock | None, stats: StageStats) -> dict[str, float | int]:
+    return {"count": 0} if clock is None else clock.lags(stats.outputs, stats.walls)
 
 
 def write_mesh(path: Path, mesh: Mesh3D) -> None:
@@ -413,7 +462,11 @@ class BackgroundOptimizer:
 class LoopClosureStage:
     """Loop detection per keyframe; verified loops trigger a robust PGO of the graph, at most
     every ``min_period`` seconds (each optimization covers every loop found so far), inline or
-    (``background``) in a thread of its own."""
+    (``background``) in a thread of its own. When it falls behind the VIO (threaded runs), the
+    runner hands it keyframes to :meth:`defer`: their poses join the graph, detection is skipped
+    and counted."""
+
+    deferrable = True
 
     def __init__(
         self,
@@ -429,12 +482,24 @@ class LoopClosureStage:
         self.min_period = min_period
         self.stats = StageStats()  # per keyframe: detection (+ inline optimization)
         self.pgo_stats = StageStats()  # per optimization; outputs = PGO trajectory updates
+        self.loop_stats = StageStats()  # outputs = verified loops
+        self.clock: DataClock | None = None
+        self.skipped = 0  # keyframes added to the graph without a detection (behind)
         self.loops: list[LoopClosure] = []
         self._pending = 0  # loops not yet handed to an optimization
         self._last_request: float | None = None
         self._background = BackgroundOptimizer(self._optimize) if background else None
 
+    def defer(self, p: KeyframePacket) -> KeyframePacket | None:
+        """The packet to queue while behind: only the pose (the graph needs every keyframe)."""
+        self.skipped += 1
+        return dataclasses.replace(p, detect=False, landmarks={})
+
     def handle(self, p: KeyframePacket) -> None:
+        self.clock = p.clock
+        if not p.detect:
+            self.graph.add_keyframe(p.kf_id, p.stamp, p.T_world_body)
+            return
         with self.stats.timed():
             self.graph.add_keyframe(p.kf_id, p.stamp, p.T_world_body)
             loop = None
@@ -442,6 +507,7 @@ class LoopClosureStage:
                 loop = self.detector.add_keyframe(p.kf_id, p.stamp, p.left_rect, p.right_rect)
             if loop is not None:
                 self.loops.append(loop)
+                self.loop_stats.emit(p.stamp)
                 self._pending += self.graph.add_loop_closure(
                     loop.match_id, loop.query_id, loop.T_match_query, loop.covariance
                 )
@@ -467,7 +533,7 @@ class LoopClosureStage:
         """Robust PGO over every loop so far (the PGO trajectory output)."""
         with self.pgo_stats.timed():
             self.graph.optimize()
-        self.pgo_stats.outputs.append(stamp)
+        self.pgo_stats.emit(stamp)
 
     def finish(self, stamp: float) -> None:
         """Optimize the loops that arrived since the last optimization; wait for it."""
@@ -491,6 +557,10 @@ class LoopClosureStage:
                 "loop_closures": len(self.loops),
                 "pgo_trajectory": len(self.pgo_stats.outputs),
             },
+            lags={
+                "loop_closures": _lags(self.clock, self.loop_stats),
+                "pgo_trajectory": _lags(self.clock, self.pgo_stats),
+            },
         )
 
     def status(self) -> dict[str, Any]:
@@ -498,6 +568,7 @@ class LoopClosureStage:
         return {
             "loop_closure": {
                 "enabled": det is not None,
+                "skipped_keyframes": self.skipped,
                 "detected": [
                     {
                         "query_id": lp.query_id,
@@ -520,7 +591,10 @@ class LoopClosureStage:
 class MappingStage:
     """TSDF + label fusion of keyframe depth at PGO-corrected poses (at the given poses without a
     pose graph); the global mesh about every ``mesh_period`` seconds of sequence time (None:
-    only when asked, at the end)."""
+    only when asked, at the end). Behind the VIO (threaded runs), keyframes handed to
+    :meth:`defer` are skipped and counted."""
+
+    deferrable = True
 
     def __init__(
         self,
@@ -544,14 +618,23 @@ class MappingStage:
         self.stats = StageStats()  # per integrated keyframe
         self.mesh_stats = StageStats()  # per global mesh extraction
         self.frames: list[FrameStats] = []  # of the integrated frames
-        self.skipped = 0
+        self.skipped = 0  # keyframes without depth
+        self.skipped_behind = 0  # keyframes left out while behind the VIO
+        self.clock: DataClock | None = None
         self.latest: Mesh | None = None
         self.lock = threading.Lock()  # held while the map changes
         self._last_mesh_stamp: float | None = None
         self._last_stamp = 0.0
         self._extractor = MeshExtractor(integrator.config.mesh_min_weight)
 
+    def defer(self, p: KeyframePacket) -> KeyframePacket | None:
+        """Nothing to queue while behind: the keyframe is left out of the map."""
+        if p.kf_id % self.every == 0:
+            self.skipped_behind += 1
+        return None
+
     def handle(self, p: KeyframePacket) -> None:
+        self.clock = p.clock
         if p.kf_id % self.every:
             return
         with self.stats.timed():
@@ -580,7 +663,7 @@ class MappingStage:
             mesh = self._extractor.extract(self.integrator.grid, self.integrator.class_ids)
         self.latest = mesh
         self._last_mesh_stamp = stamp
-        self.mesh_stats.outputs.append(stamp)
+        self.mesh_stats.emit(stamp)
         if self.viz.enabled and len(mesh.faces):
             colors = (
                 self.labels.color_lut()[mesh.labels]
@@ -599,13 +682,16 @@ class MappingStage:
             },
             seconds={"mapping": self.stats.seconds, "global_mesh": self.mesh_stats.seconds},
             outputs={"global_mesh": len(self.mesh_stats.outputs)},
+            lags={"global_mesh": _lags(self.clock, self.mesh_stats)},
         )
 
     def status(self) -> dict[str, Any]:
         return {
             "mapping": {
                 "integrated_keyframes": len(self.frames),
-                "skipped_keyframes": self.skipped,
+                "skipped_keyframes": self.skipped + self.skipped_behind,
+                "skipped_behind": self.skipped_behind,
+                "skipped_without_depth": self.skipped,
                 "depth_source": self.depth.name,
             }
         }
@@ -621,7 +707,7 @@ class MappingStage:
         mem_mb = g.memory_bytes() / 1e6
         return {
             "frames": len(frames),
-            "skipped_frames": self.skipped + skipped_before,
+            "skipped_frames": self.skipped + self.skipped_behind + skipped_before,
             "voxel_size_m": g.voxel_size,
             "block_size": g.block_size,
             "blocks": g.num_blocks,

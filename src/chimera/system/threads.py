@@ -3,7 +3,11 @@ each keyframe stage (mesher, loop closure, mapping) in its own, joined by bounde
 robust PGO runs in one more thread owned by the loop-closure stage, so a long optimization never
 holds up detection.
 
-Queues block when full (back-pressure), so no frame or keyframe is ever dropped. The frontend
+No VIO frame is ever dropped: the frame queues block when full (back-pressure). A keyframe stage
+that falls behind does not hold the VIO up: once ``queue_size`` keyframes wait for mapping or
+loop closure, the next ones go to its ``defer`` (mapping leaves them out of the map, loop
+closure adds their pose to the graph without detection), counted in status.json; the mesher is
+cheap and always keeps up (its queue blocks). The frontend
 runs ahead of the backend by up to a queue of frames and predicts with the newest estimate the
 backend has published (for KLT rotation priors, IMU-rate states, the start of initialization),
 so a threaded run's VIO differs slightly from the sequential one, which always predicts from the
@@ -36,7 +40,12 @@ class StageThreads:
         # every frame passes the backend in order; it waits there while a keyframe optimizes
         self._tracked: queue.Queue[Any] = queue.Queue(2 * queue_size)
         stages = system.keyframe_stages
-        self._queues: list[queue.Queue[Any]] = [queue.Queue(queue_size) for _ in stages]
+        self._backlog = queue_size  # keyframes a deferrable stage may have waiting
+        self._stages: list[Any] = list(stages)
+        # a deferrable stage's queue is unbounded: what it defers beyond the backlog is small
+        self._queues: list[queue.Queue[Any]] = [
+            queue.Queue(0 if _deferrable(s) else queue_size) for s in stages
+        ]
         self._threads = [
             threading.Thread(target=self._run_frontend, name="chimera-frontend", daemon=True),
             threading.Thread(target=self._run_backend, name="chimera-backend", daemon=True),
@@ -101,9 +110,14 @@ class StageThreads:
         try:
             while (tracked := self._get(self._tracked)) is not _END:
                 _, packet = self.system.complete(tracked)
-                if packet is not None:
-                    for q in self._queues:
-                        self._put(q, packet)
+                if packet is None:
+                    continue
+                for stage, q in zip(self._stages, self._queues, strict=True):
+                    item: Any = packet
+                    if _deferrable(stage) and q.qsize() >= self._backlog:
+                        item = stage.defer(packet)
+                    if item is not None:
+                        self._put(q, item)
         except BaseException as e:
             self._fail(e)
         finally:
@@ -124,3 +138,8 @@ class StageThreads:
     def _raise(self) -> None:
         if self._errors:
             raise self._errors[0]
+
+
+def _deferrable(stage: Any) -> bool:
+    """The stage can fall back (skip, defer) instead of holding up the VIO."""
+    return bool(getattr(stage, "deferrable", False))
