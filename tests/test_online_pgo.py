@@ -92,3 +92,38 @@ def test_exact_odometry_keeps_a_single_consistent_cluster_of_true_loops() -> Non
         pg.add_loop_closure(i, j, invert_pose(gt[i]) @ gt[j], np.eye(6) * 1e-4)
     pg.optimize()
     assert set(pg.accepted) == set(loops) and not pg.rejected
+
+
+def test_pcm_is_fed_incrementally_and_decides_as_a_fresh_one() -> None:
+    """Optimizing after every few loops tests each loop pair once over the run (not again at
+    every optimization) and accepts what one PCM over the final graph accepts."""
+    from chimera.pgo.robust import robust_pgo
+
+    rng = np.random.default_rng(1)
+    n = 120
+    gt = _circle(n)
+    vio = _drifting_odometry(gt, rng)
+    config = OnlinePgoConfig(min_loop_spacing=0, odometry_sigma_t=0.02, odometry_sigma_r=0.005)
+    pg = OnlinePoseGraph(config)
+    cov = np.diag([1e-4] * 3 + [1e-3] * 3)
+    wrong = make_pose(np.eye(3), np.array([2.0, 0.0, 0.0]))
+    loops = {k: (k - 60, False) for k in range(62, n, 3)}
+    loops.update({k: (k - 40, True) for k in range(80, 92, 2)})
+    optimizations = 0
+    for k in range(n):
+        pg.add_keyframe(k, 0.2 * k, vio[k])
+        if k in loops:
+            i, bad = loops[k]
+            Z = invert_pose(gt[i]) @ gt[k] @ (wrong if bad else np.eye(4))
+            pg.add_loop_closure(i, k, Z, cov)
+            if pg.num_loops % 4 == 0:
+                pg.optimize()
+                optimizations += 1
+    pg.optimize()
+    L = pg.num_loops
+    assert optimizations >= 5
+    assert pg.pcm_pair_tests == L * (L - 1) // 2
+    fresh = robust_pgo(pg.graph(), config.robust, config.solver)
+    graph = pg.graph()
+    assert sorted(map(tuple, fresh.pairs(graph, fresh.accepted))) == sorted(pg.accepted)
+    assert set(pg.rejected) == {(k - 40, k) for k in range(80, 92, 2)}

@@ -6,6 +6,10 @@ robust back end (PCM + GNC by default) over the whole graph, starting from the l
 estimate extended with the new odometry, as Kimera-RPGO does after loop-closure batches.
 Keyframes newer than the last optimization are corrected by the latest map-from-odometry
 transform, so the PGO trajectory is defined at every keyframe at any time.
+
+PCM is kept across optimizations: each one feeds it only the odometry and loops that arrived
+since the last (a new loop is tested once against every earlier loop), so the pairwise tests
+over a run total L(L-1)/2 for L loops instead of that much again at every optimization.
 """
 
 from __future__ import annotations
@@ -20,6 +24,7 @@ from chimera.core.pose_graph import PoseGraph, swap_tangent
 from chimera.core.trajectory import Trajectory
 from chimera.io.g2o import write_g2o
 from chimera.pgo.config import OnlinePgoConfig
+from chimera.pgo.pcm import Pcm
 from chimera.pgo.robust import robust_pgo
 
 
@@ -45,6 +50,9 @@ class OnlinePoseGraph:
         self.rejected: list[tuple[int, int]] = []
         self.optimizations = 0
         self.redundant_loops = 0
+        self.pcm_pair_tests = 0  # loop pairs tested for consistency, over the whole run
+        self._pcm: Pcm | None = None  # owned by the optimizing thread
+        self._pcm_vertices = 0  # keyframes fed to it
 
     @property
     def num_keyframes(self) -> int:
@@ -115,13 +123,35 @@ class OnlinePoseGraph:
         graph = self.graph()
         if graph.num_poses < 2:
             return
-        result = robust_pgo(graph, self.config.robust, self.config.solver)
+        pcm = self._update_pcm(graph) if self.config.robust in ("pcm", "pcm+gnc") else None
+        result = robust_pgo(graph, self.config.robust, self.config.solver, pcm=pcm)
         poses = make_pose(result.rotations, result.translations)
         with self._lock:
             self._optimized = poses
             self.accepted = [(i, j) for i, j in result.pairs(graph, result.accepted)]
             self.rejected = [(i, j) for i, j in result.pairs(graph, result.rejected)]
             self.optimizations += 1
+
+    def _update_pcm(self, graph: PoseGraph) -> Pcm:
+        """Feed the PCM the keyframes and loops of ``graph`` it has not seen (edges: the n - 1
+        odometry edges first, then the loops in arrival order, as :meth:`graph` builds them)."""
+        if self._pcm is None:
+            self._pcm = Pcm(3, self.config.solver.pcm)
+            self._pcm.add_vertex(0)
+            self._pcm_vertices = 1
+        pcm, n = self._pcm, graph.num_poses
+        for k in range(self._pcm_vertices - 1, n - 1):
+            pcm.add_odometry(k, k + 1, graph.edge_R[k], graph.edge_t[k], graph.information[k])
+        self._pcm_vertices = n
+        new = slice(n - 1 + pcm.num_loops, graph.num_edges)
+        before = pcm.num_loops
+        pcm.add_loops(
+            graph.edge_i[new], graph.edge_j[new], graph.edge_R[new], graph.edge_t[new],
+            graph.information[new],
+        )  # fmt: skip
+        after = pcm.num_loops
+        self.pcm_pair_tests += (after * (after - 1) - before * (before - 1)) // 2
+        return pcm
 
     def _estimate_locked(self) -> np.ndarray:
         odom = np.array(self._odom).reshape(-1, 4, 4)

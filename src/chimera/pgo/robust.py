@@ -272,13 +272,16 @@ def robust_pgo(
     config: RobustPgoConfig | None = None,
     initial: tuple[np.ndarray, np.ndarray] | None = None,
     optimize: bool = True,
+    pcm: Pcm | None = None,
 ) -> RobustPgoResult:
     """Reject outlier loop closures with ``method`` and optimize the accepted graph.
 
     ``initial`` defaults to the graph's own vertex estimate (dead reckoning when the file had no
     vertices, since a spanning tree through an outlier would be a poor start). With
     ``optimize=False`` the final Levenberg-Marquardt solve is skipped (the estimate is then GNC's,
-    or the initial one), for callers that solve the inlier graph themselves.
+    or the initial one), for callers that solve the inlier graph themselves. ``pcm``: a PCM the
+    caller keeps up to date with this graph's odometry and candidates in edge order (an online
+    graph tests each new loop once instead of every pair again).
     """
     if method not in ROBUST_METHODS:
         raise ConfigError(
@@ -301,7 +304,10 @@ def robust_pgo(
     weights = None
     if method in ("pcm", "pcm+gnc"):
         tic = time.perf_counter()
-        pcm, _ = build_pcm(graph, config.pcm)
+        if pcm is None:
+            pcm, _ = build_pcm(graph, config.pcm)
+        elif pcm.num_loops != len(candidates):
+            raise ValueError(f"PCM holds {pcm.num_loops} loops, the graph {len(candidates)}")
         pcm_solution = pcm.solve()
         kept = candidates[pcm_solution.accepted]
         times["pcm"] = time.perf_counter() - tic
