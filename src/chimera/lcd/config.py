@@ -14,7 +14,9 @@ class LoopClosureConfig(Section):
 
     vocabulary: Literal["shipped", "incremental"] = "shipped"
     incremental_rebuild_every: int = 25  # keyframes between vocabulary rebuilds (incremental)
-    orb_features: int = 800
+    # budgets: what one keyframe may cost, whatever the scene's texture or loopiness
+    orb_features: int = 800  # ORB keypoints described per keyframe (ORB keeps the strongest)
+    max_candidates: int = 30  # best-scoring database entries grouped into islands per query
     orb_fast_threshold: int = 12
     exclude_recent_s: float = 10.0
     min_nss: float = 0.02  # previous-keyframe similarity below this: the view is unusable

@@ -9,6 +9,11 @@ consecutive queries, 5-point essential RANSAC, stereo 3D-3D RANSAC whose rotatio
 with the 5-point one, and a bound on the uncertainty of the loop's translation (few, distant
 inliers locate a loop poorly). Precision is what matters: each test can only reject.
 
+Each keyframe's work is bounded whatever the scene: at most ``orb_features`` keypoints, the
+``max_candidates`` best database entries, and one geometric verification (the best island's
+best entry, once it is temporally consistent); the 5-point RANSAC stops once its confidence is
+reached, the stereo one scores a fixed batch of hypotheses. ``LcdStats`` counts that work.
+
 A keyframe that closes a verified loop to a view taken from about the same pose is not stored:
 its place is in the database already, so the database grows with the space explored rather than
 with the time spent in it (a robot circling a room for an hour keeps about its first lap).
@@ -17,6 +22,7 @@ with the time spent in it (a robot circling a room for an hour keeps about its f
 from __future__ import annotations
 
 import bisect
+import heapq
 import time
 from dataclasses import dataclass, field
 
@@ -66,6 +72,12 @@ class LcdStats:
     rejected_stereo: int = 0
     rejected_uncertain: int = 0
     places: int = 0  # keyframes stored in the database
+    # work counted (the budgets): keypoints described, candidates grouped per query, and
+    # geometric verifications run (one per consistent query)
+    features: int = 0
+    features_max: int = 0
+    candidates_max: int = 0
+    verifications: int = 0
     timing_ms: list[float] = field(default_factory=list)
 
 
@@ -143,6 +155,8 @@ class LoopClosureDetector:
         self, kf_id: int, stamp: float, left: np.ndarray, right: np.ndarray | None
     ) -> _KeyframeEntry:
         kps, desc = self._orb.detectAndCompute(left, None)
+        self.stats.features += len(kps)
+        self.stats.features_max = max(self.stats.features_max, len(kps))
         if desc is None or not kps:
             return _KeyframeEntry(
                 kf_id, stamp, np.zeros((0, 2)), np.zeros((0, 32), np.uint8), np.zeros(0)
@@ -169,7 +183,11 @@ class LoopClosureDetector:
         if nss < c.min_nss:
             return None
         scores = self._db.query(bow, max_entry=n_old - 1)
-        hits = sorted((i, s / nss) for i, s in scores.items() if s / nss >= c.min_normalized_score)
+        hits = [(i, s / nss) for i, s in scores.items() if s / nss >= c.min_normalized_score]
+        if len(hits) > c.max_candidates:
+            hits = heapq.nlargest(c.max_candidates, hits, key=lambda h: (h[1], -h[0]))
+        hits.sort()
+        self.stats.candidates_max = max(self.stats.candidates_max, len(hits))
         if not hits:
             self._consistent = 0
             return None
@@ -182,6 +200,7 @@ class LoopClosureDetector:
         if self._consistent < c.temporal_consistency:
             return None
         self.stats.consistent += 1
+        self.stats.verifications += 1
         loop = self._verify(entry, self._entries[best_entry], best_score)
         if loop is not None:
             self.stats.verified += 1
