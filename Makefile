@@ -5,7 +5,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 DEMO_DIR ?= demo_output
 
-.PHONY: venv test test-slow lint demo bench fuzz clean
+.PHONY: venv test test-slow lint demo bench bench-pipeline profile fuzz clean
 
 $(PY):
 	@test -n "$(PYTHON)" || { echo "error: no python3.11 on PATH; install Python 3.11 or run make PYTHON=/path/to/python3.11"; exit 1; }
@@ -35,6 +35,16 @@ demo: $(STAMP)
 
 bench: $(STAMP)
 	$(PY) benchmarks/pgo.py
+
+# The README's speed table: three scenes, 1 and 2 cores, VIO alone / sequential / threaded
+# (about an hour on 2 cores: run it on a quiet machine).
+bench-pipeline: $(STAMP)
+	$(PY) benchmarks/pipeline.py --markdown build/pipeline_speed.md
+
+# cProfile of a sequential run: hot functions in build/profile/hot_functions.txt
+PROFILE_DURATION ?= 20
+profile: $(STAMP)
+	$(PY) benchmarks/hotspots.py --duration $(PROFILE_DURATION) --out build/profile
 
 # Coverage-guided fuzzing of every reader (atheris/libFuzzer), FUZZ_SECONDS per target; not part
 # of `make test`. Findings (crash-*, oom-*, timeout-*) and the grown corpus go to build/fuzz/.

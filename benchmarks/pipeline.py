@@ -1,148 +1,230 @@
-"""Full-system benchmark: ``chimera run`` against the VIO alone, sequential and threaded.
+"""Full-system benchmark: per-stage cost, CPU and wall time, real-time factor and output lag of
+``chimera run`` on scenes of different texture density and loopiness, on 1 and 2 cores,
+threaded and sequential, against the VIO alone in the same run.
 
 Usage::
 
-    .venv/bin/python benchmarks/pipeline.py [--scenes room warehouse] [--seeds 0] [--duration 40]
-        [--scale 1.0] [--work-dir /tmp/chimera_bench_pipeline] [--euroc PATH ...]
-        [--modes sequential threaded] [--no-mapping]
+    .venv/bin/python benchmarks/pipeline.py [--sequences room_dense warehouse room_loopy]
+        [--cores 1 2] [--modes vio sequential threaded] [--scale 1.0]
+        [--work-dir /tmp/chimera_bench_pipeline] [--euroc PATH ...] [--markdown FILE]
 
-Sequences are synthesized with ``chimera.datasets.generate`` and cached in ``--work-dir`` (a
-40 s full-resolution sequence takes minutes to render); any EuRoC-format path can be added with
-``--euroc``. Per sequence, in the same run:
+Each sequence is synthesized once with ``chimera.datasets.generate`` (fresh seeds the budgets
+were not tuned on; cached in ``--work-dir``). Every (sequence, cores, mode) runs in a child
+process pinned to that many cores (``os.sched_setaffinity`` before anything heavy is imported,
+so thread pools size themselves to it), after a 60-frame warm-up in the same process (numba
+compilation and the vocabulary load are not timed). ``vio``: the VIO alone (``chimera vio``'s
+stages), the baseline; ``sequential`` / ``threaded``: every stage, evaluated afterwards
+(the evaluation's own time is reported apart from the run's).
 
-* baseline: the VIO alone (the runner as ``chimera vio --sequential`` sets it up) — its ATE and
-  real-time factor;
-* the full pipeline (VIO → mesher → loop closure + PCM/GNC PGO → TSDF map) in each ``--modes``
-  (after one short warm-up run, so numba compilation is not timed).
-
-Printed: keyframes, loops detected / kept by PGO, ATE RMSE of the VIO keyframes and of the PGO
-trajectory (target: PGO no worse, better where loops exist), map accuracy and mIoU, real-time
-factor on wall and CPU time (target >= 1.5 with mapping on; CPU time is the load-independent
-figure on a shared machine), peak RSS and its growth after warm-up (median RSS of the last
-quarter of the run minus that of the second: ~0 when memory is flat), and the output rates
-(IMU-rate state, local mesh per keyframe, PGO updates, global mesh ~1 Hz). Last, how long the
-stage threads take to stop on an abort (Ctrl-C) with a slow stage queued up (target < 1 s).
+Printed (and written as Markdown with ``--markdown``, the README's speed table): real-time
+factor on wall and CPU time, wall and CPU seconds, evaluation seconds, keyframes, loops
+detected / kept, ATE of VIO and PGO, map RMSE and mIoU, the worst output lag behind the data
+clock, keyframes the stages skipped when behind; then per-stage median and p95 ms; and the
+texture density of each sequence (GFTT corners a frame, before the frontend's budget).
+Figures on a shared machine vary by half between runs: compare rows of one run.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import os
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
 from typing import Any
 
-from chimera.datasets import generate
-from chimera.eval import ate
-from chimera.io.euroc import EurocDataset
-from chimera.system import ChimeraConfig, StageThreads, run_system
 from tables import print_table
+
+#: name -> (scene, seed, duration s): dense texture + many loops, a large sparse space with few
+#: loops, and a long loopy room (seeds 1621-1623 were not used for tuning)
+SEQUENCES: dict[str, tuple[str, int, float]] = {
+    "room_dense": ("room", 1621, 40.0),
+    "warehouse": ("warehouse", 1622, 40.0),
+    "room_loopy": ("room", 1623, 60.0),
+}
 
 
 def _f(x: Any, fmt: str = ".3f") -> str:
     return "-" if x is None else format(x, fmt)
 
 
-def sequences(args: argparse.Namespace) -> list[tuple[str, Path]]:
-    out = []
-    for scene in args.scenes:
-        for seed in args.seeds:
-            name = f"{scene}_s{seed}_{args.duration:g}s_x{args.scale:g}"
-            path = args.work_dir / name
-            if not (path / "mav0").is_dir():
-                t0 = time.perf_counter()
-                generate(path, scene, args.duration, seed, scale=args.scale, overwrite=True)
-                print(f"synthesized {path} in {time.perf_counter() - t0:.0f} s")
-            out.append((name, path))
-    return out + [(Path(p).name, Path(p)) for p in args.euroc]
+def _dataset(args: argparse.Namespace, name: str) -> Path:
+    if name not in SEQUENCES:
+        return Path(name)  # an EuRoC-format path
+    from chimera.datasets import generate
+
+    scene, seed, duration = SEQUENCES[name]
+    duration = args.duration or duration
+    path = args.work_dir / f"{name}_s{seed}_{duration:g}s_x{args.scale:g}"
+    if not (path / "mav0").is_dir():
+        t0 = time.perf_counter()
+        generate(path, scene, duration, seed, scale=args.scale, overwrite=True)
+        print(f"synthesized {path} in {time.perf_counter() - t0:.0f} s", flush=True)
+    return path
 
 
-def vio_baseline(ds: EurocDataset, out: Path) -> dict[str, str]:
+def corners_per_frame(path: Path, frames: int = 10) -> float:
+    """Median GFTT corners a frame (quality 0.001, 3 px apart) over a few frames: the scene's
+    texture density, which the frontend's feature budget must not let through to its cost."""
+    import cv2
+    import numpy as np
+
+    from chimera.io.euroc import EurocDataset
+
+    ds = EurocDataset.open(path)
+    counts = []
+    for k in np.linspace(0, len(ds) - 1, frames).astype(int):
+        c = cv2.goodFeaturesToTrack(ds.frame(int(k)).left, 0, 0.001, 3.0)
+        counts.append(0 if c is None else len(c))
+    return float(np.median(counts))
+
+
+# -- child: one measured run ------------------------------------------------------------------
+
+
+def child(path: Path, mode: str, out_json: Path) -> None:
+    """One run in this (already pinned) process: warm-up, then the measured run."""
+    from chimera.io.euroc import EurocDataset
+    from chimera.system import ChimeraConfig, run_system
+
+    ds = EurocDataset.open(path)
     cfg = ChimeraConfig()
     sc = cfg.system
-    sc.sequential, sc.mesher, sc.pose_graph, sc.loop_closure, sc.mapping = (
-        True, False, False, False, False,
-    )  # fmt: skip
-    t0, c0 = time.perf_counter(), time.process_time()
-    res = run_system(ds, cfg, out)
-    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
-    dur = res.timing["sequence_duration_s"]
-    err = None
-    if ds.ground_truth is not None and res.trajectories.vio is not None:
-        err = ate(ds.ground_truth.trajectory(), res.trajectories.vio).stats["rmse"]
-    return {
-        "KFs": str(res.status["keyframes"]), "loops det/kept": "-", "ATE vio": _f(err),
-        "ATE pgo": "-", "map RMSE": "-", "mIoU": "-", "RTF wall": _f(dur / wall, ".2f"),
-        "RTF cpu": _f(dur / cpu, ".2f"), "peak RSS MB": "-", "RSS growth MB": "-",
-    }  # fmt: skip
+    sc.sequential = mode != "threaded"
+    if mode == "vio":
+        sc.mesher, sc.pose_graph, sc.loop_closure, sc.mapping = False, False, False, False
+    with tempfile.TemporaryDirectory() as tmp:
+        run_system(ds, cfg, Path(tmp), max_frames=60)
+    with tempfile.TemporaryDirectory() as tmp:
+        res = run_system(ds, cfg, Path(tmp), evaluate=mode != "vio")
+        metrics = res.metrics
+        if mode == "vio" and ds.ground_truth is not None and res.trajectories.vio is not None:
+            from chimera.eval import ate
+
+            err = ate(ds.ground_truth.trajectory(), res.trajectories.vio).stats["rmse"]
+            metrics = {"vio": {"ate": {"rmse": err}}}
+    out = {"timing": res.timing, "status": res.status, "metrics": metrics or {}}
+    out_json.write_text(json.dumps(out, default=float))
 
 
-def pipeline_run(ds: EurocDataset, mode: str, mapping: bool, out: Path) -> tuple[dict, dict]:
-    cfg = ChimeraConfig()
-    cfg.system.sequential = mode == "sequential"
-    cfg.system.mapping = mapping
-    res = run_system(ds, cfg, out, evaluate=True)
-    t, m = res.timing, res.metrics or {}
-    mem = t["memory"]
+def measure(path: Path, mode: str, cores: int, work: Path) -> dict[str, Any]:
+    """Run :func:`child` in a fresh interpreter pinned to ``cores`` CPUs."""
+    out = work / f"{path.name}_{mode}_{cores}c.json"
+    cpus = sorted(os.sched_getaffinity(0))[:cores]
+    cmd = [sys.executable, __file__, "--child", str(path), mode, str(out), ",".join(map(str, cpus))]
+    subprocess.run(cmd, check=True)
+    result: dict[str, Any] = json.loads(out.read_text())
+    return result
 
-    def rmse(name: str) -> float | None:
-        return m.get(name, {}).get("ate", {}).get("rmse")
 
+def summary_row(name: str, cores: int, mode: str, r: dict[str, Any]) -> dict[str, str]:
+    t, m, st = r["timing"], r["metrics"], r["status"]
+
+    def rmse(key: str) -> float | None:
+        return m.get(key, {}).get("ate", {}).get("rmse")
+
+    lags = [v.get("max_s") for v in t.get("output_lag_s", {}).values() if v.get("count")]
     lc = m.get("loop_closure", {})
-    row = {
-        "KFs": str(t["output_counts"]["keyframe_state"]),
-        "loops det/kept": f"{lc.get('detected', '-')}/{lc.get('accepted', '-')}",
-        "ATE vio": _f(rmse("vio")),
-        "ATE pgo": _f(rmse("pgo")),
-        "map RMSE": _f(m.get("map", {}).get("accuracy_rmse")),
-        "mIoU": _f(m.get("map", {}).get("miou")),
+    mp = m.get("map", {})
+    skipped = st.get("mapping", {}).get("skipped_behind", 0) + st.get("loop_closure", {}).get(
+        "skipped_keyframes", 0
+    )
+    return {
+        "sequence": name,
+        "cores": str(cores),
+        "mode": mode,
         "RTF wall": _f(t["real_time_factor"], ".2f"),
         "RTF cpu": _f(t["real_time_factor_cpu"], ".2f"),
-        "peak RSS MB": _f(mem["peak_rss_mb"], ".0f"),
-        "RSS growth MB": _f(mem["rss_growth_after_warmup_mb"], ".1f"),
+        "wall s": _f(t["total_wall_s"], ".1f"),
+        "cpu s": _f(t["total_cpu_s"], ".1f"),
+        "eval s": _f(m.get("performance", {}).get("evaluation_wall_s"), ".1f"),
+        "KFs": str(t["output_counts"].get("keyframe_state", "-")),
+        "loops det/kept": f"{lc.get('detected', '-')}/{lc.get('accepted', '-')}",
+        "ATE vio m": _f(rmse("vio")),
+        "ATE pgo m": _f(rmse("pgo")),
+        "map RMSE m": _f(mp.get("accuracy_rmse")),
+        "mIoU": _f(mp.get("miou")),
+        "max lag s": _f(max(lags) if lags else None, ".2f"),
+        "skipped KFs": str(skipped),
+        "peak RSS MB": _f(t["memory"]["peak_rss_mb"], ".0f"),
     }
-    return row, t
+
+
+def stage_rows(name: str, cores: int, mode: str, r: dict[str, Any]) -> list[dict[str, str]]:
+    import numpy as np
+
+    rows = []
+    for stage, s in r["timing"]["stages"].items():
+        if s.get("count"):
+            rows.append({
+                "sequence": name, "cores": str(cores), "mode": mode, "stage": stage,
+                "count": str(s["count"]), "median ms": _f(s.get("median_ms"), ".1f"),
+                "p95 ms": _f(s["p95_ms"], ".1f"), "max ms": _f(s.get("max_ms"), ".1f"),
+                "total s": _f(float(np.float64(s["mean_ms"]) * s["count"] / 1e3), ".1f"),
+            })  # fmt: skip
+    return rows
+
+
+def markdown(title: str, rows: list[dict[str, str]]) -> str:
+    if not rows:
+        return f"**{title}**: nothing measured\n"
+    keys = list(rows[0])
+    lines = [f"**{title}**", "", "| " + " | ".join(keys) + " |", "|" + "---|" * len(keys)]
+    lines += ["| " + " | ".join(r[k] for k in keys) + " |" for r in rows]
+    return "\n".join(lines) + "\n"
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
-    ap.add_argument("--scenes", nargs="*", default=["room"])
-    ap.add_argument("--seeds", nargs="+", type=int, default=[0])
-    ap.add_argument("--duration", type=float, default=40.0)
+    ap.add_argument("--sequences", nargs="*", default=list(SEQUENCES))
+    ap.add_argument("--euroc", nargs="*", default=[], help="extra EuRoC-format datasets")
+    ap.add_argument("--cores", nargs="+", type=int, default=[1, 2])
+    ap.add_argument("--modes", nargs="+", default=["vio", "sequential", "threaded"])
     ap.add_argument("--scale", type=float, default=1.0)
+    ap.add_argument("--duration", type=float, help="override every sequence's length [s]")
     ap.add_argument("--work-dir", type=Path, default=Path("/tmp/chimera_bench_pipeline"))
-    ap.add_argument("--euroc", nargs="*", default=[])
-    ap.add_argument("--modes", nargs="+", default=["sequential", "threaded"])
-    ap.add_argument("--no-mapping", action="store_true")
+    ap.add_argument("--markdown", type=Path, help="also write the tables as Markdown here")
+    ap.add_argument(
+        "--child", nargs=4, metavar=("DATASET", "MODE", "OUT", "CPUS"), help=argparse.SUPPRESS
+    )
     args = ap.parse_args()
-    rows, stage_rows, rate_rows = [], [], []
-    for i, (name, path) in enumerate(sequences(args)):
-        ds = EurocDataset.open(path)
-        if i == 0:  # compile the numba kernels and load the vocabulary outside the timings
-            with tempfile.TemporaryDirectory() as tmp:
-                run_system(ds, ChimeraConfig(), Path(tmp), max_frames=60)
-        with tempfile.TemporaryDirectory() as tmp:
-            baseline = vio_baseline(ds, Path(tmp))
-        rows.append({"sequence": name, "run": "VIO only (baseline)", **baseline})
-        for mode in args.modes:
-            with tempfile.TemporaryDirectory() as tmp:
-                row, t = pipeline_run(ds, mode, not args.no_mapping, Path(tmp))
-            rows.append({"sequence": name, "run": f"pipeline {mode}", **row})
-            for stage, s in t["stages"].items():
-                if s.get("count"):
-                    stage_rows.append({
-                        "sequence": name, "mode": mode, "stage": stage, "count": str(s["count"]),
-                        "mean ms": _f(s["mean_ms"], ".1f"), "p95 ms": _f(s["p95_ms"], ".1f"),
-                    })  # fmt: skip
-            rate_rows.append(
-                {"sequence": name, "mode": mode}
-                | {k: _f(v, ".2f") for k, v in t["output_rates_hz"].items()}
-            )
-    print_table("Full pipeline vs VIO alone (ATE RMSE in m, after SE(3) alignment)", rows)
-    print_table("Per-stage time (wall ms; threads share 2 cores, so threaded ms include waits)",
-                stage_rows)  # fmt: skip
-    print_table("Output rates [Hz of sequence time]", rate_rows)
+    if args.child:
+        path, mode, out, cpus = args.child
+        os.sched_setaffinity(0, {int(c) for c in cpus.split(",")})
+        child(Path(path), mode, Path(out))
+        return
+    args.work_dir.mkdir(parents=True, exist_ok=True)
+    available = len(os.sched_getaffinity(0))
+    summary: list[dict[str, str]] = []
+    stages: list[dict[str, str]] = []
+    texture: list[dict[str, str]] = []
+    for name in [*args.sequences, *args.euroc]:
+        path = _dataset(args, name)
+        texture.append({"sequence": name, "GFTT corners a frame": f"{corners_per_frame(path):.0f}"})
+        for cores in args.cores:
+            if cores > available:
+                print(f"skipping {cores} cores: only {available} available", flush=True)
+                continue
+            for mode in args.modes:
+                print(f"{name}: {mode} on {cores} core(s)", flush=True)
+                r = measure(path, mode, cores, args.work_dir)
+                summary.append(summary_row(name, cores, mode, r))
+                stages.extend(stage_rows(name, cores, mode, r))
+    tables = [
+        ("Whole run (RTF: sequence seconds per wall / CPU second; lag: output behind the data "
+         "clock)", summary),
+        ("Per-stage cost (wall ms; threaded ms include waiting for a core)", stages),
+        ("Texture density of the sequences", texture),
+    ]  # fmt: skip
+    for title, rows in tables:
+        print_table(title, rows)
     print_table("Abort latency of the stage threads", [abort_latency()])
+    if args.markdown:
+        args.markdown.write_text("\n".join(markdown(t, r) for t, r in tables))
+        print(f"\nwrote {args.markdown}")
 
 
 class _SlowStage:
@@ -167,6 +249,8 @@ class _CountingSystem:
 
 def abort_latency() -> dict[str, str]:
     """Seconds from ``close(abort=True)`` to every stage thread joined, queues full."""
+    from chimera.system import StageThreads
+
     threads = StageThreads(_CountingSystem(), queue_size=2)  # type: ignore[arg-type]
     for k in range(12):
         threads.put(k)  # type: ignore[arg-type]

@@ -95,3 +95,10 @@ def test_vectorized_semantic_scores_match_a_per_class_count() -> None:
         assert got["class_iou"][c] == pytest.approx(np.sum(t & p) / np.sum(t | p), rel=1e-12)
     assert 0 not in got["class_iou"]
     assert got["semantic_accuracy"] == pytest.approx(np.mean(truth == pred))
+
+
+def test_voxel_subsample_on_a_scene_too_large_to_pack_keeps_the_same_points() -> None:
+    pts = np.random.default_rng(6).random((2000, 3))
+    near = voxel_subsample(pts, 0.1)  # packed keys
+    far = voxel_subsample(np.vstack([pts, [[1e8, 1e8, 1e8]]]), 0.1)  # 2^80 voxels: ranked
+    assert far.tolist() == [*near.tolist(), 2000]

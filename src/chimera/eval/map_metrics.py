@@ -187,22 +187,30 @@ def evaluate_map(
 
 def voxel_subsample(points: np.ndarray, resolution: float) -> np.ndarray:
     """Indices (increasing) of one point per occupied voxel of size ``resolution``: the one
-    nearest the voxel's centre (the first of those in input order on a tie), so the kept points
-    keep their exact positions and are not drawn towards a corner of their voxels."""
+    nearest the voxel's centre (to 1/64 of the voxel's half-diagonal; the first in input order
+    on a tie), so the kept points keep their exact positions and are not drawn to a corner."""
     scaled = np.asarray(points, dtype=float) / resolution
     cells = np.floor(scaled)
-    off_centre = np.sum((scaled - cells - 0.5) ** 2, axis=1)
+    # squared distance to the centre in [0, 0.75], quantized to 6 bits
+    off = np.minimum(np.sum((scaled - cells - 0.5) ** 2, axis=1) * (63 / 0.75), 63).astype(
+        np.int64
+    )
     cells_i = cells.astype(np.int64)
     cells_i -= cells_i.min(axis=0)
     dims = cells_i.max(axis=0) + 1
-    if float(np.prod(dims.astype(float))) < 2.0**62:
+    n = len(points)
+    idx_bits = max(int(n - 1).bit_length(), 1)
+    key_bits = max(int(np.prod(dims.astype(object)) - 1).bit_length(), 1)
+    if key_bits + 6 + idx_bits <= 63:  # one sort of packed (voxel, distance, index) integers
         keys = (cells_i[:, 0] * dims[1] + cells_i[:, 1]) * dims[2] + cells_i[:, 2]
-    else:  # a scene too large for one packed key: rank the voxels instead
+        packed = np.sort((keys << (6 + idx_bits)) | (off << idx_bits) | np.arange(n))
+        k = packed >> (6 + idx_bits)
+        first = packed[np.r_[True, k[1:] != k[:-1]]] & ((1 << idx_bits) - 1)
+    else:  # a scene too large to pack: rank the voxels, then sort by (voxel, distance)
         _, keys = np.unique(cells_i, axis=0, return_inverse=True)
-        keys = keys.reshape(-1)
-    order = np.lexsort((off_centre, keys))  # by voxel, nearest the centre first (stable)
-    k = keys[order]
-    first = order[np.r_[True, k[1:] != k[:-1]]]
+        order = np.lexsort((off, keys.reshape(-1)))
+        k = keys.reshape(-1)[order]
+        first = order[np.r_[True, k[1:] != k[:-1]]]
     return np.sort(first)
 
 
