@@ -39,7 +39,10 @@ def test_loop_closure_work_per_keyframe_is_bounded_on_noise_keyframes() -> None:
     others = [noise_image(s) for s in range(10, 16)]
     voc = Vocabulary.train(orb_descriptors(others + frames[:1], 400), branching=8, depth=2)
     config = LoopClosureConfig(
-        orb_features=400, max_candidates=5, exclude_recent_s=1.0, temporal_consistency=1,
+        orb_features=400,
+        max_candidates=5,
+        exclude_recent_s=1.0,
+        temporal_consistency=1,
         skip_revisited=False,  # store every keyframe: the database grows with each
     )
     det = LoopClosureDetector(rig, voc, config)
