@@ -4,8 +4,18 @@ still passes the VIO, and what a stage skipped is counted."""
 from __future__ import annotations
 
 import threading
+import time
+from dataclasses import dataclass
 
+from chimera.system.stages import DataClock
 from chimera.system.threads import StageThreads
+
+
+@dataclass
+class _Packet:
+    kf_id: int
+    stamp: float
+    clock: DataClock
 
 
 class _Stage:
@@ -15,44 +25,60 @@ class _Stage:
         self.handled: list[int] = []
         self.deferred: list[int] = []
 
-    def defer(self, packet: int) -> int | None:
-        self.deferred.append(packet)
-        return None
+    def defer(self, packet: _Packet) -> None:
+        self.deferred.append(packet.kf_id)
 
-    def handle(self, packet: int) -> None:
+    def handle(self, packet: _Packet) -> None:
         if self.gate is not None:
             self.gate.wait(5.0)  # stuck until the frames are all in
-        self.handled.append(packet)
+        self.handled.append(packet.kf_id)
 
 
 class _System:
-    def __init__(self, stages: list[_Stage]):
+    """Every frame a keyframe, stamped 1 s apart on a clock started ``late`` seconds ago."""
+
+    def __init__(self, stages: list[_Stage], late: float):
         self.keyframe_stages = stages
         self.frames_done = 0
+        self.clock = DataClock()
+        self.clock.origin = (time.perf_counter() - late, 0.0)
 
     def track(self, frame: int) -> int:
         return frame
 
-    def complete(self, frame: int) -> tuple[None, int]:
+    def complete(self, frame: int) -> tuple[None, _Packet]:
         self.frames_done += 1
-        return None, frame
+        return None, _Packet(frame, float(frame), self.clock)
 
 
-def test_a_stuck_deferrable_stage_skips_keyframes_and_the_vio_drops_none() -> None:
+def _run(late: float, release_at: int | None) -> tuple[_System, _Stage, _Stage]:
     gate = threading.Event()
     slow, fast = _Stage(True, gate), _Stage(False)
-    system = _System([slow, fast])
+    system = _System([slow, fast], late)
     threads = StageThreads(system, queue_size=3)  # type: ignore[arg-type]
-    n = 40
-    for k in range(n):
+    for k in range(40):
         threads.put(k)  # type: ignore[arg-type]
-    while system.frames_done < n:  # the VIO finishes while the slow stage is stuck
-        threading.Event().wait(0.01)
+        if k == release_at:
+            gate.set()  # unstick the stage (ahead of the clock the VIO waits for it)
+    while system.frames_done < 40:  # the VIO finishes while the stage may still be stuck
+        time.sleep(0.01)
     gate.set()
     threads.close()
+    return system, slow, fast
+
+
+def test_behind_the_data_clock_a_stuck_stage_skips_and_the_vio_drops_none() -> None:
+    n = 40
+    system, slow, fast = _run(late=1e3, release_at=None)  # 1000 s behind a live stream
     assert system.frames_done == n
     assert fast.handled == list(range(n))  # a stage that cannot defer sees every keyframe
-    # the stuck stage took at most one keyframe, then kept a backlog of three; the rest it skipped
-    assert 3 <= len(slow.handled) <= 4
+    # the stuck stage took (at most) one keyframe and kept a backlog of three; it skipped the rest
     assert sorted(slow.handled + slow.deferred) == list(range(n))
-    assert len(slow.deferred) >= n - 4
+    assert len(slow.deferred) in (n - 4, n - 3)
+
+
+def test_ahead_of_the_data_clock_nothing_is_skipped() -> None:
+    system, slow, fast = _run(late=-1e3, release_at=30)  # 1000 s ahead: the queues block
+    assert system.frames_done == 40
+    assert slow.deferred == []
+    assert slow.handled == fast.handled == list(range(40))

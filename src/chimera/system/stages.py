@@ -77,6 +77,13 @@ class DataClock:
         if self.origin is None:
             self.origin = (time.perf_counter(), stamp)
 
+    def behind(self, stamp: float) -> bool:
+        """Is it later now than when a live stream would have delivered data at ``stamp``?"""
+        if self.origin is None:
+            return False
+        w0, t0 = self.origin
+        return time.perf_counter() - w0 > stamp - t0
+
     def lags(self, stamps: list[float], walls: list[float]) -> dict[str, float | int]:
         """Median, 95th percentile, maximum and last lag [s] of outputs (stamps, wall times)."""
         n = min(len(stamps), len(walls))

@@ -4,9 +4,11 @@ robust PGO runs in one more thread owned by the loop-closure stage, so a long op
 holds up detection.
 
 No VIO frame is ever dropped: the frame queues block when full (back-pressure). A keyframe stage
-that falls behind does not hold the VIO up: once ``queue_size`` keyframes wait for mapping or
-loop closure, the next ones go to its ``defer`` (mapping leaves them out of the map, loop
-closure adds their pose to the graph without detection), counted in status.json; the mesher is
+that falls behind does not hold the VIO up once the run is behind the data clock (slower than a
+live stream): then, while ``queue_size`` keyframes wait for mapping or loop closure, the next
+ones go to its ``defer`` (mapping leaves them out of the map, loop closure adds their pose to
+the graph without detection), counted in status.json. Ahead of the data clock (an offline run
+faster than real time) the queues block as before, so no work is lost for nothing; the mesher is
 cheap and always keeps up (its queue blocks). The frontend
 runs ahead of the backend by up to a queue of frames and predicts with the newest estimate the
 backend has published (for KLT rotation priors, IMU-rate states, the start of initialization),
@@ -114,7 +116,12 @@ class StageThreads:
                     continue
                 for stage, q in zip(self._stages, self._queues, strict=True):
                     item: Any = packet
-                    if _deferrable(stage) and q.qsize() >= self._backlog:
+                    if (
+                        _deferrable(stage)
+                        and q.qsize() >= self._backlog
+                        and packet.clock is not None
+                        and packet.clock.behind(packet.stamp)
+                    ):
                         item = stage.defer(packet)
                     if item is not None:
                         self._put(q, item)
