@@ -1,10 +1,12 @@
 """Import every command module so that each registers itself on the app."""
 
 from chimera.cli import (  # noqa: F401
+    batch_cmd,
     config_cmd,
     demo_cmd,
     eval_cmd,
     info_cmd,
+    locate_cmd,
     map_cmd,
     pgo_cmd,
     register_cmd,

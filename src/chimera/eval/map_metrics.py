@@ -61,6 +61,7 @@ class MapMetrics:
     gt_resolution: float = 0.0  # voxel size the ground truth was thinned at (0: every point)
     gt_points_scored: int = 0  # ground-truth points kept after thinning
     queried_points: int = 0  # nearest-neighbour queries made (the evaluation's work)
+    label_ece: float | None = None  # expected calibration error of the vertices' label_prob
 
     def summary(self) -> dict[str, Any]:
         """JSON-ready: every field, class IoUs keyed by name when known (``"3:chair"``)."""
@@ -83,6 +84,7 @@ class MapMetrics:
                 "gt_resolution",
                 "gt_points_scored",
                 "queried_points",
+                "label_ece",
             )
         }
         out["class_iou"] = {self._class_key(c): v for c, v in sorted(self.class_iou.items())}
@@ -130,6 +132,7 @@ def evaluate_map(
     gt_labels: np.ndarray | None,
     threshold: float = 0.05,
     class_names: dict[int, str] | None = None,
+    vertex_label_prob: np.ndarray | None = None,
     gt_resolution: float = 0.0,
 ) -> MapMetrics:
     """Score mesh ``vertices`` (V,3) (and their labels (V,), or None) against GT points (N,3),
@@ -167,6 +170,13 @@ def evaluate_map(
             raise ChimeraError(f"{len(gt_labels)} ground-truth labels for {n_gt} points")
         scored = covered & (gt_labels != VOID)
         semantic = semantic_scores(gt_labels[scored], vertex_labels[nearest_vertex[scored]])
+        if vertex_label_prob is not None and scored.any():
+            from chimera.eval.calibration import expected_calibration_error
+
+            nv = nearest_vertex[scored]
+            correct = vertex_labels[nv] == gt_labels[scored]
+            prob = np.asarray(vertex_label_prob, dtype=float).reshape(-1)[nv]
+            semantic["label_ece"] = expected_calibration_error(prob, correct)
     return MapMetrics(
         threshold=float(threshold),
         vertices=len(vertices),
@@ -279,5 +289,8 @@ def evaluate_map_files(
             raise DataError("mesh has neither a per-vertex 'label' nor colours to score", mesh_path)
         vertex_labels, unmatched = labels_from_colors(mesh.colors, table.ids, table.colors)
     names = dict(zip(table.ids.tolist(), table.names, strict=True)) if table is not None else {}
-    metrics = evaluate_map(mesh.vertices, vertex_labels, points, gt_labels, threshold, names)
+    metrics = evaluate_map(
+        mesh.vertices, vertex_labels, points, gt_labels, threshold, names,
+        mesh.vertex_properties.get("label_prob"),
+    )  # fmt: skip
     return replace(metrics, unmatched_colors=unmatched)
