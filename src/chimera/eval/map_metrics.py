@@ -202,9 +202,7 @@ def voxel_subsample(points: np.ndarray, resolution: float) -> np.ndarray:
     scaled = np.asarray(points, dtype=float) / resolution
     cells = np.floor(scaled)
     # squared distance to the centre in [0, 0.75], quantized to 6 bits
-    off = np.minimum(np.sum((scaled - cells - 0.5) ** 2, axis=1) * (63 / 0.75), 63).astype(
-        np.int64
-    )
+    off = np.minimum(np.sum((scaled - cells - 0.5) ** 2, axis=1) * (63 / 0.75), 63).astype(np.int64)
     cells_i = cells.astype(np.int64)
     cells_i -= cells_i.min(axis=0)
     dims = cells_i.max(axis=0) + 1
