@@ -51,6 +51,18 @@ class MappingConfig(Section):
     mesh_min_weight: float = Field(
         1.0e-4, ge=0.0, description="Voxels below this weight are unknown."
     )
+    mesh_max_blocks: int = Field(
+        0,
+        ge=0,
+        description="Budget of a periodic global-mesh extraction: blocks re-meshed (0: every "
+        "changed block); the rest wait for the next extraction, the final one meshes all.",
+    )
+    max_rays_per_frame: int = Field(
+        0,
+        ge=0,
+        description="Budget of one integrated frame: rays cast, surface bundles first, then "
+        "clearing rays, evenly thinned beyond it (0: no limit).",
+    )
     depth_source: Literal["depth0", "stereo"] = "depth0"
     frame_stride: int = Field(1, ge=1, description="Integrate every n-th frame.")
     stereo_num_disparities: int = Field(

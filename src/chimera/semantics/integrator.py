@@ -50,6 +50,7 @@ class FrameStats:
     new_blocks: int
     seconds: float  # wall clock
     cpu_seconds: float  # this thread's CPU time: the one-core cost, whatever else runs
+    rays_thinned: int = 0  # rays left out to keep within ``max_rays_per_frame``
 
 
 @njit(cache=True, nogil=True)
@@ -469,6 +470,14 @@ class TsdfIntegrator:
             c.bundle_rays,
             self.num_classes,
         )
+        thinned = 0
+        if c.max_rays_per_frame and len(spt) + len(cpt) > c.max_rays_per_frame:
+            n_s, n_c = len(spt), len(cpt)
+            keep_s = _even(n_s, c.max_rays_per_frame)  # the surface first
+            keep_c = _even(n_c, c.max_rays_per_frame - len(keep_s))
+            spt, sw, sint, shist, snpix = (a[keep_s] for a in (spt, sw, sint, shist, snpix))
+            cpt, cw = cpt[keep_c], cw[keep_c]
+            thinned = n_s + n_c - len(keep_s) - len(keep_c)
         origin = np.ascontiguousarray(T[:3, 3])
         keys = _band_block_keys(spt, origin, c.truncation, c.voxel_size, c.block_size)
         new_blocks = g.ensure_blocks(np.unique(keys))
@@ -507,4 +516,15 @@ class TsdfIntegrator:
             new_blocks=int(new_blocks),
             seconds=time.perf_counter() - t_start,
             cpu_seconds=time.thread_time() - cpu_start,
+            rays_thinned=thinned,
         )
+
+
+def _even(n: int, budget: int) -> np.ndarray:
+    """Indices of at most ``budget`` of ``n`` items, evenly spread (all when they fit): pixels
+    are bundled in image order, so every part of the view keeps rays."""
+    if budget >= n:
+        return np.arange(n)
+    if budget <= 0:
+        return np.zeros(0, np.int64)
+    return (np.arange(budget) * n) // budget

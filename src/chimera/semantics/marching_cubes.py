@@ -178,13 +178,21 @@ class MeshExtractor:
     A block counts as changed when a fingerprint of its fields (sums of TSDF, weights, intensity
     weights and label counts) differs: every fused observation adds weight, and a TSDF change
     at capped weight moves the TSDF sum.
+
+    ``max_blocks`` bounds one call's work: beyond it, the changed blocks that waited longest
+    (then by slot) are meshed and the others wait for the next call, which meshes them first;
+    ``extract(..., complete=True)`` meshes every waiting block (the final mesh).
     """
 
-    def __init__(self, min_weight: float = 1e-4):
+    def __init__(self, min_weight: float = 1e-4, max_blocks: int = 0):
         self.min_weight = float(min_weight)
+        self.max_blocks = int(max_blocks)
         self._fingerprint = np.zeros(0)
         self._blocks: dict[int, tuple[np.ndarray, ...]] = {}
+        self._waiting: dict[int, int] = {}  # changed block slot -> call it was first deferred at
+        self._calls = 0
         self.remeshed = 0  # blocks meshed by the last call
+        self.deferred = 0  # changed blocks the last call left for the next
 
     def _fingerprints(self, grid: VoxelGrid) -> np.ndarray:
         n = grid.num_blocks
@@ -209,10 +217,22 @@ class MeshExtractor:
                                 slots.add(other)
         return np.array(sorted(slots), dtype=np.int64)
 
-    def extract(self, grid: VoxelGrid, class_ids: np.ndarray) -> Mesh:
+    def extract(self, grid: VoxelGrid, class_ids: np.ndarray, complete: bool = False) -> Mesh:
         class_ids = np.asarray(class_ids, np.int64)
         fp = self._fingerprints(grid)
         dirty = self._dirty_slots(grid, fp)
+        self._calls += 1
+        if self._waiting:
+            dirty = np.union1d(dirty, np.fromiter(self._waiting, np.int64, len(self._waiting)))
+        if self.max_blocks and not complete and len(dirty) > self.max_blocks:
+            since = np.array([self._waiting.get(int(b), self._calls) for b in dirty])
+            order = np.lexsort((dirty, since))  # longest waiting first, then by slot
+            later = dirty[order[self.max_blocks :]]
+            dirty = np.sort(dirty[order[: self.max_blocks]])
+            self._waiting = {int(b): self._waiting.get(int(b), self._calls) for b in later}
+        else:
+            self._waiting = {}
+        self.deferred = len(self._waiting)
         for slot in dirty.tolist():
             out = _mesh_block(grid, slot, self.min_weight)
             if out is None:

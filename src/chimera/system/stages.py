@@ -632,7 +632,9 @@ class MappingStage:
         self.lock = threading.Lock()  # held while the map changes
         self._last_mesh_stamp: float | None = None
         self._last_stamp = 0.0
-        self._extractor = MeshExtractor(integrator.config.mesh_min_weight)
+        ic = integrator.config
+        self._extractor = MeshExtractor(ic.mesh_min_weight, ic.mesh_max_blocks)
+        self.remeshed: list[int] = []  # blocks re-meshed per extraction (the mesh budget's work)
 
     def defer(self, p: KeyframePacket) -> KeyframePacket | None:
         """Nothing to queue while behind: the keyframe is left out of the map."""
@@ -661,13 +663,17 @@ class MappingStage:
         if self.mesh_period is None:
             return
         if self._last_mesh_stamp is None or p.stamp - self._last_mesh_stamp >= self.mesh_period:
-            self.extract(p.stamp)
+            self.extract(p.stamp, complete=False)
 
-    def extract(self, stamp: float | None = None) -> Mesh:
-        """Mesh the whole map now (the global mesh output)."""
+    def extract(self, stamp: float | None = None, complete: bool = True) -> Mesh:
+        """Mesh the map now (the global mesh output); a periodic extraction (``complete``
+        False) re-meshes at most ``mapping.mesh_max_blocks`` changed blocks."""
         stamp = self._last_stamp if stamp is None else stamp
         with self.mesh_stats.timed(), self.lock:
-            mesh = self._extractor.extract(self.integrator.grid, self.integrator.class_ids)
+            mesh = self._extractor.extract(
+                self.integrator.grid, self.integrator.class_ids, complete=complete
+            )
+        self.remeshed.append(self._extractor.remeshed)
         self.latest = mesh
         self._last_mesh_stamp = stamp
         self.mesh_stats.emit(stamp)
@@ -699,6 +705,9 @@ class MappingStage:
                 "skipped_keyframes": self.skipped + self.skipped_behind,
                 "skipped_behind": self.skipped_behind,
                 "skipped_without_depth": self.skipped,
+                "rays_thinned": sum(f.rays_thinned for f in list(self.frames)),
+                "mesh_blocks_remeshed_max": max(self.remeshed, default=0),
+                "mesh_blocks_waiting": self._extractor.deferred,
                 "depth_source": self.depth.name,
             }
         }
