@@ -51,14 +51,17 @@ class MappingConfig(Section):
     mesh_min_weight: float = Field(
         1.0e-4, ge=0.0, description="Voxels below this weight are unknown."
     )
+    # budgets, measured on fresh full-size sequences (room seed 1631, warehouse seed 1632, depth0
+    # at GT poses): a keyframe view casts 25-30 k rays and changes 127-131 blocks; the defaults
+    # are twice that, so they bound pathological frames without thinning ordinary ones
     mesh_max_blocks: int = Field(
-        0,
+        256,
         ge=0,
         description="Budget of a periodic global-mesh extraction: blocks re-meshed (0: every "
         "changed block); the rest wait for the next extraction, the final one meshes all.",
     )
     max_rays_per_frame: int = Field(
-        0,
+        60_000,
         ge=0,
         description="Budget of one integrated frame: rays cast, surface bundles first, then "
         "clearing rays, evenly thinned beyond it (0: no limit).",
