@@ -349,7 +349,10 @@ class PoseSourceStage:
         return None, packet
 
     def timing(self) -> StageTiming:
-        return StageTiming(outputs={"posed_frames": self.keyframes})
+        return StageTiming(
+            outputs={"posed_frames": self.keyframes},
+            lags={"posed_frames": self.clock.lags(self.stats.outputs, self.stats.walls)},
+        )
 
     def status(self) -> dict[str, Any]:
         return {
