@@ -9,7 +9,7 @@ from pydantic import Field, model_validator
 from chimera.config import Section
 
 #: Section names of the root configuration (``chimera.system.config.ChimeraConfig``).
-ROOT_SECTIONS = {"vio", "mesher", "loop_closure", "pgo", "mapping", "system"}
+ROOT_SECTIONS = {"vio", "mesher", "loop_closure", "pgo", "mapping", "system", "eval"}
 
 
 class MappingConfig(Section):
