@@ -40,6 +40,15 @@ def room(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 @pytest.fixture(scope="module")
+def long_room(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """Long enough (240 frames) that a SIGINT sent at the first checkpoint lands mid-run even
+    on a fast machine."""
+    path = tmp_path_factory.mktemp("long_room") / "room"
+    generate(path, scene="room", duration=12.0, seed=12, scale=0.25)
+    return path
+
+
+@pytest.fixture(scope="module")
 def noise(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """Random-noise frames with depth and ground truth: ``vio`` fails, ``map`` works."""
     root = tmp_path_factory.mktemp("noise") / "noise"
@@ -259,7 +268,7 @@ def test_run_refuses_a_latest_that_is_not_a_link_before_any_work(
 
 
 def test_an_interrupted_rerun_keeps_the_complete_run_and_says_where_it_kept_its_own(
-    vio_a: Path, room: Path, tmp_path: Path
+    vio_a: Path, long_room: Path, tmp_path: Path
 ) -> None:
     """Ctrl-C (SIGINT) into a rerun after its first checkpoint: the complete run stays whole,
     the interrupted one is kept apart with ``interrupted: true``, the line prints, exit 130."""
@@ -269,7 +278,7 @@ def test_an_interrupted_rerun_keeps_the_complete_run_and_says_where_it_kept_its_
     cfg.write_text("vio: {}\nsystem:\n  checkpoint_period_s: 0.001\n")
     env = {**os.environ, "COLUMNS": "400"}
     proc = subprocess.Popen(
-        [sys.executable, "-m", "chimera", "vio", str(room), "--output-dir", str(x), "--config",
+        [sys.executable, "-m", "chimera", "vio", str(long_room), "--output-dir", str(x), "--config",
          str(cfg), "--sequential", "--no-progress"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
     )  # fmt: skip
@@ -291,8 +300,7 @@ def test_an_interrupted_rerun_keeps_the_complete_run_and_says_where_it_kept_its_
     assert "Traceback" not in err
     status = json.loads((kept / "status.json").read_text())
     assert status["interrupted"] and not status["finished"]
-    complete = json.loads((x / "status.json").read_text())
-    assert 0 < status["frames_processed"] < complete["frames_processed"]
+    assert 0 < status["frames_processed"] < status["frames_total"]
     assert not _siblings(x, "partial")
 
 
