@@ -3,10 +3,11 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any
 
 import typer
 
+from chimera.cli import options as opt
 from chimera.cli.app import app, console
 
 
@@ -19,7 +20,7 @@ def batch(
     suite: Path = typer.Argument(
         ..., metavar="SUITE.yaml", help="command, datasets, grid, repeat, evaluate (see README)."
     ),
-    output_dir: Path = typer.Option(Path("batch_output"), "--output-dir", help="Batch folder."),
+    output_dir: Annotated[Path, opt.output_dir_option("Batch folder.")] = Path("batch_output"),
     workers: int | None = typer.Option(
         None,
         "--workers",
@@ -40,7 +41,7 @@ def batch(
         False, "--resume", help="Skip jobs whose result.json is complete (status ok)."
     ),
     strict: bool = typer.Option(False, "--strict", help="Exit 1 if any job failed."),
-    progress: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar."),
+    progress: opt.ProgressOpt = True,
 ) -> None:
     """Run one command over many datasets and settings; one table of metrics at the end."""
     from rich.progress import (

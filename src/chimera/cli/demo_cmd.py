@@ -9,9 +9,11 @@ from __future__ import annotations
 
 import time
 from pathlib import Path
+from typing import Annotated
 
 import typer
 
+from chimera.cli import options as opt
 from chimera.cli.app import app, console
 
 
@@ -19,8 +21,8 @@ from chimera.cli.app import app, console
     epilog="Example: [bold]chimera demo --output-dir demo_output --duration 30 --seed 1[/]",
 )
 def demo(
-    output_dir: Path = typer.Option(
-        Path("demo_output"), "--output-dir", "-o", help="Output folder."
+    output_dir: Annotated[Path, opt.output_dir_option("Output folder.", short=True)] = Path(
+        "demo_output"
     ),
     duration: float = typer.Option(
         30.0, "--duration", help="Length of the synthetic flight \\[s]."

@@ -5,13 +5,14 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 from enum import StrEnum
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 from rich.console import Console
 from rich.markup import escape
 from rich.table import Table
 
+from chimera.cli import options as opt
 from chimera.cli.app import console, eval_app
 
 if TYPE_CHECKING:
@@ -38,6 +39,10 @@ GT_HELP = (
 )
 EST_HELP = "Estimated trajectory, TUM format (timestamp tx ty tz qx qy qz qw, seconds)."
 MAX_DIFF_HELP = "Largest time difference \\[s] at which an estimated and a true pose are paired."
+#: the two trajectories and the pairing tolerance, alike for ate and rpe
+GtArg = Annotated[Path, typer.Argument(help=GT_HELP)]
+EstArg = Annotated[Path, typer.Argument(help=EST_HELP)]
+MaxTimeDiffOpt = Annotated[float, typer.Option("--max-time-diff", help=MAX_DIFF_HELP)]
 
 
 def trajectory_table(rows: Sequence[tuple[str, TrajectoryErrors]]) -> Table:
@@ -80,13 +85,15 @@ def _label(r: TrajectoryErrors) -> str:
     "--align se3 --output-dir eval[/]",
 )
 def ate(
-    gt: Path = typer.Argument(..., help=GT_HELP),
-    est: Path = typer.Argument(..., help=EST_HELP),
+    gt: GtArg,
+    est: EstArg,
     align: AlignChoice = typer.Option(
         AlignChoice.se3, "--align", help="se3 (stereo/VIO), sim3 (monocular: also scale), none."
     ),
-    max_time_diff: float = typer.Option(0.01, "--max-time-diff", help=MAX_DIFF_HELP),
-    output_dir: Path = typer.Option(Path("."), "--output-dir", "-o", help="Where ate.json/png go."),
+    max_time_diff: MaxTimeDiffOpt = 0.01,
+    output_dir: Annotated[Path, opt.output_dir_option("Where ate.json/png go.", short=True)] = Path(
+        "."
+    ),
 ) -> None:
     """Absolute trajectory error: associate stamps, align (Umeyama), score every pose."""
     from chimera.eval.trajectory_metrics import ate as compute_ate
@@ -98,8 +105,8 @@ def ate(
     epilog="Example: [bold]chimera eval rpe gt.tum est.tum --delta 1 --delta-unit m[/]",
 )
 def rpe(
-    gt: Path = typer.Argument(..., help=GT_HELP),
-    est: Path = typer.Argument(..., help=EST_HELP),
+    gt: GtArg,
+    est: EstArg,
     delta: float = typer.Option(1.0, "--delta", help="Distance between the two poses of a pair."),
     delta_unit: DeltaUnitChoice = typer.Option(
         DeltaUnitChoice.m, "--delta-unit", help="m (travelled path), s, or frames."
@@ -107,8 +114,10 @@ def rpe(
     align: AlignChoice = typer.Option(
         AlignChoice.none, "--align", help="Rigid alignment leaves RPE unchanged; sim3 fixes scale."
     ),
-    max_time_diff: float = typer.Option(0.01, "--max-time-diff", help=MAX_DIFF_HELP),
-    output_dir: Path = typer.Option(Path("."), "--output-dir", "-o", help="Where rpe.json/png go."),
+    max_time_diff: MaxTimeDiffOpt = 0.01,
+    output_dir: Annotated[Path, opt.output_dir_option("Where rpe.json/png go.", short=True)] = Path(
+        "."
+    ),
 ) -> None:
     """Relative pose error (drift) over consecutive pose pairs DELTA apart."""
     from chimera.eval.trajectory_metrics import rpe as compute_rpe
@@ -167,7 +176,9 @@ def map_(
         "when the PLY has no per-vertex 'label' property.",
     ),
     threshold: float = typer.Option(0.05, "--threshold", help="Inlier distance \\[m]."),
-    output_dir: Path = typer.Option(Path("."), "--output-dir", "-o", help="Where map.json goes."),
+    output_dir: Annotated[Path, opt.output_dir_option("Where map.json goes.", short=True)] = Path(
+        "."
+    ),
 ) -> None:
     """Map accuracy and completeness, and semantic accuracy and mIoU by nearest-neighbour labels."""
     from chimera.eval.map_metrics import evaluate_map_files

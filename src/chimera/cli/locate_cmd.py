@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Annotated
 
 import numpy as np
 import typer
 from rich.console import Console
 from rich.table import Table
 
+from chimera.cli import options as opt
 from chimera.cli.app import app, console
 from chimera.errors import DataError
 
@@ -82,10 +84,11 @@ def _summary(instances: list[dict], time_s: float) -> Table:
     "--max-instances 4 --output locate.json[/]",
 )
 def locate(
-    model: Path = typer.Argument(..., metavar="MODEL.ply", help="Object model (PLY cloud/mesh)."),
-    scene: Path = typer.Argument(
-        ..., metavar="SCENE.ply", help="Scene cloud or semantic mesh (PLY), same units as MODEL."
-    ),
+    model: Annotated[Path, opt.ply_argument("MODEL.ply", "Object model (PLY cloud/mesh).")],
+    scene: Annotated[
+        Path,
+        opt.ply_argument("SCENE.ply", "Scene cloud or semantic mesh (PLY), same units as MODEL."),
+    ],
     label: str | None = typer.Option(
         None,
         "--label",
@@ -96,12 +99,12 @@ def locate(
     max_instances: int = typer.Option(
         1, "--max-instances", metavar="K", min=1, help="Find up to K instances."
     ),
-    noise_bound: float | None = typer.Option(
-        None,
-        "--noise-bound",
-        metavar="M",
-        help="Largest inlier correspondence error, in the clouds' units. Default: the voxel size.",
-    ),
+    noise_bound: Annotated[
+        float | None,
+        opt.noise_bound_option(
+            "Largest inlier correspondence error, in the clouds' units. Default: the voxel size."
+        ),
+    ] = None,
     voxel: float | None = typer.Option(
         None,
         "--voxel",
@@ -117,16 +120,16 @@ def locate(
         help="Besides mutual nearest neighbours, match each model point to its K nearest scene "
         "descriptors: for symmetric or repeated objects, whose points look alike (slower).",
     ),
-    scale: bool = typer.Option(False, "--scale", help="Also estimate a scale factor s."),
+    scale: opt.ScaleOpt = False,
     certify: bool = typer.Option(
         False,
         "--certify/--no-certify",
         help="Try to certify each rotation as the global TLS optimum on its clique's TIMs (DRS "
         "dual certificate; cubic in the clique size, so opt-in).",
     ),
-    output: Path = typer.Option(
-        DEFAULT_OUTPUT, "--output", help="Instances (R, t, s, ...) as JSON, full precision."
-    ),
+    output: Annotated[
+        Path, opt.output_option("Instances (R, t, s, ...) as JSON, full precision.")
+    ] = DEFAULT_OUTPUT,
 ) -> None:
     """Locate a known object: FPFH matches, max-clique pruning, GNC-TLS, certified rotation."""
     import time

@@ -5,9 +5,11 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Annotated
 
 import typer
 
+from chimera.cli import options as opt
 from chimera.cli.app import app, console
 
 
@@ -16,9 +18,7 @@ from chimera.cli.app import app, console
     epilog="Example: [bold]chimera map data/room --ground-truth-poses --output-dir out/map[/]",
 )
 def map_command(
-    dataset: Path = typer.Argument(
-        ..., help="EuRoC-format dataset root (the folder holding mav0/)."
-    ),
+    dataset: opt.DatasetArg,
     trajectory: Path | None = typer.Option(
         None, "--trajectory", help="TUM file of body poses T_world_body (e.g. from chimera vio)."
     ),
@@ -31,27 +31,24 @@ def map_command(
     voxel_size: float | None = typer.Option(
         None, "--voxel-size", help="Voxel edge in metres (default 0.05)."
     ),
-    output_dir: Path = typer.Option(
-        Path("map_output"),
-        "--output-dir",
-        help="Folder for the outputs; written beside it and moved in only when the run succeeded.",
-    ),
-    overwrite: bool = typer.Option(
-        False,
-        "--overwrite",
-        help="Replace an --output-dir holding other files than a finished run (only once this "
-        "run has succeeded).",
-    ),
-    config: Path | None = typer.Option(
-        None, "--config", help="YAML MappingConfig overriding defaults."
-    ),
+    output_dir: Annotated[
+        Path,
+        opt.output_dir_option(
+            "Folder for the outputs; written beside it and moved in only when the run succeeded."
+        ),
+    ] = Path("map_output"),
+    overwrite: opt.OverwriteOpt = False,
+    config: Annotated[
+        Path | None, opt.config_option("YAML MappingConfig overriding defaults.")
+    ] = None,
     stride: int | None = typer.Option(None, "--stride", help="Integrate every n-th frame."),
-    progress: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar."),
-    sequential: bool = typer.Option(
-        False,
-        "--sequential",
-        help="Read and fuse in one thread (default: frames are read while others are fused).",
-    ),
+    progress: opt.ProgressOpt = True,
+    sequential: Annotated[
+        bool,
+        opt.sequential_option(
+            "Read and fuse in one thread (default: frames are read while others are fused)."
+        ),
+    ] = False,
 ) -> None:
     """Fuse depth + labels into a sparse TSDF; write the semantic and grey meshes and stats."""
     from pydantic import ValidationError

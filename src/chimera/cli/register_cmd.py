@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import re
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any
 
 import numpy as np
 import typer
@@ -12,6 +12,7 @@ from rich.console import Console
 from rich.markup import escape
 from rich.table import Table
 
+from chimera.cli import options as opt
 from chimera.cli.app import app, console
 from chimera.errors import DataError
 
@@ -27,7 +28,6 @@ def read_correspondences(path: Path, n_src: int, n_dst: int) -> np.ndarray:
 
     text = read_text(path)
     pairs: list[tuple[int, int]] = []
-    lines: list[int] = []
     seen_data = False
     for ln, raw in enumerate(text.splitlines(), start=1):
         line = raw.split("#", 1)[0].strip()
@@ -53,7 +53,6 @@ def read_correspondences(path: Path, n_src: int, n_dst: int) -> np.ndarray:
                     ln,
                 )
         pairs.append(pair)
-        lines.append(ln)
     if not pairs:
         raise DataError("no correspondences found", path)
     return np.array(pairs, dtype=np.int64)
@@ -83,8 +82,8 @@ def _summary(report: dict[str, Any]) -> Table:
     "--output reg.json[/]  (without --correspondences, vertex i of SRC matches vertex i of DST)",
 )
 def register(
-    src: Path = typer.Argument(..., metavar="SRC.ply", help="Source point cloud (PLY)."),
-    dst: Path = typer.Argument(..., metavar="DST.ply", help="Target point cloud (PLY)."),
+    src: Annotated[Path, opt.ply_argument("SRC.ply", "Source point cloud (PLY).")],
+    dst: Annotated[Path, opt.ply_argument("DST.ply", "Target point cloud (PLY).")],
     correspondences: Path | None = typer.Option(
         None,
         "--correspondences",
@@ -92,20 +91,21 @@ def register(
         help="Putative matches, one 'src_index,dst_index' per line. Default: SRC and DST vertex "
         "i correspond (both clouds must then have the same size).",
     ),
-    noise_bound: float | None = typer.Option(
-        None,
-        "--noise-bound",
-        metavar="M",
-        help="Largest inlier residual, in the clouds' units. Default: 1% of DST's bounding-box "
-        "diagonal.",
-    ),
-    scale: bool = typer.Option(False, "--scale", help="Also estimate a scale factor s."),
-    output: Path = typer.Option(
-        DEFAULT_OUTPUT,
-        "--output",
-        help="JSON with R, t, s and the inlier correspondences (full precision). Default: "
-        "registration.json in the current directory.",
-    ),
+    noise_bound: Annotated[
+        float | None,
+        opt.noise_bound_option(
+            "Largest inlier residual, in the clouds' units. Default: 1% of DST's bounding-box "
+            "diagonal."
+        ),
+    ] = None,
+    scale: opt.ScaleOpt = False,
+    output: Annotated[
+        Path,
+        opt.output_option(
+            "JSON with R, t, s and the inlier correspondences (full precision). Default: "
+            "registration.json in the current directory."
+        ),
+    ] = DEFAULT_OUTPUT,
 ) -> None:
     """Estimate dst = s R src + t robustly: max-clique pruning, GNC-TLS rotation, voting."""
     import time

@@ -3,10 +3,11 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Annotated
 
 import typer
 
+from chimera.cli import options as opt
 from chimera.cli.app import app, console
 
 if TYPE_CHECKING:
@@ -19,30 +20,30 @@ if TYPE_CHECKING:
     "semantic_mesh.ply, pose_graph.g2o, config.yaml, timing.json, metrics.json, report.md)",
 )
 def run(
-    dataset: Path = typer.Argument(
-        ..., help="EuRoC-format dataset root (the folder holding mav0/)."
-    ),
-    output_dir: Path = typer.Option(
-        Path("runs"),
-        "--output-dir",
-        help="Each run goes to a new DIR/<timestamp>/; DIR/latest links the newest complete one.",
-    ),
-    config: Path | None = typer.Option(
-        None,
-        "--config",
-        help="YAML configuration (see `chimera config dump`); unset keys keep their defaults.",
-    ),
+    dataset: opt.DatasetArg,
+    output_dir: Annotated[
+        Path,
+        opt.output_dir_option(
+            "Each run goes to a new DIR/<timestamp>/; DIR/latest links the newest complete one."
+        ),
+    ] = Path("runs"),
+    config: Annotated[
+        Path | None,
+        opt.config_option(
+            "YAML configuration (see `chimera config dump`); unset keys keep their defaults."
+        ),
+    ] = None,
     viz: bool = typer.Option(False, "--viz", help="Live 3D view in the rerun viewer."),
     save_rrd: Path | None = typer.Option(
         None, "--save-rrd", help="Write a rerun recording (.rrd) of the run."
     ),
-    sequential: bool = typer.Option(
-        False, "--sequential", help="All stages in one thread, in order (deterministic)."
-    ),
+    sequential: Annotated[
+        bool, opt.sequential_option("All stages in one thread, in order (deterministic).")
+    ] = False,
     max_frames: int | None = typer.Option(
         None, "--max-frames", min=1, help="Stop after this many frames."
     ),
-    progress: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar."),
+    progress: opt.ProgressOpt = True,
 ) -> None:
     """VIO, local mesh, loop closures with robust PGO and the metric-semantic map, evaluated."""
     from chimera.cli.process import configure_process, release_free_memory

@@ -5,10 +5,11 @@ from __future__ import annotations
 
 from enum import StrEnum
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Annotated
 
 import typer
 
+from chimera.cli import options as opt
 from chimera.cli.app import app, console
 
 if TYPE_CHECKING:
@@ -39,32 +40,27 @@ def _load_config(path: Path | None) -> ChimeraConfig:
     "DIR.failed-<time> / DIR.interrupted-<time>)",
 )
 def vio(
-    dataset: Path = typer.Argument(
-        ..., help="EuRoC-format dataset root (the folder holding mav0/)."
-    ),
-    config: Path | None = typer.Option(
-        None,
-        "--config",
-        help="YAML with frontend/backend/imu/init/incidents sections, or a whole "
-        "`chimera config dump` file; unset keys keep their defaults.",
-    ),
-    output_dir: Path = typer.Option(
-        Path("vio_output"),
-        "--output-dir",
-        help="Where outputs go; written beside it and moved in only when the run succeeded.",
-    ),
-    overwrite: bool = typer.Option(
-        False,
-        "--overwrite",
-        help="Replace an --output-dir holding other files than a finished run (only once this "
-        "run has succeeded).",
-    ),
+    dataset: opt.DatasetArg,
+    config: Annotated[
+        Path | None,
+        opt.config_option(
+            "YAML with frontend/backend/imu/init/incidents sections, or a whole "
+            "`chimera config dump` file; unset keys keep their defaults."
+        ),
+    ] = None,
+    output_dir: Annotated[
+        Path,
+        opt.output_dir_option(
+            "Where outputs go; written beside it and moved in only when the run succeeded."
+        ),
+    ] = Path("vio_output"),
+    overwrite: opt.OverwriteOpt = False,
     init: InitChoice = typer.Option(
         InitChoice.auto,
         "--init",
         help="auto: static start or visual-inertial alignment; ground-truth: experiments only.",
     ),
-    progress: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar."),
+    progress: opt.ProgressOpt = True,
     mesh: bool = typer.Option(
         False, "--mesh", help="Build the local 3D mesh per keyframe: DIR/mesh_local.ply."
     ),
@@ -77,11 +73,12 @@ def vio(
         help="Regular VIO: planes of the local mesh hold the landmarks on them (implies --mesh; "
         "config key vio.backend.regularities).",
     ),
-    sequential: bool = typer.Option(
-        False,
-        "--sequential",
-        help="Frontend and backend in one thread, in order (deterministic); default: two threads.",
-    ),
+    sequential: Annotated[
+        bool,
+        opt.sequential_option(
+            "Frontend and backend in one thread, in order (deterministic); default: two threads."
+        ),
+    ] = False,
 ) -> None:
     """Track stereo features, fuse them with the IMU in a fixed-lag smoother, write trajectories."""
     from chimera.cli.process import configure_process, release_free_memory
