@@ -247,15 +247,11 @@ class RegularFactors(SmartStereoFactors):
     def after_update(self, new_idx: list[int], k: int) -> None:
         """Smart-factor bookkeeping; forget explicit landmarks that left the horizon."""
         super().after_update(new_idx, k)
-        live_from = k - self.cfg.lag_keyframes
-        dead = [
-            lid
-            for lid, tr in self.tracks.items()
-            if tr.var is not None and tr.last_kf < live_from and not tr.kfs
-        ]
-        for lid in dead:
-            del self.tracks[lid]
-            self._explicit_obs.pop(lid, None)
+        self._forget_left_horizon(k)
+
+    def _forget(self, lid: int) -> None:
+        super()._forget(lid)
+        self._explicit_obs.pop(lid, None)
 
     # -- structure -----------------------------------------------------------------------
 

@@ -158,6 +158,21 @@ class VisionFactors(ABC):
             if tr is not None and pos < len(new_idx):
                 tr.slot = int(new_idx[pos])
 
+    def _forget_left_horizon(self, k: int) -> None:
+        """Forget explicit landmarks (an L(.) variable) that left the window with no buffered
+        observations, through ``_forget`` (where a mode keeps more per-landmark state)."""
+        live_from = k - self.cfg.lag_keyframes
+        dead = [
+            lid
+            for lid, tr in self.tracks.items()
+            if tr.var is not None and tr.last_kf < live_from and not tr.kfs
+        ]
+        for lid in dead:
+            self._forget(lid)
+
+    def _forget(self, lid: int) -> None:
+        del self.tracks[lid]
+
     def observe_structure(  # noqa: B027 (a hook: only Regular VIO looks at the structure)
         self, k: int, kf: Observations, window: Mapping[int, Pose]
     ) -> None:
@@ -429,14 +444,7 @@ class ProjectionFactors(VisionFactors):
     def after_update(self, new_idx: list[int], k: int) -> None:
         """Forget landmarks that left the window with no buffered observations."""
         super().after_update(new_idx, k)
-        live_from = k - self.cfg.lag_keyframes
-        dead = [
-            lid
-            for lid, tr in self.tracks.items()
-            if tr.var is not None and tr.last_kf < live_from and not tr.kfs
-        ]
-        for lid in dead:
-            del self.tracks[lid]
+        self._forget_left_horizon(k)
         self.stats.active_vision_factors = sum(tr.var is not None for tr in self.tracks.values())
         self.stats.max_active_vision_factors = max(
             self.stats.max_active_vision_factors, self.stats.active_vision_factors
