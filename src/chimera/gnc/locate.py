@@ -32,15 +32,14 @@ from scipy.spatial import cKDTree
 from scipy.spatial.distance import pdist
 
 from chimera.gnc.certify import certify_rotation
-from chimera.gnc.core import gnc
 from chimera.gnc.correspondences import match_features
 from chimera.gnc.features import estimate_normals, fpfh, voxel_downsample
 from chimera.gnc.max_clique import max_clique
 from chimera.gnc.registration import (
     as_correspondences,
+    clique_rotation,
     consistency_adjacency,
     polish,
-    sample_tims,
     weighted_horn_rotation,
 )
 
@@ -136,19 +135,7 @@ def estimate_pose(
 
     t1 = time.perf_counter()
     k = len(members)
-    a, b = sample_tims(src, dst, members, max_tims, seed)
-    if estimate_scale:  # LS scale on the clique's TIMs refines the voted one
-        scale = float(np.sum(np.linalg.norm(a, axis=1) * np.linalg.norm(b, axis=1)) / np.sum(a * a))
-    b = b / scale
-    c_rot = bound2 / scale
-    rot = gnc(
-        lambda w: weighted_horn_rotation(a, b, w),
-        lambda R: np.linalg.norm(b - a @ R.T, axis=1),
-        len(a),
-        c_rot,
-        loss="tls",
-    )
-    R = rot.estimate
+    scale, R = clique_rotation(src, dst, members, scale, bound2, estimate_scale, max_tims, seed)
     timings["rotation"] = time.perf_counter() - t1
 
     t2 = time.perf_counter()

@@ -133,6 +133,33 @@ def sample_tims(
     return src[members[pj]] - src[members[pi]], dst[members[pj]] - dst[members[pi]]
 
 
+def clique_rotation(
+    src: np.ndarray,
+    dst: np.ndarray,
+    members: np.ndarray,
+    scale: float,
+    bound2: float,
+    estimate_scale: bool,
+    max_tims: int,
+    seed: int,
+) -> tuple[float, np.ndarray]:
+    """(scale, R) from the TIMs of a clique: their least-squares scale refines ``scale`` when it is
+    estimated, then GNC-TLS rotation with the TIMs' residual bound ``bound2``."""
+    a, b = sample_tims(src, dst, members, max_tims, seed)
+    if estimate_scale:
+        scale = float(np.sum(np.linalg.norm(a, axis=1) * np.linalg.norm(b, axis=1))) / float(
+            np.sum(a * a)
+        )
+    rot = gnc(
+        lambda w: weighted_horn_rotation(a, b, w),
+        lambda R: np.linalg.norm(b - scale * a @ R.T, axis=1),
+        len(a),
+        bound2,
+        loss="tls",
+    )
+    return scale, rot.estimate
+
+
 def polish(
     src: np.ndarray,
     dst: np.ndarray,
@@ -216,19 +243,7 @@ def register(
 
     # 3: rotation by GNC-TLS on TIMs of the clique
     t1 = time.perf_counter()
-    a, b = sample_tims(src, dst, members, max_tims, seed)
-    if estimate_scale:
-        scale = float(np.sum(np.linalg.norm(a, axis=1) * np.linalg.norm(b, axis=1))) / float(
-            np.sum(a * a)
-        )
-    rot = gnc(
-        lambda w: weighted_horn_rotation(a, b, w),
-        lambda R: np.linalg.norm(b - scale * a @ R.T, axis=1),
-        len(a),
-        bound2,
-        loss="tls",
-    )
-    R = rot.estimate
+    scale, R = clique_rotation(src, dst, members, scale, bound2, estimate_scale, max_tims, seed)
     timings["rotation"] = time.perf_counter() - t1
 
     # 4: translation by per-axis adaptive voting
