@@ -4,12 +4,12 @@ generating the dataset alone takes ~30-60 s on this machine, so it is made once 
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from chimera.datasets import generate
 from chimera.io.euroc import EurocDataset
 from chimera.io.g2o import read_g2o
 from chimera.io.ply import read_ply
@@ -26,11 +26,9 @@ OUTPUTS = (
 
 
 @pytest.fixture(scope="session")
-def room(tmp_path_factory: pytest.TempPathFactory) -> Path:
+def room(synthetic_room: Callable[..., Path]) -> Path:
     """4 s of a synthetic room at half resolution (1.5 s still start, then motion)."""
-    path = tmp_path_factory.mktemp("pipeline") / "room"
-    generate(path, scene="room", duration=4.0, seed=5, scale=0.5)
-    return path
+    return synthetic_room(duration=4.0, seed=5, scale=0.5)
 
 
 @pytest.fixture(scope="session")
