@@ -16,12 +16,12 @@ import signal
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
 
 from chimera.cli import main
-from chimera.datasets import generate
 from chimera.errors import DataError
 from chimera.io.euroc import EurocDataset
 from tiny_euroc import write_tiny_euroc
@@ -33,10 +33,8 @@ FILES_OF_A_VIO_RUN = {
 
 
 @pytest.fixture(scope="module")
-def room(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    path = tmp_path_factory.mktemp("room") / "room"
-    generate(path, scene="room", duration=2.0, seed=11, scale=0.25)
-    return path
+def room(synthetic_room: Callable[..., Path]) -> Path:
+    return synthetic_room(duration=2.0, seed=11, scale=0.25)
 
 
 @pytest.fixture(scope="module")
@@ -63,6 +61,24 @@ def _cli(capsys: pytest.CaptureFixture[str], *args: str) -> tuple[int, str]:
     with pytest.raises(SystemExit) as e:
         main([*args, "--no-progress"] if args[0] != "demo" else list(args))
     return int(e.value.code or 0), capsys.readouterr().err
+
+
+def _args(command: str, dataset: Path) -> list[str]:
+    """The command line of ``command`` on ``dataset`` without an output folder."""
+    return {
+        "vio": ["vio", str(dataset)],
+        "map": ["map", str(dataset), "--ground-truth-poses"],
+        "run": ["run", str(dataset)],
+        "demo": ["demo"],
+    }[command]
+
+
+@pytest.fixture
+def no_work(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Fail the test if a command reads its dataset, synthesizes one or starts the run."""
+    monkeypatch.setattr(EurocDataset, "open", lambda *a, **k: pytest.fail("dataset was read"))
+    monkeypatch.setattr("chimera.datasets.generate", lambda *a, **k: pytest.fail("synthesized"))
+    monkeypatch.setattr("chimera.system.runner.run_system", lambda *a, **k: pytest.fail("ran"))
 
 
 def _snapshot(folder: Path) -> dict[str, bytes]:
@@ -126,15 +142,11 @@ def test_a_successful_rerun_replaces_a_finished_run_whole(
     assert not list(tmp_path.glob(".X.old-*")) and not _siblings(x, "partial")
 
 
+@pytest.mark.usefixtures("no_work")
 @pytest.mark.parametrize("content", ["foreign", "unfinished"])
 @pytest.mark.parametrize("command", ["vio", "map"])
 def test_a_folder_not_holding_a_finished_run_is_refused_before_any_work(
-    noise: Path,
-    tmp_path: Path,
-    monkeypatch: pytest.MonkeyPatch,
-    capsys: pytest.CaptureFixture[str],
-    command: str,
-    content: str,
+    noise: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str], command: str, content: str
 ) -> None:
     x = tmp_path / "X"
     x.mkdir()
@@ -143,14 +155,7 @@ def test_a_folder_not_holding_a_finished_run_is_refused_before_any_work(
     else:  # an interrupted run is not a finished one
         (x / "status.json").write_text('{"finished": false, "interrupted": true}')
     before = _snapshot(x)
-
-    def no_work(*args: object, **kwargs: object) -> None:
-        raise AssertionError("the run started")
-
-    monkeypatch.setattr("chimera.system.runner.run_system", no_work)
-    monkeypatch.setattr(EurocDataset, "open", no_work)  # refused before the dataset is read
-    extra = ["--ground-truth-poses"] if command == "map" else []
-    code, err = _cli(capsys, command, str(noise), *extra, "--output-dir", str(x))
+    code, err = _cli(capsys, *_args(command, noise), "--output-dir", str(x))
     assert code == 1
     line = _one_line(err)
     assert f"error: {x}: the output folder is not empty" in line and "--overwrite" in line
@@ -203,29 +208,17 @@ def test_an_input_inside_the_output_folder_is_refused(
 # -- early output-path checks --------------------------------------------------------------------
 
 
+@pytest.mark.usefixtures("no_work")
 @pytest.mark.parametrize("command", ["vio", "map", "run", "demo"])
 @pytest.mark.parametrize("where", ["file", "under_file"])
 def test_an_output_path_that_cannot_be_a_folder_is_one_line(
-    noise: Path,
-    tmp_path: Path,
-    monkeypatch: pytest.MonkeyPatch,
-    capsys: pytest.CaptureFixture[str],
-    command: str,
-    where: str,
+    noise: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str], command: str, where: str
 ) -> None:
     afile = tmp_path / "afile"
     afile.write_text("x")
     out = afile if where == "file" else afile / "sub"
-    monkeypatch.setattr(EurocDataset, "open", lambda *a, **k: pytest.fail("dataset was read"))
-    monkeypatch.setattr("chimera.datasets.generate", lambda *a, **k: pytest.fail("synthesized"))
-    args = {
-        "vio": ["vio", str(noise)],
-        "map": ["map", str(noise), "--ground-truth-poses"],
-        "run": ["run", str(noise)],
-        "demo": ["demo"],
-    }[command]
     t0 = time.perf_counter()
-    code, err = _cli(capsys, *args, "--output-dir", str(out))
+    code, err = _cli(capsys, *_args(command, noise), "--output-dir", str(out))
     assert code == 1
     line = _one_line(err)
     assert "cannot write outputs" in line and "existing file" in line and str(afile) in line
@@ -240,16 +233,15 @@ def test_a_read_only_output_folder_is_one_line(
 ) -> None:
     ro = tmp_path / "ro"
     ro.mkdir(mode=0o555)
-    extra = ["--ground-truth-poses"] if command == "map" else []
-    code, err = _cli(capsys, command, str(noise), *extra, "--output-dir", str(ro / "out"))
+    code, err = _cli(capsys, *_args(command, noise), "--output-dir", str(ro / "out"))
     assert code == 1 and "not writable" in _one_line(err)
 
 
+@pytest.mark.usefixtures("no_work")
 def test_run_refuses_a_latest_that_is_not_a_link_before_any_work(
-    noise: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+    noise: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     (tmp_path / "runs" / "latest").mkdir(parents=True)
-    monkeypatch.setattr(EurocDataset, "open", lambda *a, **k: pytest.fail("dataset was read"))
     code, err = _cli(capsys, "run", str(noise), "--output-dir", str(tmp_path / "runs"))
     assert code == 1 and "is not a symlink" in _one_line(err)
     assert os.listdir(tmp_path / "runs") == ["latest"]
