@@ -3,9 +3,8 @@
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from enum import StrEnum
 from pathlib import Path
-from typing import TYPE_CHECKING, Annotated, Any
+from typing import TYPE_CHECKING, Annotated, Any, Literal
 
 import typer
 from rich.console import Console
@@ -22,16 +21,10 @@ if TYPE_CHECKING:
 stdout = Console()
 
 
-class AlignChoice(StrEnum):
-    se3 = "se3"
-    sim3 = "sim3"
-    none = "none"
-
-
-class DeltaUnitChoice(StrEnum):
-    m = "m"
-    s = "s"
-    frames = "frames"
+#: the choices typer offers for --align and --delta-unit (eval.trajectory_metrics' Align and
+#: DeltaUnit, spelled here so that the CLI loads without evo)
+AlignChoice = Literal["se3", "sim3", "none"]
+DeltaUnitChoice = Literal["m", "s", "frames"]
 
 
 GT_HELP = (
@@ -87,9 +80,10 @@ def _label(r: TrajectoryErrors) -> str:
 def ate(
     gt: GtArg,
     est: EstArg,
-    align: AlignChoice = typer.Option(
-        AlignChoice.se3, "--align", help="se3 (stereo/VIO), sim3 (monocular: also scale), none."
-    ),
+    align: Annotated[
+        AlignChoice,
+        typer.Option("--align", help="se3 (stereo/VIO), sim3 (monocular: also scale), none."),
+    ] = "se3",
     max_time_diff: MaxTimeDiffOpt = 0.01,
     output_dir: Annotated[Path, opt.output_dir_option("Where ate.json/png go.", short=True)] = Path(
         "."
@@ -98,7 +92,7 @@ def ate(
     """Absolute trajectory error: associate stamps, align (Umeyama), score every pose."""
     from chimera.eval.trajectory_metrics import ate as compute_ate
 
-    _score(compute_ate, gt, est, output_dir, align=align.value, max_time_diff=max_time_diff)
+    _score(compute_ate, gt, est, output_dir, align=align, max_time_diff=max_time_diff)
 
 
 @eval_app.command(
@@ -108,12 +102,13 @@ def rpe(
     gt: GtArg,
     est: EstArg,
     delta: float = typer.Option(1.0, "--delta", help="Distance between the two poses of a pair."),
-    delta_unit: DeltaUnitChoice = typer.Option(
-        DeltaUnitChoice.m, "--delta-unit", help="m (travelled path), s, or frames."
-    ),
-    align: AlignChoice = typer.Option(
-        AlignChoice.none, "--align", help="Rigid alignment leaves RPE unchanged; sim3 fixes scale."
-    ),
+    delta_unit: Annotated[
+        DeltaUnitChoice, typer.Option("--delta-unit", help="m (travelled path), s, or frames.")
+    ] = "m",
+    align: Annotated[
+        AlignChoice,
+        typer.Option("--align", help="Rigid alignment leaves RPE unchanged; sim3 fixes scale."),
+    ] = "none",
     max_time_diff: MaxTimeDiffOpt = 0.01,
     output_dir: Annotated[Path, opt.output_dir_option("Where rpe.json/png go.", short=True)] = Path(
         "."
@@ -128,8 +123,8 @@ def rpe(
         est,
         output_dir,
         delta=delta,
-        delta_unit=delta_unit.value,
-        align=align.value,
+        delta_unit=delta_unit,
+        align=align,
         max_time_diff=max_time_diff,
     )
 

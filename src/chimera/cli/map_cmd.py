@@ -31,12 +31,7 @@ def map_command(
     voxel_size: float | None = typer.Option(
         None, "--voxel-size", help="Voxel edge in metres (default 0.05)."
     ),
-    output_dir: Annotated[
-        Path,
-        opt.output_dir_option(
-            "Folder for the outputs; written beside it and moved in only when the run succeeded."
-        ),
-    ] = Path("map_output"),
+    output_dir: opt.StagedOutputDirOpt = Path("map_output"),
     overwrite: opt.OverwriteOpt = False,
     config: Annotated[
         Path | None, opt.config_option("YAML MappingConfig overriding defaults.")

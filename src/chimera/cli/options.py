@@ -14,6 +14,14 @@ OVERWRITE_HELP = (
     "succeeded)."
 )
 
+#: ``--output-dir`` of the commands that stage their outputs (``system.output_folder``)
+StagedOutputDirOpt = Annotated[
+    Path,
+    typer.Option(
+        "--output-dir",
+        help="Where outputs go; written beside it and moved in only when the run succeeded.",
+    ),
+]
 DatasetArg = Annotated[
     Path, typer.Argument(help="EuRoC-format dataset root (the folder holding mav0/).")
 ]

@@ -3,9 +3,8 @@
 from __future__ import annotations
 
 import time
-from enum import StrEnum
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Annotated, Any, Literal
 
 import typer
 from rich.console import Console
@@ -21,22 +20,10 @@ if TYPE_CHECKING:
 stdout = Console()
 
 
-class SolverChoice(StrEnum):
-    sesync = "sesync"
-    gtsam_lm = "gtsam-lm"
-    gtsam_gn = "gtsam-gn"
-
-
-class InitChoice(StrEnum):
-    chordal = "chordal"
-    odometry = "odometry"
-
-
-class RobustChoice(StrEnum):
-    none = "none"
-    pcm = "pcm"
-    gnc = "gnc"
-    pcm_gnc = "pcm+gnc"
+#: the choices typer offers (and checks) for --solver, --init and --robust
+Solver = Literal["sesync", "gtsam-lm", "gtsam-gn"]
+Init = Literal["chordal", "odometry"]
+Robust = Literal["none", "pcm", "gnc", "pcm+gnc"]
 
 
 def build_report(
@@ -94,10 +81,10 @@ def summary_table(report: dict[str, Any], source: Path) -> Table:
 )
 def pgo(
     graph_path: Path = typer.Argument(..., metavar="GRAPH.g2o", help="Pose graph (2D or 3D g2o)."),
-    solver: SolverChoice = typer.Option(SolverChoice.sesync, "--solver", help="Optimizer."),
-    init: InitChoice = typer.Option(
-        InitChoice.chordal, "--init", help="Initial estimate: chordal relaxation or the file's."
-    ),
+    solver: Annotated[Solver, typer.Option("--solver", help="Optimizer.")] = "sesync",
+    init: Annotated[
+        Init, typer.Option("--init", help="Initial estimate: chordal relaxation or the file's.")
+    ] = "chordal",
     output: Path | None = typer.Option(
         None,
         "--output",
@@ -105,11 +92,13 @@ def pgo(
         "odometry and the accepted loop closures.",
     ),
     report_path: Path | None = typer.Option(None, "--report", help="Write REPORT.json."),
-    robust: RobustChoice = typer.Option(
-        RobustChoice.none,
-        "--robust",
-        help="Loop-closure outlier rejection (odometry = edges between consecutive ids).",
-    ),
+    robust: Annotated[
+        Robust,
+        typer.Option(
+            "--robust",
+            help="Loop-closure outlier rejection (odometry = edges between consecutive ids).",
+        ),
+    ] = "none",
     certify: bool = typer.Option(
         False, "--certify", help="Solve the accepted graph with SE-Sync and report its certificate."
     ),
@@ -131,10 +120,10 @@ def pgo(
     )
     from chimera.pgo.robust import inlier_graph, loop_report, robust_pgo
 
-    selection = robust_pgo(graph, robust.value, optimize=False)
+    selection = robust_pgo(graph, robust, optimize=False)
     loops = loop_report(graph, selection)
     graph = inlier_graph(graph, selection)
-    result = solve(graph, solver="sesync" if certify else solver.value, init=init.value)
+    result = solve(graph, solver="sesync" if certify else solver, init=init)
     if output is not None:
         write_g2o(output, result.to_graph(graph))
     report = build_report(graph, result, time.perf_counter() - t_start, **loops)

@@ -3,9 +3,8 @@ runner with loop closure and mapping off, the mesher on with ``--mesh``)."""
 
 from __future__ import annotations
 
-from enum import StrEnum
 from pathlib import Path
-from typing import TYPE_CHECKING, Annotated
+from typing import TYPE_CHECKING, Annotated, Literal
 
 import typer
 
@@ -17,9 +16,8 @@ if TYPE_CHECKING:
     from chimera.system.runner import RunResult
 
 
-class InitChoice(StrEnum):
-    auto = "auto"
-    ground_truth = "ground-truth"
+#: the choices typer offers (and checks) for --init
+InitChoice = Literal["auto", "ground-truth"]
 
 
 def _load_config(path: Path | None) -> ChimeraConfig:
@@ -48,18 +46,15 @@ def vio(
             "`chimera config dump` file; unset keys keep their defaults."
         ),
     ] = None,
-    output_dir: Annotated[
-        Path,
-        opt.output_dir_option(
-            "Where outputs go; written beside it and moved in only when the run succeeded."
-        ),
-    ] = Path("vio_output"),
+    output_dir: opt.StagedOutputDirOpt = Path("vio_output"),
     overwrite: opt.OverwriteOpt = False,
-    init: InitChoice = typer.Option(
-        InitChoice.auto,
-        "--init",
-        help="auto: static start or visual-inertial alignment; ground-truth: experiments only.",
-    ),
+    init: Annotated[
+        InitChoice,
+        typer.Option(
+            "--init",
+            help="auto: static start or visual-inertial alignment; ground-truth: experiments only.",
+        ),
+    ] = "auto",
     progress: opt.ProgressOpt = True,
     mesh: bool = typer.Option(
         False, "--mesh", help="Build the local 3D mesh per keyframe: DIR/mesh_local.ply."
@@ -90,7 +85,7 @@ def vio(
 
     cfg = _load_config(config)
     out = OutputFolder(output_dir, overwrite, inputs=(dataset, config))  # before any work
-    cfg.vio.init.method = init.value
+    cfg.vio.init.method = init
     if regularities:
         if cfg.vio.backend.mode != "structureless":
             raise ConfigError("--regularities needs vio.backend.mode 'structureless'")
