@@ -3,15 +3,15 @@
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from enum import StrEnum
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Annotated, Any, Literal
 
 import typer
 from rich.console import Console
 from rich.markup import escape
 from rich.table import Table
 
+from chimera.cli import options as opt
 from chimera.cli.app import console, eval_app
 
 if TYPE_CHECKING:
@@ -21,16 +21,10 @@ if TYPE_CHECKING:
 stdout = Console()
 
 
-class AlignChoice(StrEnum):
-    se3 = "se3"
-    sim3 = "sim3"
-    none = "none"
-
-
-class DeltaUnitChoice(StrEnum):
-    m = "m"
-    s = "s"
-    frames = "frames"
+#: the choices typer offers for --align and --delta-unit (eval.trajectory_metrics' Align and
+#: DeltaUnit, spelled here so that the CLI loads without evo)
+AlignChoice = Literal["se3", "sim3", "none"]
+DeltaUnitChoice = Literal["m", "s", "frames"]
 
 
 GT_HELP = (
@@ -38,6 +32,10 @@ GT_HELP = (
 )
 EST_HELP = "Estimated trajectory, TUM format (timestamp tx ty tz qx qy qz qw, seconds)."
 MAX_DIFF_HELP = "Largest time difference \\[s] at which an estimated and a true pose are paired."
+#: the two trajectories and the pairing tolerance, alike for ate and rpe
+GtArg = Annotated[Path, typer.Argument(help=GT_HELP)]
+EstArg = Annotated[Path, typer.Argument(help=EST_HELP)]
+MaxTimeDiffOpt = Annotated[float, typer.Option("--max-time-diff", help=MAX_DIFF_HELP)]
 
 
 def trajectory_table(rows: Sequence[tuple[str, TrajectoryErrors]]) -> Table:
@@ -80,35 +78,41 @@ def _label(r: TrajectoryErrors) -> str:
     "--align se3 --output-dir eval[/]",
 )
 def ate(
-    gt: Path = typer.Argument(..., help=GT_HELP),
-    est: Path = typer.Argument(..., help=EST_HELP),
-    align: AlignChoice = typer.Option(
-        AlignChoice.se3, "--align", help="se3 (stereo/VIO), sim3 (monocular: also scale), none."
+    gt: GtArg,
+    est: EstArg,
+    align: Annotated[
+        AlignChoice,
+        typer.Option("--align", help="se3 (stereo/VIO), sim3 (monocular: also scale), none."),
+    ] = "se3",
+    max_time_diff: MaxTimeDiffOpt = 0.01,
+    output_dir: Annotated[Path, opt.output_dir_option("Where ate.json/png go.", short=True)] = Path(
+        "."
     ),
-    max_time_diff: float = typer.Option(0.01, "--max-time-diff", help=MAX_DIFF_HELP),
-    output_dir: Path = typer.Option(Path("."), "--output-dir", "-o", help="Where ate.json/png go."),
 ) -> None:
     """Absolute trajectory error: associate stamps, align (Umeyama), score every pose."""
     from chimera.eval.trajectory_metrics import ate as compute_ate
 
-    _score(compute_ate, gt, est, output_dir, align=align.value, max_time_diff=max_time_diff)
+    _score(compute_ate, gt, est, output_dir, align=align, max_time_diff=max_time_diff)
 
 
 @eval_app.command(
     epilog="Example: [bold]chimera eval rpe gt.tum est.tum --delta 1 --delta-unit m[/]",
 )
 def rpe(
-    gt: Path = typer.Argument(..., help=GT_HELP),
-    est: Path = typer.Argument(..., help=EST_HELP),
+    gt: GtArg,
+    est: EstArg,
     delta: float = typer.Option(1.0, "--delta", help="Distance between the two poses of a pair."),
-    delta_unit: DeltaUnitChoice = typer.Option(
-        DeltaUnitChoice.m, "--delta-unit", help="m (travelled path), s, or frames."
+    delta_unit: Annotated[
+        DeltaUnitChoice, typer.Option("--delta-unit", help="m (travelled path), s, or frames.")
+    ] = "m",
+    align: Annotated[
+        AlignChoice,
+        typer.Option("--align", help="Rigid alignment leaves RPE unchanged; sim3 fixes scale."),
+    ] = "none",
+    max_time_diff: MaxTimeDiffOpt = 0.01,
+    output_dir: Annotated[Path, opt.output_dir_option("Where rpe.json/png go.", short=True)] = Path(
+        "."
     ),
-    align: AlignChoice = typer.Option(
-        AlignChoice.none, "--align", help="Rigid alignment leaves RPE unchanged; sim3 fixes scale."
-    ),
-    max_time_diff: float = typer.Option(0.01, "--max-time-diff", help=MAX_DIFF_HELP),
-    output_dir: Path = typer.Option(Path("."), "--output-dir", "-o", help="Where rpe.json/png go."),
 ) -> None:
     """Relative pose error (drift) over consecutive pose pairs DELTA apart."""
     from chimera.eval.trajectory_metrics import rpe as compute_rpe
@@ -119,8 +123,8 @@ def rpe(
         est,
         output_dir,
         delta=delta,
-        delta_unit=delta_unit.value,
-        align=align.value,
+        delta_unit=delta_unit,
+        align=align,
         max_time_diff=max_time_diff,
     )
 
@@ -167,7 +171,9 @@ def map_(
         "when the PLY has no per-vertex 'label' property.",
     ),
     threshold: float = typer.Option(0.05, "--threshold", help="Inlier distance \\[m]."),
-    output_dir: Path = typer.Option(Path("."), "--output-dir", "-o", help="Where map.json goes."),
+    output_dir: Annotated[Path, opt.output_dir_option("Where map.json goes.", short=True)] = Path(
+        "."
+    ),
 ) -> None:
     """Map accuracy and completeness, and semantic accuracy and mIoU by nearest-neighbour labels."""
     from chimera.eval.map_metrics import evaluate_map_files

@@ -3,12 +3,12 @@ runner with loop closure and mapping off, the mesher on with ``--mesh``)."""
 
 from __future__ import annotations
 
-from enum import StrEnum
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Annotated, Literal
 
 import typer
 
+from chimera.cli import options as opt
 from chimera.cli.app import app, console
 
 if TYPE_CHECKING:
@@ -16,9 +16,8 @@ if TYPE_CHECKING:
     from chimera.system.runner import RunResult
 
 
-class InitChoice(StrEnum):
-    auto = "auto"
-    ground_truth = "ground-truth"
+#: the choices typer offers (and checks) for --init
+InitChoice = Literal["auto", "ground-truth"]
 
 
 def _load_config(path: Path | None) -> ChimeraConfig:
@@ -39,32 +38,24 @@ def _load_config(path: Path | None) -> ChimeraConfig:
     "DIR.failed-<time> / DIR.interrupted-<time>)",
 )
 def vio(
-    dataset: Path = typer.Argument(
-        ..., help="EuRoC-format dataset root (the folder holding mav0/)."
-    ),
-    config: Path | None = typer.Option(
-        None,
-        "--config",
-        help="YAML with frontend/backend/imu/init/incidents sections, or a whole "
-        "`chimera config dump` file; unset keys keep their defaults.",
-    ),
-    output_dir: Path = typer.Option(
-        Path("vio_output"),
-        "--output-dir",
-        help="Where outputs go; written beside it and moved in only when the run succeeded.",
-    ),
-    overwrite: bool = typer.Option(
-        False,
-        "--overwrite",
-        help="Replace an --output-dir holding other files than a finished run (only once this "
-        "run has succeeded).",
-    ),
-    init: InitChoice = typer.Option(
-        InitChoice.auto,
-        "--init",
-        help="auto: static start or visual-inertial alignment; ground-truth: experiments only.",
-    ),
-    progress: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar."),
+    dataset: opt.DatasetArg,
+    config: Annotated[
+        Path | None,
+        opt.config_option(
+            "YAML with frontend/backend/imu/init/incidents sections, or a whole "
+            "`chimera config dump` file; unset keys keep their defaults."
+        ),
+    ] = None,
+    output_dir: opt.StagedOutputDirOpt = Path("vio_output"),
+    overwrite: opt.OverwriteOpt = False,
+    init: Annotated[
+        InitChoice,
+        typer.Option(
+            "--init",
+            help="auto: static start or visual-inertial alignment; ground-truth: experiments only.",
+        ),
+    ] = "auto",
+    progress: opt.ProgressOpt = True,
     mesh: bool = typer.Option(
         False, "--mesh", help="Build the local 3D mesh per keyframe: DIR/mesh_local.ply."
     ),
@@ -77,11 +68,12 @@ def vio(
         help="Regular VIO: planes of the local mesh hold the landmarks on them (implies --mesh; "
         "config key vio.backend.regularities).",
     ),
-    sequential: bool = typer.Option(
-        False,
-        "--sequential",
-        help="Frontend and backend in one thread, in order (deterministic); default: two threads.",
-    ),
+    sequential: Annotated[
+        bool,
+        opt.sequential_option(
+            "Frontend and backend in one thread, in order (deterministic); default: two threads."
+        ),
+    ] = False,
 ) -> None:
     """Track stereo features, fuse them with the IMU in a fixed-lag smoother, write trajectories."""
     from chimera.cli.process import configure_process, release_free_memory
@@ -93,7 +85,7 @@ def vio(
 
     cfg = _load_config(config)
     out = OutputFolder(output_dir, overwrite, inputs=(dataset, config))  # before any work
-    cfg.vio.init.method = init.value
+    cfg.vio.init.method = init
     if regularities:
         if cfg.vio.backend.mode != "structureless":
             raise ConfigError("--regularities needs vio.backend.mode 'structureless'")
