@@ -9,6 +9,7 @@ is DBoW2's L1 score ``1 - |a - b|_1 / 2`` for normalized vectors.
 
 from __future__ import annotations
 
+import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -145,10 +146,16 @@ class Vocabulary:
     def save(self, path: str | Path) -> None:
         from chimera.io.atomic import atomic_open
 
-        with atomic_open(path, "wb") as f:
-            np.savez_compressed(
-                f, centres=self.centres, children=self.children, words=self.words, idf=self.idf
-            )
+        arrays = {"centres": self.centres, "children": self.children, "words": self.words}
+        arrays["idf"] = self.idf
+        # an npz written member by member with a fixed timestamp (np.savez stamps the current
+        # time): retraining reproduces the shipped file byte for byte
+        with atomic_open(path, "wb") as f, zipfile.ZipFile(f, "w", zipfile.ZIP_DEFLATED) as z:
+            for name, array in arrays.items():
+                info = zipfile.ZipInfo(f"{name}.npy", date_time=(1980, 1, 1, 0, 0, 0))
+                info.compress_type = zipfile.ZIP_DEFLATED
+                with z.open(info, "w") as member:
+                    np.lib.format.write_array(member, np.ascontiguousarray(array))
 
     @classmethod
     def load(cls, path: str | Path) -> Vocabulary:
@@ -235,7 +242,8 @@ DEFAULT_VOCABULARY = Path(__file__).with_name("data") / "orb_vocabulary.npz"
 
 
 def default_vocabulary() -> Vocabulary:
-    """The vocabulary shipped with Chimera (trained offline on synthetic imagery)."""
+    """The vocabulary shipped with Chimera (trained offline on dead-leaves images, see
+    :mod:`chimera.lcd.training`)."""
     return Vocabulary.load(DEFAULT_VOCABULARY)
 
 
