@@ -47,6 +47,7 @@ MAX_ERROR = (0.3, 5.0)  # metres, degrees
 
 def _cam_poses(ds: EurocDataset, stamps_ns: np.ndarray) -> np.ndarray:
     gt = ds.ground_truth
+    assert gt is not None, f"{ds.root}: no ground truth"
     idx = np.clip(np.searchsorted(gt.stamps_ns, stamps_ns), 0, len(gt.stamps_ns) - 1)
     return gt.trajectory().poses[idx] @ ds.cam0.T_BS
 
@@ -57,6 +58,11 @@ def _undistorted_depth(ds: EurocDataset, depth: np.ndarray) -> np.ndarray:
     K, dist = ds.cam0.K, ds.cam0.distortion
     mx, my = cv2.initUndistortRectifyMap(K, np.asarray(dist), None, K, (w, h), cv2.CV_32FC1)
     return cv2.remap(depth.astype(np.float32), mx, my, cv2.INTER_NEAREST).astype(np.float64)
+
+
+def _required(depth: np.ndarray | None, ds: EurocDataset) -> np.ndarray:
+    assert depth is not None, f"{ds.root}: no depth0 (scoring needs ground-truth depth)"
+    return depth
 
 
 def _opportunities(stamps, poses, overlap, exclude_s: float) -> set[int]:
@@ -85,7 +91,7 @@ def evaluate(
     kf_idx = list(range(0, len(ds), 4))
     frames = [ds.frame(k) for k in kf_idx]
     poses = _cam_poses(ds, np.array([f.stamp_ns for f in frames]))
-    depths = [_undistorted_depth(ds, f.depth) for f in frames]
+    depths = [_undistorted_depth(ds, _required(f.depth, ds)) for f in frames]
     loops = []
     tic = time.perf_counter()
     for kf, f in enumerate(frames):

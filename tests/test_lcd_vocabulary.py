@@ -1,3 +1,9 @@
+import os
+import re
+import subprocess
+import sys
+from pathlib import Path
+
 import numpy as np
 
 from chimera.lcd.vocabulary import BowDatabase, Vocabulary, bow_score, hamming
@@ -64,3 +70,65 @@ def test_save_load_round_trip(tmp_path) -> None:
     back = Vocabulary.load(tmp_path / "v.npz")
     np.testing.assert_array_equal(back.quantize(images[0]), voc.quantize(images[0]))
     np.testing.assert_array_equal(back.idf, voc.idf)
+
+
+def test_deterministic_save_reproduces_the_file_byte_for_byte(tmp_path) -> None:
+    rng = np.random.default_rng(4)
+    images = [rng.integers(0, 256, (60, 32), dtype=np.uint8) for _ in range(4)]
+    Vocabulary.train(images, branching=3, depth=2).save(tmp_path / "a.npz")
+    Vocabulary.train(images, branching=3, depth=2).save(tmp_path / "b.npz")
+    assert (tmp_path / "a.npz").read_bytes() == (tmp_path / "b.npz").read_bytes()
+
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def test_training_data_is_disjoint_from_every_evaluation_set() -> None:
+    from chimera.lcd.training import TRAINING_SEEDS
+
+    # every seed a test, a benchmark or a README figure evaluates on is written in those files:
+    # no number there may fall in the training range (the README's sentence describing the
+    # vocabulary itself names the range, so lines about the vocabulary are not evaluations)
+    here = Path(__file__).resolve()
+    sources = [p for p in REPO.glob("tests/*.py") if p.resolve() != here]
+    sources += REPO.glob("benchmarks/*.py")
+    used = set()
+    for path in sources:
+        used |= {int(n) for n in re.findall(r"(?<![\w.])\d+(?![\w.])", path.read_text())}
+    for line in (REPO / "README.md").read_text().splitlines():
+        if "vocabulary" not in line.lower():
+            used |= {int(n) for n in re.findall(r"(?<![\w.])\d+(?![\w.])", line.replace("_", ""))}
+    assert len(used) > 50  # the scan sees the seeds (0, 1, 101, 611, ...)
+    assert {0, 1, 101, 611} <= used
+    assert not used & set(TRAINING_SEEDS), sorted(used & set(TRAINING_SEEDS))
+    assert min(TRAINING_SEEDS) > 10_000
+    # and the images come from another generator: the synthetic worlds are never loaded
+    code = (
+        "import sys; from chimera.lcd.training import dead_leaves_image; dead_leaves_image(70000);"
+        "print(any(m.startswith('chimera.datasets') for m in sys.modules))"
+    )
+    env = {**os.environ, "PYTHONPATH": str(REPO / "src")}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env)
+    assert out.stdout.strip() == "False", out.stderr
+
+
+def test_dead_leaves_images_are_a_pure_function_of_the_seed_and_full_of_corners() -> None:
+    from chimera.lcd.training import dead_leaves_image
+    from chimera.lcd.vocabulary import orb_descriptors
+
+    a, b, c = dead_leaves_image(70_001), dead_leaves_image(70_001), dead_leaves_image(70_002)
+    assert a.shape == (480, 752) and a.dtype == np.uint8
+    np.testing.assert_array_equal(a, b)
+    assert np.abs(a.astype(int) - c).mean() > 20
+    assert 30 < a.mean() < 225 and a.std() > 20
+    assert all(len(d) == 800 for d in orb_descriptors([a, c]))
+
+
+def test_shipped_vocabulary_is_the_full_tree() -> None:
+    from chimera.lcd import default_vocabulary
+    from chimera.lcd.vocabulary import DEFAULT_VOCABULARY
+
+    voc = default_vocabulary()
+    assert 9000 <= voc.num_words <= 10_000  # branching 10, depth 4
+    assert np.isfinite(voc.idf).all() and (voc.idf >= 0).all()
+    assert DEFAULT_VOCABULARY.stat().st_size < 600_000  # it ships in the wheel

@@ -71,9 +71,10 @@ def dead_leaves_image(seed: int, size: tuple[int, int] = IMAGE_SIZE) -> np.ndarr
             poly = np.rint(pts + np.array([cx, cy])).astype(np.int32).reshape(-1, 1, 2)
             cv2.fillPoly(canvas, [poly], value, cv2.LINE_AA)
     # smooth shading over the whole picture (lighting), then a view of it at an oblique angle
-    shade = cv2.resize(rng.uniform(0.6, 1.4, (4, 6)).astype(np.float32), (W, H), cv2.INTER_CUBIC)
+    coarse = rng.uniform(0.6, 1.4, (4, 6)).astype(np.float32)
+    shade = cv2.resize(coarse, (W, H), interpolation=cv2.INTER_LINEAR)
     canvas *= shade
-    corners = np.float32([[0, 0], [w, 0], [w, h], [0, h]])
+    corners = np.array([[0, 0], [w, 0], [w, h], [0, h]], np.float32)
     src = corners + np.array([(W - w) / 2, (H - h) / 2])
     dst = corners + rng.uniform(-0.12, 0.12, (4, 2)) * [w, h]
     M = cv2.getPerspectiveTransform(src.astype(np.float32), dst.astype(np.float32))
