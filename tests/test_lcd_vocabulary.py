@@ -87,17 +87,15 @@ def test_training_data_is_disjoint_from_every_evaluation_set() -> None:
     from chimera.lcd.training import TRAINING_SEEDS
 
     # every seed a test, a benchmark or a README figure evaluates on is written in those files:
-    # no number there may fall in the training range (the README's sentence describing the
-    # vocabulary itself names the range, so lines about the vocabulary are not evaluations)
+    # no number there may fall in the training range (the README names the range itself as
+    # "70000–70399" where it describes the vocabulary: that mention is no evaluation)
     here = Path(__file__).resolve()
     sources = [p for p in REPO.glob("tests/*.py") if p.resolve() != here]
     sources += REPO.glob("benchmarks/*.py")
-    used = set()
-    for path in sources:
-        used |= {int(n) for n in re.findall(r"(?<![\w.])\d+(?![\w.])", path.read_text())}
-    for line in (REPO / "README.md").read_text().splitlines():
-        if "vocabulary" not in line.lower():
-            used |= {int(n) for n in re.findall(r"(?<![\w.])\d+(?![\w.])", line.replace("_", ""))}
+    texts = [p.read_text() for p in sources]
+    span = f"{TRAINING_SEEDS[0]}–{TRAINING_SEEDS[-1]}"
+    texts.append((REPO / "README.md").read_text().replace(span, "").replace("_", ""))
+    used = {int(n) for t in texts for n in re.findall(r"(?<![\w.])\d+(?![\w.])", t)}
     assert len(used) > 50  # the scan sees the seeds (0, 1, 101, 611, ...)
     assert {0, 1, 101, 611} <= used
     assert not used & set(TRAINING_SEEDS), sorted(used & set(TRAINING_SEEDS))
