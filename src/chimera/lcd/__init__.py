@@ -10,6 +10,8 @@ from chimera.core.lazy import lazy_exports
 if TYPE_CHECKING:
     from chimera.lcd.config import LoopClosureConfig
     from chimera.lcd.detector import LoopClosure, LoopClosureDetector
+    from chimera.lcd.evaluation import LoopScores, loop_scores, view_overlap
+    from chimera.lcd.rgbd import RgbdFolder, RgbdLoopDetector
     from chimera.lcd.vocabulary import BowDatabase, Vocabulary, bow_score, default_vocabulary
 
 _WHERE = {
@@ -17,9 +19,14 @@ _WHERE = {
     "LoopClosure": "detector",
     "LoopClosureConfig": "config",
     "LoopClosureDetector": "detector",
+    "LoopScores": "evaluation",
+    "RgbdFolder": "rgbd",
+    "RgbdLoopDetector": "rgbd",
     "Vocabulary": "vocabulary",
     "bow_score": "vocabulary",
     "default_vocabulary": "vocabulary",
+    "loop_scores": "evaluation",
+    "view_overlap": "evaluation",
 }
 
 __all__ = [
@@ -27,8 +34,13 @@ __all__ = [
     "LoopClosure",
     "LoopClosureConfig",
     "LoopClosureDetector",
+    "LoopScores",
+    "RgbdFolder",
+    "RgbdLoopDetector",
     "Vocabulary",
     "bow_score",
     "default_vocabulary",
+    "loop_scores",
+    "view_overlap",
 ]
 __getattr__, __dir__ = lazy_exports(__name__, _WHERE)
