@@ -114,18 +114,10 @@ def evaluate(
         detections.append((q, ok))
         if ok:
             correct_pairs.add((m, q))
-    scores = loop_scores(detections, opportunities)
-    return {
-        "keyframes": len(frames),
-        "stored": det.stats.places,
-        "loops": len(loops),
-        "correct": scores.correct,
-        "precision": scores.precision,
-        "recall": scores.recall,
-        "opportunities": scores.opportunities,
-        "ms_per_kf": 1e3 * elapsed / len(frames),
-        "false_after_pcm": _false_loops_after_pcm(body, stamps, loops, correct_pairs),
-    }
+    return _row(
+        loop_scores(detections, opportunities), len(frames), det, loops, elapsed,
+        false_after_pcm=_false_loops_after_pcm(body, stamps, loops, correct_pairs),
+    )  # fmt: skip
 
 
 def evaluate_rgbd(
@@ -178,17 +170,24 @@ def evaluate_rgbd(
             best = max(old, key=lambda m: bow_score(bows[q], bows[m]))
             top1.append((q, overlap(q, int(best)) >= CORRECT_OVERLAP))
     bow = loop_scores(top1, opportunities)
+    return _row(
+        scores, len(grays), det, loops, elapsed,
+        bow_top1_precision=bow.precision, bow_top1_recall=bow.recall,
+    )  # fmt: skip
+
+
+def _row(scores, keyframes: int, det, loops, elapsed: float, **extra) -> dict:
+    """One table row: the detector's loops scored against the ground truth."""
     return {
-        "keyframes": len(grays),
+        "keyframes": keyframes,
         "stored": det.stats.places,
         "loops": len(loops),
         "correct": scores.correct,
         "precision": scores.precision,
         "recall": scores.recall,
         "opportunities": scores.opportunities,
-        "ms_per_kf": 1e3 * elapsed / len(grays),
-        "bow_top1_precision": bow.precision,
-        "bow_top1_recall": bow.recall,
+        "ms_per_kf": 1e3 * elapsed / keyframes,
+        **extra,
     }
 
 

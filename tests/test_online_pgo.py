@@ -24,26 +24,32 @@ def _drifting_odometry(gt: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     return np.array(out)
 
 
-def test_true_loops_fix_drift_and_false_cluster_is_rejected() -> None:
-    rng = np.random.default_rng(0)
-    n = 120
-    gt = _circle(n)
-    vio = _drifting_odometry(gt, rng)
-    # this odometry drifts 0.17 degrees and 9 mm per keyframe, far more than the VIO the
-    # defaults assume: the graph is told so
+N = 120  # keyframes on the circle
+LOOP_COV = np.diag([1e-4] * 3 + [1e-3] * 3)
+# a mutually consistent cluster of wrong loops: all claim a 2 m offset
+WRONG = make_pose(np.eye(3), np.array([2.0, 0.0, 0.0]))
+
+
+def _drifting_circle(seed: int) -> tuple[np.ndarray, np.ndarray, OnlinePoseGraph]:
+    """Ground truth, drifting odometry and an empty graph told how much it drifts: this
+    odometry drifts 0.17 degrees and 9 mm per keyframe, far more than the VIO the defaults
+    assume."""
+    gt = _circle(N)
+    vio = _drifting_odometry(gt, np.random.default_rng(seed))
     config = OnlinePgoConfig(min_loop_spacing=0, odometry_sigma_t=0.02, odometry_sigma_r=0.005)
-    pg = OnlinePoseGraph(config)
-    for k in range(n):
+    return gt, vio, OnlinePoseGraph(config)
+
+
+def test_true_loops_fix_drift_and_false_cluster_is_rejected() -> None:
+    gt, vio, pg = _drifting_circle(seed=0)
+    for k in range(N):
         pg.add_keyframe(k, 0.2 * k, vio[k])
-    cov = np.diag([1e-4] * 3 + [1e-3] * 3)
-    true_loops = [(k - 60, k) for k in range(62, n, 3)]
+    true_loops = [(k - 60, k) for k in range(62, N, 3)]
     for i, j in true_loops:
-        pg.add_loop_closure(i, j, invert_pose(gt[i]) @ gt[j], cov)
-    # A mutually consistent cluster of wrong loops: all claim a 2 m offset.
-    wrong = make_pose(np.eye(3), np.array([2.0, 0.0, 0.0]))
+        pg.add_loop_closure(i, j, invert_pose(gt[i]) @ gt[j], LOOP_COV)
     false_loops = [(k - 40, k) for k in range(80, 92, 2)]
     for i, j in false_loops:
-        pg.add_loop_closure(i, j, invert_pose(gt[i]) @ gt[j] @ wrong, cov)
+        pg.add_loop_closure(i, j, invert_pose(gt[i]) @ gt[j] @ WRONG, LOOP_COV)
     pg.optimize()
     assert set(pg.accepted) == set(true_loops)
     assert set(pg.rejected) == set(false_loops)
@@ -99,23 +105,16 @@ def test_pcm_is_fed_incrementally_and_decides_as_a_fresh_one() -> None:
     every optimization) and accepts what one PCM over the final graph accepts."""
     from chimera.pgo.robust import robust_pgo
 
-    rng = np.random.default_rng(1)
-    n = 120
-    gt = _circle(n)
-    vio = _drifting_odometry(gt, rng)
-    config = OnlinePgoConfig(min_loop_spacing=0, odometry_sigma_t=0.02, odometry_sigma_r=0.005)
-    pg = OnlinePoseGraph(config)
-    cov = np.diag([1e-4] * 3 + [1e-3] * 3)
-    wrong = make_pose(np.eye(3), np.array([2.0, 0.0, 0.0]))
-    loops = {k: (k - 60, False) for k in range(62, n, 3)}
+    gt, vio, pg = _drifting_circle(seed=1)
+    loops = {k: (k - 60, False) for k in range(62, N, 3)}
     loops.update({k: (k - 40, True) for k in range(80, 92, 2)})
     optimizations = 0
-    for k in range(n):
+    for k in range(N):
         pg.add_keyframe(k, 0.2 * k, vio[k])
         if k in loops:
             i, bad = loops[k]
-            Z = invert_pose(gt[i]) @ gt[k] @ (wrong if bad else np.eye(4))
-            pg.add_loop_closure(i, k, Z, cov)
+            Z = invert_pose(gt[i]) @ gt[k] @ (WRONG if bad else np.eye(4))
+            pg.add_loop_closure(i, k, Z, LOOP_COV)
             if pg.num_loops % 4 == 0:
                 pg.optimize()
                 optimizations += 1
@@ -123,7 +122,7 @@ def test_pcm_is_fed_incrementally_and_decides_as_a_fresh_one() -> None:
     L = pg.num_loops
     assert optimizations >= 5
     assert pg.pcm_pair_tests == L * (L - 1) // 2
-    fresh = robust_pgo(pg.graph(), config.robust, config.solver)
+    fresh = robust_pgo(pg.graph(), pg.config.robust, pg.config.solver)
     graph = pg.graph()
     assert sorted(map(tuple, fresh.pairs(graph, fresh.accepted))) == sorted(pg.accepted)
     assert set(pg.rejected) == {(k - 40, k) for k in range(80, 92, 2)}
