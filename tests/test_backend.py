@@ -4,6 +4,7 @@ through the rectified pinhole model) so that the estimate must match ground trut
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -12,6 +13,7 @@ import pytest
 from chimera.core.geometry import so3_exp
 from chimera.io.sensor_yaml import ImuCalibration
 from chimera.vio.backend import KeyframeMeasurements, NavEstimate, VioBackend
+from chimera.vio.camera import StereoRig
 from chimera.vio.config import BackendConfig, ImuConfig
 from chimera.vio.imu import ImuBuffer, ImuNoise
 
@@ -22,23 +24,13 @@ KF_EVERY = 40  # 0.2 s
 R_B_C = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
 
 
-@dataclass
-class Rig:
-    fx: float = 436.0
-    fy: float = 436.0
-    cx: float = 364.0
-    cy: float = 257.0
-    baseline: float = 0.11
-    width: int = 752
-    height: int = 480
-    T_B_Lrect: np.ndarray = None  # type: ignore[assignment]
-
-    def __post_init__(self) -> None:
-        if self.T_B_Lrect is None:
-            T = np.eye(4)
-            T[:3, :3] = R_B_C @ so3_exp(np.array([0.02, -0.05, 0.03]))
-            T[:3, 3] = [0.08, 0.05, -0.03]
-            self.T_B_Lrect = T
+def ideal_rig() -> StereoRig:
+    """A rectified 752x480 rig (f 436 px, 11 cm baseline) mounted off the body's axes."""
+    K = np.array([[436.0, 0.0, 364.0], [0.0, 436.0, 257.0], [0.0, 0.0, 1.0]])
+    T = np.eye(4)
+    T[:3, :3] = R_B_C @ so3_exp(np.array([0.02, -0.05, 0.03]))
+    T[:3, 3] = [0.08, 0.05, -0.03]
+    return dataclasses.replace(StereoRig.pinhole(K, 752, 480, 0.11), T_B_Lrect=T)
 
 
 @dataclass
@@ -98,7 +90,7 @@ def simulate(
 
 
 def observe(
-    sim: Sim, rig: Rig, i: int, noise_px: float = 0.0, rng=None
+    sim: Sim, rig: StereoRig, i: int, noise_px: float = 0.0, rng=None
 ) -> tuple[np.ndarray, np.ndarray]:
     """Stereo (uL, uR, v) of every landmark visible from IMU sample ``i``."""
     T_wc = sim.pose(i) @ rig.T_B_Lrect
@@ -133,7 +125,7 @@ def euroc_imu(scale: float = 1.0) -> ImuNoise:
 def run_backend(
     sim: Sim, cfg: BackendConfig, init_bias: np.ndarray, blank_kfs=(), noise_px=0.0, seed=0
 ):
-    rig = Rig()
+    rig = ideal_rig()
     rng = np.random.default_rng(seed)
     be = VioBackend(rig, euroc_imu(), cfg)
     buf = ImuBuffer()

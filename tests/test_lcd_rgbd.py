@@ -6,7 +6,8 @@ import pytest
 from chimera.core.geometry import invert_pose
 from chimera.errors import DataError
 from chimera.lcd.evaluation import pose_error, view_overlap
-from chimera.lcd.rgbd import RgbdFolder, RgbdLoopDetector, depth_at, pinhole_rig
+from chimera.lcd.rgbd import RgbdFolder, RgbdLoopDetector, depth_at
+from chimera.vio.camera import StereoRig
 
 SEVEN_SCENES = ("rgbd_tsdf", "7scenes_tsdf_fusion_python_every5th")
 
@@ -25,7 +26,7 @@ def test_depth_at_takes_the_window_median_and_refuses_depth_edges() -> None:
 
 def test_virtual_stereo_points_are_the_depth_backprojection() -> None:
     K = np.array([[585.0, 0, 320], [0, 585.0, 240], [0, 0, 1]])
-    rig = pinhole_rig(K, 640, 480, baseline=0.6)
+    rig = StereoRig.pinhole(K, 640, 480, baseline=0.6)
     u, v, z = np.array([100.0, 500.0]), np.array([50.0, 400.0]), np.array([1.5, 4.0])
     P = rig.backproject(u, u - rig.fx_baseline / z, v)
     np.testing.assert_allclose(P, np.column_stack([(u - 320) * z / 585, (v - 240) * z / 585, z]))

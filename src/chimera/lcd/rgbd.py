@@ -35,36 +35,6 @@ FRAME_RATE_HZ = 30.0  # 7-Scenes was recorded at 30 Hz; frame numbers count thos
 _FRAME = re.compile(r"frame-(\d{6})\.color\.(?:jpg|png)$")
 
 
-def pinhole_rig(K: np.ndarray, width: int, height: int, baseline: float) -> StereoRig:
-    """An already-rectified virtual stereo rig: left camera = body = the RGB-D camera."""
-    K = np.asarray(K, dtype=float)
-    P1 = np.hstack([K, np.zeros((3, 1))])
-    P2 = P1.copy()
-    P2[0, 3] = -K[0, 0] * baseline
-    zero = np.zeros(4)
-    identity = cv2.initUndistortRectifyMap(K, zero, np.eye(3), K, (width, height), cv2.CV_16SC2)
-    return StereoRig(
-        fx=float(K[0, 0]),
-        fy=float(K[1, 1]),
-        cx=float(K[0, 2]),
-        cy=float(K[1, 2]),
-        baseline=baseline,
-        width=width,
-        height=height,
-        T_B_Lrect=np.eye(4),
-        K_left=K,
-        dist_left=zero,
-        K_right=K,
-        dist_right=zero,
-        R1=np.eye(3),
-        R2=np.eye(3),
-        P1=P1,
-        P2=P2,
-        maps_left=identity,
-        maps_right=identity,
-    )
-
-
 def depth_at(depth_m: np.ndarray, pts: np.ndarray, radius: int = 2) -> np.ndarray:
     """Depth at each (u, v) keypoint: the median of the valid depths of a window around it;
     NaN without depth or across a depth edge (window spread > 3 % + 2 cm)."""
@@ -100,7 +70,7 @@ class RgbdLoopDetector(LoopClosureDetector):
         config: LoopClosureConfig | None = None,
         baseline: float = VIRTUAL_BASELINE_M,
     ):
-        super().__init__(pinhole_rig(K, width, height, baseline), vocabulary, config)
+        super().__init__(StereoRig.pinhole(K, width, height, baseline), vocabulary, config)
         self._depth: np.ndarray | None = None
 
     def add_rgbd_keyframe(

@@ -56,6 +56,37 @@ class StereoRig:
     maps_right: tuple[np.ndarray, np.ndarray]
 
     @classmethod
+    def pinhole(cls, K: np.ndarray, width: int, height: int, baseline: float) -> StereoRig:
+        """An already-rectified, undistorted rig whose left camera is the body (a virtual stereo
+        rig for an RGB-D camera, or an ideal rig in tests)."""
+        K = np.asarray(K, dtype=float)
+        P1 = np.hstack([K, np.zeros((3, 1))])
+        P2 = P1.copy()
+        P2[0, 3] = -K[0, 0] * baseline
+        zero = np.zeros(4)
+        identity = cv2.initUndistortRectifyMap(K, zero, np.eye(3), K, (width, height), cv2.CV_16SC2)
+        return cls(
+            fx=float(K[0, 0]),
+            fy=float(K[1, 1]),
+            cx=float(K[0, 2]),
+            cy=float(K[1, 2]),
+            baseline=baseline,
+            width=width,
+            height=height,
+            T_B_Lrect=np.eye(4),
+            K_left=K,
+            dist_left=zero,
+            K_right=K,
+            dist_right=zero,
+            R1=np.eye(3),
+            R2=np.eye(3),
+            P1=P1,
+            P2=P2,
+            maps_left=identity,
+            maps_right=identity,
+        )
+
+    @classmethod
     def from_calibration(
         cls, cam0: CameraCalibrationLike, cam1: CameraCalibrationLike
     ) -> StereoRig:
