@@ -308,16 +308,22 @@ def test_sensor_faults_are_absorbed_and_reported(room):
 
 
 @pytest.mark.slow
-def test_cli_on_real_euroc_micro_under_2cm(euroc_micro, tmp_path):
-    pytest.importorskip("evo")
+def test_cli_on_real_euroc_micro_tracks_real_images_and_drifts_little_at_rest(
+    euroc_micro, tmp_path
+):
+    """The 74 frames of the micro clip that overlap the ground truth show a drone standing on
+    the ground (<= 2.6 mm per axis; a constant pose scores ATE 0.08 cm), so this clip cannot
+    test motion accuracy (tests/test_vio_conditions.py does, on real V1_02 motion and IMU). It
+    shows the frontend on real images (real exposure, vignetting, rolling texture) and the
+    drift at rest on a real IMU with rotors running: measured 296 tracks per frame, every
+    keyframe stereo-valid, 1.9 cm largest displacement from the first frame estimate."""
     from chimera.cli import main
-    from chimera.eval.trajectory_metrics import ate
     from chimera.io import read_tum
     from chimera.io.euroc import EurocDataset
 
     out = tmp_path / "run"
     with pytest.raises(SystemExit) as e:
-        main(["vio", str(euroc_micro), "--output-dir", str(out), "--no-progress"])
+        main(["vio", str(euroc_micro), "--output-dir", str(out), "--no-progress", "--sequential"])
     assert e.value.code in (0, None)
     for name in (
         "trajectory.tum",
@@ -330,13 +336,17 @@ def test_cli_on_real_euroc_micro_under_2cm(euroc_micro, tmp_path):
         assert (out / name).is_file(), name
     status = json.loads((out / "status.json").read_text())
     assert status["finished"] and status["initialization"]["method"] == "static"
+    assert status["tracked_features_per_frame"] > 150
+    counts = status["frontend_status_counts"]
+    assert counts.get("stereo_valid", 0) >= status["keyframes"] >= 5
     timing = json.loads((out / "timing.json").read_text())
     assert timing["backend_per_keyframe"]["count"] >= 5
     gt = EurocDataset.open(euroc_micro).ground_truth.trajectory()
     frames = read_tum(out / "trajectory_frames.tum")
-    res = ate(gt, frames)
-    assert res.pairs >= 70
-    assert res.stats["rmse"] < 0.02
+    at_rest = (frames.stamps >= gt.stamps[0]) & (frames.stamps <= gt.stamps[-1])
+    assert at_rest.sum() >= 70
+    p = frames.positions[at_rest]
+    assert np.linalg.norm(p - p[0], axis=1).max() < 0.04  # drift at rest, no alignment
     imu = read_tum(out / "trajectory_imu.tum")
     assert len(imu) > 5 * len(frames)
 

@@ -2,7 +2,8 @@
 
 Synthesizes a ~30 s world (EuRoC layout, with depth, labels and ground truth) and runs the full
 system on it (``chimera run``: VIO, local mesh, loop closures with robust PGO, metric-semantic
-map), then prints where the outputs went and the headline metrics against the ground truth.
+map from dense stereo unless ``--depth depth0``), then prints where the outputs went and the
+headline metrics against the ground truth.
 """
 
 from __future__ import annotations
@@ -29,19 +30,27 @@ def demo(
     image_scale: float = typer.Option(
         0.5, "--image-scale", help="Image scale (1: 752x480 EuRoC size; 0.5 keeps it < 3 min)."
     ),
+    depth: str = typer.Option(
+        "stereo",
+        "--depth",
+        metavar="{stereo,depth0}",
+        help="Map depth: stereo (dense stereo) or depth0 (the renderer's exact depth, i.e. "
+        "ground-truth depth).",
+    ),
 ) -> None:
     """Synthesize a world, run the whole system on it, and show where everything went."""
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeRemainingColumn
 
     from chimera.cli.process import configure_process, release_free_memory
     from chimera.cli.progress import progress_bar
-    from chimera.cli.run_cmd import print_summary
+    from chimera.cli.run_cmd import check_depth_option, print_summary
     from chimera.datasets import generate
     from chimera.io.euroc import EurocDataset
     from chimera.system.config import ChimeraConfig
     from chimera.system.run_folder import create_run_folder
     from chimera.system.runner import run_system
 
+    depth_source = check_depth_option(depth)
     dataset = output_dir / "dataset"
     start = time.perf_counter()
     columns = (BarColumn(), MofNCompleteColumn(), TimeRemainingColumn())
@@ -61,6 +70,7 @@ def demo(
     runs = output_dir / "runs"
     run_dir = create_run_folder(runs)
     cfg = ChimeraConfig()
+    cfg.system.depth_source = depth_source
     configure_process(cfg.system)
     with progress_bar("run") as on_progress:
         res = run_system(

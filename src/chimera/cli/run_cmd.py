@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Literal
 
 import typer
 
@@ -41,6 +41,13 @@ def run(
         None, "--max-frames", min=1, help="Stop after this many frames."
     ),
     progress: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar."),
+    depth: str | None = typer.Option(
+        None,
+        "--depth",
+        metavar="{stereo,depth0}",
+        help="Map depth: stereo (dense stereo, the default) or depth0 (the dataset's depth "
+        "images; in synthetic data ground-truth depth). Overrides system.depth_source.",
+    ),
 ) -> None:
     """VIO, local mesh, loop closures with robust PGO and the metric-semantic map, evaluated."""
     from chimera.cli.process import configure_process, release_free_memory
@@ -55,6 +62,8 @@ def run(
     cfg = load_config(config)
     if sequential:
         cfg.system.sequential = True
+    if depth is not None:
+        cfg.system.depth_source = check_depth_option(depth)
     ds = EurocDataset.open(dataset)
     for line in ds.problems:
         console.print(f"[yellow]warning:[/] {line}", highlight=False, soft_wrap=True)
@@ -81,6 +90,15 @@ def run(
         )
 
 
+def check_depth_option(depth: str) -> Literal["stereo", "depth0"]:
+    """``--depth`` of run and demo: one of the two sources (auto stays a config choice)."""
+    from chimera.errors import ConfigError
+
+    if depth == "stereo" or depth == "depth0":
+        return depth
+    raise ConfigError(f"--depth must be stereo or depth0, got {depth!r}")
+
+
 def print_summary(res: RunResult) -> None:
     """Headline figures: speed, memory, and the metrics when ground truth exists."""
     t = res.timing
@@ -103,5 +121,7 @@ def print_summary(res: RunResult) -> None:
             parts.append(f"map RMSE {m['map']['accuracy_rmse']:.3f} m")
             if m["map"].get("miou") is not None:
                 parts.append(f"mIoU {m['map']['miou']:.3f}")
+            if "depth" in m["map"]:
+                parts.append(f"map depth: {m['map']['depth']}")
         console.print(", ".join(parts), highlight=False, soft_wrap=True)
     console.print(f"outputs in {res.run_dir}", highlight=False, soft_wrap=True)

@@ -43,7 +43,10 @@ class SystemConfig(Section):
     loop_closure: bool = Field(True, description="Detect loops and run robust PGO.")
     mapping: bool = Field(True, description="Fuse the metric-semantic TSDF map.")
     depth_source: Literal["auto", "depth0", "stereo"] = Field(
-        "auto", description="Map depth: the dataset's depth0 when present (auto), or dense stereo."
+        "stereo",
+        description="Map depth: dense stereo on cam0/cam1 (a stereo-inertial system's depth), "
+        "the dataset's depth0 (in synthetic data: ground-truth depth), or auto (depth0 when "
+        "present, else stereo).",
     )
     pgo_min_period_s: float = Field(
         5.0, ge=0.0,

@@ -11,6 +11,8 @@ from chimera.io.euroc import EurocDataset, StereoFrame
 from chimera.semantics.config import MappingConfig
 from chimera.semantics.dense_stereo import DepthFrame, RawDepth, StereoDepth
 
+SYNTH_INFO_NAME = "chimera_synth.json"  # = chimera.datasets.generate.INFO_NAME (no cv2 import)
+
 
 @dataclass
 class DepthSource:
@@ -18,6 +20,7 @@ class DepthSource:
 
     name: Literal["depth0", "stereo"]
     compute: RawDepth | StereoDepth
+    description: str = ""  # what the depth is, for outputs and reports
 
     def __call__(self, frame: StereoFrame, semantic: bool) -> DepthFrame | None:
         labels = frame.semantic if semantic else None
@@ -30,14 +33,21 @@ class DepthSource:
 def make_depth_source(
     dataset: EurocDataset, source: Literal["auto", "depth0", "stereo"], config: MappingConfig
 ) -> DepthSource:
-    """``auto``: depth0 when the dataset has it, else dense stereo."""
+    """``auto``: depth0 when the dataset has it, else dense stereo.
+
+    A ``chimera synth`` dataset's depth0 is the renderer's exact depth: the description says
+    "ground-truth depth" so no figure fused from it passes for a stereo-inertial result.
+    """
     if source == "auto":
         source = "depth0" if dataset.has_depth else "stereo"
     if source == "stereo":
-        return DepthSource("stereo", StereoDepth(dataset.cam0, dataset.cam1, config))
+        stereo = StereoDepth(dataset.cam0, dataset.cam1, config)
+        return DepthSource("stereo", stereo, "dense stereo (cam0/cam1)")
     if not dataset.has_depth:
         raise DataError(
             "dataset has no depth0 (use --depth stereo, or system.depth_source auto or stereo)",
             dataset.root / "mav0",
         )
-    return DepthSource("depth0", RawDepth(dataset.cam0))
+    synthetic = (dataset.root / SYNTH_INFO_NAME).is_file()
+    what = "ground-truth depth (synthetic renderer)" if synthetic else "depth camera"
+    return DepthSource("depth0", RawDepth(dataset.cam0), f"depth0: {what}")

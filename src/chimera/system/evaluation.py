@@ -51,6 +51,9 @@ def evaluate_run(
     # the map was fused at PGO-corrected poses: the PGO alignment carries it to the GT frame
     alignment = ate_of["pgo"].alignment if "pgo" in ate_of else None
     metrics["map"] = _map_metrics(system, alignment)
+    if system.mapping is not None:
+        depth = system.mapping.depth
+        metrics["map"] = {"depth_source": depth.name, "depth": depth.description, **metrics["map"]}
     lc, graph = system.loop_closure, system.pose_graph
     metrics["loop_closure"] = {
         "detected": 0 if lc is None else len(lc.loops),
@@ -74,6 +77,7 @@ def evaluate_run(
             "mode": timing_info["mode"],
             "frames": system.frames_done,
             "keyframes": system.keyframes,
+            "map depth": "–" if system.mapping is None else system.mapping.depth.description,
         },
     )  # fmt: skip
     return metrics

@@ -607,6 +607,7 @@ class MappingStage:
                 "integrated_keyframes": len(self.frames),
                 "skipped_keyframes": self.skipped,
                 "depth_source": self.depth.name,
+                "depth_description": self.depth.description,
             }
         }
 

@@ -89,7 +89,7 @@ class SlamSystem:
         ds, cfg = self.dataset, self.config
         depth = make_depth_source(ds, cfg.system.depth_source, cfg.mapping)
         if cfg.system.depth_source == "auto":
-            self.notes.append(f"map depth from {depth.name}")
+            self.notes.append(f"map depth from {depth.description}")
         mapping_cfg = cfg.mapping.model_copy(update={"depth_source": depth.name})
         label_ids = ds.labels.ids if ds.labels is not None else np.zeros(0, np.int64)
         check_map_budget(self._expected_camera_positions(), mapping_cfg, len(label_ids))

@@ -88,7 +88,9 @@ class KltTracker:
         iterations: int = 30,
         epsilon: float = 0.01,
         fb_threshold_px: float = 1.0,
+        gain_threshold: float = 0.1,
     ) -> None:
+        self.gain_threshold = gain_threshold
         self.window = (window, window)
         self.max_level = max_level
         self.criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, iterations, epsilon)
@@ -113,6 +115,12 @@ class KltTracker:
             return np.zeros((0, 2)), np.zeros(0, bool)
         p0 = np.ascontiguousarray(pts_prev, dtype=np.float32).reshape(-1, 1, 2)
         g = np.ascontiguousarray(pts_guess, dtype=np.float32).reshape(-1, 1, 2)
+        gain = exposure_ratio(img_prev, img_cur, pts_prev, pts_guess)
+        if abs(np.log(gain)) > self.gain_threshold:
+            # KLT minimizes intensity differences: an exposure jump (x1.4 is common for auto
+            # exposure) would lose most tracks, so the current image is brought back to the
+            # previous one's exposure first
+            img_cur = cv2.convertScaleAbs(img_cur, alpha=1.0 / gain)
         flags = cv2.OPTFLOW_USE_INITIAL_FLOW
         p1, st1, _ = cv2.calcOpticalFlowPyrLK(
             img_prev,
@@ -140,6 +148,30 @@ class KltTracker:
         inside = (p1[:, 0] >= 0) & (p1[:, 0] <= w - 1) & (p1[:, 1] >= 0) & (p1[:, 1] <= h - 1)
         ok = (st1.ravel() == 1) & (st2.ravel() == 1) & (fb < self.fb_threshold_px) & inside
         return p1, ok
+
+
+def exposure_ratio(
+    img_prev: np.ndarray, img_cur: np.ndarray, pts_prev: np.ndarray, pts_cur: np.ndarray
+) -> float:
+    """Exposure gain of ``img_cur`` relative to ``img_prev``: the median ratio of the local mean
+    intensities (31 px boxes) around corresponding points, robust to the few whose prediction
+    is off or that are occluded; 1 when there are too few bright enough points to tell."""
+    if len(pts_prev) < 8:
+        return 1.0
+    h, w = img_prev.shape[:2]
+
+    def local_means(img: np.ndarray, pts: np.ndarray) -> np.ndarray:
+        box = cv2.blur(img, (31, 31))
+        x = np.clip(np.round(pts[:, 0]).astype(int), 0, w - 1)
+        y = np.clip(np.round(pts[:, 1]).astype(int), 0, h - 1)
+        return box[y, x].astype(np.float64)
+
+    a = local_means(img_prev, np.asarray(pts_prev).reshape(-1, 2))
+    b = local_means(img_cur, np.asarray(pts_cur).reshape(-1, 2))
+    ok = (a > 8) & (b > 8) & (a < 250) & (b < 250)  # neither black nor saturated
+    if ok.sum() < 8:
+        return 1.0
+    return float(np.median(b[ok] / a[ok]))
 
 
 def predict_with_rotation(
