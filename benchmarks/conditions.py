@@ -55,7 +55,7 @@ from chimera.system.config import SystemConfig
 from chimera.system.stages import PoseSourceStage
 from chimera.vio.camera import StereoRig
 from chimera.vio.config import FrontendConfig
-from chimera.vio.frontend import Frontend
+from chimera.vio.frontend import StereoFrontend
 from lcd import _cam_poses, _overlap
 from tables import print_table
 
@@ -179,7 +179,7 @@ def jump_tracking(ds: EurocDataset, path: Path) -> dict[str, Any] | None:
     rig = StereoRig.from_calibration(ds.cam0, ds.cam1)
     out: dict[str, Any] = {"jumps": len(jumps)}
     for name in ("normalized", "plain"):
-        fe = Frontend(rig, FrontendConfig())
+        fe = StereoFrontend(rig, FrontendConfig())
         if name == "plain":
             fe._tracker.gain_threshold = float("inf")  # KLT without the exposure ratio
         tracked = np.zeros(len(ds))
