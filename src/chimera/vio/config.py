@@ -161,11 +161,6 @@ class InitConfig(Section):
 
     method: Literal["auto", "ground-truth"] = "auto"
     static_window_s: float = Field(0.5, gt=0.0, description="IMU span tested for stillness")
-    bias_window_s: float = Field(
-        1.0, gt=0.0,
-        description="while still, wait up to this long for the biases' mean (started earlier if "
-        "motion begins: then from the still span so far)",
-    )  # fmt: skip
     still_chunk_s: float = Field(0.1, gt=0.0, description="IMU is averaged over such chunks")
     max_acc_std: float = Field(0.15, gt=0.0, description="spread of chunk means, m/s^2 per axis")
     max_gyro_std: float = Field(0.01, gt=0.0, description="spread of chunk means, rad/s per axis")

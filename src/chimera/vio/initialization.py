@@ -58,17 +58,10 @@ def is_still(buffer: ImuBuffer, t_end_ns: int, cfg: InitConfig, rate_hz: float) 
 
 
 def static_initialization(
-    buffer: ImuBuffer,
-    t_end_ns: int,
-    cfg: InitConfig,
-    gravity: float,
-    window_s: float | None = None,
+    buffer: ImuBuffer, t_end_ns: int, cfg: InitConfig, gravity: float
 ) -> NavEstimate:
-    """State at ``t_end_ns`` from a still IMU window (``window_s``, default the stillness test's):
-    attitude from gravity, biases from means. A longer window averages a real multicopter's
-    rotor vibration out of the gyro bias: on V1_02 the 0.5 s mean is 2 mrad/s off the 3 s one
-    in yaw, 4 degrees of heading over 40 s if the smoother did not correct it."""
-    t0 = t_end_ns - int((cfg.static_window_s if window_s is None else window_s) * 1e9)
+    """State at ``t_end_ns`` from a still IMU window: attitude from gravity, biases from means."""
+    t0 = t_end_ns - int(cfg.static_window_s * 1e9)
     acc_mean, _, gyro_mean, _, _ = buffer.mean_and_var(t0, t_end_ns)
     R = gravity_aligned_rotation(acc_mean)
     acc_bias = acc_mean - R.T @ np.array([0.0, 0.0, gravity])

@@ -77,8 +77,6 @@ class TrackingStep:
         self._prop_pim: gtsam.PreintegratedImuMeasurements | None = None
         self._prop_t: int = 0
         self._fallback = False  # initialized from gravity alone (start neither still nor aligned)
-        self._still_from: int | None = None  # start of the current still IMU span (before init)
-        self._still_state: NavEstimate | None = None  # static start from that span so far
 
     def track(self, frame: FrameLike, latest: NavEstimate | None) -> State | KeyframeJob:
         """The frame's state predicted from ``latest`` (the newest published estimate), or a
@@ -201,8 +199,7 @@ class TrackingStep:
 
     def _prune_imu(self, stamp: int) -> None:
         """Keep the static-init window, the propagation origin and what no job carried yet."""
-        init = self.config.init
-        keep_from = stamp - int((max(init.static_window_s, init.bias_window_s) + 0.5) * 1e9)
+        keep_from = stamp - int((self.config.init.static_window_s + 0.5) * 1e9)
         if self._base is not None:
             keep_from = min(keep_from, self._base.stamp_ns)
         if self._forwarded_ns is not None:
@@ -234,20 +231,7 @@ class TrackingStep:
                 state.bias = self._biases_at_rest(stamp, state)
             return state
         if is_still(self.imu, stamp, c.init, self.imu_rate_hz):
-            if self._still_from is None:
-                self._still_from = stamp - int(c.init.static_window_s * 1e9)
-            span_s = (stamp - self._still_from) * 1e-9
-            window = min(span_s, c.init.bias_window_s)
-            state = static_initialization(self.imu, stamp, c.init, self.noise.gravity, window)
-            if span_s >= c.init.bias_window_s - 1e-9:
-                return state
-            self._still_state = state  # still: average longer before starting
-            return None
-        self._still_from = None
-        if self._still_state is not None:
-            # motion began before the bias window filled: start from the still span's estimate
-            state, self._still_state = self._still_state, None
-            return state
+            return static_initialization(self.imu, stamp, c.init, self.noise.gravity)
         assert self._first_stamp is not None
         if (stamp - self._first_stamp) * 1e-9 > c.incidents.max_init_wait_s:
             return self._gravity_only_state(stamp)
