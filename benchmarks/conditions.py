@@ -252,7 +252,10 @@ def main() -> None:
     args = ap.parse_args()
     args.work_dir.mkdir(parents=True, exist_ok=True)
     print("command: " + " ".join([Path(sys.executable).name, *sys.argv]), flush=True)
-    results = [evaluate(s, args.work_dir) for s in sequences(args)]
+    results = []
+    for seq in sequences(args):
+        results.append(evaluate(seq, args.work_dir))
+        print(json.dumps(results[-1]), flush=True)  # each sequence as soon as it is scored
     if args.json is not None:
         args.json.write_text(json.dumps(results, indent=2))
     rows = []

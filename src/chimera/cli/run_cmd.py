@@ -94,8 +94,10 @@ def check_depth_option(depth: str) -> Literal["stereo", "depth0"]:
     """``--depth`` of run and demo: one of the two sources (auto stays a config choice)."""
     from chimera.errors import ConfigError
 
-    if depth == "stereo" or depth == "depth0":
-        return depth
+    if depth == "stereo":
+        return "stereo"
+    if depth == "depth0":
+        return "depth0"
     raise ConfigError(f"--depth must be stereo or depth0, got {depth!r}")
 
 
