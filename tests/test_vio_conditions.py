@@ -43,9 +43,9 @@ def test_klt_keeps_its_tracks_through_an_exposure_jump(gain: float) -> None:
     assert np.median(err) < 0.05 and np.percentile(err, 95) < 0.2
 
 
-def _cli(*args: str) -> None:
+def _cli(*args: str, progress: bool = False) -> None:
     with pytest.raises(SystemExit) as e:
-        main([*args, "--no-progress"])
+        main([*args] if progress else [*args, "--no-progress"])
     assert e.value.code in (0, None)
 
 
@@ -87,7 +87,7 @@ def test_depth_option_rejects_other_sources(tiny_room: Path, tmp_path: Path, cap
 
 SEMI_REAL_SEED = 5  # the test's own seed: no tuning or reported figure used it
 SEMI_REAL_SPAN_S = 12.0
-SEMI_REAL_ATE_M = 0.03  # measured 0.0XX m (seed 5, quarter-size images)
+SEMI_REAL_ATE_M = 0.03  # measured 0.0196 m (seed 5, half-size images, 12 s: take-off + 8 s)
 
 
 @pytest.mark.slow
@@ -107,7 +107,8 @@ def test_semi_real_v102_initializes_at_the_near_static_start_and_tracks(
         "synth", str(data), "--motion-from",
         str(src / "V1_02_medium_state_groundtruth_estimate0.csv"), "--imu-from",
         str(src / "V1_02_medium_excerpt_40s/mav0/imu0/data.csv"),
-        "--duration", str(SEMI_REAL_SPAN_S), "--scale", "0.25", "--seed", str(SEMI_REAL_SEED),
+        "--duration", str(SEMI_REAL_SPAN_S), "--scale", "0.5", "--seed", str(SEMI_REAL_SEED),
+        progress=True,  # synth has no --no-progress
     )  # fmt: skip
     out = tmp_path / "vio"
     _cli("vio", str(data), "--output-dir", str(out), "--sequential")
