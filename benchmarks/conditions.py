@@ -112,9 +112,12 @@ def loop_scores(ds: EurocDataset, status: dict[str, Any], kf_stamps: np.ndarray)
     lc = status.get("loop_closure", {})
     detected = lc.get("detected", [])
     exclude_s = ChimeraConfig().loop_closure.exclude_recent_s
-    frame_of = {int(s): k for k, s in enumerate(ds.stereo_stamps_ns)}
-    kf_frames = [frame_of[int(s)] for s in kf_stamps if int(s) in frame_of]
-    stamps_ns = ds.stereo_stamps_ns[kf_frames]
+    # TUM stamps are float seconds (~100 ns off at EuRoC epochs): match to the nearest frame
+    cams = ds.stereo_stamps_ns
+    near = np.clip(np.searchsorted(cams, kf_stamps), 1, len(cams) - 1)
+    near = np.where(kf_stamps - cams[near - 1] < cams[near] - kf_stamps, near - 1, near)
+    kf_frames = [int(k) for k, s in zip(near, kf_stamps, strict=True) if abs(cams[k] - s) < 1e6]
+    stamps_ns = cams[kf_frames]
     poses = _cam_poses(ds, stamps_ns)
     depth_cache: dict[int, np.ndarray] = {}
 
@@ -125,13 +128,15 @@ def loop_scores(ds: EurocDataset, status: dict[str, Any], kf_stamps: np.ndarray)
             depth_cache[k] = d
         return depth_cache[k]
 
-    t = stamps_ns * 1e-9
-    index_of = {round(float(x), 6): i for i, x in enumerate(t)}
+    t = (stamps_ns - stamps_ns[0]) * 1e-9
+    t0 = stamps_ns[0] * 1e-9
+
+    def index_of(stamp_s: float) -> int:
+        return int(np.argmin(np.abs(t - (stamp_s - t0))))
+
     correct_q, n_correct = set(), 0
     for lp in detected:
-        q, m = index_of.get(round(lp["query_stamp"], 6)), index_of.get(round(lp["match_stamp"], 6))
-        if q is None or m is None:
-            continue
+        q, m = index_of(lp["query_stamp"]), index_of(lp["match_stamp"])
         if _overlap(ds, depth(q), depth(m), poses[q], poses[m]) >= 0.3:
             n_correct += 1
             correct_q.add(q)
