@@ -2,7 +2,8 @@
 
 Synthesizes a ~30 s world (EuRoC layout, with depth, labels and ground truth) and runs the full
 system on it (``chimera run``: VIO, local mesh, loop closures with robust PGO, metric-semantic
-map), then prints where the outputs went and the headline metrics against the ground truth.
+map from dense stereo unless ``--depth depth0``), then prints where the outputs went and the
+headline metrics against the ground truth.
 """
 
 from __future__ import annotations
@@ -31,13 +32,20 @@ def demo(
     image_scale: float = typer.Option(
         0.5, "--image-scale", help="Image scale (1: 752x480 EuRoC size; 0.5 keeps it < 3 min)."
     ),
+    depth: str = typer.Option(
+        "stereo",
+        "--depth",
+        metavar="{stereo,depth0}",
+        help="Map depth: stereo (dense stereo) or depth0 (the renderer's exact depth, i.e. "
+        "ground-truth depth).",
+    ),
 ) -> None:
     """Synthesize a world, run the whole system on it, and show where everything went."""
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeRemainingColumn
 
     from chimera.cli.process import configure_process, release_free_memory
     from chimera.cli.progress import progress_bar
-    from chimera.cli.run_cmd import print_summary
+    from chimera.cli.run_cmd import check_depth_option, print_summary
     from chimera.datasets import generate
     from chimera.io.atomic import check_output_dir
     from chimera.io.euroc import EurocDataset
@@ -45,6 +53,7 @@ def demo(
     from chimera.system.run_folder import check_run_base, completed_run, create_run_folder
     from chimera.system.runner import run_system
 
+    depth_source = check_depth_option(depth)
     dataset, runs = output_dir / "dataset", output_dir / "runs"
     check_output_dir(dataset)  # before any work
     check_run_base(runs)
@@ -65,6 +74,7 @@ def demo(
 
     run_dir = create_run_folder(runs)
     cfg = ChimeraConfig()
+    cfg.system.depth_source = depth_source
     configure_process(cfg.system)
     with completed_run(run_dir), progress_bar("run") as on_progress:  # latest: complete runs only
         res = run_system(

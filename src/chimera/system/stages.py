@@ -712,6 +712,7 @@ class MappingStage:
                 "mesh_blocks_remeshed_max": max(self.remeshed, default=0),
                 "mesh_blocks_waiting": self._extractor.deferred,
                 "depth_source": self.depth.name,
+                "depth_description": self.depth.description,
             }
         }
 
