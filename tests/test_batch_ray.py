@@ -140,8 +140,7 @@ def test_grid_matches_four_single_runs(tmp_path, room):
         table = list(csv.DictReader(f))
     for job, row in zip(outcome.jobs, table, strict=True):
         single = tmp_path / f"single_{job.job_id}"
-        cfg = single / "config.yaml"
-        single.mkdir()
+        cfg = tmp_path / f"config_{job.job_id}.yaml"  # not inside the output folder it makes
         feats, lag = job.overrides.values()
         cfg.write_text(
             f"vio:\n  frontend:\n    max_features: {feats}\n  backend:\n    lag_keyframes: {lag}\n"
