@@ -66,6 +66,16 @@ def test_full_system_tracks_and_maps_the_tiny_room(room: Path, run_dir: Path) ->
     assert len(mesh.faces) > 500
     dist = make_scene("room", SEED).distance_to_obstacles(mesh.vertices @ A[:3, :3].T + A[:3, 3])
     assert np.median(dist) < 0.05 and np.mean(dist < 0.15) > 0.8
+    # objects.json: each instance's box holds at least its own vertices of its class
+    sem = read_ply(run_dir / "semantic_mesh.ply")
+    labels = sem.vertex_properties["label"]
+    objects = json.loads((run_dir / "objects.json").read_text())["objects"]
+    assert objects
+    for o in objects:
+        lo, hi = np.array(o["bbox_min"]), np.array(o["bbox_max"])
+        inside = np.all((sem.vertices >= lo) & (sem.vertices <= hi), axis=1)
+        assert np.all(lo <= o["centroid"]) and np.all(o["centroid"] <= hi)
+        assert np.sum(inside & (labels == o["label"])) >= o["vertex_count"] >= 10
 
 
 def _shape(value: Any) -> Any:

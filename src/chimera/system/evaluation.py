@@ -11,6 +11,7 @@ metrics (:func:`write_run_report`).
 
 from __future__ import annotations
 
+import json
 import time
 from pathlib import Path
 from typing import Any
@@ -96,6 +97,9 @@ def write_run_report(
     lags = timing_info.get("output_lag_s")
     if lags:
         sections["output lag behind the data clock [s]"] = lags
+    objects = _objects_section(run_dir / "objects.json")
+    if objects:
+        sections["objects (objects.json)"] = objects
     write_report(
         run_dir, sections, plotted or [], timing_info["stage_seconds"], "Chimera run report",
         {
@@ -107,6 +111,19 @@ def write_run_report(
             "map depth": "–" if system.mapping is None else system.mapping.depth.description,
         },
     )  # fmt: skip
+
+
+def _objects_section(path: Path) -> dict[str, str]:
+    """One line per object instance the run wrote: its size and where it stands."""
+    if not path.is_file():
+        return {}
+    rows = {}
+    for o in json.loads(path.read_text())["objects"]:
+        lo, hi, c = (np.asarray(o[k]) for k in ("bbox_min", "bbox_max", "centroid"))
+        size = " x ".join(f"{v:.2f}" for v in hi - lo)
+        at = ", ".join(f"{v:.2f}" for v in c)
+        rows[f"{o['name']} {o['id']}"] = f"{o['vertex_count']} vertices, {size} m at ({at})"
+    return rows
 
 
 def _map_metrics(system: SlamSystem, alignment: np.ndarray | None) -> dict[str, Any]:
