@@ -37,7 +37,11 @@ def graphs(tmp_path_factory: pytest.TempPathFactory) -> list[Path]:
     [
         ("vio", {"vio.frontend.max_featurez": [100]}, "vio.frontend.max_featurez: unknown key"),
         ("vio", {"vio.frontend.max_features": [100, -5]}, "vio.frontend.max_features"),
-        ("vio", {"mesher.max_side_m": [1.0]}, "chimera vio reads vio, not 'mesher'"),
+        (
+            "vio",
+            {"loop_closure.orb_features": [500]},
+            "chimera vio reads vio, mesher, system, not 'loop_closure'",
+        ),
         ("pgo", {"--solverr": ["sesync"]}, "chimera pgo has no option --solverr"),
         ("pgo", {"vio.frontend.max_features": [1]}, "chimera pgo reads no config file"),
     ],

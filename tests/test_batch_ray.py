@@ -128,10 +128,12 @@ def test_every_ray_socket_is_on_loopback(tmp_path):
 
 
 def test_grid_matches_four_single_runs(tmp_path, room):
-    """2 × 2 vio grid on Ray (2 CPUs) = four hand-run `chimera vio` commands, to the bit."""
+    """2 × 2 vio grid on Ray (2 CPUs) = four hand-run `chimera vio --sequential` commands, to
+    the bit (the threaded default is not deterministic)."""
     suite = write_suite(
-        tmp_path / "s.yaml", command="vio", datasets=[str(room)], grid=VIO_GRID, evaluate=["ate"]
-    )
+        tmp_path / "s.yaml", command="vio", datasets=[str(room)],
+        grid={"system.sequential": [True], **VIO_GRID}, evaluate=["ate"],
+    )  # fmt: skip
     out = tmp_path / "out"
     outcome = run_batch(suite, out, workers=2)
     assert len(outcome.jobs) == 4 and not outcome.failed
@@ -141,12 +143,22 @@ def test_grid_matches_four_single_runs(tmp_path, room):
     for job, row in zip(outcome.jobs, table, strict=True):
         single = tmp_path / f"single_{job.job_id}"
         cfg = tmp_path / f"config_{job.job_id}.yaml"  # not inside the output folder it makes
-        feats, lag = job.overrides.values()
+        _, feats, lag = job.overrides.values()
         cfg.write_text(
             f"vio:\n  frontend:\n    max_features: {feats}\n  backend:\n    lag_keyframes: {lag}\n"
         )
         with pytest.raises(SystemExit) as e:
-            main(["vio", str(room), "--output-dir", str(single), "--config", str(cfg)])
+            main(
+                [
+                    "vio",
+                    str(room),
+                    "--output-dir",
+                    str(single),
+                    "--config",
+                    str(cfg),
+                    "--sequential",
+                ]
+            )
         assert e.value.code in (0, None)
         ours = (out / "jobs" / job.job_id / "output" / "trajectory.tum").read_bytes()
         assert ours == (single / "trajectory.tum").read_bytes()

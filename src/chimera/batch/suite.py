@@ -21,9 +21,10 @@ Command = Literal["vio", "run", "map", "pgo"]
 Metric = Literal["ate", "rpe", "map", "loops", "rtf"]
 ALL_METRICS: tuple[Metric, ...] = ("ate", "rpe", "map", "loops", "rtf")
 
-# which root-config sections each command reads (map takes a MappingConfig, pgo no config file)
+# which root-config sections each command reads (vio a root config: its VIO, the mesher of
+# --mesh and how the stages run; map a MappingConfig; pgo no config file)
 SECTIONS: dict[str, tuple[str, ...]] = {
-    "vio": ("vio",),
+    "vio": ("vio", "mesher", "system"),
     "run": ("vio", "mesher", "loop_closure", "pgo", "mapping", "system"),
     "map": ("mapping",),
     "pgo": (),
