@@ -118,7 +118,12 @@ def run_system(
         info = timing(system, time.perf_counter() - wall0, time.process_time() - cpu0, memory)
         return write_outputs(out_dir, system, info, finished, interrupted), info
 
-    threads = None if sc.sequential else StageThreads(system, sc.queue_size)
+    # only a live sensor stream (the VIO) justifies leaving keyframes out; known poses
+    # (chimera map) are integrated every one, with back-pressure instead
+    threads = (
+        None if sc.sequential
+        else StageThreads(system, sc.queue_size, degrade=system.vio is not None)
+    )  # fmt: skip
     last_checkpoint = time.perf_counter()
     pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="chimera-imread")
     ahead: deque[Future[StereoFrame]] = deque()

@@ -34,7 +34,8 @@ _POLL_S = 0.1
 class StageThreads:
     """``put`` frames, then ``close``; a failure in a stage thread surfaces in either."""
 
-    def __init__(self, system: SlamSystem, queue_size: int = 4):
+    def __init__(self, system: SlamSystem, queue_size: int = 4, degrade: bool = True):
+        """``degrade``: deferrable stages may leave keyframes out when behind the data clock."""
         self.system = system
         self._stop = threading.Event()
         self._errors: list[BaseException] = []
@@ -42,11 +43,12 @@ class StageThreads:
         # every frame passes the backend in order; it waits there while a keyframe optimizes
         self._tracked: queue.Queue[Any] = queue.Queue(2 * queue_size)
         stages = system.keyframe_stages
+        self._degrade = degrade
         self._backlog = queue_size  # keyframes a deferrable stage may have waiting
         self._stages: list[Any] = list(stages)
         # a deferrable stage's queue is unbounded: what it defers beyond the backlog is small
         self._queues: list[queue.Queue[Any]] = [
-            queue.Queue(0 if _deferrable(s) else queue_size) for s in stages
+            queue.Queue(0 if self._defers(s) else queue_size) for s in stages
         ]
         self._threads = [
             threading.Thread(target=self._run_frontend, name="chimera-frontend", daemon=True),
@@ -99,6 +101,9 @@ class StageThreads:
                 continue
         return _END
 
+    def _defers(self, stage: Any) -> bool:
+        return self._degrade and _deferrable(stage)
+
     def _run_frontend(self) -> None:
         try:
             while (frame := self._get(self._frames)) is not _END:
@@ -117,7 +122,7 @@ class StageThreads:
                 for stage, q in zip(self._stages, self._queues, strict=True):
                     item: Any = packet
                     if (
-                        _deferrable(stage)
+                        self._defers(stage)
                         and q.qsize() >= self._backlog
                         and packet.clock is not None
                         and packet.clock.behind(packet.stamp)
