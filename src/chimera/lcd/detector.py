@@ -1,8 +1,8 @@
 """Keyframe loop-closure detection: bag-of-words retrieval, then geometric verification.
 
-Per keyframe: ORB on the rectified left image, each keypoint stereo-matched once (so a later
-match needs no images), a TF-IDF bag of words queried against keyframes older than an exclusion
-window. Candidates pass, in order: a score normalized by the similarity to the previous keyframe
+Per keyframe: ORB on the rectified left image, a TF-IDF bag of words queried against keyframes
+older than an exclusion window; a keyframe that is stored has each keypoint stereo-matched once
+(so a later match needs no images), one that is not (a revisit) only its verification's inliers. Candidates pass, in order: a score normalized by the similarity to the previous keyframe
 (how alike two views of one place look *here*), island grouping of neighbouring hits (the best
 island's best entry, not the global best hit as Kimera takes), temporal consistency over several
 consecutive queries, 5-point essential RANSAC, stereo 3D-3D RANSAC whose rotation must agree
@@ -59,7 +59,11 @@ class _KeyframeEntry:
     stamp: float
     keypoints: np.ndarray  # (n, 2) rectified px
     descriptors: np.ndarray  # (n, 32) uint8
-    uR: np.ndarray  # (n,) right column, NaN where no valid stereo match
+    uR: np.ndarray  # (n,) right column, NaN where no valid stereo match (or not matched yet)
+    # the rectified pair while some keypoints are not stereo-matched yet (None: uR is final),
+    # and which are: a query that is not stored matches only its verification's inliers
+    images: tuple[np.ndarray, np.ndarray] | None = None
+    matched: np.ndarray | None = None  # (n,) bool
 
 
 @dataclass
@@ -76,6 +80,7 @@ class LcdStats:
     # geometric verifications run (one per consistent query)
     features: int = 0
     features_max: int = 0
+    stereo_matched: int = 0  # keypoints stereo-matched (stored places: all; others: inliers)
     candidates_max: int = 0
     verifications: int = 0
     timing_ms: list[float] = field(default_factory=list)
@@ -122,6 +127,7 @@ class LoopClosureDetector:
         self._queries += 1
         self._prev_bow = bow
         if not (c.skip_revisited and loop is not None and self._duplicates(loop)):
+            self._stereo(entry, None)
             self._db.add(bow)
             self._entries.append(entry)
             self._stamps.append(entry.stamp)
@@ -154,6 +160,8 @@ class LoopClosureDetector:
     def _describe(
         self, kf_id: int, stamp: float, left: np.ndarray, right: np.ndarray | None
     ) -> _KeyframeEntry:
+        """ORB keypoints and descriptors; the stereo match of each keypoint is left to
+        :meth:`_stereo` (only a stored keyframe needs every one)."""
         kps, desc = self._orb.detectAndCompute(left, None)
         self.stats.features += len(kps)
         self.stats.features_max = max(self.stats.features_max, len(kps))
@@ -162,16 +170,40 @@ class LoopClosureDetector:
                 kf_id, stamp, np.zeros((0, 2)), np.zeros((0, 32), np.uint8), np.zeros(0)
             )
         pts = np.array([k.pt for k in kps], dtype=np.float64)
-        uR = np.full(len(pts), np.nan)
+        # float32 storage: sub-millipixel precision at half the memory of a growing database
+        entry = _KeyframeEntry(
+            kf_id, stamp, pts.astype(np.float32), desc, np.full(len(pts), np.nan, np.float32)
+        )
         if right is not None:
+            entry.images = (left, right)
+            entry.matched = np.zeros(len(pts), bool)
+        return entry
+
+    def _stereo(self, entry: _KeyframeEntry, index: np.ndarray | None) -> None:
+        """Stereo-match the keypoints ``index`` (None: all) not matched yet; once all are, the
+        images are let go. Each keypoint is matched on its own, so the result does not depend
+        on which are matched when."""
+        if entry.images is None or entry.matched is None:
+            return
+        todo = ~entry.matched if index is None else np.zeros(len(entry.matched), bool)
+        if index is not None:
+            todo[index] = True
+            todo &= ~entry.matched
+        sel = np.flatnonzero(todo)
+        if len(sel):
             c = self.config
             fb = self.rig.fx_baseline
+            left, right = entry.images
+            pts = np.asarray(entry.keypoints[sel], dtype=np.float64)
+            # the keypoints as ORB found them (float32 loses nothing ORB resolves)
             uR, _, status = match_stereo(
                 left, right, pts, min_disparity=fb / c.max_depth_m, max_disparity=fb / c.min_depth_m
             )
-            uR = np.where(status == StereoStatus.VALID, uR, np.nan)
-        # float32 storage: sub-millipixel precision at half the memory of a growing database
-        return _KeyframeEntry(kf_id, stamp, pts.astype(np.float32), desc, uR.astype(np.float32))
+            entry.uR[sel] = np.where(status == StereoStatus.VALID, uR, np.nan)
+            entry.matched[sel] = True
+            self.stats.stereo_matched += len(sel)
+        if entry.matched.all():
+            entry.images, entry.matched = None, None
 
     def _detect(self, entry: _KeyframeEntry, bow: dict[int, float]) -> LoopClosure | None:
         c = self.config
@@ -260,6 +292,8 @@ class LoopClosureDetector:
         if mono.R is None or mono.inliers.sum() < c.min_mono_inliers:
             self.stats.rejected_mono += 1
             return None
+        self._stereo(query, qi[mono.inliers])
+        self._stereo(match, mi[mono.inliers])
         keep = mono.inliers & np.isfinite(query.uR[qi]) & np.isfinite(match.uR[mi])
         if keep.sum() < c.min_stereo_inliers:
             self.stats.rejected_stereo += 1

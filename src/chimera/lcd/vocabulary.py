@@ -13,6 +13,7 @@ import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
+import numba
 import numpy as np
 import scipy.sparse as sp
 
@@ -117,20 +118,15 @@ class Vocabulary:
         return voc
 
     def quantize(self, desc: np.ndarray) -> np.ndarray:
-        """Word id of each (n, 32) descriptor, descending the tree greedily."""
-        node = np.zeros(len(desc), np.int64)
-        while True:
-            ch = self.children[node]  # (n, k)
-            active = ch[:, 0] >= 0
-            if not active.any():
-                return self.words[node]
-            a = np.flatnonzero(active)
-            cand = ch[a]
-            valid = cand >= 0
-            x = np.bitwise_xor(desc[a][:, None, :], self.centres[np.where(valid, cand, 0)])
-            dist = _POPCOUNT[x].sum(axis=2, dtype=np.int32)
-            dist[~valid] = np.iinfo(np.int32).max
-            node[a] = cand[np.arange(len(a)), dist.argmin(axis=1)]
+        """Word id of each (n, 32) descriptor, descending the tree greedily (the nearest
+        child by Hamming distance, the first of equals)."""
+        out = np.empty(len(desc), np.int32)
+        if len(desc):
+            _quantize(
+                _as_words(desc), _as_words(self.centres), np.ascontiguousarray(self.children),
+                np.ascontiguousarray(self.words), out,
+            )  # fmt: skip
+        return out
 
     def transform(self, desc: np.ndarray) -> dict[int, float]:
         """L1-normalized TF-IDF bag of words of one image."""
@@ -164,6 +160,47 @@ class Vocabulary:
                 return cls(z["centres"], z["children"], z["words"], z["idf"])
         except (OSError, KeyError, ValueError) as e:
             raise DataError(f"not a Chimera vocabulary file: {e}", path) from None
+
+
+def _as_words(desc: np.ndarray) -> np.ndarray:
+    """(n, 32) uint8 descriptors as (n, 4) uint64 words (popcount on 64 bits at a time)."""
+    return np.ascontiguousarray(desc, dtype=np.uint8).view(np.uint64)
+
+
+_M1, _M2, _M4, _H01 = (
+    np.uint64(0x5555555555555555), np.uint64(0x3333333333333333),
+    np.uint64(0x0F0F0F0F0F0F0F0F), np.uint64(0x0101010101010101),
+)  # fmt: skip
+_S1, _S2, _S4, _S56 = np.uint64(1), np.uint64(2), np.uint64(4), np.uint64(56)
+
+
+@numba.njit(cache=True, nogil=True)
+def _popcount(x: np.uint64) -> np.uint64:
+    x = x - ((x >> _S1) & _M1)
+    x = (x & _M2) + ((x >> _S2) & _M2)
+    x = (x + (x >> _S4)) & _M4
+    return (x * _H01) >> _S56
+
+
+@numba.njit(cache=True, nogil=True)
+def _quantize(desc, centres, children, words, out):  # type: ignore[no-untyped-def]
+    """Greedy descent of every descriptor (compiled: the numpy version spent 5 ms a keyframe
+    gathering (n, k, 32) byte arrays)."""
+    for i in range(desc.shape[0]):
+        node = 0
+        while children[node, 0] >= 0:
+            best, best_d = -1, 1 << 30
+            for j in range(children.shape[1]):
+                c = children[node, j]
+                if c < 0:
+                    continue
+                d = 0
+                for w in range(4):
+                    d += int(_popcount(desc[i, w] ^ centres[c, w]))
+                if d < best_d:
+                    best, best_d = c, d
+            node = best
+        out[i] = words[node]
 
 
 def bow_score(a: dict[int, float], b: dict[int, float]) -> float:
