@@ -2,12 +2,13 @@
 
 Per keyframe: ORB on the rectified left image, a TF-IDF bag of words queried against keyframes
 older than an exclusion window; a keyframe that is stored has each keypoint stereo-matched once
-(so a later match needs no images), one that is not (a revisit) only its verification's inliers. Candidates pass, in order: a score normalized by the similarity to the previous keyframe
-(how alike two views of one place look *here*), island grouping of neighbouring hits (the best
-island's best entry, not the global best hit as Kimera takes), temporal consistency over several
-consecutive queries, 5-point essential RANSAC, stereo 3D-3D RANSAC whose rotation must agree
-with the 5-point one, and a bound on the uncertainty of the loop's translation (few, distant
-inliers locate a loop poorly). Precision is what matters: each test can only reject.
+(so a later match needs no images), one that is not (a revisit) only its verification's
+inliers. Candidates pass, in order: a score normalized by the similarity to the previous
+keyframe (how alike two views of one place look *here*), island grouping of neighbouring hits
+(the best island's best entry, not the global best hit as Kimera takes), temporal consistency
+over several consecutive queries, 5-point essential RANSAC, stereo 3D-3D RANSAC whose rotation
+must agree with the 5-point one, and a bound on the uncertainty of the loop's translation (few,
+distant inliers locate a loop poorly). Precision is what matters: each test can only reject.
 
 Each keyframe's work is bounded whatever the scene: at most ``orb_features`` keypoints, the
 ``max_candidates`` best database entries, and one geometric verification (the best island's
