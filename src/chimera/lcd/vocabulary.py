@@ -183,7 +183,9 @@ def _popcount(x: np.uint64) -> np.uint64:
 
 
 @numba.njit(cache=True, nogil=True)
-def _quantize(desc, centres, children, words, out):  # type: ignore[no-untyped-def]
+def _quantize(
+    desc: np.ndarray, centres: np.ndarray, children: np.ndarray, words: np.ndarray, out: np.ndarray
+) -> None:
     """Greedy descent of every descriptor (compiled: the numpy version spent 5 ms a keyframe
     gathering (n, k, 32) byte arrays)."""
     for i in range(desc.shape[0]):
