@@ -5,8 +5,9 @@ threaded and sequential, against the VIO alone in the same run.
 Usage::
 
     .venv/bin/python benchmarks/pipeline.py [--sequences room_dense warehouse room_loopy]
-        [--cores 1 2] [--modes vio sequential threaded] [--scale 1.0]
+        [--cores 1 2] [--modes vio sequential threaded command] [--scale 1.0]
         [--work-dir /tmp/chimera_bench_pipeline] [--euroc PATH ...] [--markdown FILE]
+    .venv/bin/python benchmarks/pipeline.py --quick   # room_dense + warehouse, 2 cores
 
 Each sequence is synthesized once with ``chimera.datasets.generate`` (fresh seeds the budgets
 were not tuned on; cached in ``--work-dir``). Every (sequence, cores, mode) runs in a child
@@ -14,13 +15,16 @@ process pinned to that many cores (``os.sched_setaffinity`` before anything heav
 so thread pools size themselves to it), after a 60-frame warm-up in the same process (numba
 compilation and the vocabulary load are not timed). ``vio``: the VIO alone (``chimera vio``'s
 stages), the baseline; ``sequential`` / ``threaded``: every stage, evaluated afterwards
-(the evaluation's own time is reported apart from the run's).
+(the evaluation's own time is reported apart from the run's); ``command``: ``chimera run
+DATASET`` itself in a pinned child, timed from its start to its exit, no warm-up (RTF command:
+sequence seconds per second of the whole command up to its outputs, the evaluation apart).
 
 Printed (and written as Markdown with ``--markdown``, the README's speed table): real-time
 factor on wall and CPU time, wall and CPU seconds, evaluation seconds, keyframes, loops
 detected / kept, ATE of VIO and PGO, map RMSE and mIoU, the worst output lag behind the data
-clock, keyframes the stages skipped when behind; then per-stage median and p95 ms; and the
-texture density of each sequence (GFTT corners a frame, before the frontend's budget).
+clock, keyframes the stages skipped when behind, cores kept busy (CPU s per wall s); then
+per-stage median and p95 of wall and of the stage thread's CPU ms; and the texture density of
+each sequence (GFTT corners a frame, before the frontend's budget).
 Figures on a shared machine vary by half between runs: compare rows of one run.
 """
 
@@ -87,12 +91,14 @@ def corners_per_frame(path: Path, frames: int = 10) -> float:
 
 def child(path: Path, mode: str, out_json: Path) -> None:
     """One run in this (already pinned) process: warm-up, then the measured run."""
+    from chimera.cli.process import configure_process
     from chimera.io.euroc import EurocDataset
     from chimera.system import ChimeraConfig, run_system
 
     ds = EurocDataset.open(path)
     cfg = ChimeraConfig()
     sc = cfg.system
+    configure_process(sc)  # as the commands do: heap tuning, one BLAS thread
     sc.sequential = mode != "threaded"
     if mode == "vio":
         sc.mesher, sc.pose_graph, sc.loop_closure, sc.mapping = False, False, False, False
@@ -110,10 +116,33 @@ def child(path: Path, mode: str, out_json: Path) -> None:
     out_json.write_text(json.dumps(out, default=float))
 
 
+def command(path: Path, cpus: list[int]) -> dict[str, Any]:
+    """``chimera run DATASET`` as a user types it, pinned to ``cpus``: the whole command's wall
+    clock (interpreter start, imports, run, outputs, evaluation), with its timing.json."""
+    with tempfile.TemporaryDirectory() as tmp:
+        cmd = [sys.executable, "-m", "chimera", "run", str(path), "--no-progress",
+               "--output-dir", tmp]  # fmt: skip
+        t0 = time.perf_counter()
+        subprocess.run(
+            cmd, check=True, stdout=subprocess.DEVNULL,
+            preexec_fn=lambda: os.sched_setaffinity(0, cpus),
+        )  # fmt: skip
+        wall = time.perf_counter() - t0
+        run = Path(tmp) / "latest"
+        out = {k: json.loads((run / f"{k}.json").read_text()) for k in ("timing", "status")}
+        metrics = run / "metrics.json"
+        out["metrics"] = json.loads(metrics.read_text()) if metrics.is_file() else {}
+    out["command_wall_s"] = wall
+    return out
+
+
 def measure(path: Path, mode: str, cores: int, work: Path) -> dict[str, Any]:
-    """Run :func:`child` in a fresh interpreter pinned to ``cores`` CPUs."""
+    """Run :func:`child` (or, mode ``command``, :func:`command`) in a fresh interpreter pinned
+    to ``cores`` CPUs."""
     out = work / f"{path.name}_{mode}_{cores}c.json"
     cpus = sorted(os.sched_getaffinity(0))[:cores]
+    if mode == "command":
+        return command(path, cpus)
     cmd = [sys.executable, __file__, "--child", str(path), mode, str(out), ",".join(map(str, cpus))]
     subprocess.run(cmd, check=True)
     result: dict[str, Any] = json.loads(out.read_text())
@@ -132,15 +161,25 @@ def summary_row(name: str, cores: int, mode: str, r: dict[str, Any]) -> dict[str
     skipped = st.get("mapping", {}).get("skipped_behind", 0) + st.get("loop_closure", {}).get(
         "skipped_keyframes", 0
     )
+    ev = m.get("performance", {}).get("evaluation_wall_s")
+    cmd = r.get("command_wall_s")
+    # the whole command up to its outputs: start, imports, run (the evaluation apart)
+    cmd_run = None if cmd is None else cmd - (ev or 0.0)
     return {
         "sequence": name,
         "cores": str(cores),
         "mode": mode,
+        "RTF command": _f(t["sequence_duration_s"] / cmd_run if cmd_run else None, ".2f"),
         "RTF wall": _f(t["real_time_factor"], ".2f"),
         "RTF cpu": _f(t["real_time_factor_cpu"], ".2f"),
         "wall s": _f(t["total_wall_s"], ".1f"),
         "cpu s": _f(t["total_cpu_s"], ".1f"),
-        "eval s": _f(m.get("performance", {}).get("evaluation_wall_s"), ".1f"),
+        # CPU seconds per wall second: how many cores the run kept busy
+        "cores busy": _f(
+            t["total_cpu_s"] / t["total_wall_s"] if t["total_wall_s"] else None, ".2f"
+        ),
+        "command s": _f(cmd, ".1f"),
+        "eval s": _f(ev, ".1f"),
         "KFs": str(t["output_counts"].get("keyframe_state", "-")),
         "loops det/kept": f"{lc.get('detected', '-')}/{lc.get('accepted', '-')}",
         "ATE vio m": _f(rmse("vio")),
@@ -163,6 +202,8 @@ def stage_rows(name: str, cores: int, mode: str, r: dict[str, Any]) -> list[dict
                 "sequence": name, "cores": str(cores), "mode": mode, "stage": stage,
                 "count": str(s["count"]), "median ms": _f(s.get("median_ms"), ".1f"),
                 "p95 ms": _f(s["p95_ms"], ".1f"), "max ms": _f(s.get("max_ms"), ".1f"),
+                "cpu median ms": _f(s.get("cpu_median_ms"), ".1f"),
+                "cpu p95 ms": _f(s.get("cpu_p95_ms"), ".1f"),
                 "total s": _f(float(np.float64(s["mean_ms"]) * s["count"] / 1e3), ".1f"),
             })  # fmt: skip
     return rows
@@ -182,7 +223,14 @@ def main() -> None:
     ap.add_argument("--sequences", nargs="*", default=list(SEQUENCES))
     ap.add_argument("--euroc", nargs="*", default=[], help="extra EuRoC-format datasets")
     ap.add_argument("--cores", nargs="+", type=int, default=[1, 2])
-    ap.add_argument("--modes", nargs="+", default=["vio", "sequential", "threaded"])
+    ap.add_argument(
+        "--modes", nargs="+", default=["vio", "sequential", "threaded", "command"],
+        choices=["vio", "sequential", "threaded", "command"],
+    )  # fmt: skip
+    ap.add_argument(
+        "--quick", action="store_true",
+        help="the reduced table: room_dense and warehouse on 2 cores (about 10 minutes)",
+    )  # fmt: skip
     ap.add_argument("--scale", type=float, default=1.0)
     ap.add_argument("--duration", type=float, help="override every sequence's length [s]")
     ap.add_argument("--work-dir", type=Path, default=Path("/tmp/chimera_bench_pipeline"))
@@ -196,6 +244,8 @@ def main() -> None:
         os.sched_setaffinity(0, {int(c) for c in cpus.split(",")})
         child(Path(path), mode, Path(out))
         return
+    if args.quick:
+        args.sequences, args.cores = ["room_dense", "warehouse"], [2]
     args.work_dir.mkdir(parents=True, exist_ok=True)
     available = len(os.sched_getaffinity(0))
     summary: list[dict[str, str]] = []

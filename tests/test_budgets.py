@@ -55,3 +55,5 @@ def test_loop_closure_work_per_keyframe_is_bounded_on_noise_keyframes() -> None:
     assert st.candidates_max == 5  # more entries scored; only the best five were grouped
     assert st.verifications <= st.queries  # at most one verification per keyframe
     assert st.verifications >= 1
+    # every stored keyframe's keypoints stereo-matched once, and no more
+    assert st.stereo_matched == st.features

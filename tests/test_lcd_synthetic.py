@@ -76,3 +76,38 @@ def test_every_accepted_loop_is_geometrically_correct(patrol) -> None:
         dt, dr = pose_error(T_true, lp.T_match_query)
         precise += dt < 0.15 and dr < 2.0
     assert precise >= 0.9 * len(loops)
+
+
+@pytest.mark.slow
+def test_a_revisit_is_stereo_matched_only_where_its_verification_looks(patrol) -> None:
+    from chimera.lcd import LoopClosureConfig, LoopClosureDetector
+
+    class Eager(LoopClosureDetector):
+        """Every keypoint stereo-matched as soon as it is described (the former order)."""
+
+        def _describe(self, *args):  # type: ignore[no-untyped-def]
+            entry = super()._describe(*args)
+            self._stereo(entry, None)
+            return entry
+
+    rig, stamps, _, views = patrol
+    lazy, loops = detect(patrol)
+    eager = Eager(rig, config=LoopClosureConfig(orb_features=500))
+    eager_loops = [
+        lp
+        for k, (left, right) in enumerate(views)
+        if (lp := eager.add_keyframe(k, float(stamps[k]), left, right)) is not None
+    ]
+    # each keypoint is matched on its own: the same loops, to the last bit
+    assert [(lp.query_id, lp.match_id) for lp in loops] == [
+        (lp.query_id, lp.match_id) for lp in eager_loops
+    ]
+    for a, b in zip(loops, eager_loops, strict=True):
+        assert np.array_equal(a.T_match_query, b.T_match_query)
+        assert np.array_equal(a.covariance, b.covariance)
+    assert eager.stats.stereo_matched == eager.stats.features
+    # the keyframes not stored (revisits) matched their verification's inliers only
+    revisits = len(views) - lazy.stats.places
+    assert revisits >= 10
+    saved = eager.stats.stereo_matched - lazy.stats.stereo_matched
+    assert saved > 0.5 * revisits * lazy.stats.features / len(views)

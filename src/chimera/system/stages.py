@@ -52,18 +52,28 @@ class SharedVisualizer:
             self.viz.close()
 
 
-def timing_stats(ms: list[float]) -> dict[str, float | int]:
-    """Count, mean, median, 95th percentile and maximum of per-call times [ms]."""
+def timing_stats(ms: list[float], cpu_ms: list[float] | None = None) -> dict[str, float | int]:
+    """Count, mean, median, 95th percentile and maximum of per-call times [ms]; with
+    ``cpu_ms``, the mean, median and 95th percentile of the calling thread's CPU time too
+    (wall time on a shared machine includes waiting for a core, CPU time does not)."""
     a = np.asarray(ms, dtype=float)
     if a.size == 0:
         return {"count": 0}
-    return {
+    out: dict[str, float | int] = {
         "count": int(a.size),
         "mean_ms": float(a.mean()),
         "median_ms": float(np.median(a)),
         "p95_ms": float(np.percentile(a, 95)),
         "max_ms": float(a.max()),
     }
+    c = np.asarray(cpu_ms if cpu_ms is not None else [], dtype=float)[: a.size]
+    if c.size:
+        out |= {
+            "cpu_mean_ms": float(c.mean()),
+            "cpu_median_ms": float(np.median(c)),
+            "cpu_p95_ms": float(np.percentile(c, 95)),
+        }
+    return out
 
 
 class DataClock:
@@ -102,14 +112,20 @@ class DataClock:
 
 @dataclass
 class StageStats:
-    """Wall time per call, and the sequence stamp [s] and wall time of each output."""
+    """Wall and thread CPU time per call, and the sequence stamp [s] and wall time of each
+    output."""
 
     ms: list[float] = field(default_factory=list)
+    cpu_ms: list[float] = field(default_factory=list)  # the calling thread's CPU time
     outputs: list[float] = field(default_factory=list)
     walls: list[float] = field(default_factory=list)  # perf_counter when each output appeared
 
     def timed(self) -> _Timer:
-        return _Timer(self.ms)
+        return _Timer(self.ms, self.cpu_ms)
+
+    def summary(self) -> dict[str, float | int]:
+        """:func:`timing_stats` of the calls (wall and CPU)."""
+        return timing_stats(self.ms, self.cpu_ms)
 
     def emit(self, stamp: float) -> None:
         """Record one output of sequence time ``stamp``, produced now."""
@@ -152,13 +168,17 @@ def snapshot(obj: Any, skip: tuple[str, ...] = ()) -> dict[str, Any]:
 
 
 class _Timer:
-    def __init__(self, sink: list[float]):
+    def __init__(self, sink: list[float], cpu_sink: list[float]):
         self._sink = sink
+        self._cpu_sink = cpu_sink
 
     def __enter__(self) -> None:
         self._t0 = time.perf_counter()
+        self._c0 = time.thread_time()
 
     def __exit__(self, *exc: object) -> None:
+        # CPU first: the wall list's length is what readers count
+        self._cpu_sink.append((time.thread_time() - self._c0) * 1e3)
         self._sink.append((time.perf_counter() - self._t0) * 1e3)
 
 
@@ -396,7 +416,7 @@ class MesherStage:
 
     def timing(self) -> StageTiming:
         return StageTiming(
-            stages={"mesher_per_keyframe": timing_stats(self.stats.ms)},
+            stages={"mesher_per_keyframe": self.stats.summary()},
             seconds={"mesher": self.stats.seconds},
             outputs={"local_mesh": len(self.stats.outputs)},
             lags={"local_mesh": _lags(self.clock, self.stats)},
@@ -412,7 +432,7 @@ class MesherStage:
             "keyframes": len(self.stats.outputs),
             "vertices": len(mesh.vertices),
             "faces": len(mesh.faces),
-            "mesher_per_keyframe": timing_stats(self.stats.ms),
+            "mesher_per_keyframe": self.stats.summary(),
         }
 
 
@@ -559,8 +579,8 @@ class LoopClosureStage:
     def timing(self) -> StageTiming:
         return StageTiming(
             stages={
-                "loop_closure_per_keyframe": timing_stats(self.stats.ms),
-                "pgo_per_optimization": timing_stats(self.pgo_stats.ms),
+                "loop_closure_per_keyframe": self.stats.summary(),
+                "pgo_per_optimization": self.pgo_stats.summary(),
             },
             seconds={"loop_closure": self.stats.seconds, "pgo": self.pgo_stats.seconds},
             outputs={
@@ -693,8 +713,8 @@ class MappingStage:
     def timing(self) -> StageTiming:
         return StageTiming(
             stages={
-                "mapping_per_keyframe": timing_stats(self.stats.ms),
-                "global_mesh_per_extraction": timing_stats(self.mesh_stats.ms),
+                "mapping_per_keyframe": self.stats.summary(),
+                "global_mesh_per_extraction": self.mesh_stats.summary(),
             },
             seconds={"mapping": self.stats.seconds, "global_mesh": self.mesh_stats.seconds},
             outputs={"global_mesh": len(self.mesh_stats.outputs)},
