@@ -34,7 +34,12 @@ class LoopClosureConfig(Section):
     # distant stereo points that pass the tests can leave it off by several sigma
     max_translation_sigma_m: float = 0.2
     pixel_sigma: float = 1.0
-    min_depth_m: float = 0.3
+    min_depth_m: float = 0.3  # depth-backed keypoints (RGB-D) nearer than this are not used
+    # the nearest depth the stereo search of the ORB keypoints reaches (its cost grows with
+    # fx*b / stereo_min_depth_m): 0.5 m searches 96 px at full size where 0.3 m searched 160,
+    # for half the cost; on the tuning sequences (room 9151, warehouse 9152) 0.01 % of the
+    # keypoints matched with the wider range were nearer
+    stereo_min_depth_m: float = 0.5
     max_depth_m: float = 12.0
     # a keyframe that closed a verified loop to a view this near is not stored: its place is
     # in the database already, so the database grows with the space explored, not with time

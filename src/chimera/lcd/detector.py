@@ -198,7 +198,11 @@ class LoopClosureDetector:
             pts = np.asarray(entry.keypoints[sel], dtype=np.float64)
             # the keypoints as ORB found them (float32 loses nothing ORB resolves)
             uR, _, status = match_stereo(
-                left, right, pts, min_disparity=fb / c.max_depth_m, max_disparity=fb / c.min_depth_m
+                left,
+                right,
+                pts,
+                min_disparity=fb / c.max_depth_m,
+                max_disparity=fb / c.stereo_min_depth_m,
             )
             entry.uR[sel] = np.where(status == StereoStatus.VALID, uR, np.nan)
             entry.matched[sel] = True

@@ -234,15 +234,14 @@ def write_outputs(
     if system.pose_graph is not None and system.keyframes:
         system.pose_graph.write_g2o(str(run_dir / "pose_graph.g2o"))
     mp = system.mapping
-    if mp is not None and mp.latest is not None:
+    mesh = None if mp is None else mp.latest  # an extraction replaces it, never changes it
+    if mp is not None and mesh is not None:
         ds = system.dataset
         src = system.source
         skipped = src.without_pose if isinstance(src, PoseSourceStage) else 0
-        with mp.lock:
-            write_map_files(
-                run_dir, mp.latest, mp.labels, ds.root / "semantics" / "labels.csv",
-                mp.map_stats(mp.latest, skipped),
-            )  # fmt: skip
+        with mp.lock:  # the map's figures while no frame is integrated; the files after
+            stats = mp.map_stats(mesh, skipped)
+        write_map_files(run_dir, mesh, mp.labels, ds.root / "semantics" / "labels.csv", stats)
         if finished:
             write_objects(run_dir, system)
     atomic_write_json(run_dir / "timing.json", timing_info)
