@@ -56,8 +56,12 @@ class SystemConfig(Section):
         "PCM + GNC solve costs ~1 s on a 5-minute graph, so batching keeps the run real-time.",
     )  # fmt: skip
     map_every_keyframes: int = Field(
-        1, ge=1, description="Integrate the depth of every n-th keyframe into the map."
-    )
+        2, ge=1,
+        description="Integrate the depth of every n-th keyframe into the map (dense stereo + "
+        "TSDF is the costliest stage: ~180 ms of CPU a full-size keyframe). 2 halves it; on "
+        "the tuning room (seed 9151, 20 s, stereo depth) map RMSE 3.59 vs 3.57 cm, mIoU 0.930 "
+        "vs 0.933, completeness 40.9 vs 43.9 % against every keyframe.",
+    )  # fmt: skip
     global_mesh_period_s: float = Field(
         1.0, gt=0.0, description="Extract the global mesh this often [s of sequence time]."
     )
