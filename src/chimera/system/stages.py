@@ -447,15 +447,16 @@ def write_mesh(path: Path, mesh: Mesh3D) -> None:
 
 class BackgroundOptimizer:
     """Runs ``optimize(stamp)`` in its own thread on request. Requests made while it is busy
-    merge into one, so loop detection never waits for PGO and PGO runs as often as it can."""
+    merge into one, so the requesting stage never waits (loop detection for PGO, integration
+    for the global mesh) and the work runs as often as it can."""
 
-    def __init__(self, optimize: Callable[[float], None]):
+    def __init__(self, optimize: Callable[[float], None], name: str = "chimera-pgo"):
         self._optimize = optimize
         self._cv = threading.Condition()
         self._request: float | None = None
         self._closed = False
         self._error: BaseException | None = None
-        self._thread = threading.Thread(target=self._loop, name="chimera-pgo", daemon=True)
+        self._thread = threading.Thread(target=self._loop, name=name, daemon=True)
         self._thread.start()
 
     def request(self, stamp: float) -> None:
@@ -621,8 +622,10 @@ class LoopClosureStage:
 class MappingStage:
     """TSDF + label fusion of keyframe depth at PGO-corrected poses (at the given poses without a
     pose graph); the global mesh about every ``mesh_period`` seconds of sequence time (None:
-    only when asked, at the end). Behind the VIO (threaded runs), keyframes handed to
-    :meth:`defer` are skipped and counted."""
+    only when asked, at the end), inline or (``background``, threaded runs) in a thread of its
+    own, so the next keyframe's dense stereo overlaps the meshing (requests made while it meshes
+    merge into one). Behind the VIO (threaded runs), keyframes handed to :meth:`defer` are
+    skipped and counted."""
 
     deferrable = True
 
@@ -636,6 +639,7 @@ class MappingStage:
         viz: SharedVisualizer,
         every_keyframes: int = 1,
         mesh_period: float | None = 1.0,
+        background: bool = False,
     ):
         self.integrator = integrator
         self.depth = depth
@@ -658,6 +662,9 @@ class MappingStage:
         ic = integrator.config
         self._extractor = MeshExtractor(ic.mesh_min_weight, ic.mesh_max_blocks)
         self.remeshed: list[int] = []  # blocks re-meshed per extraction (the mesh budget's work)
+        self._background = (
+            BackgroundOptimizer(self._periodic, "chimera-global-mesh") if background else None
+        )
 
     def defer(self, p: KeyframePacket) -> KeyframePacket | None:
         """Nothing to queue while behind: the keyframe is left out of the map."""
@@ -686,7 +693,20 @@ class MappingStage:
         if self.mesh_period is None:
             return
         if self._last_mesh_stamp is None or p.stamp - self._last_mesh_stamp >= self.mesh_period:
-            self.extract(p.stamp, complete=False)
+            self._last_mesh_stamp = p.stamp
+            if self._background is not None:
+                self._background.request(p.stamp)
+            else:
+                self._periodic(p.stamp)
+
+    def _periodic(self, stamp: float) -> None:
+        self.extract(stamp, complete=False)
+
+    def close(self, abort: bool = False) -> None:
+        """Wait for the periodic extraction under way (``abort``: drop a pending one)."""
+        if self._background is not None:
+            background, self._background = self._background, None
+            background.close(abort)
 
     def extract(self, stamp: float | None = None, complete: bool = True) -> Mesh:
         """Mesh the map now (the global mesh output); a periodic extraction (``complete``
@@ -698,7 +718,9 @@ class MappingStage:
             )
         self.remeshed.append(self._extractor.remeshed)
         self.latest = mesh
-        self._last_mesh_stamp = stamp
+        # a background extraction may finish after a newer one was requested: keep the newer
+        last = self._last_mesh_stamp
+        self._last_mesh_stamp = stamp if last is None else max(last, stamp)
         self.mesh_stats.emit(stamp)
         if self.viz.enabled and len(mesh.faces):
             colors = (

@@ -99,7 +99,7 @@ class SlamSystem:
         period = cfg.system.global_mesh_period_s if self.vio is not None else None
         return MappingStage(
             integrator, depth, ds.cam0.T_BS, ds.labels if ds.has_semantics else None,
-            self.pose_graph, self.viz, every, period,
+            self.pose_graph, self.viz, every, period, background=not cfg.system.sequential,
         )  # fmt: skip
 
     def _expected_camera_positions(self) -> np.ndarray:
@@ -155,13 +155,20 @@ class SlamSystem:
         if self.loop_closure is not None:
             last = self.trajectories.last_stamp
             self.loop_closure.finish(0.0 if last is None else last * 1e-9)
-        if self.mapping is not None and (self.mapping.frames or self.vio is None):
-            self.mapping.extract()  # a map of known poses is written even when empty
+        if self.mapping is not None:
+            self.mapping.close()  # the periodic extraction under way first
+            if self.mapping.frames or self.vio is None:
+                self.mapping.extract()  # a map of known poses is written even when empty
 
     def close(self, abort: bool = False) -> None:
-        """Stop the background PGO (``abort``: without its pending work), close the viewer."""
+        """Stop the background PGO and meshing (``abort``: without their pending work), close
+        the viewer."""
         try:
             if self.loop_closure is not None:
                 self.loop_closure.close(abort)
         finally:
-            self.viz.close()
+            try:
+                if self.mapping is not None:
+                    self.mapping.close(abort)
+            finally:
+                self.viz.close()
