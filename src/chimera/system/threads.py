@@ -1,7 +1,8 @@
 """The threaded runner, as in Kimera: the VIO frontend in one thread, its backend in another,
 each keyframe stage (mesher, loop closure, mapping) in its own, joined by bounded queues; the
 robust PGO runs in one more thread owned by the loop-closure stage, so a long optimization never
-holds up detection.
+holds up detection, and the periodic global-mesh extraction in one owned by the mapping stage, so
+the next keyframe's dense stereo overlaps it.
 
 No VIO frame is ever dropped: the frame queues block when full (back-pressure). A keyframe stage
 that falls behind does not hold the VIO up once the run is behind the data clock (slower than a
