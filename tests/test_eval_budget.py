@@ -102,3 +102,25 @@ def test_voxel_subsample_on_a_scene_too_large_to_pack_keeps_the_same_points() ->
     near = voxel_subsample(pts, 0.1)  # packed keys
     far = voxel_subsample(np.vstack([pts, [[1e8, 1e8, 1e8]]]), 0.1)  # 2^80 voxels: ranked
     assert far.tolist() == [*near.tolist(), 2000]
+
+
+def test_far_ground_truth_distances_are_exact_near_and_within_a_voxel_far() -> None:
+    """Coverage and label transfer read exact distances; far points (what only the mean
+    distance uses) are within one voxel diagonal of the exact value, never below the bound."""
+    from scipy.spatial import cKDTree
+
+    from chimera.eval.map_metrics import distances_to_mesh
+
+    rng = np.random.default_rng(5)
+    vertices = rng.uniform(0.0, 1.0, (4000, 3))
+    points = np.vstack([rng.uniform(-0.05, 1.05, (3000, 3)), rng.uniform(-3.0, 4.0, (20000, 3))])
+    exact, nearest_exact = cKDTree(vertices).query(points)
+    d, nearest = distances_to_mesh(vertices, points, exact_within=0.1)
+    near = exact <= 0.1
+    assert near.sum() > 2000 and (~near).sum() > 10000
+    np.testing.assert_array_equal(d[near], exact[near])
+    np.testing.assert_array_equal(nearest[near], nearest_exact[near])
+    assert np.all(nearest[~near] == len(vertices))
+    assert np.all(d[~near] >= 0.1)
+    assert np.max(np.abs(d[~near] - exact[~near])) <= np.sqrt(3) * 0.1
+    assert abs(np.mean(d[~near] - exact[~near])) <= 0.05  # half a voxel on average

@@ -158,7 +158,7 @@ def evaluate_map(
         gt_points = gt_points[keep]
         if gt_labels is not None and len(np.asarray(gt_labels).reshape(-1)) == n_gt:
             gt_labels = np.asarray(gt_labels).reshape(-1)[keep]
-    d_gt, nearest_vertex = cKDTree(vertices).query(gt_points, workers=-1)
+    d_gt, nearest_vertex = distances_to_mesh(vertices, gt_points, exact_within=2 * threshold)
     covered = d_gt <= threshold
     semantic: dict[str, Any] = {}
     if vertex_labels is not None and gt_labels is not None:
@@ -193,6 +193,42 @@ def evaluate_map(
         queried_points=len(vertices) + len(gt_points),
         **semantic,
     )
+
+
+#: cap on the voxels of the distance transform that measures far ground truth (~0.4 GB peak)
+FAR_GRID_MAX_VOXELS = 8_000_000
+
+
+def distances_to_mesh(
+    vertices: np.ndarray, points: np.ndarray, exact_within: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Distance of each point to its nearest mesh vertex, and that vertex (``len(vertices)``
+    for points farther than ``exact_within``).
+
+    Exact up to ``exact_within``, which covers every decision made (coverage, label transfer).
+    Beyond it the distance only enters ``completeness_mean``, and an exact nearest-neighbour
+    query there is what made the evaluation slow: a map covering a part of a large scene leaves
+    most of its ground truth metres away, where a KD-tree search visits a large share of the
+    tree (9.3 M-point warehouse, 6 % mapped: ~50 s). Those points read a Euclidean distance
+    transform of the vertices' voxel grid instead (voxel ``exact_within`` or coarser, at most
+    ``FAR_GRID_MAX_VOXELS``), exact to within one voxel diagonal (~1 s)."""
+    from scipy import ndimage
+
+    d, nearest = cKDTree(vertices).query(points, distance_upper_bound=exact_within, workers=-1)
+    far = ~np.isfinite(d)
+    if not far.any():
+        return d, nearest
+    lo = np.minimum(points.min(axis=0), vertices.min(axis=0))
+    extent = np.maximum(points.max(axis=0), vertices.max(axis=0)) - lo
+    res = max(exact_within, float(np.cbrt(np.prod(extent + exact_within) / FAR_GRID_MAX_VOXELS)))
+    shape = np.floor(extent / res).astype(np.int64) + 1
+    empty = np.ones(tuple(shape), dtype=bool)
+    empty[tuple(np.floor((vertices - lo) / res).astype(np.int64).T)] = False
+    cells = np.floor((points[far] - lo) / res).astype(np.int64)
+    edt = ndimage.distance_transform_edt(empty, sampling=res)
+    # a voxel's distance is between centres; no far point is nearer than exact_within
+    d[far] = np.maximum(edt[tuple(cells.T)], exact_within)
+    return d, nearest
 
 
 def voxel_subsample(points: np.ndarray, resolution: float) -> np.ndarray:
