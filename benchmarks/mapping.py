@@ -5,7 +5,7 @@ Usage::
     .venv/bin/python benchmarks/mapping.py [--rgbd DIR] [--euroc DATASET] [--voxel 0.05]
         [--max-frames N] [--stride K] [--threads 1] [--stereo] [--trajectory TRAJ.tum]
 
-``--rgbd``: a 7-Scenes / tsdf-fusion folder (default: the shared 7-Scenes excerpt); reports time
+``--raycast`` adds a row for the ray-casting integrator. ``--rgbd``: a 7-Scenes / tsdf-fusion folder (default: the shared 7-Scenes excerpt); reports time
 per frame, memory, MB per m^2 and the mean distance between the two meshes. ``--euroc``: a
 synthetic EuRoC-format sequence with depth0 / semantic0 / gt_labeled_points.npz (from ``chimera
 synth``; with ``--impair difficult`` the rows compare clean labels, the corrupted ``semantic0`` and
@@ -29,6 +29,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 REPO = Path(__file__).resolve().parents[1]
 DEFAULT_RGBD = REPO.parent / "shared" / "data" / "rgbd_tsdf" / "7scenes_tsdf_fusion_python_every5th"
@@ -159,6 +160,30 @@ def print_table(title: str, rows: list[dict[str, str]]) -> None:
         print("| " + " | ".join(r.get(k, "-") for k in keys) + " |")
 
 
+def seen_mask(points: np.ndarray, frames, cfg) -> np.ndarray:
+    """GT points some frame's depth measured within ``max_ray_length`` (projected onto a pixel
+    whose range agrees to 5 cm + 1 %): the surface the map could have covered."""
+    from chimera.semantics import projective
+
+    seen = np.zeros(len(points), bool)
+    pts = np.ascontiguousarray(points, np.float64)
+    lookups: dict[int, object] = {}
+    for f in frames:
+        rays = np.ascontiguousarray(f["rays"], np.float32)
+        lk = lookups.setdefault(id(f["rays"]), projective.pixel_lookup(rays))
+        rng, _ = projective.pixel_ranges(
+            np.ascontiguousarray(f["depth"], np.float32), rays, lk.ray_norm,
+            cfg.min_ray_length, cfg.max_ray_length, False,
+        )  # fmt: skip
+        R = f["T"][:3, :3]
+        Rt = np.ascontiguousarray(R.T)
+        tt = -Rt @ f["T"][:3, 3]
+        projective.mark_visible(
+            pts, seen, rng, lk.table, lk.x0, lk.y0, lk.inv_cell, Rt, tt, 0.05, 0.01
+        )
+    return seen
+
+
 def run_chimera(frames, cfg, label_ids, name: str) -> tuple[Run, object]:
     from chimera.semantics import TsdfIntegrator, extract_mesh
 
@@ -218,6 +243,9 @@ def bench_rgbd(args, o3d) -> None:
     cfg = MappingConfig(voxel_size=args.voxel, max_ray_length=args.depth_max)
     ours, _ = run_chimera(frames, cfg, None, "Chimera (1 core)")
     runs = [ours]
+    if args.raycast:
+        raycast = cfg.model_copy(update={"integration": "raycast"})
+        runs.append(run_chimera(frames, raycast, None, "Chimera raycast (1 core)")[0])
     extra = ""
     if o3d is not None:
         theirs = run_open3d(
@@ -332,6 +360,13 @@ def bench_euroc(args, o3d) -> None:
             posed(depth_frames, gt_poses), cfg, label_ids, f"Chimera depth0, GT poses{corrupted}"
         )[0]
     )
+    if args.raycast:
+        runs.append(
+            run_chimera(
+                posed(depth_frames, gt_poses), cfg.model_copy(update={"integration": "raycast"}),
+                label_ids, f"Chimera raycast, depth0, GT poses{corrupted}",
+            )[0]
+        )  # fmt: skip
     for src, poses in pose_sets.items():
         if stereo_frames:
             frames = posed(stereo_frames, poses)
@@ -340,6 +375,7 @@ def bench_euroc(args, o3d) -> None:
     if o3d is not None:
         frames = posed(depth_frames, gt_poses)
         runs.append(run_open3d(o3d, frames, args.voxel, cfg.truncation, args.depth_max, K, (h, w)))
+    seen = seen_mask(gt[0], posed(depth_frames, gt_poses), cfg) if gt is not None else None
     rows = []
     for r in runs:
         row = r.row()
@@ -353,6 +389,9 @@ def bench_euroc(args, o3d) -> None:
                 row["2D mIoU %"] = "100" if clean else f"{miou_2d * 100:.1f}" if miou_2d else "-"
             row["RMSE cm"] = f"{m.accuracy_rmse * 100:.2f}"
             row["completeness %"] = f"{m.completeness * 100:.1f}"
+            if seen is not None and seen.any():
+                d = cKDTree(r.vertices).query(gt[0][seen], workers=-1)[0]
+                row["of seen %"] = f"{np.mean(d <= m.threshold) * 100:.1f}"
             row["sem. acc %"] = f"{m.semantic_accuracy * 100:.1f}" if m.semantic_accuracy else "-"
             row["mIoU %"] = f"{m.miou * 100:.1f}" if m.miou else "-"
             row["label ECE"] = f"{m.label_ece:.3f}" if m.label_ece is not None else "-"
@@ -361,7 +400,9 @@ def bench_euroc(args, o3d) -> None:
     print(
         "\nChimera times cover integration of depth + labels + intensity from the raw "
         "(distorted) pixels (SGBM itself not included); Open3D's cover its integrate call on "
-        "pre-undistorted depth. Completeness counts every GT point, seen or not."
+        "pre-undistorted depth. Completeness counts every GT point; 'of seen' only those that "
+        "some frame's depth0 measured within max range (5 cm + 1 % agreement)"
+        + (f": {seen.mean() * 100:.1f} % of the GT points." if seen is not None else ".")
     )
 
 
@@ -373,6 +414,9 @@ def main() -> None:
         "--trajectory", type=Path, default=None, help="TUM odometry body poses for --euroc"
     )
     p.add_argument("--stereo", action="store_true", help="also map --euroc from SGBM stereo")
+    p.add_argument(
+        "--raycast", action="store_true", help="also run the ray-casting integrator (Kimera's)"
+    )
     p.add_argument("--voxel", type=float, default=0.05)
     p.add_argument("--depth-max", type=float, default=5.0)
     p.add_argument("--max-frames", type=int, default=200)

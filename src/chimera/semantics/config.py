@@ -35,8 +35,13 @@ class MappingConfig(Section):
         5.0, gt=0.0, description="Farther depths only carve free space [m]."
     )
     carve_free_space: bool = Field(True, description="Update voxels between camera and surface.")
+    integration: Literal["projective", "raycast"] = Field(
+        "projective",
+        description="projective: every voxel of the blocks in view looks up its pixel (as "
+        "Open3D; fastest); raycast: Kimera's bundled ray casting.",
+    )
     bundle_rays: bool = Field(
-        True, description="One ray per end voxel (Kimera's merged integrator)."
+        True, description="raycast: one ray per end voxel (Kimera's merged integrator)."
     )
     max_weight: float = Field(1.0e4, gt=0.0, description="Cap on a voxel's accumulated weight.")
     constant_weight: bool = Field(False, description="Weight 1 per point instead of 1/z^2.")
@@ -63,8 +68,14 @@ class MappingConfig(Section):
     max_rays_per_frame: int = Field(
         60_000,
         ge=0,
-        description="Budget of one integrated frame: rays cast, surface bundles first, then "
-        "clearing rays, evenly thinned beyond it (0: no limit).",
+        description="raycast: budget of one integrated frame: rays cast, surface bundles first, "
+        "then clearing rays, evenly thinned beyond it (0: no limit).",
+    )
+    max_blocks_per_frame: int = Field(
+        600,
+        ge=0,
+        description="projective: budget of one integrated frame: blocks updated (each B^3 "
+        "voxels), the surface band's first, then carved ones, evenly thinned (0: no limit).",
     )
     depth_source: Literal["depth0", "stereo"] = "depth0"
     frame_stride: int = Field(1, ge=1, description="Integrate every n-th frame.")

@@ -1,6 +1,6 @@
-"""TSDF + label integration with bundled raycasting (Kimera-Semantics' "merged" integrator).
+"""TSDF + label integration: projective (default, see ``projective.py``) or bundled raycasting.
 
-Per frame: every valid pixel becomes a world point weighted 1/z^2 (voxblox); points are
+Raycasting is Kimera-Semantics' "merged" integrator. Per frame: every valid pixel becomes a world point weighted 1/z^2 (voxblox); points are
 grouped by the voxel they end in, and ONE ray per group is cast towards the weighted mean
 point, carrying the summed weight, the mean intensity and the group's label histogram. Points
 beyond ``max_ray_length`` become clearing rays that only carve free space (one per end voxel).
@@ -18,6 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from chimera.semantics import projective
 from chimera.semantics.config import MappingConfig
 from chimera.semantics.label_fusion import (
     bundle_evidence,
@@ -51,6 +52,9 @@ class FrameStats:
     seconds: float  # wall clock
     cpu_seconds: float  # this thread's CPU time: the one-core cost, whatever else runs
     rays_thinned: int = 0  # rays left out to keep within ``max_rays_per_frame``
+    blocks_updated: int = 0  # projective: blocks whose voxels were projected
+    blocks_thinned: int = 0  # projective: blocks left out to keep within max_blocks_per_frame
+    voxels_updated: int = 0  # projective: voxel updates
 
 
 @njit(cache=True, nogil=True)
@@ -384,6 +388,8 @@ class TsdfIntegrator:
         self._last_view: np.ndarray | None = None
         self.grid = VoxelGrid(c.voxel_size, c.block_size, self.num_classes, c.truncation)
         self._ray_cache: dict[tuple, np.ndarray] = {}
+        self._lookups: dict[tuple, tuple[np.ndarray, projective.PixelLookup]] = {}
+        self.evidence = projective.evidence_table(self.log_lik)
 
     def _view_weight(self, T: np.ndarray) -> float:
         """Evidence weight of this frame's labels: the viewpoint change since the previous
@@ -454,6 +460,10 @@ class TsdfIntegrator:
             if labels is not None and c.label_edge_weight < 1.0 and c.label_edge_radius_px > 0
             else np.zeros((0, 0), np.float32)
         )
+        if c.integration == "projective":
+            return self._integrate_projective(
+                depth, rays, T, lab, lab_w, inten, view_weight, t_start, cpu_start
+            )
         spt, sw, sint, shist, snpix, cpt, cw, n_valid = _bundle_points(
             depth,
             np.ascontiguousarray(rays, np.float32),
@@ -517,6 +527,83 @@ class TsdfIntegrator:
             seconds=time.perf_counter() - t_start,
             cpu_seconds=time.thread_time() - cpu_start,
             rays_thinned=thinned,
+        )
+
+
+    def _lookup(self, rays: np.ndarray) -> projective.PixelLookup:
+        """The ray table's pixel lookup, built once per table (keyed by a sample of it)."""
+        key = (rays.shape, rays[:: max(1, rays.shape[0] // 7), :: max(1, rays.shape[1] // 7)].tobytes())
+        hit = self._lookups.get(key)
+        if hit is None or (hit[0] is not rays and not np.array_equal(hit[0], rays)):
+            if len(self._lookups) > 4:
+                self._lookups.clear()
+            hit = (rays, projective.pixel_lookup(rays))
+            self._lookups[key] = hit
+        return hit[1]
+
+    def _integrate_projective(
+        self, depth, rays, T, lab, lab_w, inten, view_weight, t_start, cpu_start
+    ) -> FrameStats:
+        c = self.config
+        g = self.grid
+        rays = np.ascontiguousarray(rays, np.float32)
+        lk = self._lookup(rays)
+        R = np.ascontiguousarray(T[:3, :3])
+        t = np.ascontiguousarray(T[:3, 3])
+        Rt = np.ascontiguousarray(R.T)
+        tt = -Rt @ t
+        # pixel stride: about one voxel at the maximum range (blocks are B voxels wide)
+        stride = int(np.clip(c.voxel_size / (c.max_ray_length * lk.spacing), 1, 8))
+        keys = projective.touched_blocks(
+            depth, rays, R, t, stride, c.min_ray_length, c.max_ray_length, c.truncation,
+            c.voxel_size, c.block_size,
+        )  # fmt: skip
+        new_blocks = g.ensure_blocks(keys)
+        band = projective.slots_of(g.hash_keys, g.hash_slots, keys)
+        if c.carve_free_space:
+            touched = np.zeros(g.num_blocks, bool)
+            touched[band] = True
+            carve = projective.carve_candidates(
+                g.block_coords, g.num_blocks, touched, depth, lk.ray_norm, lk.table, lk.x0,
+                lk.y0, lk.inv_cell, Rt, tt, c.voxel_size, c.block_size, c.max_ray_length,
+            )  # fmt: skip
+        else:
+            carve = np.zeros(0, np.int64)
+        thinned = 0
+        if c.max_blocks_per_frame and len(band) + len(carve) > c.max_blocks_per_frame:
+            n_b, n_c = len(band), len(carve)
+            band = band[_even(n_b, c.max_blocks_per_frame)]  # the surface first
+            carve = carve[_even(n_c, c.max_blocks_per_frame - len(band))]
+            thinned = n_b + n_c - len(band) - len(carve)
+        slots = np.concatenate([band, carve])
+        rng, wgt = projective.pixel_ranges(
+            depth, rays, lk.ray_norm, c.min_ray_length, c.max_ray_length, c.constant_weight
+        )
+        if lab.shape[0] and self.num_classes and view_weight > 0:
+            groups = projective.label_groups(
+                depth, rays, R, t, lab, lab_w, self.class_of_id, self.log_lik, c.voxel_size,
+                c.min_ray_length, c.max_ray_length,
+            )  # fmt: skip
+        else:
+            groups = (np.zeros(0, np.int32), np.zeros(0, np.int32), np.zeros(0), np.zeros((0, 0)))
+        n_vox = projective.integrate_blocks(
+            slots, g.block_coords, rng, wgt, lk.table, lk.x0, lk.y0, lk.inv_cell, Rt, tt,
+            *groups, inten, *self.evidence, view_weight,
+            c.label_band_voxels * c.voxel_size, self.label_floor,
+            g.tsdf, g.weight, g.intensity, g.intensity_weight, g.label_prob, g.label_count,
+            c.voxel_size, c.block_size, c.truncation, c.max_ray_length, c.max_weight,
+            c.constant_weight, c.carve_free_space,
+        )  # fmt: skip
+        return FrameStats(
+            points=int(np.count_nonzero(depth > 0)),
+            rays=0,
+            clearing_rays=0,
+            new_blocks=int(new_blocks),
+            seconds=time.perf_counter() - t_start,
+            cpu_seconds=time.thread_time() - cpu_start,
+            blocks_updated=len(slots),
+            blocks_thinned=thinned,
+            voxels_updated=int(n_vox),
         )
 
 
