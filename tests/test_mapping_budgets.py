@@ -23,13 +23,15 @@ def _poses(n: int = 8) -> list[np.ndarray]:
 def test_rays_per_frame_stay_within_the_budget_and_the_surface_comes_first() -> None:
     T = _poses()[0]
     depth = render_box_inside(T, LO, HI, RAYS)[0]
-    free = TsdfIntegrator(MappingConfig(voxel_size=0.05, block_size=8)).integrate(
-        depth, T, rays=RAYS
-    )
+    free = TsdfIntegrator(
+        MappingConfig(voxel_size=0.05, block_size=8, integration="raycast")
+    ).integrate(depth, T, rays=RAYS)
     total = free.rays + free.clearing_rays
     assert free.rays_thinned == 0 and total > 2000
     budget = total // 3
-    cfg = MappingConfig(voxel_size=0.05, block_size=8, max_rays_per_frame=budget)
+    cfg = MappingConfig(
+        voxel_size=0.05, block_size=8, max_rays_per_frame=budget, integration="raycast"
+    )
     st = TsdfIntegrator(cfg).integrate(depth, T, rays=RAYS)
     assert st.rays + st.clearing_rays <= budget
     assert st.rays_thinned == total - st.rays - st.clearing_rays

@@ -119,7 +119,8 @@ def test_bundled_raycasting_matches_per_point_raycasting() -> None:
     poses = orbit(4, 2.0, CENTER)
     grids, rays = [], []
     for bundle in (True, False):
-        integ = TsdfIntegrator(MappingConfig(voxel_size=0.05, bundle_rays=bundle))
+        cfg = MappingConfig(voxel_size=0.05, bundle_rays=bundle, integration="raycast")
+        integ = TsdfIntegrator(cfg)
         for T in poses:
             st = integ.integrate(render_sphere(T, CENTER, RADIUS, RAYS), T, rays=RAYS)
         grids.append(integ.grid)
@@ -158,13 +159,16 @@ def test_free_space_carving_erases_a_removed_object() -> None:
     assert near_sphere(after) < 0.05 * near_sphere(before)
 
 
-def test_rays_beyond_max_length_carve_but_allocate_nothing() -> None:
-    integ = TsdfIntegrator(MappingConfig(voxel_size=0.05, max_ray_length=1.5))
+@pytest.mark.parametrize("integration", ["projective", "raycast"])
+def test_rays_beyond_max_length_carve_but_allocate_nothing(integration: str) -> None:
+    cfg = MappingConfig(voxel_size=0.05, max_ray_length=1.5, integration=integration)
+    integ = TsdfIntegrator(cfg)
     T = look_at(np.array([0.0, 0.0, 3.0]), np.array([0.0, 0.0, 0.0]), up=np.array([0, 1.0, 0]))
     depth = render_plane(T, np.zeros(3), np.array([0, 0, 1.0]), RAYS)  # 3 m away
     st = integ.integrate(depth, T, rays=RAYS)
-    assert st.rays == 0 and st.clearing_rays > 0
-    assert integ.grid.num_blocks == 0
+    if integration == "raycast":
+        assert st.rays == 0 and st.clearing_rays > 0
+    assert integ.grid.num_blocks == 0 and st.new_blocks == 0
 
 
 def test_grid_hash_survives_growth() -> None:
@@ -209,7 +213,10 @@ def test_each_ray_updates_exactly_the_voxels_it_crosses() -> None:
     rng = np.random.default_rng(5)
     vs, b = 0.05, 8
     for _ in range(20):
-        integ = TsdfIntegrator(MappingConfig(voxel_size=vs, block_size=b, constant_weight=True))
+        cfg = MappingConfig(
+            voxel_size=vs, block_size=b, constant_weight=True, integration="raycast"
+        )
+        integ = TsdfIntegrator(cfg)
         origin = rng.uniform(-1, 1, 3)
         d = rng.normal(size=3)
         d /= np.linalg.norm(d)

@@ -560,12 +560,15 @@ class TsdfIntegrator:
         )  # fmt: skip
         new_blocks = g.ensure_blocks(keys)
         band = projective.slots_of(g.hash_keys, g.hash_slots, keys)
+        rng, wgt = projective.pixel_ranges(
+            depth, rays, lk.ray_norm, c.min_ray_length, c.max_ray_length, c.constant_weight
+        )
         if c.carve_free_space:
             touched = np.zeros(g.num_blocks, bool)
             touched[band] = True
             carve = projective.carve_candidates(
-                g.block_coords, g.num_blocks, touched, depth, lk.ray_norm, lk.table, lk.x0,
-                lk.y0, lk.inv_cell, Rt, tt, c.voxel_size, c.block_size, c.max_ray_length,
+                g.block_coords, g.num_blocks, touched, g.tsdf, rng, lk.table, lk.x0, lk.y0, lk.inv_cell,
+                Rt, tt, c.voxel_size, c.block_size, c.truncation, c.max_ray_length,
             )  # fmt: skip
         else:
             carve = np.zeros(0, np.int64)
@@ -576,19 +579,16 @@ class TsdfIntegrator:
             carve = carve[_even(n_c, c.max_blocks_per_frame - len(band))]
             thinned = n_b + n_c - len(band) - len(carve)
         slots = np.concatenate([band, carve])
-        rng, wgt = projective.pixel_ranges(
-            depth, rays, lk.ray_norm, c.min_ray_length, c.max_ray_length, c.constant_weight
-        )
         if lab.shape[0] and self.num_classes and view_weight > 0:
             groups = projective.label_groups(
                 depth, rays, R, t, lab, lab_w, self.class_of_id, self.log_lik, c.voxel_size,
-                c.min_ray_length, c.max_ray_length,
+                c.min_ray_length, c.max_ray_length, _LABEL_STRIDE,
             )  # fmt: skip
         else:
             groups = (np.zeros(0, np.int32), np.zeros(0, np.int32), np.zeros(0), np.zeros((0, 0)))
         n_vox = projective.integrate_blocks(
             slots, g.block_coords, rng, wgt, lk.table, lk.x0, lk.y0, lk.inv_cell, Rt, tt,
-            *groups, inten, *self.evidence, view_weight,
+            depth.shape[1], *groups, _LABEL_STRIDE, inten, *self.evidence, view_weight,
             c.label_band_voxels * c.voxel_size, self.label_floor,
             g.tsdf, g.weight, g.intensity, g.intensity_weight, g.label_prob, g.label_count,
             c.voxel_size, c.block_size, c.truncation, c.max_ray_length, c.max_weight,
@@ -605,6 +605,10 @@ class TsdfIntegrator:
             blocks_thinned=thinned,
             voxels_updated=int(n_vox),
         )
+
+
+#: Label bundles sample every 2nd pixel: a 5 cm voxel at 5 m still holds 2 x 2 samples.
+_LABEL_STRIDE = 2
 
 
 def _even(n: int, budget: int) -> np.ndarray:

@@ -102,29 +102,37 @@ def _mesh_block(
     return verts + bc * grid.block_size, faces
 
 
-def _weld(verts: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _weld(verts: np.ndarray, faces: np.ndarray, block_size: int) -> tuple[np.ndarray, np.ndarray]:
     """Merge vertices at the same position (to 1/1024 voxel), drop degenerate and unused ones.
 
+    Marching cubes already shares vertices inside a block, so only vertices on a block's face
+    plane (or at a voxel corner, where edges meet) can coincide: just those are sorted.
     Returns the index of each kept vertex in ``verts`` and the re-indexed faces.
     """
     q = np.round(verts * 1024.0).astype(np.int64)
-    lo = q.min(axis=0) if len(q) else np.zeros(3, np.int64)
-    span = q.max(axis=0) - lo if len(q) else np.zeros(3, np.int64)
-    if np.all(span < 1 << 21):  # one int64 key per vertex: a 1-D unique is ~10x faster
-        r = q - lo
-        key = (r[:, 0] << 42) | (r[:, 1] << 21) | r[:, 2]
-        _, first, inverse = np.unique(key, return_index=True, return_inverse=True)
-    else:
-        _, first, inverse = np.unique(q, axis=0, return_index=True, return_inverse=True)
-    faces = inverse.reshape(-1)[faces]
+    cand = ((q % (1024 * block_size)) == 0).any(axis=1) | ((q % 1024) == 0).all(axis=1)
+    ci = np.flatnonzero(cand)
+    qc = q[ci]
+    inverse = np.arange(len(verts))
+    if len(ci):
+        lo = qc.min(axis=0)
+        span = qc.max(axis=0) - lo
+        if np.all(span < 1 << 21):  # one int64 key per vertex: a 1-D unique is ~10x faster
+            r = qc - lo
+            key = (r[:, 0] << 42) | (r[:, 1] << 21) | r[:, 2]
+            _, first, inv = np.unique(key, return_index=True, return_inverse=True)
+        else:
+            _, first, inv = np.unique(qc, axis=0, return_index=True, return_inverse=True)
+        inverse[ci] = ci[first][inv.reshape(-1)]  # every candidate -> its first copy
+    faces = inverse[faces]
     keep = (
         (faces[:, 0] != faces[:, 1]) & (faces[:, 1] != faces[:, 2]) & (faces[:, 0] != faces[:, 2])
     )
     faces = faces[keep]
-    used = np.zeros(len(first), bool)
+    used = np.zeros(len(verts), bool)
     used[faces.ravel()] = True
     remap = np.cumsum(used) - 1
-    return first[used], remap[faces]
+    return np.flatnonzero(used), remap[faces]
 
 
 def _vertex_attributes(
@@ -251,7 +259,7 @@ class MeshExtractor:
         sizes = np.cumsum([0] + [len(p[0]) for p in parts])
         verts = np.concatenate([p[0] for p in parts])
         faces = np.concatenate([p[1] + o for p, o in zip(parts, sizes[:-1], strict=True)])
-        idx, faces = _weld(verts, faces.astype(np.int64))
+        idx, faces = _weld(verts, faces.astype(np.int64), grid.block_size)
         intensity, labels, label_prob = (
             np.concatenate([p[i] for p in parts])[idx] for i in (2, 3, 4)
         )

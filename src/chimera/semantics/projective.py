@@ -86,6 +86,15 @@ def pixel_lookup(rays: np.ndarray, oversample: float = 2.0) -> PixelLookup:
     return PixelLookup(table, float(lo[0]), float(lo[1]), inv_cell, norm, spacing)
 
 
+_FLOOR_BIAS = float(1 << 20)  # grid coordinates are within +-2^20 (as pack_key's)
+
+
+@njit(cache=True, inline="always")
+def _floor(x: float) -> int:
+    """floor(x) by truncation of a positive number: one instruction, not a libm call."""
+    return int(x + _FLOOR_BIAS) - (1 << 20)
+
+
 @njit(cache=True, nogil=True)
 def touched_blocks(
     depth, rays, R, t, stride, min_range, max_range, truncation, voxel_size, block_size
@@ -123,9 +132,9 @@ def touched_blocks(
                 py = y * f
                 pz = zc * f
                 key = pack_key(
-                    int(np.floor((R[0, 0] * px + R[0, 1] * py + R[0, 2] * pz + t[0]) * inv_b)),
-                    int(np.floor((R[1, 0] * px + R[1, 1] * py + R[1, 2] * pz + t[1]) * inv_b)),
-                    int(np.floor((R[2, 0] * px + R[2, 1] * py + R[2, 2] * pz + t[2]) * inv_b)),
+                    _floor((R[0, 0] * px + R[0, 1] * py + R[0, 2] * pz + t[0]) * inv_b),
+                    _floor((R[1, 0] * px + R[1, 1] * py + R[1, 2] * pz + t[1]) * inv_b),
+                    _floor((R[2, 0] * px + R[2, 1] * py + R[2, 2] * pz + t[2]) * inv_b),
                 )
                 if key == last:
                     continue
@@ -175,38 +184,50 @@ def _project(pc, table, x0, y0, inv_cell):
 
 @njit(cache=True, nogil=True)
 def carve_candidates(
-    block_coords, n_blocks, is_touched, depth, ray_norm, table, x0, y0, inv_cell, Rt, tt,
-    voxel_size, block_size, max_range,
+    block_coords, n_blocks, is_touched, tsdf, rng, table, x0, y0, inv_cell, Rt, tt, voxel_size,
+    block_size, truncation, max_range,
 ):  # fmt: skip
-    """Existing untouched blocks whose centre is in view in front of the measured surface (by
-    more than the block's radius, so that carving them cannot reach the surface)."""
-    h, w = depth.shape
-    half = 0.5 * block_size * voxel_size
-    radius = half * np.sqrt(3.0)
+    """Existing blocks outside the band with free space in view: the centre or a corner projects
+    onto a measured pixel in front of its surface (``rng`` from :func:`pixel_ranges`; beyond
+    ``max_range`` counts up to it). Their voxels are carved; wholly occluded blocks are left, and
+    so are blocks holding free space only (every voxel at ``+truncation``: nothing to erase)."""
+    gh, gw = table.shape
+    tab = table.ravel()
+    size = block_size * voxel_size
     out = np.empty(n_blocks, np.int64)
     m = 0
     pc = np.empty(3)
     for s in range(n_blocks):
         if is_touched[s]:
             continue
-        for a in range(3):
-            c = 0.0
-            for b in range(3):
-                c += Rt[a, b] * (block_coords[s, b] * 2.0 * half + half)
-            pc[a] = c + tt[a]
-        rv = np.sqrt(pc[0] ** 2 + pc[1] ** 2 + pc[2] ** 2)
-        if rv - radius > max_range:
+        free = True
+        for lv in range(tsdf.shape[1]):
+            if tsdf[s, lv] < truncation:
+                free = False
+                break
+        if free:
             continue
-        pix = _project(pc, table, x0, y0, inv_cell)
-        if pix < 0:
-            continue
-        z = depth[pix // w, pix % w]
-        if not (z > 0.0) or not np.isfinite(z):
-            continue
-        rm = min(z * ray_norm[pix // w, pix % w], max_range)
-        if rv + radius < rm:
-            out[m] = s
-            m += 1
+        for corner in range(9):  # centre first, then the 8 corners
+            for a in range(3):
+                off = 0.5 if corner == 0 else float((corner - 1) >> a & 1)
+                c = tt[a]
+                for b in range(3):
+                    c += Rt[a, b] * ((block_coords[s, b] + off) * size)
+                pc[a] = c
+            if pc[2] <= 1e-6:
+                continue
+            fx = (pc[0] / pc[2] - x0) * inv_cell
+            fy = (pc[1] / pc[2] - y0) * inv_cell
+            if fx < 0.0 or fy < 0.0 or fx >= gw or fy >= gh:
+                continue
+            pix = tab[int(fy) * gw + int(fx)]
+            if pix < 0 or rng[pix] == 0.0:
+                continue
+            rm = max_range if rng[pix] < 0.0 else rng[pix]
+            if np.sqrt(pc[0] ** 2 + pc[1] ** 2 + pc[2] ** 2) < rm - truncation:
+                out[m] = s
+                m += 1
+                break
     return out[:m]
 
 
@@ -239,8 +260,8 @@ def pixel_ranges(depth, rays, ray_norm, min_range, max_range, const_weight):
 @njit(cache=True, nogil=True, fastmath=True)
 def integrate_blocks(
     slots, block_coords, rng, wgt, table, x0, y0, inv_cell, Rt, tt,
-    group, g_pure, g_scale, g_evidence, intensity, ev_values, ev_count, ev_index, view_weight,
-    label_band, floor, tsdf, weight, inten, inten_weight, label_prob, label_count,
+    width, group, g_pure, g_scale, g_evidence, label_stride, intensity, ev_values, ev_count,
+    ev_index, view_weight, label_band, floor, tsdf, weight, inten, inten_weight, label_prob, label_count,
     voxel_size, block_size, truncation, max_range, max_weight, const_weight, carve,
 ):  # fmt: skip
     """Projective update of every voxel of ``slots`` (world -> camera is ``Rt @ p + tt``);
@@ -258,7 +279,8 @@ def integrate_blocks(
     gh, gw = table.shape
     tab = table.ravel()
     gray = intensity.ravel()
-    has_lab = group.shape[0] == rng.shape[0] and ev_values.shape[0] > 0 and view_weight > 0.0
+    has_lab = group.shape[0] > 0 and ev_values.shape[0] > 0 and view_weight > 0.0
+    ws = (width + label_stride - 1) // label_stride
     has_int = gray.shape[0] == rng.shape[0]
     k = label_prob.shape[2]
     factors = np.empty(k)
@@ -335,7 +357,8 @@ def integrate_blocks(
                         inten[slot, lv] = (inten[slot, lv] * wi + gray[pix] * wt) / (wi + wt)
                         inten_weight[slot, lv] = wi + wt
                     if has_lab:
-                        g = group[pix]
+                        v = pix // width
+                        g = group[(v // label_stride) * ws + (pix - v * width) // label_stride]
                         w_lab = 1.0 - abs(sdf) / label_band
                         if g >= 0 and w_lab > 0.0:
                             scale = view_weight * w_lab
@@ -397,28 +420,30 @@ def mark_visible(points, seen, rng, table, x0, y0, inv_cell, Rt, tt, tolerance, 
 @njit(cache=True, nogil=True)
 def label_groups(
     depth, rays, R, t, labels, label_weight, class_of_id, log_lik, voxel_size, min_range,
-    max_range,
+    max_range, stride,
 ):  # fmt: skip
     """Kimera's label bundles: the labelled pixels whose points end in one voxel are one
     observation, the bundle_evidence of their weighted histogram (a segmenter's per-pixel noise
     averages out inside a voxel's footprint instead of voting pixel by pixel).
 
-    Returns per pixel (flat) its group (-1: none), and per group its label when all its pixels
-    agree (-1: mixed), the mean label weight (the pure groups' evidence scale) and, for mixed
-    groups, the evidence (G, K).
+    Pixels are sampled every ``stride`` px (a 5 cm voxel at 5 m still covers 2 x 2 samples at
+    stride 2). Returns per sample (``(H // stride) x (W // stride)`` rounded up, flat) its group
+    (-1: none), and per group its label when all its pixels agree (-1: mixed), the mean label
+    weight (the pure groups' evidence scale) and, for mixed groups, the evidence (G, K).
     """
     h, w = depth.shape
+    hs = (h + stride - 1) // stride
+    ws = (w + stride - 1) // stride
     k = log_lik.shape[0]
-    group = np.full(h * w, -1, np.int32)
+    group = np.full(hs * ws, -1, np.int32)
     has_lw = label_weight.shape[0] == h
-    lab = labels.ravel()
-    lw = label_weight.ravel()
     inv_vs = 1.0 / voxel_size
-    keys = np.full(h * w, EMPTY, np.int64)
-    runs = 0
-    last_key = EMPTY
-    for v in range(h):
-        for u in range(w):
+    keys = np.full(hs * ws, EMPTY, np.int64)
+    fresh = 0  # samples whose key differs from the left and upper neighbours' (an upper bound)
+    for vs in range(hs):
+        for us in range(ws):
+            v = vs * stride
+            u = us * stride
             c = class_of_id[labels[v, u]]
             z = depth[v, u]
             if c < 0 or not (z > 0.0) or not np.isfinite(z):
@@ -429,49 +454,53 @@ def label_groups(
             r = np.sqrt(x * x + y * y + zc * zc)
             if r < min_range or r > max_range or zc <= 0.0:
                 continue
+            i = vs * ws + us
             key = pack_key(
-                int(np.floor((R[0, 0] * x + R[0, 1] * y + R[0, 2] * zc + t[0]) * inv_vs)),
-                int(np.floor((R[1, 0] * x + R[1, 1] * y + R[1, 2] * zc + t[1]) * inv_vs)),
-                int(np.floor((R[2, 0] * x + R[2, 1] * y + R[2, 2] * zc + t[2]) * inv_vs)),
+                _floor((R[0, 0] * x + R[0, 1] * y + R[0, 2] * zc + t[0]) * inv_vs),
+                _floor((R[1, 0] * x + R[1, 1] * y + R[1, 2] * zc + t[1]) * inv_vs),
+                _floor((R[2, 0] * x + R[2, 1] * y + R[2, 2] * zc + t[2]) * inv_vs),
             )
-            keys[v * w + u] = key
-            runs += key != last_key
-            last_key = key
+            keys[i] = key
+            if not ((us > 0 and keys[i - 1] == key) or (vs > 0 and keys[i - ws] == key)):
+                fresh += 1
     size = 1024
-    while size < 2 * runs:  # at most one group per run of equal keys
+    while size < 2 * fresh:
         size *= 2
     mask = size - 1
     tkeys = np.full(size, EMPTY, np.int64)
     tgroup = np.empty(size, np.int32)
+    pure = np.full(fresh, -2, np.int32)
+    hist = np.zeros((fresh, k), np.float32)
+    npix = np.zeros(fresh)
     n = 0
-    last_key = EMPTY
-    last_group = -1
-    for i in range(h * w):
-        key = keys[i]
-        if key == EMPTY:
-            continue
-        if key != last_key:
-            s = np.int64(np.uint64(key) * np.uint64(0x9E3779B97F4A7C15) >> np.uint64(20)) & mask
-            while tkeys[s] != EMPTY and tkeys[s] != key:
-                s = (s + 1) & mask
-            if tkeys[s] == EMPTY:
-                tkeys[s] = key
-                tgroup[s] = n
-                n += 1
-            last_key = key
-            last_group = tgroup[s]
-        group[i] = last_group
-    pure = np.full(n, -2, np.int32)
-    hist = np.zeros((n, k), np.float32)
-    npix = np.zeros(n)
-    for i in range(h * w):
-        g = group[i]
-        if g < 0:
-            continue
-        c = class_of_id[lab[i]]
-        hist[g, c] += lw[i] if has_lw else 1.0
-        npix[g] += 1.0
-        pure[g] = c if pure[g] == -2 or pure[g] == c else -1
+    for vs in range(hs):
+        for us in range(ws):
+            i = vs * ws + us
+            key = keys[i]
+            if key == EMPTY:
+                continue
+            # a voxel's footprint is compact: the left or upper sample mostly has its group
+            if us > 0 and keys[i - 1] == key:
+                g = group[i - 1]
+            elif vs > 0 and keys[i - ws] == key:
+                g = group[i - ws]
+            else:
+                s = np.int64(np.uint64(key) * np.uint64(0x9E3779B97F4A7C15) >> np.uint64(20))
+                s &= mask
+                while tkeys[s] != EMPTY and tkeys[s] != key:
+                    s = (s + 1) & mask
+                if tkeys[s] == EMPTY:
+                    tkeys[s] = key
+                    tgroup[s] = n
+                    n += 1
+                g = tgroup[s]
+            group[i] = g
+            v = vs * stride
+            u = us * stride
+            c = class_of_id[labels[v, u]]
+            hist[g, c] += label_weight[v, u] if has_lw else 1.0
+            npix[g] += 1.0
+            pure[g] = c if pure[g] == -2 or pure[g] == c else -1
     scale = np.zeros(n)
     evidence = np.zeros((n, k))
     for g in range(n):
@@ -479,4 +508,4 @@ def label_groups(
             scale[g] = hist[g, pure[g]] / npix[g]
         else:
             evidence[g] = bundle_evidence(hist[g], npix[g], log_lik)
-    return group, pure, scale, evidence
+    return group, pure[:n], scale, evidence

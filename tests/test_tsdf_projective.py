@@ -1,0 +1,142 @@
+"""Projective integration against exact geometry: pixel lookup, SDF values, the ray caster, the
+block budget and determinism."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from chimera.semantics import MappingConfig, TsdfIntegrator, extract_mesh
+from chimera.semantics.projective import pixel_lookup
+from semantics_scenes import camera_rays, look_at, render_box_inside, render_plane, render_sphere
+
+RAYS = camera_rays().astype(np.float32)
+
+
+def _barrel_rays(k1: float = -0.25) -> np.ndarray:
+    """z = 1 rays of a barrel-distorted camera: pixel q_d = q (1 + k1 |q|^2), inverted by
+    fixed-point iteration (as an undistortion would)."""
+    qd = RAYS[..., :2].astype(np.float64)
+    q = qd.copy()
+    for _ in range(50):
+        q = qd / (1.0 + k1 * np.sum(q**2, axis=2, keepdims=True))
+    rays = np.ones(RAYS.shape, np.float32)
+    rays[..., :2] = q
+    return rays
+
+
+def test_pixel_lookup_returns_the_nearest_pixel_of_a_distorted_camera() -> None:
+    rays = _barrel_rays()
+    lk = pixel_lookup(rays)
+    h, w = rays.shape[:2]
+    q = rays[..., :2].reshape(-1, 2).astype(np.float64)
+    rng = np.random.default_rng(0)
+    # random directions inside the image (not within a pixel of its border)
+    pick = rng.integers(0, h * w, 400)
+    pick = pick[(pick // w > 1) & (pick // w < h - 2) & (pick % w > 1) & (pick % w < w - 2)]
+    pts = q[pick] + rng.uniform(-0.5, 0.5, (len(pick), 2)) * lk.spacing
+    cell = ((pts - [lk.x0, lk.y0]) * lk.inv_cell).astype(int)
+    found = lk.table[cell[:, 1], cell[:, 0]]
+    d_found = np.linalg.norm(q[found] - pts, axis=1)
+    d_best = np.min(np.linalg.norm(q[None, :, :] - pts[:, None, :], axis=2), axis=1)
+    # nearest to within the table's cell (half a pixel): the lookup is off by at most that much
+    assert np.all(d_found - d_best <= lk.spacing * 0.75)
+    assert np.mean(d_found - d_best < 1e-9) > 0.6
+    # a cell that names a pixel lies within its reach (the pixel's Voronoi cell, ~0.7 pixel)
+    cells = np.argwhere(lk.table >= 0)[rng.integers(0, int((lk.table >= 0).sum()), 500)]
+    centre = (cells[:, ::-1] + 0.5) / lk.inv_cell + [lk.x0, lk.y0]
+    owner = lk.table[cells[:, 0], cells[:, 1]]
+    assert np.linalg.norm(q[owner] - centre, axis=1).max() < 2 * lk.spacing
+
+
+def test_plane_sdf_is_the_distance_along_the_ray() -> None:
+    """A plane 2 m away: band voxels hold the range difference to the plane
+    along their ray (to the pixel quantization), voxels farther in front are carved."""
+    cfg = MappingConfig(voxel_size=0.05, constant_weight=True)
+    integ = TsdfIntegrator(cfg)
+    T = look_at(np.array([0.013, -0.021, 2.0]), np.zeros(3), up=np.array([0, 1.0, 0]))
+    integ.integrate(render_plane(T, np.zeros(3), np.array([0, 0, 1.0]), RAYS), T, rays=RAYS)
+    g = integ.grid
+    n = g.num_blocks
+    centres = np.concatenate([g.voxel_centers(s) for s in range(n)])
+    tsdf, weight = g.tsdf[:n].ravel(), g.weight[:n].ravel()
+    ray = centres - T[:3, 3]
+    r = np.linalg.norm(ray, axis=1)
+    truth = T[2, 3] / -ray[:, 2] * r - r  # range to the plane z = 0 along the voxel's ray, - r
+    trunc = cfg.truncation
+    band = (weight > 0) & (np.abs(truth) < trunc - 0.01)
+    assert band.sum() > 3000
+    # the voxel's pixel ray differs by < half a pixel (1/240 rad): on a plane 2 m away, seen up
+    # to 40 deg off-axis, the range changes by d sin / cos^2 = 2.1 m a radian, < 9 mm
+    err = tsdf[band] - truth[band]
+    assert np.abs(err).max() < 0.009 and np.sqrt(np.mean(err**2)) < 0.003
+    assert abs(err.mean()) < 5e-4
+    free = (weight > 0) & (truth > trunc + 0.01)
+    assert free.sum() > 1000 and np.all(tsdf[free] == np.float32(trunc))
+    assert not np.any((weight > 0) & (truth < -trunc - 0.01))  # nothing behind the band
+    mesh = extract_mesh(g, integ.class_ids)
+    assert len(mesh.vertices) > 500 and np.abs(mesh.vertices[:, 2]).max() < 0.004
+
+
+def test_projective_and_raycast_agree_near_the_surface() -> None:
+    center, radius = np.array([0.0, 0.0, 1.0]), 0.6
+    grids = []
+    for integration in ("projective", "raycast"):
+        integ = TsdfIntegrator(MappingConfig(voxel_size=0.05, integration=integration))
+        for a in np.linspace(0, 2 * np.pi, 4, endpoint=False):
+            T = look_at(center + 2.0 * np.array([np.cos(a), np.sin(a), 0.3]), center)
+            integ.integrate(render_sphere(T, center, radius, RAYS), T, rays=RAYS)
+        grids.append(integ.grid)
+    a, b = grids
+    diffs, truth_err = [], []
+    for slot in range(a.num_blocks):
+        other = b.find_block(*a.block_coords[slot])
+        if other < 0:
+            continue
+        c = a.voxel_centers(slot)
+        true_sdf = np.linalg.norm(c - center, axis=1) - radius
+        near = (a.weight[slot] > 0) & (b.weight[other] > 0) & (np.abs(true_sdf) < 0.05)
+        diffs.append(a.tsdf[slot][near] - b.tsdf[other][near])
+        truth_err.append(a.tsdf[slot][near] - true_sdf[near])
+    d, e = np.concatenate(diffs), np.concatenate(truth_err)
+    print(np.sqrt(np.mean(d**2)), np.sqrt(np.mean(e**2)), np.mean(e), np.mean(d), flush=True)
+    assert d.size > 1000
+    assert np.sqrt(np.mean(d**2)) < 0.01  # a fifth of a voxel
+    assert np.sqrt(np.mean(e**2)) < 0.01 and abs(np.mean(e)) < 0.003
+
+
+def test_blocks_per_frame_stay_within_the_budget_band_first() -> None:
+    lo, hi = np.array([-2.0, -1.5, 0.0]), np.array([2.0, 1.5, 2.5])
+    center = np.array([0.0, 0.0, 1.2])
+    T = look_at(center, center + np.array([1.0, 0.2, -0.2]))
+    depth = render_box_inside(T, lo, hi, RAYS)[0]
+    free = TsdfIntegrator(MappingConfig(voxel_size=0.05, block_size=8)).integrate(
+        depth, T, rays=RAYS
+    )
+    assert free.blocks_thinned == 0 and free.blocks_updated > 60
+    budget = free.blocks_updated // 3
+    st = TsdfIntegrator(
+        MappingConfig(voxel_size=0.05, block_size=8, max_blocks_per_frame=budget)
+    ).integrate(depth, T, rays=RAYS)
+    assert st.blocks_updated == budget
+    assert st.blocks_thinned == free.blocks_updated - budget
+    assert st.voxels_updated <= budget * 8**3 < free.voxels_updated
+
+
+@pytest.mark.parametrize("integration", ["projective", "raycast"])
+def test_integration_is_deterministic(integration: str) -> None:
+    lo, hi = np.array([-2.0, -1.5, 0.0]), np.array([2.0, 1.5, 2.5])
+    center = np.array([0.0, 0.0, 1.2])
+    labels_ids = np.array([0, 1, 2])
+    grids = []
+    for _ in range(2):
+        integ = TsdfIntegrator(MappingConfig(integration=integration), labels_ids)
+        for a in np.linspace(0, 2 * np.pi, 5, endpoint=False):
+            T = look_at(center, center + np.array([np.cos(a), np.sin(a), -0.2]))
+            depth, face = render_box_inside(T, lo, hi, RAYS)
+            integ.integrate(depth, T, rays=RAYS, labels=(face % 2 + 1).astype(np.uint8))
+        grids.append(integ.grid)
+    a, b = grids
+    assert a.num_blocks == b.num_blocks
+    for f in ("tsdf", "weight", "label_prob", "label_count", "block_coords"):
+        assert getattr(a, f)[: a.num_blocks].tobytes() == getattr(b, f)[: b.num_blocks].tobytes()
