@@ -5,8 +5,9 @@ Usage::
     .venv/bin/python benchmarks/mapping.py [--rgbd DIR] [--euroc DATASET] [--voxel 0.05]
         [--max-frames N] [--stride K] [--threads 1] [--stereo] [--trajectory TRAJ.tum]
 
-``--raycast`` adds a row for the ray-casting integrator. ``--rgbd``: a 7-Scenes / tsdf-fusion folder (default: the shared 7-Scenes excerpt); reports time
-per frame, memory, MB per m^2 and the mean distance between the two meshes. ``--euroc``: a
+``--raycast`` adds a row for the ray-casting integrator (Kimera's). ``--rgbd``: a 7-Scenes /
+tsdf-fusion folder (default: the shared 7-Scenes excerpt); reports time per frame, memory, MB
+per m^2 and the mean distance between the two meshes. ``--euroc``: a
 synthetic EuRoC-format sequence with depth0 / semantic0 / gt_labeled_points.npz (from ``chimera
 synth``; with ``--impair difficult`` the rows compare clean labels, the corrupted ``semantic0`` and
 SGBM on the impaired images); reports time per 752x480 frame and accuracy against the ground-truth

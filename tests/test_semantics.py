@@ -104,10 +104,11 @@ def test_labels_fused_only_in_the_truncation_band() -> None:
     assert np.all(label_prob[band & (label_count > 0)].argmax(axis=1) == 1)  # class index of id 7
     mesh = extract_mesh(integ.grid, integ.class_ids)
     assert set(np.unique(mesh.labels)) == {7}
-    # a frame's pixels in a voxel are one observation (p = 0.9), but the rays of neighbouring
-    # voxels cross its band too: two frames make a few observations, never certainty
+    # a frame's pixels in a voxel are one observation (p = 0.9, 3 classes): two frames make at
+    # most two, 0.81 / (0.81 + 2 * 0.05^2) = 0.9939 (less where a vertex lies off a voxel's
+    # centre or the second view adds less), never certainty
     assert mesh.label_prob.min() > 0.8
-    assert 0.99 < np.median(mesh.label_prob) < 1.0 - 1e-6
+    assert 0.97 < np.median(mesh.label_prob) < 0.81 / (0.81 + 2 * 0.05**2) + 1e-6
 
 
 def test_void_pixels_carry_geometry_but_no_label() -> None:
@@ -120,11 +121,16 @@ def test_void_pixels_carry_geometry_but_no_label() -> None:
     assert np.all(mesh.labels == 0) and np.all(mesh.label_prob == 0)
 
 
-def test_noisy_labels_are_recovered_on_every_face() -> None:
-    """Two classes split at x = 0, labels 70 % correct per pixel, 4 classes, p = 0.7."""
+@pytest.mark.parametrize(("integration", "min_accuracy"), [("projective", 0.93), ("raycast", 0.98)])
+def test_noisy_labels_are_recovered_on_every_face(integration: str, min_accuracy: float) -> None:
+    """Two classes split at x = 0, labels 70 % correct per pixel, 4 classes, p = 0.7.
+
+    The ray caster counts every bundle ray crossing a voxel (several per view); projective
+    integration gives each voxel one observation per view (its pixel's bundle): 8 views."""
     rng = np.random.default_rng(3)
     lo, hi = np.array([-2.0, -2.0, 0.0]), np.array([2.0, 2.0, 2.5])
-    integ = TsdfIntegrator(MappingConfig(voxel_size=0.05, label_probability=0.7), np.arange(5))
+    cfg = MappingConfig(voxel_size=0.05, label_probability=0.7, integration=integration)
+    integ = TsdfIntegrator(cfg, np.arange(5))
     center = np.array([0.0, 0.0, 1.2])
     for a in np.linspace(0, 2 * np.pi, 8, endpoint=False):
         T = look_at(center, center + np.array([np.cos(a), np.sin(a), -0.3]))
@@ -143,5 +149,5 @@ def test_noisy_labels_are_recovered_on_every_face() -> None:
     face = np.argmin(d, axis=1)
     truth = np.where(face % 2 == 0, 1, 2) + 2 * (face >= 4)
     acc = np.mean(mesh.labels[clear] == truth[clear])
-    assert acc > 0.98  # the mean of hundreds of noisy pixels is one strong observation per view
+    assert acc > min_accuracy  # the mean of many noisy pixels is one strong observation a view
     assert np.mean(mesh.label_prob[clear]) > 0.8  # per-pixel noise makes each view weaker

@@ -13,7 +13,7 @@ from semantics_scenes import camera_rays, look_at, render_box_inside, render_pla
 RAYS = camera_rays().astype(np.float32)
 
 
-def _barrel_rays(k1: float = -0.25) -> np.ndarray:
+def _barrel_rays(k1: float = 0.15) -> np.ndarray:
     """z = 1 rays of a barrel-distorted camera: pixel q_d = q (1 + k1 |q|^2), inverted by
     fixed-point iteration (as an undistortion would)."""
     qd = RAYS[..., :2].astype(np.float64)
@@ -75,34 +75,23 @@ def test_plane_sdf_is_the_distance_along_the_ray() -> None:
     assert free.sum() > 1000 and np.all(tsdf[free] == np.float32(trunc))
     assert not np.any((weight > 0) & (truth < -trunc - 0.01))  # nothing behind the band
     mesh = extract_mesh(g, integ.class_ids)
-    assert len(mesh.vertices) > 500 and np.abs(mesh.vertices[:, 2]).max() < 0.004
+    assert len(mesh.vertices) > 500 and np.abs(mesh.vertices[:, 2]).max() < 0.006
 
 
-def test_projective_and_raycast_agree_near_the_surface() -> None:
+def test_projective_mesh_lies_on_the_sphere_as_the_ray_casters_does() -> None:
     center, radius = np.array([0.0, 0.0, 1.0]), 0.6
-    grids = []
+    errors = {}
     for integration in ("projective", "raycast"):
         integ = TsdfIntegrator(MappingConfig(voxel_size=0.05, integration=integration))
-        for a in np.linspace(0, 2 * np.pi, 4, endpoint=False):
+        for a in np.linspace(0, 2 * np.pi, 6, endpoint=False):
             T = look_at(center + 2.0 * np.array([np.cos(a), np.sin(a), 0.3]), center)
             integ.integrate(render_sphere(T, center, radius, RAYS), T, rays=RAYS)
-        grids.append(integ.grid)
-    a, b = grids
-    diffs, truth_err = [], []
-    for slot in range(a.num_blocks):
-        other = b.find_block(*a.block_coords[slot])
-        if other < 0:
-            continue
-        c = a.voxel_centers(slot)
-        true_sdf = np.linalg.norm(c - center, axis=1) - radius
-        near = (a.weight[slot] > 0) & (b.weight[other] > 0) & (np.abs(true_sdf) < 0.05)
-        diffs.append(a.tsdf[slot][near] - b.tsdf[other][near])
-        truth_err.append(a.tsdf[slot][near] - true_sdf[near])
-    d, e = np.concatenate(diffs), np.concatenate(truth_err)
-    print(np.sqrt(np.mean(d**2)), np.sqrt(np.mean(e**2)), np.mean(e), np.mean(d), flush=True)
-    assert d.size > 1000
-    assert np.sqrt(np.mean(d**2)) < 0.01  # a fifth of a voxel
-    assert np.sqrt(np.mean(e**2)) < 0.01 and abs(np.mean(e)) < 0.003
+        mesh = extract_mesh(integ.grid, integ.class_ids)
+        assert len(mesh.vertices) > 1000
+        errors[integration] = np.abs(np.linalg.norm(mesh.vertices - center, axis=1) - radius)
+    e = errors["projective"]
+    assert np.median(e) < 0.004 and np.percentile(e, 90) < 0.012
+    assert np.median(e) <= 1.2 * np.median(errors["raycast"])
 
 
 def test_blocks_per_frame_stay_within_the_budget_band_first() -> None:

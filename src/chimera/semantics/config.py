@@ -122,6 +122,12 @@ class MappingConfig(Section):
     label_min_view_weight: float = Field(
         0.05, ge=0.0, le=1.0, description="Evidence weight of a frame from the same viewpoint."
     )
+    label_evidence_gain: float = Field(
+        1.0,
+        gt=0.0,
+        description="projective: scale of a view's label evidence on a voxel (the ray caster "
+        "applies each bundle to every voxel its ray crosses, several a view).",
+    )
     label_band_voxels: float = Field(
         3.0, gt=0.0, description="Labels are fused within this of the surface [voxels]."
     )

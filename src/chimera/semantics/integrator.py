@@ -1,9 +1,10 @@
 """TSDF + label integration: projective (default, see ``projective.py``) or bundled raycasting.
 
-Raycasting is Kimera-Semantics' "merged" integrator. Per frame: every valid pixel becomes a world point weighted 1/z^2 (voxblox); points are
-grouped by the voxel they end in, and ONE ray per group is cast towards the weighted mean
-point, carrying the summed weight, the mean intensity and the group's label histogram. Points
-beyond ``max_ray_length`` become clearing rays that only carve free space (one per end voxel).
+Raycasting is Kimera-Semantics' "merged" integrator. Per frame: every valid pixel becomes a
+world point weighted 1/z^2 (voxblox); points are grouped by the voxel they end in, and ONE ray
+per group is cast towards the weighted mean point, carrying the summed weight, the mean
+intensity and the group's label histogram. Points beyond ``max_ray_length`` become clearing
+rays that only carve free space (one per end voxel).
 
 Blocks are allocated only around the truncation band, so memory follows the surface; carving
 updates voxels of blocks that already exist (it erases stale surfaces) but never allocates the
@@ -529,10 +530,12 @@ class TsdfIntegrator:
             rays_thinned=thinned,
         )
 
-
     def _lookup(self, rays: np.ndarray) -> projective.PixelLookup:
         """The ray table's pixel lookup, built once per table (keyed by a sample of it)."""
-        key = (rays.shape, rays[:: max(1, rays.shape[0] // 7), :: max(1, rays.shape[1] // 7)].tobytes())
+        key = (
+            rays.shape,
+            rays[:: max(1, rays.shape[0] // 7), :: max(1, rays.shape[1] // 7)].tobytes(),
+        )
         hit = self._lookups.get(key)
         if hit is None or (hit[0] is not rays and not np.array_equal(hit[0], rays)):
             if len(self._lookups) > 4:
@@ -553,7 +556,10 @@ class TsdfIntegrator:
         Rt = np.ascontiguousarray(R.T)
         tt = -Rt @ t
         # pixel stride: about one voxel at the maximum range (blocks are B voxels wide)
-        stride = int(np.clip(c.voxel_size / (c.max_ray_length * lk.spacing), 1, 8))
+        voxel_px = c.voxel_size / (c.max_ray_length * lk.spacing)
+        stride = int(np.clip(voxel_px, 1, 8))
+        # label bundles: 2 x 2 samples of a voxel at the maximum range at least
+        label_stride = int(np.clip(voxel_px / 2, 1, 4))
         keys = projective.touched_blocks(
             depth, rays, R, t, stride, c.min_ray_length, c.max_ray_length, c.truncation,
             c.voxel_size, c.block_size,
@@ -567,8 +573,8 @@ class TsdfIntegrator:
             touched = np.zeros(g.num_blocks, bool)
             touched[band] = True
             carve = projective.carve_candidates(
-                g.block_coords, g.num_blocks, touched, g.tsdf, rng, lk.table, lk.x0, lk.y0, lk.inv_cell,
-                Rt, tt, c.voxel_size, c.block_size, c.truncation, c.max_ray_length,
+                g.block_coords, g.num_blocks, touched, g.tsdf, rng, lk.table, lk.x0, lk.y0,
+                lk.inv_cell, Rt, tt, c.voxel_size, c.block_size, c.truncation, c.max_ray_length,
             )  # fmt: skip
         else:
             carve = np.zeros(0, np.int64)
@@ -582,13 +588,16 @@ class TsdfIntegrator:
         if lab.shape[0] and self.num_classes and view_weight > 0:
             groups = projective.label_groups(
                 depth, rays, R, t, lab, lab_w, self.class_of_id, self.log_lik, c.voxel_size,
-                c.min_ray_length, c.max_ray_length, _LABEL_STRIDE,
+                c.min_ray_length, c.max_ray_length, label_stride,
             )  # fmt: skip
         else:
             groups = (np.zeros(0, np.int32), np.zeros(0, np.int32), np.zeros(0), np.zeros((0, 0)))
+        group, pure, scale, evidence = groups
+        ev_values, ev_count, ev_index = self.evidence
         n_vox = projective.integrate_blocks(
             slots, g.block_coords, rng, wgt, lk.table, lk.x0, lk.y0, lk.inv_cell, Rt, tt,
-            depth.shape[1], *groups, _LABEL_STRIDE, inten, *self.evidence, view_weight,
+            depth.shape[1], group, pure, scale, evidence, label_stride, inten, ev_values,
+            ev_count, ev_index, view_weight * c.label_evidence_gain,
             c.label_band_voxels * c.voxel_size, self.label_floor,
             g.tsdf, g.weight, g.intensity, g.intensity_weight, g.label_prob, g.label_count,
             c.voxel_size, c.block_size, c.truncation, c.max_ray_length, c.max_weight,
@@ -605,10 +614,6 @@ class TsdfIntegrator:
             blocks_thinned=thinned,
             voxels_updated=int(n_vox),
         )
-
-
-#: Label bundles sample every 2nd pixel: a 5 cm voxel at 5 m still holds 2 x 2 samples.
-_LABEL_STRIDE = 2
 
 
 def _even(n: int, budget: int) -> np.ndarray:

@@ -114,7 +114,7 @@ def touched_blocks(
     out = np.empty(n_est, np.int64)
     m = 0
     inv_b = 1.0 / (voxel_size * block_size)
-    last = EMPTY
+    last = int(EMPTY)
     for v in range(0, h, stride):
         for u in range(0, w, stride):
             z = depth[v, u]
@@ -261,8 +261,8 @@ def pixel_ranges(depth, rays, ray_norm, min_range, max_range, const_weight):
 def integrate_blocks(
     slots, block_coords, rng, wgt, table, x0, y0, inv_cell, Rt, tt,
     width, group, g_pure, g_scale, g_evidence, label_stride, intensity, ev_values, ev_count,
-    ev_index, view_weight, label_band, floor, tsdf, weight, inten, inten_weight, label_prob, label_count,
-    voxel_size, block_size, truncation, max_range, max_weight, const_weight, carve,
+    ev_index, view_weight, label_band, floor, tsdf, weight, inten, inten_weight, label_prob,
+    label_count, voxel_size, block_size, truncation, max_range, max_weight, const_weight, carve,
 ):  # fmt: skip
     """Projective update of every voxel of ``slots`` (world -> camera is ``Rt @ p + tt``);
     ``rng`` / ``wgt`` from :func:`pixel_ranges`, the label bundles from :func:`label_groups`.
