@@ -122,8 +122,9 @@ class MappingConfig(Section):
     label_min_view_weight: float = Field(
         0.05, ge=0.0, le=1.0, description="Evidence weight of a frame from the same viewpoint."
     )
+    # 2: label ECE 0.037 (1: 0.073; ray caster 0.035) at the same mIoU, difficult room seed 9112
     label_evidence_gain: float = Field(
-        1.0,
+        2.0,
         gt=0.0,
         description="projective: scale of a view's label evidence on a voxel (the ray caster "
         "applies each bundle to every voxel its ray crosses, several a view).",

@@ -241,13 +241,21 @@ class MeshExtractor:
         else:
             self._waiting = {}
         self.deferred = len(self._waiting)
+        meshed: list[tuple[int, np.ndarray, np.ndarray]] = []
         for slot in dirty.tolist():
             out = _mesh_block(grid, slot, self.min_weight)
             if out is None:
                 self._blocks.pop(slot, None)
-                continue
-            v, f = out
-            self._blocks[slot] = (v, f, *_vertex_attributes(grid, v, class_ids, self.min_weight))
+            else:
+                meshed.append((slot, *out))
+        if meshed:  # attributes of all re-meshed blocks in one vectorized pass
+            attrs = _vertex_attributes(
+                grid, np.concatenate([m[1] for m in meshed]), class_ids, self.min_weight
+            )
+            ends = np.cumsum([len(m[1]) for m in meshed])
+            starts = ends - np.array([len(m[1]) for m in meshed])
+            for (slot, v, f), lo, hi in zip(meshed, starts, ends, strict=True):
+                self._blocks[slot] = (v, f, *(a[lo:hi] for a in attrs))
         self._fingerprint = fp
         self.remeshed = len(dirty)
         if not self._blocks:
