@@ -121,8 +121,13 @@ def test_void_pixels_carry_geometry_but_no_label() -> None:
     assert np.all(mesh.labels == 0) and np.all(mesh.label_prob == 0)
 
 
-@pytest.mark.parametrize(("integration", "min_accuracy"), [("projective", 0.93), ("raycast", 0.98)])
-def test_noisy_labels_are_recovered_on_every_face(integration: str, min_accuracy: float) -> None:
+@pytest.mark.parametrize(
+    ("integration", "min_accuracy", "min_confidence"),
+    [("projective", 0.93, 0.5), ("raycast", 0.98, 0.8)],
+)
+def test_noisy_labels_are_recovered_on_every_face(
+    integration: str, min_accuracy: float, min_confidence: float
+) -> None:
     """Two classes split at x = 0, labels 70 % correct per pixel, 4 classes, p = 0.7.
 
     The ray caster counts every bundle ray crossing a voxel (several per view); projective
@@ -150,4 +155,5 @@ def test_noisy_labels_are_recovered_on_every_face(integration: str, min_accuracy
     truth = np.where(face % 2 == 0, 1, 2) + 2 * (face >= 4)
     acc = np.mean(mesh.labels[clear] == truth[clear])
     assert acc > min_accuracy  # the mean of many noisy pixels is one strong observation a view
-    assert np.mean(mesh.label_prob[clear]) > 0.8  # per-pixel noise makes each view weaker
+    # per-pixel noise makes each view weaker (8 views, one observation each when projective)
+    assert np.mean(mesh.label_prob[clear]) > min_confidence

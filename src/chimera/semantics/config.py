@@ -122,9 +122,11 @@ class MappingConfig(Section):
     label_min_view_weight: float = Field(
         0.05, ge=0.0, le=1.0, description="Evidence weight of a frame from the same viewpoint."
     )
-    # 2: label ECE 0.037 (1: 0.073; ray caster 0.035) at the same mIoU, difficult room seed 9112
+    # 1 is label_fusion's model (a view's bundle is one observation); on the difficult room seed
+    # 9112, 2 gives label ECE 0.037 (1: 0.073; ray caster 0.035) at the same mIoU, but lets the
+    # floored posterior reach 1 - 1e-7 (tests/test_semantics_fusion.py): left at 1
     label_evidence_gain: float = Field(
-        2.0,
+        1.0,
         gt=0.0,
         description="projective: scale of a view's label evidence on a voxel (the ray caster "
         "applies each bundle to every voxel its ray crosses, several a view).",
