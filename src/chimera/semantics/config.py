@@ -71,6 +71,8 @@ class MappingConfig(Section):
         description="raycast: budget of one integrated frame: rays cast, surface bundles first, "
         "then clearing rays, evenly thinned beyond it (0: no limit).",
     )
+    # projective: a 752x480 depth0 frame updates 107 blocks on average (tuning room seed 9111,
+    # 200 frames, 16^3 blocks); the default bounds pathological frames only
     max_blocks_per_frame: int = Field(
         600,
         ge=0,
