@@ -199,6 +199,7 @@ class MeshExtractor:
         self._blocks: dict[int, tuple[np.ndarray, ...]] = {}
         self._waiting: dict[int, int] = {}  # changed block slot -> call it was first deferred at
         self._calls = 0
+        self._mesh: Mesh | None = None  # the last result, returned again while nothing changed
         self.remeshed = 0  # blocks meshed by the last call
         self.deferred = 0  # changed blocks the last call left for the next
 
@@ -258,6 +259,8 @@ class MeshExtractor:
                 self._blocks[slot] = (v, f, *(a[lo:hi] for a in attrs))
         self._fingerprint = fp
         self.remeshed = len(dirty)
+        if self._mesh is not None and len(dirty) == 0:
+            return self._mesh
         if not self._blocks:
             empty = np.zeros(0, np.float32)
             return Mesh(
@@ -271,4 +274,7 @@ class MeshExtractor:
         intensity, labels, label_prob = (
             np.concatenate([p[i] for p in parts])[idx] for i in (2, 3, 4)
         )
-        return Mesh((verts[idx] + 0.5) * grid.voxel_size, faces, intensity, labels, label_prob)
+        self._mesh = Mesh(
+            (verts[idx] + 0.5) * grid.voxel_size, faces, intensity, labels, label_prob
+        )
+        return self._mesh
