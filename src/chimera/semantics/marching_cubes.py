@@ -102,29 +102,37 @@ def _mesh_block(
     return verts + bc * grid.block_size, faces
 
 
-def _weld(verts: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _weld(verts: np.ndarray, faces: np.ndarray, block_size: int) -> tuple[np.ndarray, np.ndarray]:
     """Merge vertices at the same position (to 1/1024 voxel), drop degenerate and unused ones.
 
+    Marching cubes already shares vertices inside a block, so only vertices on a block's face
+    plane (or at a voxel corner, where edges meet) can coincide: just those are sorted.
     Returns the index of each kept vertex in ``verts`` and the re-indexed faces.
     """
     q = np.round(verts * 1024.0).astype(np.int64)
-    lo = q.min(axis=0) if len(q) else np.zeros(3, np.int64)
-    span = q.max(axis=0) - lo if len(q) else np.zeros(3, np.int64)
-    if np.all(span < 1 << 21):  # one int64 key per vertex: a 1-D unique is ~10x faster
-        r = q - lo
-        key = (r[:, 0] << 42) | (r[:, 1] << 21) | r[:, 2]
-        _, first, inverse = np.unique(key, return_index=True, return_inverse=True)
-    else:
-        _, first, inverse = np.unique(q, axis=0, return_index=True, return_inverse=True)
-    faces = inverse.reshape(-1)[faces]
+    cand = ((q % (1024 * block_size)) == 0).any(axis=1) | ((q % 1024) == 0).all(axis=1)
+    ci = np.flatnonzero(cand)
+    qc = q[ci]
+    inverse = np.arange(len(verts))
+    if len(ci):
+        lo = qc.min(axis=0)
+        span = qc.max(axis=0) - lo
+        if np.all(span < 1 << 21):  # one int64 key per vertex: a 1-D unique is ~10x faster
+            r = qc - lo
+            key = (r[:, 0] << 42) | (r[:, 1] << 21) | r[:, 2]
+            _, first, inv = np.unique(key, return_index=True, return_inverse=True)
+        else:
+            _, first, inv = np.unique(qc, axis=0, return_index=True, return_inverse=True)
+        inverse[ci] = ci[first][inv.reshape(-1)]  # every candidate -> its first copy
+    faces = inverse[faces]
     keep = (
         (faces[:, 0] != faces[:, 1]) & (faces[:, 1] != faces[:, 2]) & (faces[:, 0] != faces[:, 2])
     )
     faces = faces[keep]
-    used = np.zeros(len(first), bool)
+    used = np.zeros(len(verts), bool)
     used[faces.ravel()] = True
     remap = np.cumsum(used) - 1
-    return first[used], remap[faces]
+    return np.flatnonzero(used), remap[faces]
 
 
 def _vertex_attributes(
@@ -191,6 +199,7 @@ class MeshExtractor:
         self._blocks: dict[int, tuple[np.ndarray, ...]] = {}
         self._waiting: dict[int, int] = {}  # changed block slot -> call it was first deferred at
         self._calls = 0
+        self._mesh: Mesh | None = None  # the last result, returned again while nothing changed
         self.remeshed = 0  # blocks meshed by the last call
         self.deferred = 0  # changed blocks the last call left for the next
 
@@ -233,15 +242,25 @@ class MeshExtractor:
         else:
             self._waiting = {}
         self.deferred = len(self._waiting)
+        meshed: list[tuple[int, np.ndarray, np.ndarray]] = []
         for slot in dirty.tolist():
             out = _mesh_block(grid, slot, self.min_weight)
             if out is None:
                 self._blocks.pop(slot, None)
-                continue
-            v, f = out
-            self._blocks[slot] = (v, f, *_vertex_attributes(grid, v, class_ids, self.min_weight))
+            else:
+                meshed.append((slot, *out))
+        if meshed:  # attributes of all re-meshed blocks in one vectorized pass
+            attrs = _vertex_attributes(
+                grid, np.concatenate([m[1] for m in meshed]), class_ids, self.min_weight
+            )
+            ends = np.cumsum([len(m[1]) for m in meshed])
+            starts = ends - np.array([len(m[1]) for m in meshed])
+            for (slot, v, f), lo, hi in zip(meshed, starts, ends, strict=True):
+                self._blocks[slot] = (v, f, *(a[lo:hi] for a in attrs))
         self._fingerprint = fp
         self.remeshed = len(dirty)
+        if self._mesh is not None and len(dirty) == 0:
+            return self._mesh
         if not self._blocks:
             empty = np.zeros(0, np.float32)
             return Mesh(
@@ -251,8 +270,11 @@ class MeshExtractor:
         sizes = np.cumsum([0] + [len(p[0]) for p in parts])
         verts = np.concatenate([p[0] for p in parts])
         faces = np.concatenate([p[1] + o for p, o in zip(parts, sizes[:-1], strict=True)])
-        idx, faces = _weld(verts, faces.astype(np.int64))
+        idx, faces = _weld(verts, faces.astype(np.int64), grid.block_size)
         intensity, labels, label_prob = (
             np.concatenate([p[i] for p in parts])[idx] for i in (2, 3, 4)
         )
-        return Mesh((verts[idx] + 0.5) * grid.voxel_size, faces, intensity, labels, label_prob)
+        self._mesh = Mesh(
+            (verts[idx] + 0.5) * grid.voxel_size, faces, intensity, labels, label_prob
+        )
+        return self._mesh
