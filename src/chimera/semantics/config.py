@@ -81,7 +81,7 @@ class MappingConfig(Section):
     )
     stereo_edge_radius_px: int = Field(3, ge=1, le=10, description="Edge filter radius [px].")
     stereo_max_depth: float = Field(
-        4.0, gt=0.0, description="Stereo depths beyond this are dropped [m]."
+        5.0, gt=0.0, description="Stereo depths beyond this are dropped [m] (= max_ray_length)."
     )
 
     # --- label fusion (confusion-aware, non-saturating) and stereo filtering -----------------
@@ -125,6 +125,27 @@ class MappingConfig(Section):
     )
     stereo_min_texture: float = Field(
         1.0, ge=0.0, description="Drop pixels whose mean |d/dx| in the block is below this."
+    )
+    stereo_pad_left: bool = Field(
+        True, description="Pad the pair so SGBM also matches the left numDisparities columns."
+    )
+    stereo_lr_second_pass: bool = Field(
+        False,
+        description="Left-right check against a second SGBM run on the mirrored pair (twice "
+        "the cost) as well as SGBM's own check on its cost volume (disp12MaxDiff).",
+    )
+    stereo_edge_mode: Literal["span", "spread"] = Field(
+        "span",
+        description="Depth-edge filter: the disparity span of the valid pixels in the radius "
+        "(span), or of all of them with holes as 0 (spread: also drops every hole's rim).",
+    )
+    stereo_hole_margin_px: int = Field(
+        2, ge=0, le=10, description="Drop pixels this close to an unmatched one [px]."
+    )
+    stereo_scale: Literal[1.0, 0.5] = Field(
+        1.0,
+        description="Match at this image scale (0.5: a quarter of the pixels and half the "
+        "disparities, about 8x cheaper, coarser depth); the depth is on the full grid.",
     )
     stereo_denoise_sigma: float | None = Field(
         None, ge=0.0, description="Gaussian pre-smoothing of both images [px] (null: by noise)."

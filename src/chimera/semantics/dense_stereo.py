@@ -57,11 +57,14 @@ class RawDepth:
 class StereoDepth:
     """cv2.StereoSGBM on the rectified pair; depth lives on the rectified cam0 grid.
 
-    Low-confidence disparities are removed by SGBM's uniqueness test, its left-right check
-    (``disp12MaxDiff``) and speckle filter, an edge filter (pixels whose neighbourhood spans a
-    disparity jump: depth discontinuities smear and the rims of unmatched regions are wrong),
-    plus a minimum disparity and a maximum depth. Labels
-    are carried to the rectified grid with nearest-neighbour remapping.
+    Low-confidence disparities are removed by SGBM's uniqueness test, its left-right check on
+    its own cost volume (``disp12MaxDiff``; a second, mirrored SGBM run is optional: it doubles
+    the cost and removed almost nothing more on the tuning rooms) and speckle filter, a texture
+    test, a thin margin around unmatched regions, an edge filter (pixels whose valid
+    neighbourhood spans a disparity jump: depth discontinuities smear), plus a minimum disparity
+    and a maximum depth. The pair is padded on the left so SGBM also matches the first
+    ``numDisparities`` columns, which it otherwise leaves empty. Labels are carried to the
+    rectified grid with nearest-neighbour remapping.
     """
 
     def __init__(self, cam0: CameraCalibration, cam1: CameraCalibration, config: MappingConfig):
@@ -101,9 +104,13 @@ class StereoDepth:
         self._sgbm = cv2.StereoSGBM.create(
             minDisparity=0, numDisparities=num_disp, blockSize=b,
             P1=8 * b * b, P2=32 * b * b, disp12MaxDiff=max(1, round(lr)) if lr > 0 else -1,
-            uniquenessRatio=10, speckleWindowSize=100, speckleRange=2, mode=mode,
+            uniquenessRatio=config.stereo_uniqueness, speckleWindowSize=100, speckleRange=2,
+            mode=mode,
         )  # fmt: skip
-        self._lr_check = lr
+        self._scale = config.stereo_scale
+        # SGBM leaves its first numDisparities columns unmatched: pad them on the left
+        self._pad = num_disp if config.stereo_pad_left else 0
+        self._lr_check = lr if config.stereo_lr_second_pass else 0.0
         self._block = b
         self._match_exposure = config.stereo_match_exposure
         self._min_texture = config.stereo_min_texture
@@ -112,12 +119,28 @@ class StereoDepth:
         self._max_depth = config.stereo_max_depth
         self._edge_jump = config.stereo_edge_jump_px
         self._edge_radius = config.stereo_edge_radius_px
-        self._sgbm.setUniquenessRatio(config.stereo_uniqueness)
+        self._edge_mode = config.stereo_edge_mode
+        self._hole_margin = config.stereo_hole_margin_px
+
+    def _disparity(self, l_in: np.ndarray, r_in: np.ndarray) -> np.ndarray:
+        """SGBM disparity [px] of every left pixel (negative: no match)."""
+        p = self._pad
+        h, w = l_in.shape
+        if self._scale != 1.0:
+            size = (round(w * self._scale), round(h * self._scale))
+            l_in = cv2.resize(l_in, size, interpolation=cv2.INTER_AREA)
+            r_in = cv2.resize(r_in, size, interpolation=cv2.INTER_AREA)
+        if p:
+            l_in = cv2.copyMakeBorder(l_in, 0, 0, p, 0, cv2.BORDER_REPLICATE)
+            r_in = cv2.copyMakeBorder(r_in, 0, 0, p, 0, cv2.BORDER_REPLICATE)
+        d = self._sgbm.compute(l_in, r_in)[:, p:].astype(np.float32) / 16.0
+        if self._scale != 1.0:
+            d = cv2.resize(d, (w, h), interpolation=cv2.INTER_NEAREST) / self._scale
+        return d
 
     def _right_disparity(self, l_in: np.ndarray, r_in: np.ndarray) -> np.ndarray:
         """Disparity of every right-image pixel: the same matcher on the mirrored pair."""
-        d = self._sgbm.compute(cv2.flip(r_in, 1), cv2.flip(l_in, 1))
-        return cv2.flip(d, 1).astype(np.float32) / 16.0
+        return cv2.flip(self._disparity(cv2.flip(r_in, 1), cv2.flip(l_in, 1)), 1)
 
     def __call__(
         self, left: np.ndarray, right: np.ndarray, labels: np.ndarray | None
@@ -131,18 +154,20 @@ class StereoDepth:
         if sigma > 0:
             l_in = cv2.GaussianBlur(l_in, (0, 0), sigma)
             r_in = cv2.GaussianBlur(r_in, (0, 0), sigma)
-        disp = self._sgbm.compute(l_in, r_in).astype(np.float32) / 16.0
+        disp = self._disparity(l_in, r_in)
         disp[disp < 0] = 0.0
         ok = (disp >= self._min_disp) & self._inside
         if self._lr_check > 0:
             ok &= left_right_consistent(disp, self._right_disparity(l_in, r_in), self._lr_check)
         if self._min_texture > 0:
             ok &= texture_strength(l_in, self._block) >= self._min_texture
+        if self._hole_margin > 0:
+            # the rims of unmatched regions are SGBM's least reliable matches
+            k = np.ones((2 * self._hole_margin + 1,) * 2, np.uint8)
+            ok &= cv2.erode((disp > 0).astype(np.uint8), k).astype(bool)
         if self._edge_jump > 0:
-            # depth edges and the rims of unmatched regions: where the disparity jumps nearby
-            k = np.ones((2 * self._edge_radius + 1,) * 2, np.uint8)
-            spread = cv2.dilate(disp, k) - cv2.erode(disp, k)
-            ok &= spread <= self._edge_jump
+            holes = self._edge_mode == "spread"
+            ok &= ~near_disparity_jump(disp, ok, self._edge_jump, self._edge_radius, holes)
         depth = np.zeros(disp.shape, np.float32)
         depth[ok] = self.focal_baseline / disp[ok]
         depth[depth > self._max_depth] = 0.0
@@ -152,14 +177,32 @@ class StereoDepth:
         return DepthFrame(depth, self.rays, lab, l_rect)
 
 
+def near_disparity_jump(
+    disp: np.ndarray, valid: np.ndarray, jump: float, radius: int, holes: bool = False
+) -> np.ndarray:
+    """Pixels whose ``radius`` neighbourhood spans more than ``jump`` [px] of disparity.
+
+    At a depth discontinuity SGBM's window spreads the near disparity onto the far surface over
+    a few pixels (and the far surface's label with it). Only *valid* neighbours count, so the
+    rims of holes stay (dropping them cost a tenth of the surface); with ``holes`` an unmatched
+    neighbour counts as disparity 0, the stricter older filter."""
+    k = np.ones((2 * radius + 1,) * 2, np.uint8)
+    if holes:
+        return (cv2.dilate(disp, k) - cv2.erode(disp, k)) > jump
+    hi = cv2.dilate(np.where(valid, disp, 0.0).astype(np.float32), k)
+    lo = cv2.erode(np.where(valid, disp, np.float32(1e6)).astype(np.float32), k)
+    return valid & (hi - lo > jump)
+
+
 def match_exposure(img: np.ndarray, ref: np.ndarray, mask: np.ndarray) -> np.ndarray:
     """``img`` with gain and offset set so its 2nd-98th percentile span matches ``ref``'s.
 
     Two cameras with their own auto-exposure see the same scene at different gains; SGBM's
     derivative prefilter removes an offset but not a gain, and a gain mismatch turns into
     wrong matches. Percentiles (not min / max) ignore saturated and dead pixels."""
-    a = np.percentile(img[mask], [2.0, 98.0])
-    b = np.percentile(ref[mask], [2.0, 98.0])
+    m = mask[::2, ::2]  # every 4th pixel: the percentiles of 90 k samples are as good
+    a = np.percentile(img[::2, ::2][m], [2.0, 98.0])
+    b = np.percentile(ref[::2, ::2][m], [2.0, 98.0])
     if a[1] - a[0] < 1.0:
         return img
     gain = (b[1] - b[0]) / (a[1] - a[0])
@@ -173,7 +216,7 @@ def auto_denoise_sigma(img: np.ndarray) -> float:
     Noise is estimated from the median absolute Laplacian (Immerkaer's estimator is the same
     idea): texture raises it a little, sensor noise a lot."""
     lap = cv2.Laplacian(img, cv2.CV_32F, ksize=1)
-    sigma_n = float(np.median(np.abs(lap))) * 1.4826 / np.sqrt(20.0)
+    sigma_n = float(np.median(np.abs(lap[::2, ::2]))) * 1.4826 / np.sqrt(20.0)
     if sigma_n < 1.5:
         return 0.0
     return float(min(1.2, 0.4 * sigma_n))
