@@ -8,6 +8,7 @@ import numpy as np
 from chimera.core.geometry import so3_exp
 from chimera.io.sensor_yaml import CameraCalibration
 from chimera.semantics import MappingConfig, StereoDepth, undistorted_rays
+from chimera.semantics.dense_stereo import near_disparity_jump
 
 W, H = 320, 240
 INTR = np.array([220.0, 220.0, 159.5, 119.5])
@@ -90,13 +91,17 @@ def test_exposure_mismatched_blurred_noisy_pair_still_gives_the_plane() -> None:
     assert np.mean(np.abs(err) < px) > 0.97
 
 
-def test_left_right_check_and_filters_remove_occluded_disparities() -> None:
-    """A near strip (1 m) in front of a far wall (3 m): the wall beside the strip's left edge is
-    seen by cam0 only; a disparity there is a guess that the LR check must drop."""
+STRIP_BASELINE = 0.11
+
+
+def _strip_pair() -> tuple[
+    np.ndarray, np.ndarray, np.ndarray, CameraCalibration, CameraCalibration
+]:
+    """A textured strip (|x| < 0.15 m at 1 m) in front of a textured wall at 3 m: left, right,
+    true cam0 depth, cam0, cam1 (rectified, baseline 0.11 m)."""
     rng = np.random.default_rng(5)
     tex_far = cv2.GaussianBlur(rng.integers(0, 256, (900, 1400)).astype(np.uint8), (0, 0), 2.0)
     tex_near = cv2.GaussianBlur(rng.integers(0, 256, (400, 400)).astype(np.uint8), (0, 0), 2.0)
-    b = 0.11
     fx, _, cx, cy = INTR
 
     def render(ox: float) -> tuple[np.ndarray, np.ndarray]:
@@ -110,10 +115,18 @@ def test_left_right_check_and_filters_remove_occluded_disparities() -> None:
         return np.where(near, nr, far).astype(np.uint8), np.where(near, 1.0, 3.0)
 
     left, z_true = render(0.0)
-    right, _ = render(b)
+    right, _ = render(STRIP_BASELINE)
     T1 = np.eye(4)
-    T1[:3, 3] = [b, 0.0, 0.0]
-    cam0, cam1 = _camera(np.eye(4)), _camera(T1)
+    T1[:3, 3] = [STRIP_BASELINE, 0.0, 0.0]
+    return left, right, z_true, _camera(np.eye(4)), _camera(T1)
+
+
+def test_left_right_check_and_filters_remove_occluded_disparities() -> None:
+    """A near strip (1 m) in front of a far wall (3 m): the wall beside the strip's left edge is
+    seen by cam0 only; a disparity there is a guess that the LR check must drop."""
+    left, right, z_true, cam0, cam1 = _strip_pair()
+    b = STRIP_BASELINE
+    fx, _, cx, cy = INTR
     # occluded in cam1: far-wall pixels whose 3-m point is hidden by the strip from cam1
     u = np.arange(W)
     x_far = 3.0 * (u - cx) / fx
@@ -129,12 +142,106 @@ def test_left_right_check_and_filters_remove_occluded_disparities() -> None:
         return float(bad.sum() / d.size), int((df.depth > 0).sum())
 
     unfiltered = MappingConfig(
-        stereo_lr_check_px=0.0, stereo_edge_jump_px=0.0, stereo_uniqueness=0, stereo_min_texture=0
+        stereo_lr_check_px=0.0,
+        stereo_edge_jump_px=0.0,
+        stereo_uniqueness=0,
+        stereo_min_texture=0,
+        stereo_hole_margin_px=0,
     )
     bad_off, n_off = bad_in_occlusion(unfiltered)
-    bad_lr, n_lr = bad_in_occlusion(unfiltered.model_copy(update={"stereo_lr_check_px": 1.0}))
     assert bad_off > 0.1  # without the check, the occluded band takes the strip's depth
+    # the left-right check against a second, mirrored SGBM run
+    lr = {"stereo_lr_check_px": 1.0, "stereo_lr_second_pass": True}
+    bad_lr, n_lr = bad_in_occlusion(unfiltered.model_copy(update=lr))
     assert bad_lr < 0.5 * bad_off
     assert n_lr > 0.7 * n_off  # and it removes little else
+    # one SGBM run: its uniqueness test, hole margin and edge filter clear the band
     bad_all, _ = bad_in_occlusion(MappingConfig())
     assert bad_all < 0.02  # the default filters together
+
+
+def test_depth_edge_filter_keeps_the_foreground_label_off_the_background() -> None:
+    """The strip's label (2) painted at wall depth, or the wall's (1) at strip depth, is label
+    bleeding: SGBM's window drags the strip's disparity a few pixels onto the wall. The edge
+    filter must keep it to a trace while keeping most of the image."""
+    left, right, z_true, cam0, cam1 = _strip_pair()
+    labels = np.where(z_true < 2.0, 2, 1).astype(np.uint8)
+
+    def bleeding(cfg: MappingConfig) -> tuple[int, float]:
+        df = StereoDepth(cam0, cam1, cfg)(left, right, labels)
+        valid = df.depth > 0
+        at_wall_depth = df.depth > 2.0
+        wrong = valid & (at_wall_depth != (df.labels == 1))
+        return int(wrong.sum()), float(valid.mean())
+
+    wrong_off, _ = bleeding(MappingConfig(stereo_edge_jump_px=0.0, stereo_hole_margin_px=0))
+    wrong_span, _ = bleeding(MappingConfig(stereo_edge_mode="span"))
+    wrong_fill, kept = bleeding(MappingConfig())
+    assert wrong_off > 500  # two fattened rims, a few pixels wide, 240 rows
+    # the smear into the half-occluded gap left of the strip borders a hole, not a step
+    assert wrong_span > 0.1 * wrong_off
+    assert wrong_fill < 0.08 * wrong_off
+    assert kept > 0.75
+
+
+def test_edge_filter_drops_steps_not_slopes_or_hole_rims() -> None:
+    """A floor-like slope (0.07 px of disparity per row) with a 5 px step and a hole: ``span``
+    marks the step's neighbourhood only; ``spread`` (holes as 0) also marks the hole's rim."""
+    h, w = 80, 100
+    disp = np.tile((20.0 + 0.07 * np.arange(h, dtype=np.float32))[:, None], (1, w))
+    disp[:, 60:] += 5.0  # depth edge at column 60
+    valid = np.ones((h, w), bool)
+    valid[30:40, 10:20] = False  # unmatched region
+    disp[~valid] = 0.0
+    span = near_disparity_jump(disp, valid, jump=0.5, radius=3)
+    cols = np.flatnonzero(span.any(axis=0))
+    assert cols.min() == 57 and cols.max() == 62  # 3 px either side of the step
+    assert span[:, 57:63].all()
+    spread = near_disparity_jump(disp, valid, jump=0.5, radius=3, holes=True)
+    assert spread[27:43, 7:23][valid[27:43, 7:23]].all()  # the hole's 3 px rim
+    assert not span[:, :50].any()  # the slope and the hole's rim stay
+    # a half-occluded gap (cols 40-49) between background (10 px) and foreground (20 px):
+    # only ``fill`` sees the step hidden by the gap, on the foreground side
+    gap = np.where(np.arange(w) < 45, 10.0, 20.0).astype(np.float32)[None].repeat(h, 0)
+    gap_valid = np.ones((h, w), bool)
+    gap_valid[:, 40:50] = False
+    gap[~gap_valid] = 0.0
+    assert not near_disparity_jump(gap, gap_valid, jump=0.5, radius=3).any()
+    fill = near_disparity_jump(gap, gap_valid, jump=0.5, radius=3, fill=True)
+    assert np.array_equal(np.flatnonzero(fill.any(axis=0)), [50, 51, 52])
+    assert fill[:, 50:53].all()
+
+
+def test_padding_matches_the_columns_sgbm_leaves_empty() -> None:
+    rng = np.random.default_rng(0)
+    texture = cv2.GaussianBlur(rng.integers(0, 256, (600, 800)).astype(np.uint8), (0, 0), 3.0)
+    T1 = np.eye(4)
+    T1[:3, 3] = [0.11, 0.0, 0.0]
+    cam0, cam1 = _camera(np.eye(4)), _camera(T1)
+    left, right = _render_plane(cam0, texture), _render_plane(cam1, texture)
+    d_plane = 220.0 * 0.11 / PLANE_Z  # 12.1 px: columns u >= 13 have their match in the image
+    n = MappingConfig().stereo_num_disparities
+    unpadded = StereoDepth(cam0, cam1, MappingConfig(stereo_pad_left=False))(left, right, None)
+    padded = StereoDepth(cam0, cam1, MappingConfig())(left, right, None)
+    assert not (unpadded.depth[:, :n] > 0).any()
+    strip = padded.depth[10:-10, int(d_plane) + 4 : n]
+    assert (strip > 0).mean() > 0.9
+    px = PLANE_Z**2 / (220.0 * 0.11)
+    assert np.median(np.abs(strip[strip > 0] - PLANE_Z)) < 0.5 * px
+
+
+def test_half_scale_matching_gives_the_plane_on_the_full_grid() -> None:
+    rng = np.random.default_rng(1)
+    texture = cv2.GaussianBlur(rng.integers(0, 256, (600, 800)).astype(np.uint8), (0, 0), 3.0)
+    T1 = np.eye(4)
+    T1[:3, 3] = [0.11, 0.0, 0.0]
+    cam0, cam1 = _camera(np.eye(4)), _camera(T1)
+    cfg = MappingConfig(stereo_scale=0.5, stereo_num_disparities=32)
+    df = StereoDepth(cam0, cam1, cfg)(
+        _render_plane(cam0, texture), _render_plane(cam1, texture), None
+    )
+    assert df.depth.shape == (H, W)
+    valid = df.depth > 0
+    assert valid.mean() > 0.6
+    px = PLANE_Z**2 / (220.0 * 0.11)  # one full-scale pixel of disparity in depth
+    assert np.median(np.abs(df.depth[valid] - PLANE_Z)) < px  # half a half-scale pixel

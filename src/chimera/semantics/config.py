@@ -134,13 +134,15 @@ class MappingConfig(Section):
         description="Left-right check against a second SGBM run on the mirrored pair (twice "
         "the cost) as well as SGBM's own check on its cost volume (disp12MaxDiff).",
     )
-    stereo_edge_mode: Literal["span", "spread"] = Field(
-        "span",
-        description="Depth-edge filter: the disparity span of the valid pixels in the radius "
-        "(span), or of all of them with holes as 0 (spread: also drops every hole's rim).",
+    stereo_edge_mode: Literal["fill", "span", "spread"] = Field(
+        "fill",
+        description="Depth-edge filter: the disparity span in the radius of the valid pixels "
+        "with each row's gaps filled by the smaller disparity at their ends (fill: also finds "
+        "the fattened foreground beside a half-occluded gap), of the valid pixels only (span), "
+        "or of all of them with holes as 0 (spread: also drops every hole's rim).",
     )
     stereo_hole_margin_px: int = Field(
-        2, ge=0, le=10, description="Drop pixels this close to an unmatched one [px]."
+        1, ge=0, le=10, description="Drop pixels this close to an unmatched one [px]."
     )
     stereo_scale: Literal[1.0, 0.5] = Field(
         1.0,

@@ -166,8 +166,10 @@ class StereoDepth:
             k = np.ones((2 * self._hole_margin + 1,) * 2, np.uint8)
             ok &= cv2.erode((disp > 0).astype(np.uint8), k).astype(bool)
         if self._edge_jump > 0:
-            holes = self._edge_mode == "spread"
-            ok &= ~near_disparity_jump(disp, ok, self._edge_jump, self._edge_radius, holes)
+            mode = self._edge_mode
+            ok &= ~near_disparity_jump(
+                disp, ok, self._edge_jump, self._edge_radius, mode == "spread", mode == "fill"
+            )
         depth = np.zeros(disp.shape, np.float32)
         depth[ok] = self.focal_baseline / disp[ok]
         depth[depth > self._max_depth] = 0.0
@@ -178,17 +180,36 @@ class StereoDepth:
 
 
 def near_disparity_jump(
-    disp: np.ndarray, valid: np.ndarray, jump: float, radius: int, holes: bool = False
+    disp: np.ndarray,
+    valid: np.ndarray,
+    jump: float,
+    radius: int,
+    holes: bool = False,
+    fill: bool = False,
 ) -> np.ndarray:
     """Pixels whose ``radius`` neighbourhood spans more than ``jump`` [px] of disparity.
 
     At a depth discontinuity SGBM's window spreads the near disparity onto the far surface over
     a few pixels (and the far surface's label with it). Only *valid* neighbours count, so the
-    rims of holes stay (dropping them cost a tenth of the surface); with ``holes`` an unmatched
-    neighbour counts as disparity 0, the stricter older filter."""
+    rims of holes stay (dropping them cost a tenth of the surface); with ``fill`` each row's gaps
+    count as the smaller disparity at their two ends (a half-occluded gap beside a foreground
+    edge is background, and the foreground smeared into it is the worst label bleeding); with
+    ``holes`` an unmatched neighbour counts as disparity 0, the stricter older filter."""
     k = np.ones((2 * radius + 1,) * 2, np.uint8)
     if holes:
         return (cv2.dilate(disp, k) - cv2.erode(disp, k)) > jump
+    if fill:
+        # a half-occluded gap is background: fill it along the row with the smaller disparity
+        # of its two ends, so the fattened foreground beside it sees the step it hides
+        w = disp.shape[1]
+        cols = np.broadcast_to(np.arange(w), disp.shape)
+        left = np.maximum.accumulate(np.where(valid, cols, 0), axis=1)
+        right = np.minimum.accumulate(np.where(valid, cols, w - 1)[:, ::-1], axis=1)[:, ::-1]
+        ends = np.minimum(
+            np.take_along_axis(disp, left, axis=1), np.take_along_axis(disp, right, axis=1)
+        )
+        d = np.where(valid, disp, ends).astype(np.float32)
+        return valid & ((cv2.dilate(d, k) - cv2.erode(d, k)) > jump)
     hi = cv2.dilate(np.where(valid, disp, 0.0).astype(np.float32), k)
     lo = cv2.erode(np.where(valid, disp, np.float32(1e6)).astype(np.float32), k)
     return valid & (hi - lo > jump)
