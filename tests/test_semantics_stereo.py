@@ -126,7 +126,7 @@ def test_left_right_check_and_filters_remove_occluded_disparities() -> None:
     seen by cam0 only; a disparity there is a guess that the LR check must drop."""
     left, right, z_true, cam0, cam1 = _strip_pair()
     b = STRIP_BASELINE
-    fx, _, cx, cy = INTR
+    fx, _, cx, _ = INTR
     # occluded in cam1: far-wall pixels whose 3-m point is hidden by the strip from cam1
     u = np.arange(W)
     x_far = 3.0 * (u - cx) / fx

@@ -144,10 +144,12 @@ class MappingConfig(Section):
     stereo_hole_margin_px: int = Field(
         1, ge=0, le=10, description="Drop pixels this close to an unmatched one [px]."
     )
-    stereo_scale: Literal[1.0, 0.5] = Field(
+    stereo_scale: float = Field(
         1.0,
-        description="Match at this image scale (0.5: a quarter of the pixels and half the "
-        "disparities, about 8x cheaper, coarser depth); the depth is on the full grid.",
+        ge=0.25,
+        le=1.0,
+        description="Match at this image scale (0.5: a quarter of the pixels, about 3x cheaper "
+        "with half the disparities, coarser depth); the depth is on the full grid.",
     )
     stereo_denoise_sigma: float | None = Field(
         None, ge=0.0, description="Gaussian pre-smoothing of both images [px] (null: by noise)."
