@@ -133,9 +133,10 @@ class StereoDepth:
         if p:
             l_in = cv2.copyMakeBorder(l_in, 0, 0, p, 0, cv2.BORDER_REPLICATE)
             r_in = cv2.copyMakeBorder(r_in, 0, 0, p, 0, cv2.BORDER_REPLICATE)
-        d = self._sgbm.compute(l_in, r_in)[:, p:].astype(np.float32) / 16.0
+        d = self._sgbm.compute(l_in, r_in)[:, p:].astype(np.float32) / np.float32(16.0)
         if self._scale != 1.0:
-            d = cv2.resize(d, (w, h), interpolation=cv2.INTER_NEAREST) / self._scale
+            full = cv2.resize(d, (w, h), interpolation=cv2.INTER_NEAREST)
+            return np.asarray(full, np.float32) * np.float32(1.0 / self._scale)
         return d
 
     def _right_disparity(self, l_in: np.ndarray, r_in: np.ndarray) -> np.ndarray:
