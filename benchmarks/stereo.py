@@ -1,0 +1,143 @@
+"""Dense-stereo benchmark: cost per frame and map quality of the SGBM depth, old vs new filters.
+
+Usage::
+
+    .venv/bin/python benchmarks/stereo.py --euroc DATASET [--stride 6] [--no-accuracy]
+
+On a ``chimera synth`` sequence (ideally ``--impair difficult``), with ground-truth poses:
+
+* **cost**: CPU ms per full-size frame of ``StereoDepth`` on one OpenCV thread (process CPU time
+  of a single-threaded call, so a loaded machine inflates it less than wall time), for the
+  previous defaults (two SGBM runs for the left-right check, hole-eroding edge filter, 4 m) and
+  the current ones, plus the cheaper variants (3-way SGBM, half-scale matching), interleaved
+  frame by frame so the methods see the same load;
+* **accuracy**: each variant's depth fused with the dataset's ``semantic0`` labels (corrupted in
+  a ``difficult`` dataset) at ground-truth poses, scored against the ground-truth points: mesh
+  RMSE, completeness, and completeness as a share of the surface ``depth0`` sees within
+  ``max_ray_length`` in the same frames (what stereo could have covered), mIoU and label ECE;
+  ``depth0`` (the renderer's exact depth) as the reference row.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import numpy as np
+
+VARIANTS: dict[str, dict[str, object]] = {
+    "previous defaults": {
+        "stereo_pad_left": False,
+        "stereo_lr_second_pass": True,
+        "stereo_edge_mode": "spread",
+        "stereo_hole_margin_px": 0,
+        "stereo_max_depth": 4.0,
+    },
+    "defaults": {},
+    "3-way SGBM": {"stereo_mode": "3way"},
+    "half scale": {"stereo_scale": 0.5, "stereo_num_disparities": 32},
+}
+
+
+def seen_surface(gt: np.ndarray, frames, poses, cam, max_range: float) -> np.ndarray:
+    """Mask (N,) of ground-truth points that some frame's depth0 sees within ``max_range``."""
+    import cv2
+
+    w, h = cam.resolution
+    seen = np.zeros(len(gt), bool)
+    for f, T in zip(frames, poses, strict=True):
+        T_cw = np.linalg.inv(T)
+        pc = gt @ T_cw[:3, :3].T + T_cw[:3, 3]
+        sel = np.flatnonzero((pc[:, 2] > 0.1) & (pc[:, 2] < max_range))
+        uv, _ = cv2.projectPoints(pc[sel], np.zeros(3), np.zeros(3), cam.K, cam.distortion)
+        u, v = np.rint(uv.reshape(-1, 2)).astype(int).T
+        inside = (u >= 0) & (u < w) & (v >= 0) & (v < h)
+        sel, u, v = sel[inside], u[inside], v[inside]
+        seen[sel[np.abs(f.depth[v, u] - pc[sel, 2]) < 0.05]] = True
+    return seen
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--euroc", type=Path, required=True, help="chimera synth dataset")
+    p.add_argument("--stride", type=int, default=6, help="map every n-th frame")
+    p.add_argument("--cost-frames", type=int, default=10)
+    p.add_argument("--no-accuracy", action="store_true", help="cost table only")
+    args = p.parse_args()
+
+    import cv2
+
+    from chimera.eval.map_metrics import evaluate_map
+    from chimera.io.euroc import EurocDataset, ns_to_seconds
+    from chimera.semantics import (
+        MappingConfig,
+        RawDepth,
+        StereoDepth,
+        TsdfIntegrator,
+        extract_mesh,
+        interpolate_poses,
+    )
+
+    ds = EurocDataset.open(args.euroc)
+    configs = {name: MappingConfig(**kv) for name, kv in VARIANTS.items()}  # type: ignore[arg-type]
+    stereo = {name: StereoDepth(ds.cam0, ds.cam1, c) for name, c in configs.items()}
+
+    cv2.setNumThreads(1)
+    step = max(1, len(ds) // args.cost_frames)
+    cost: dict[str, list[float]] = {name: [] for name in stereo}
+    for k in range(0, len(ds), step)[: args.cost_frames]:
+        f = ds.frame(k)
+        for name, st in stereo.items():
+            c0 = time.process_time()
+            st(f.left, f.right, f.semantic)
+            cost[name].append((time.process_time() - c0) * 1e3)
+    cv2.setNumThreads(-1)
+    w, h = ds.cam0.resolution
+    print(f"{args.euroc.name}: StereoDepth CPU ms per {w}x{h} frame, one OpenCV thread")
+    print(f"{'variant':20s} {'median':>8s} {'p95':>8s}")
+    for name, ms in cost.items():
+        print(f"{name:20s} {np.median(ms):8.1f} {np.percentile(ms, 95):8.1f}")
+    if args.no_accuracy:
+        return
+
+    gt_points, gt_labels = ds.gt_points()
+    stamps = ns_to_seconds(ds.stereo_stamps_ns)
+    poses, ok = interpolate_poses(ds.ground_truth.trajectory(), stamps)
+    idx = [k for k in range(0, len(ds), args.stride) if ok[k]]
+    frames = [ds.frame(k) for k in idx]
+    T_wc = [poses[k] @ ds.cam0.T_BS for k in idx]
+    base = MappingConfig()
+    seen = seen_surface(gt_points, frames, T_wc, ds.cam0, base.max_ray_length).mean()
+    names = dict(zip(ds.labels.ids.tolist(), ds.labels.names, strict=True))
+
+    def score(depth_frames, cfg):
+        integ = TsdfIntegrator(cfg, ds.labels.ids)
+        for d, T in zip(depth_frames, T_wc, strict=True):
+            integ.integrate(d.depth, T, rays=d.rays, labels=d.labels, intensity=d.intensity)
+        m = extract_mesh(integ.grid, integ.class_ids, cfg.mesh_min_weight)
+        return evaluate_map(
+            m.vertices, m.labels, gt_points, gt_labels, class_names=names,
+            vertex_label_prob=m.label_prob,
+        )  # fmt: skip
+
+    raw = RawDepth(ds.cam0)
+    rows = [
+        ("depth0 (ground truth)", score([raw(f.depth, f.semantic, f.left) for f in frames], base))
+    ]
+    for name, st in stereo.items():
+        rows.append((name, score([st(f.left, f.right, f.semantic) for f in frames], configs[name])))
+    print(
+        f"\n{len(idx)} frames (every {args.stride}th), ground-truth poses; depth0 sees "
+        f"{seen * 100:.1f} % of the ground-truth surface within {base.max_ray_length:g} m"
+    )
+    print(f"{'depth':22s} {'RMSE cm':>8s} {'compl %':>8s} {'% seen':>7s} {'mIoU':>6s} {'ECE':>6s}")
+    for name, m in rows:
+        print(
+            f"{name:22s} {m.accuracy_rmse * 100:8.2f} {m.completeness * 100:8.1f} "
+            f"{m.completeness / seen * 100:7.1f} {m.miou or 0.0:6.3f} {m.label_ece or 0.0:6.3f}"
+        )
+
+
+if __name__ == "__main__":
+    main()
