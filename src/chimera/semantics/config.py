@@ -94,7 +94,7 @@ class MappingConfig(Section):
     )
     stereo_edge_radius_px: int = Field(3, ge=1, le=10, description="Edge filter radius [px].")
     stereo_max_depth: float = Field(
-        4.0, gt=0.0, description="Stereo depths beyond this are dropped [m]."
+        5.0, gt=0.0, description="Stereo depths beyond this are dropped [m] (= max_ray_length)."
     )
 
     # --- label fusion (confusion-aware, non-saturating) and stereo filtering -----------------
@@ -147,6 +147,31 @@ class MappingConfig(Section):
     )
     stereo_min_texture: float = Field(
         1.0, ge=0.0, description="Drop pixels whose mean |d/dx| in the block is below this."
+    )
+    stereo_pad_left: bool = Field(
+        True, description="Pad the pair so SGBM also matches the left numDisparities columns."
+    )
+    stereo_lr_second_pass: bool = Field(
+        False,
+        description="Left-right check against a second SGBM run on the mirrored pair (twice "
+        "the cost) as well as SGBM's own check on its cost volume (disp12MaxDiff).",
+    )
+    stereo_edge_mode: Literal["fill", "span", "spread"] = Field(
+        "fill",
+        description="Depth-edge filter: the disparity span in the radius of the valid pixels "
+        "with each row's gaps filled by the smaller disparity at their ends (fill: also finds "
+        "the fattened foreground beside a half-occluded gap), of the valid pixels only (span), "
+        "or of all of them with holes as 0 (spread: also drops every hole's rim).",
+    )
+    stereo_hole_margin_px: int = Field(
+        1, ge=0, le=10, description="Drop pixels this close to an unmatched one [px]."
+    )
+    stereo_scale: float = Field(
+        1.0,
+        ge=0.25,
+        le=1.0,
+        description="Match at this image scale (0.5: a quarter of the pixels, about 3x cheaper "
+        "with half the disparities, coarser depth); the depth is on the full grid.",
     )
     stereo_denoise_sigma: float | None = Field(
         None, ge=0.0, description="Gaussian pre-smoothing of both images [px] (null: by noise)."
