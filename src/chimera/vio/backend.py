@@ -131,6 +131,12 @@ class VioBackend:
         (for the mesher, which wants well-constrained vertices, and visualization)."""
         return self._vision.landmarks(min_observations)
 
+    def set_imu_noise(self, imu_noise: ImuNoise) -> None:
+        """Use ``imu_noise`` for the IMU factors from now on (before ``initialize``)."""
+        self.noise = imu_noise
+        self.pim_params = imu_noise.preintegration_params()
+        self.gap_pim_params = imu_noise.inflated().preintegration_params()
+
     def initialize(self, kf: KeyframeMeasurements, state: NavEstimate) -> NavEstimate:
         """Start the smoother at ``state`` with Kimera's priors (loose roll/pitch)."""
         self._k = 0

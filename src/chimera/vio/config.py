@@ -123,7 +123,9 @@ class BackendConfig(Section):
     relinearize_skip: int = Field(1, ge=1)
     extra_iterations: int = Field(0, ge=0, description="extra smoother.update() calls per KF")
     # vision
-    smart_noise_sigma_px: float = Field(2.0, gt=0.0, description="isotropic (uL, uR, v) sigma")
+    smart_noise_sigma_px: float = Field(
+        1.0, gt=0.0, description="isotropic (uL, uR, v) sigma (2 before 0.3: semi-real V1_02 better)"
+    )
     projection_noise_sigma_px: float = Field(1.5, gt=0.0, description="projection-mode sigma")
     projection_huber_k: float = Field(1.345, gt=0.0)
     min_track_length: int = Field(2, ge=2, description="keyframes seeing a landmark to add it")
@@ -181,6 +183,15 @@ class ImuConfig(Section):
         10.0, gt=0.0, description="Kimera inflates the acc random walk 10x on EuRoC"
     )
     integration_sigma: float = Field(1e-8, gt=0.0, description="position integration noise")
+    noise_from_static_start: bool = Field(
+        True,
+        description="at a static start, raise the noise densities to the IMU's measured noise "
+        "when it exceeds them (rotor vibration) by noise_inflation_threshold",
+    )
+    noise_inflation_threshold: float = Field(
+        2.0, ge=1.0, description="measured / model noise density above which it is used"
+    )
+    max_noise_inflation: float = Field(50.0, ge=1.0, description="cap on that inflation")
     max_gap_s: float = Field(
         0.05, gt=0.0, description="a larger gap between IMU samples is recorded as an IMU gap"
     )

@@ -19,7 +19,7 @@ from chimera.vio.camera import StereoRig
 from chimera.vio.config import VioConfig
 from chimera.vio.frontend import FrontendOutput, TrackingStatus
 from chimera.vio.imu import ImuBuffer, ImuNoise
-from chimera.vio.initialization import VisualInertialAligner
+from chimera.vio.initialization import VisualInertialAligner, measured_noise_ratio
 from chimera.vio.state import EventLog, KeyframeJob, State, Status
 
 #: Keyframes with fewer stereo/mono observations than this are reported as vision lost.
@@ -34,6 +34,8 @@ class EstimationReport:
     init_method: str | None = None
     init_stamp_ns: int | None = None
     reinitializations: int = 0
+    #: (gyro, acc) factors applied to the IMU noise densities at a static start (1 = sensor.yaml)
+    imu_noise_inflation: tuple[float, float] = (1.0, 1.0)
     stationary_keyframes: int = 0
     vision_lost_keyframes: int = 0
 
@@ -47,6 +49,7 @@ class EstimationStep:
         self.events = events
         self.report = EstimationReport()
         self.backend_ms: list[float] = []
+        self.noise = noise
         self.backend = VioBackend(rig, noise, config.backend)
         self.aligner = VisualInertialAligner(noise, config.init)
         self.imu = ImuBuffer()
@@ -67,8 +70,10 @@ class EstimationStep:
         keep_from = job.stamp_ns
         if self.backend.initialized:
             keep_from = min(keep_from, self.backend.latest.stamp_ns)
-        elif self.aligner.stamps_ns:
-            keep_from = min(keep_from, self.aligner.stamps_ns[0])
+        else:  # the still window a static start measures the IMU noise over
+            keep_from -= int(self.config.init.static_window_s * 1e9)
+            if self.aligner.stamps_ns:
+                keep_from = min(keep_from, self.aligner.stamps_ns[0])
         self.imu.prune_before(keep_from)
         return state
 
@@ -100,6 +105,8 @@ class EstimationStep:
         if init_state is None:
             return State.without_estimate(stamp, out, Status.INITIALIZING)
         init_state = dataclasses.replace(init_state, stamp_ns=stamp)
+        if method == "static":
+            self._noise_from_still_window(stamp)
         est = self.backend.initialize(_measurements(out), init_state)
         self.report.init_method = method
         self.report.init_stamp_ns = stamp
@@ -107,6 +114,25 @@ class EstimationStep:
         self.report.keyframes += 1
         self._publish(est)
         return State.of(est, True, Status.TRACKING, out, np.empty(0, np.int64), np.empty((0, 4, 4)))
+
+    def _noise_from_still_window(self, stamp: int) -> None:
+        """Raise the IMU noise model to the noise measured over the still window, if larger."""
+        c = self.config.imu
+        if not c.noise_from_static_start:
+            return
+        t0 = stamp - int(self.config.init.static_window_s * 1e9)
+        ratios = measured_noise_ratio(self.imu, t0, stamp, self.noise)
+        if ratios is None:
+            return
+        g, a = (
+            min(r, c.max_noise_inflation) if r > c.noise_inflation_threshold else 1.0
+            for r in ratios
+        )
+        if (g, a) == (1.0, 1.0):
+            return
+        self.backend.set_imu_noise(self.noise.scaled(g, a))
+        self.report.imu_noise_inflation = (g, a)
+        self.events.record(stamp, "imu_noise_inflated", gyro=round(g, 3), acc=round(a, 3))
 
     def _keyframe(self, job: KeyframeJob) -> State:
         out, stamp = job.out, job.stamp_ns

@@ -45,6 +45,10 @@ class ImuNoise:
             gap_inflation=cfg.gap_noise_inflation,
         )
 
+    def scaled(self, gyro: float, acc: float) -> ImuNoise:
+        """The white-noise densities multiplied (random walks unchanged)."""
+        return replace(self, gyro_sigma=self.gyro_sigma * gyro, acc_sigma=self.acc_sigma * acc)
+
     def inflated(self) -> ImuNoise:
         """The noise model for an interval with an IMU gap (held samples are guesses)."""
         f = self.gap_inflation
@@ -151,6 +155,13 @@ class ImuBuffer:
             z = np.zeros(3)
             return z, z, z, z, 0
         return a.mean(0), a.var(0), w.mean(0), w.var(0), int(m.sum())
+
+    def samples_between(
+        self, t0_ns: int, t1_ns: int
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(stamps, acc, gyro) of the samples stamped in [t0, t1]."""
+        m = (self._stamps >= t0_ns) & (self._stamps <= t1_ns)
+        return self._stamps[m], self._acc[m], self._gyro[m]
 
     def prune_before(self, t_ns: int) -> None:
         """Forget samples no longer needed (keep the one holding at ``t_ns``): memory stays flat."""
