@@ -13,6 +13,7 @@ from chimera.vio.initialization import (
     VisualInertialAligner,
     gravity_aligned_rotation,
     is_still,
+    measured_noise_ratio,
     static_initialization,
 )
 from test_backend import BIAS, DT_NS, KF_EVERY, euroc_imu, simulate
@@ -74,6 +75,35 @@ def test_static_start_on_real_v1_02_imu(shared_data):
         assert tilt < 1.0  # the acc bias (~0.14 m/s^2) limits this to ~0.8 deg
         np.testing.assert_allclose(est.bias[3:], gt.gyro_bias[0], atol=gyro_tol)
     assert not is_still(buf, int(stamps[0]) + 5_500_000_000, cfg, 200.0)  # flying
+
+
+def test_noise_ratio_measures_the_white_noise_of_a_still_imu():
+    sim = simulate(3.0, bias=BIAS, static_s=2.0)
+    noise = euroc_imu()
+    t0, t1 = int(sim.stamps_ns[0]), int(sim.stamps_ns[0]) + 1_900_000_000  # still until 2 s
+    for k_gyro, k_acc in ((1.0, 1.0), (4.0, 10.0)):
+        rng = np.random.default_rng(3)
+        acc = sim.acc + rng.normal(0, k_acc * noise.acc_sigma * np.sqrt(200), sim.acc.shape)
+        gyro = sim.gyro + rng.normal(0, k_gyro * noise.gyro_sigma * np.sqrt(200), sim.gyro.shape)
+        ratios = measured_noise_ratio(_buffer(sim.stamps_ns, acc, gyro), t0, t1, noise)
+        assert ratios is not None
+        # the noisiest of 3 axes over 380 samples: a few % above the true factor
+        np.testing.assert_allclose(ratios, (k_gyro, k_acc), rtol=0.15)
+    assert measured_noise_ratio(_buffer(sim.stamps_ns, acc, gyro), t0, t0 + 10**7, noise) is None
+
+
+def test_real_v1_02_imu_is_noisier_than_its_sensor_yaml(shared_data):
+    root = shared_data("euroc_extras", "V1_02_medium_excerpt_40s", "mav0")
+    stamps, gyro, acc = read_euroc_imu(root / "imu0" / "data.csv")
+    buf = _buffer(stamps, acc, gyro)
+    t0 = int(stamps[0])  # rotors off: the datasheet densities hold
+    off = measured_noise_ratio(buf, t0, t0 + 500_000_000, euroc_imu())
+    t0 = int(read_euroc_ground_truth(root / "gt0" / "data.csv").stamps_ns[0])  # rotors idling
+    idle = measured_noise_ratio(buf, t0, t0 + 500_000_000, euroc_imu())
+    assert off is not None and idle is not None
+    assert max(off) < 2.0  # measured 1.23, 1.92: below the inflation threshold
+    g, a = idle  # measured 4.05 and 5.60 (the semi-real sequences start here)
+    assert 3.0 < g < 5.5 and 4.0 < a < 7.5
 
 
 def test_visual_inertial_alignment_from_a_moving_start():
