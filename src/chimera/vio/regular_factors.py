@@ -86,7 +86,7 @@ class RegularFactors(SmartStereoFactors):
         huber = gtsam.noiseModel.mEstimator.Huber.Create
         self._stereo_noise = gtsam.noiseModel.Robust.Create(
             huber(config.projection_huber_k),
-            gtsam.noiseModel.Isotropic.Sigma(3, config.projection_noise_sigma_px),
+            gtsam.noiseModel.Isotropic.Sigma(3, config.smart_noise_sigma_px),
         )
         self._plane_noise = gtsam.noiseModel.Robust.Create(
             huber(rc.point_plane_huber_k),
@@ -164,7 +164,7 @@ class RegularFactors(SmartStereoFactors):
         pred = np.array(
             [fx * pc[0] / pc[2] + cx, fx * (pc[0] - b) / pc[2] + cx, fy * pc[1] / pc[2] + cy]
         )
-        if np.linalg.norm(pred - m) > 3.0 * self.cfg.max_reprojection_error_px:
+        if np.linalg.norm(pred - m) > self.cfg.max_reprojection_error_px:
             self.stats.rejected_observations += 1
             return
         u.graph.add(
