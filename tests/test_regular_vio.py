@@ -175,9 +175,12 @@ def _sha(path: Path) -> str:
 @pytest.mark.skipif(not (ORACLE / "SHA").exists(), reason="no oracle run on this machine")
 def test_regularities_off_is_bit_identical_to_the_oracle(tmp_path: Path) -> None:
     out = tmp_path / "vio"
+    # the oracle predates the 1 px smart-factor default: its run used 2 px
+    cfg = tmp_path / "oracle.yaml"
+    cfg.write_text("vio:\n  backend:\n    smart_noise_sigma_px: 2.0\n")
     r = subprocess.run(
         [sys.executable, "-m", "chimera", "vio", str(ORACLE / "ds"), "--output-dir", str(out),
-         "--mesh", "--no-progress", "--sequential"],
+         "--mesh", "--no-progress", "--sequential", "--config", str(cfg)],
         capture_output=True, text=True, timeout=900,
     )  # fmt: skip
     assert r.returncode == 0, r.stderr
