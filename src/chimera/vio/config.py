@@ -124,7 +124,7 @@ class BackendConfig(Section):
     extra_iterations: int = Field(0, ge=0, description="extra smoother.update() calls per KF")
     # vision
     smart_noise_sigma_px: float = Field(
-        1.0, gt=0.0, description="isotropic (uL, uR, v) sigma (2 before 0.3: semi-real V1_02 better)"
+        1.0, gt=0.0, description="isotropic (uL, uR, v) sigma (was 2: worse on real-IMU flights)"
     )
     projection_noise_sigma_px: float = Field(1.5, gt=0.0, description="projection-mode sigma")
     projection_huber_k: float = Field(1.345, gt=0.0)

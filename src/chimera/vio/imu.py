@@ -156,9 +156,7 @@ class ImuBuffer:
             return z, z, z, z, 0
         return a.mean(0), a.var(0), w.mean(0), w.var(0), int(m.sum())
 
-    def samples_between(
-        self, t0_ns: int, t1_ns: int
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def samples_between(self, t0_ns: int, t1_ns: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(stamps, acc, gyro) of the samples stamped in [t0, t1]."""
         m = (self._stamps >= t0_ns) & (self._stamps <= t1_ns)
         return self._stamps[m], self._acc[m], self._gyro[m]
