@@ -171,6 +171,8 @@ def test_end_to_end_on_a_short_synthetic_sequence(room):
     assert n >= 60 and pipe.report.keyframes >= 8
     assert pipe.backend.stats.failures == 0
     assert ate < 0.03, ate
+    # simulated noise at the sensor.yaml densities: the noise model is left as it is
+    assert pipe.report.imu_noise_inflation == (1.0, 1.0)
     # both IMU buffers forget what no later step reads (the still start: 1.5 s of 4 s)
     held_s = pipe.config.init.static_window_s + 0.5 + 0.5
     assert len(pipe.tracking.imu) <= held_s * 200 and len(pipe.estimation.imu) <= 0.5 * 200

@@ -120,5 +120,8 @@ def test_semi_real_v102_initializes_at_the_near_static_start_and_tracks(
     assert len(est) >= 30
     res = ate(gt, est, align="se3")
     assert res.stats["rmse"] < SEMI_REAL_ATE_M, res.stats
+    # the idling ADIS16448 is noisier than EuRoC's sensor.yaml (measured x4.2 gyro, x5.9 acc)
+    gyro_x, acc_x = status["vio"]["imu_noise_inflation"]
+    assert gyro_x > 2.0 and acc_x > 2.0
     extent = np.ptp(est.positions, axis=0)
     assert np.linalg.norm(extent) > 1.0  # the flight covers metres
