@@ -8,7 +8,8 @@ Usage::
 Each case is ``scene:seed[:impairment]`` (``difficult`` = ``chimera synth --impair difficult``)
 or ``semireal:scene:seed`` (the real V1_02 EuRoC motion and IMU of ``../shared/data``; skipped
 when absent). The seeds are fresh: the regularity settings were tuned on room seed 21 and the
-oracle room (seed 4242) only. Both runs of a case use the same dataset, the default
+oracle room (seed 4242) only (and, session 2, the explicit landmarks' noise and gate on room and
+warehouse seed 9133). Both runs of a case use the same dataset, the default
 configuration (auto initialization) and one thread (the sequential, deterministic order).
 
 Columns: keyframe ATE after SE(3) alignment (the baseline is regularities off), the landmark
