@@ -28,6 +28,7 @@ from chimera.pgo.online import OnlinePoseGraph
 from chimera.semantics.integrator import FrameStats, TsdfIntegrator
 from chimera.semantics.marching_cubes import Mesh, MeshExtractor
 from chimera.system.depth import DepthSource
+from chimera.vio.remote import RemoteEstimation
 from chimera.vio.stereo_vio import KeyframeJob, State, StereoVio
 from chimera.viz.visualizer import NullVisualizer
 
@@ -202,6 +203,14 @@ class VioStage:
         self.imu_states = 0
         self.keyframes = 0
 
+    def estimate_in_process(self, landmarks: bool) -> None:
+        """Run the VIO's estimation step in a child process (threaded runs): GTSAM holds the
+        GIL while it optimizes. ``landmarks``: keyframe stages want the horizon's landmarks."""
+        self.pipeline.estimate_in_process(self.min_observations if landmarks else None)
+
+    def close(self) -> None:
+        self.pipeline.close()
+
     def track(self, frame: StereoFrame) -> TrackedFrame:
         self.clock.start(frame.t)
         t0 = time.perf_counter()
@@ -259,7 +268,7 @@ class VioStage:
                 "frontend_per_frame": frontend,
                 "backend_per_keyframe": backend,
             },
-            seconds={"vio": self.stats.seconds},
+            seconds={"vio": self.stats.seconds, **self._process_seconds()},
             outputs={
                 "imu_state": self.imu_states,
                 "frame_state": self.frames,
@@ -273,6 +282,12 @@ class VioStage:
                 "pipeline_per_frame": per_frame,
             },
         )
+
+    def _process_seconds(self) -> dict[str, float]:
+        est = self.pipeline.estimation
+        if isinstance(est, RemoteEstimation):
+            return {"vio_backend_process_cpu": est.child_cpu_s}
+        return {}
 
     def status(self) -> dict[str, Any]:
         p = self.pipeline
@@ -329,6 +344,14 @@ class PoseSourceStage:
     @property
     def frames(self) -> int:
         return len(self.stats.outputs)
+
+    def estimate_in_process(self, landmarks: bool) -> None:
+        """Run the VIO's estimation step in a child process (threaded runs): GTSAM holds the
+        GIL while it optimizes. ``landmarks``: keyframe stages want the horizon's landmarks."""
+        self.pipeline.estimate_in_process(self.min_observations if landmarks else None)
+
+    def close(self) -> None:
+        self.pipeline.close()
 
     def track(self, frame: StereoFrame) -> TrackedFrame:
         self.clock.start(frame.t)

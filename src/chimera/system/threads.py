@@ -15,6 +15,10 @@ backend has published (for KLT rotation priors, IMU-rate states, the start of in
 so a threaded run's VIO differs slightly from the sequential one, which always predicts from the
 estimate of the previous keyframe. The stages spend their time in OpenCV, numba and GTSAM:
 OpenCV and our numba kernels (``nogil=True``) release the GIL, GTSAM's Python bindings do not.
+So the VIO's estimation step (the smoother) runs in a child process
+(:class:`~chimera.vio.remote.RemoteEstimation`): the backend thread here only hands it each
+keyframe's job and waits on a pipe, without the GIL, while the frontend tracks the next frames;
+in a thread, each optimization had stopped the frontend for as long.
 The first error in any thread stops all of them and is re-raised by :meth:`StageThreads.close`.
 """
 
@@ -34,9 +38,19 @@ _POLL_S = 0.1
 class StageThreads:
     """``put`` frames, then ``close``; a failure in a stage thread surfaces in either."""
 
-    def __init__(self, system: SlamSystem, queue_size: int = 4, degrade: bool = True):
-        """``degrade``: deferrable stages may leave keyframes out when behind the data clock."""
+    def __init__(
+        self,
+        system: SlamSystem,
+        queue_size: int = 4,
+        degrade: bool = True,
+        vio_process: bool = True,
+    ):
+        """``degrade``: deferrable stages may leave keyframes out when behind the data clock;
+        ``vio_process``: the VIO's estimation step runs in a child process."""
         self.system = system
+        if vio_process and system.vio is not None:
+            # before any thread of ours starts: the child is forked
+            system.vio.estimate_in_process(landmarks=bool(system.keyframe_stages))
         self._stop = threading.Event()
         self._errors: list[BaseException] = []
         self._frames: queue.Queue[Any] = queue.Queue(queue_size)
@@ -76,6 +90,8 @@ class StageThreads:
         for t in self._threads:
             while t.is_alive():
                 t.join(_POLL_S)
+        if self.system.vio is not None:
+            self.system.vio.close()
         self._raise()
 
     @property

@@ -40,6 +40,12 @@ class FrontendConfig(Section):
     klt_iterations: int = Field(30, ge=1)
     klt_epsilon: float = Field(0.01, gt=0)
     klt_fb_threshold_px: float = Field(1.0, gt=0, description="forward-backward check")
+    klt_fb_max_level: int = Field(
+        3,
+        ge=0,
+        description="pyramid levels of the backward (check) pass, at most klt_max_level: it "
+        "starts from the forward result, so it only has to undo the correction of the prediction",
+    )
 
     # Sparse stereo matching (ZNCC along rectified rows).
     min_depth_m: float = Field(0.3, gt=0)

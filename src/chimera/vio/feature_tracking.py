@@ -6,7 +6,26 @@ Both work on the rectified left image.
 from __future__ import annotations
 
 import cv2
+import numba
 import numpy as np
+
+
+@numba.njit(cache=True, nogil=True)
+def _clear_disks(mask: np.ndarray, centres: np.ndarray, radius: int) -> None:
+    """Zero the pixels within ``radius`` of each integer centre (x, y), clipped to the image
+    (one loop over rows, not a call per track)."""
+    h, w = mask.shape
+    r2 = radius * radius
+    for i in range(centres.shape[0]):
+        cx, cy = centres[i, 0], centres[i, 1]
+        for dy in range(-radius, radius + 1):
+            y = cy + dy
+            if y < 0 or y >= h:
+                continue
+            dx = int(np.sqrt(r2 - dy * dy))
+            x0, x1 = max(cx - dx, 0), min(cx + dx, w - 1)
+            for x in range(x0, x1 + 1):
+                mask[y, x] = 0
 
 
 def detect_features(
@@ -35,9 +54,8 @@ def detect_features(
     h, w = image.shape
     mask = np.zeros((h, w), np.uint8)
     mask[border : h - border, border : w - border] = 255
-    radius = max(round(min_distance), 1)
-    for x, y in np.asarray(existing, dtype=np.float64).reshape(-1, 2):
-        cv2.circle(mask, (round(x), round(y)), radius, 0, -1)
+    centres = np.rint(np.asarray(existing, dtype=np.float64).reshape(-1, 2)).astype(np.int64)
+    _clear_disks(mask, centres, max(round(min_distance), 1))
     corners = cv2.goodFeaturesToTrack(
         image,
         maxCorners=max(4 * n_target, 1),
@@ -88,13 +106,17 @@ class KltTracker:
         iterations: int = 30,
         epsilon: float = 0.01,
         fb_threshold_px: float = 1.0,
+        fb_max_level: int | None = None,
         gain_threshold: float = 0.1,
     ) -> None:
         self.gain_threshold = gain_threshold
         self.window = (window, window)
         self.max_level = max_level
+        self.fb_max_level = max_level if fb_max_level is None else min(fb_max_level, max_level)
         self.criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, iterations, epsilon)
         self.fb_threshold_px = fb_threshold_px
+        # the last current image and its box means: the next call's previous image
+        self._box: tuple[np.ndarray, np.ndarray] | None = None
 
     def track(
         self,
@@ -108,14 +130,22 @@ class KltTracker:
         A track survives if KLT converges both ways, tracking back lands within
         ``fb_threshold_px`` of where it started, and the point stays inside the image. The
         backward pass starts from the forward result minus the predicted flow, not from the
-        start point itself, so that it cannot succeed just by staying where it was put.
+        start point itself, so that it cannot succeed just by staying where it was put; it needs
+        only the pyramid levels that cover the forward pass's correction of the prediction
+        (``fb_max_level``), not those that found the prediction itself.
         """
         n = len(pts_prev)
         if n == 0:
             return np.zeros((0, 2)), np.zeros(0, bool)
         p0 = np.ascontiguousarray(pts_prev, dtype=np.float32).reshape(-1, 1, 2)
         g = np.ascontiguousarray(pts_guess, dtype=np.float32).reshape(-1, 1, 2)
-        gain = exposure_ratio(img_prev, img_cur, pts_prev, pts_guess)
+        cached = self._box is not None and self._box[0] is img_prev
+        box_prev = self._box[1] if cached and self._box is not None else box_means(img_prev)
+        box_cur = box_means(img_cur)
+        self._box = (img_cur, box_cur)
+        gain = exposure_ratio(
+            img_prev, img_cur, pts_prev, pts_guess, box_prev=box_prev, box_cur=box_cur
+        )
         if abs(np.log(gain)) > self.gain_threshold:
             # KLT minimizes intensity differences: an exposure jump (x1.4 is common for auto
             # exposure) would lose most tracks, so the current image is brought back to the
@@ -138,7 +168,7 @@ class KltTracker:
             p1,
             p1 - (g - p0),
             winSize=self.window,
-            maxLevel=self.max_level,
+            maxLevel=self.fb_max_level,
             criteria=self.criteria,
             flags=flags,
         )
@@ -150,24 +180,44 @@ class KltTracker:
         return p1, ok
 
 
+#: Side of the boxes whose mean intensities :func:`exposure_ratio` compares.
+EXPOSURE_BOX_PX = 31
+
+
+def box_means(img: np.ndarray) -> np.ndarray:
+    """Local mean intensity of every pixel (uint8, ``EXPOSURE_BOX_PX`` boxes)."""
+    return cv2.blur(img, (EXPOSURE_BOX_PX, EXPOSURE_BOX_PX))
+
+
 def exposure_ratio(
-    img_prev: np.ndarray, img_cur: np.ndarray, pts_prev: np.ndarray, pts_cur: np.ndarray
+    img_prev: np.ndarray,
+    img_cur: np.ndarray,
+    pts_prev: np.ndarray,
+    pts_cur: np.ndarray,
+    *,
+    box_prev: np.ndarray | None = None,
+    box_cur: np.ndarray | None = None,
 ) -> float:
     """Exposure gain of ``img_cur`` relative to ``img_prev``: the median ratio of the local mean
     intensities (31 px boxes) around corresponding points, robust to the few whose prediction
-    is off or that are occluded; 1 when there are too few bright enough points to tell."""
+    is off or that are occluded; 1 when there are too few bright enough points to tell.
+    ``box_prev`` / ``box_cur``: the images' :func:`box_means` if already computed."""
     if len(pts_prev) < 8:
         return 1.0
     h, w = img_prev.shape[:2]
 
-    def local_means(img: np.ndarray, pts: np.ndarray) -> np.ndarray:
-        box = cv2.blur(img, (31, 31))
+    def local_means(box: np.ndarray, pts: np.ndarray) -> np.ndarray:
         x = np.clip(np.round(pts[:, 0]).astype(int), 0, w - 1)
         y = np.clip(np.round(pts[:, 1]).astype(int), 0, h - 1)
         return box[y, x].astype(np.float64)
 
-    a = local_means(img_prev, np.asarray(pts_prev).reshape(-1, 2))
-    b = local_means(img_cur, np.asarray(pts_cur).reshape(-1, 2))
+    a = local_means(
+        box_prev if box_prev is not None else box_means(img_prev),
+        np.asarray(pts_prev).reshape(-1, 2),
+    )
+    b = local_means(
+        box_cur if box_cur is not None else box_means(img_cur), np.asarray(pts_cur).reshape(-1, 2)
+    )
     ok = (a > 8) & (b > 8) & (a < 250) & (b < 250)  # neither black nor saturated
     if ok.sum() < 8:
         return 1.0

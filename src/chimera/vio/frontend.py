@@ -31,6 +31,27 @@ from chimera.vio.ransac import (
 )
 from chimera.vio.stereo_matching import match_stereo
 
+#: The frontend's steps, as :class:`StepClock` accounts for them.
+FRONTEND_STEPS = ("rectify", "klt", "ransac", "detect", "stereo", "output")
+
+
+class StepClock:
+    """CPU time of the calling thread per frontend step, summed over frames (ms): where the
+    frontend's time goes, exact on a loaded machine (thread CPU time, not wall time; work that
+    OpenCV hands its own worker threads is not counted)."""
+
+    def __init__(self) -> None:
+        self.ms = dict.fromkeys(FRONTEND_STEPS, 0.0)
+        self._t = 0.0
+
+    def start(self) -> None:
+        self._t = time.thread_time()
+
+    def lap(self, step: str) -> None:
+        t = time.thread_time()
+        self.ms[step] += 1e3 * (t - self._t)
+        self._t = t
+
 
 class TrackingStatus(enum.Enum):
     """VALID: RANSAC succeeded. LOW_DISPARITY: camera static since the last keyframe (mono).
@@ -106,6 +127,7 @@ class StereoFrontend:
             iterations=c.klt_iterations,
             epsilon=c.klt_epsilon,
             fb_threshold_px=c.klt_fb_threshold_px,
+            fb_max_level=c.klt_fb_max_level,
         )
         self._rng = np.random.default_rng(c.ransac_seed)
         self._tracks = _Tracks()
@@ -117,6 +139,7 @@ class StereoFrontend:
         self._rotation_known = False
         self._last_mono_status = TrackingStatus.DISABLED
         self._force = False
+        self.clock = StepClock()
 
     def force_keyframe(self) -> None:
         """Make the next processed frame a keyframe (e.g. after a backend reset)."""
@@ -136,9 +159,12 @@ class StereoFrontend:
         (None without IMU). ``right=None``: no stereo this frame (uR = NaN).
         """
         t_start = time.perf_counter()
+        clock = self.clock
+        clock.start()
         left = self._check_image(left, "left")
         right = self._check_image(right, "right") if right is not None else None
         left_rect = self.rig.rectify_left(left)
+        clock.lap("rectify")
         R_cam = None
         if R_body_prev_cur is not None and np.all(np.isfinite(R_body_prev_cur)):
             R_BC = self.rig.R_B_Lrect
@@ -153,6 +179,7 @@ class StereoFrontend:
             tr.pts = new_pts
             tr.keep(ok)
         n_tracked = len(tr)
+        clock.lap("klt")
         if self._prev_img is not None:
             if R_cam is None:
                 self._rotation_known = False
@@ -175,6 +202,7 @@ class StereoFrontend:
                 0,
                 0,
             )
+            clock.lap("output")
         out.timing_ms = 1e3 * (time.perf_counter() - t_start)
         return out
 
@@ -228,6 +256,8 @@ class StereoFrontend:
             mono_status, n_mono, R_out, imu_ok = self._mono_ransac(R_known)
             if not imu_ok:
                 R_known = None  # the vision disagrees with the gyro: stereo RANSAC without it
+        clock = self.clock
+        clock.lap("ransac")
 
         tr.age += 1
         self._expire_old_tracks()
@@ -247,11 +277,13 @@ class StereoFrontend:
         n_new = len(new_pts)
         tr.add(np.arange(self._next_id, self._next_id + n_new, dtype=np.int64), new_pts)
         self._next_id += n_new
+        clock.lap("detect")
 
         uR = np.full(len(tr), np.nan)
         stereo_status, t_out, right_rect = TrackingStatus.DISABLED, None, None
         if right is not None:
             right_rect = self.rig.rectify_right(right)
+            clock.lap("rectify")
             fb = self.rig.fx_baseline
             uR, _, _ = match_stereo(
                 left_rect,
@@ -267,9 +299,11 @@ class StereoFrontend:
                 min_texture_std=c.stereo_min_texture_std,
                 left_right_check=c.stereo_left_right_check,
             )
+            clock.lap("stereo")
             stereo_status, R_stereo, t_out = self._stereo_ransac(uR, R_known, first)
             if R_known is None and R_stereo is not None:
                 R_out = R_stereo  # 3D-3D (Arun) rotation beats 5-point on short baselines
+            clock.lap("ransac")
 
         out = self._output(
             stamp_ns, True, mono_status, stereo_status, uR, R_out, t_out, n_tracked, n_mono, n_new
@@ -283,6 +317,7 @@ class StereoFrontend:
         self._rotation_known = True
         self._last_mono_status = mono_status
         self._force = False
+        clock.lap("output")
         return out
 
     def _expire_old_tracks(self) -> None:

@@ -42,8 +42,16 @@ def _sampson_px(x_ref: np.ndarray, x_cur: np.ndarray, E: np.ndarray, focal: floa
 
 
 def _samples(rng: np.random.Generator, n: int, k: int, iterations: int) -> np.ndarray:
-    """(iterations, k) minimal samples of distinct indices in [0, n)."""
-    return np.argpartition(rng.random((iterations, n)), k - 1, axis=1)[:, :k]
+    """(iterations, k) minimal samples of distinct indices in [0, n), uniformly: the j-th index
+    is drawn from the n - j left and shifted past the ones already drawn (k draws per sample,
+    not n as in a random permutation)."""
+    out = np.empty((iterations, k), np.int64)
+    for j in range(k):
+        r = rng.integers(0, n - j, size=iterations)
+        for c in np.sort(out[:, :j], axis=1).T:  # the chosen ones, ascending
+            r += r >= c
+        out[:, j] = r
+    return out
 
 
 def mono_ransac_known_rotation(

@@ -144,6 +144,14 @@ class EventLog:
             if len(self._events) < self.max_listed:
                 self._events.append({"t": stamp_ns * 1e-9, "kind": kind, **detail})
 
+    def merge(self, events: list[dict[str, Any]], count: int) -> None:
+        """Append events recorded by another log (a step in another process): ``events`` are
+        the ones it listed, ``count`` how many it recorded in all."""
+        with self._lock:
+            self._count += count
+            room = max(self.max_listed - len(self._events), 0)
+            self._events.extend(dict(e) for e in events[:room])
+
     def snapshot(self) -> tuple[list[dict[str, Any]], int]:
         """The listed events (copied) and the total count."""
         with self._lock:

@@ -56,11 +56,13 @@ def _sample_rows(img, x0, y0, n_rows, n_cols, out):
 
 
 @numba.njit(cache=True, fastmath=True, nogil=True)
-def _zncc_scan(patch, strip, n_disp, scores):
+def _zncc_scan(patch, strip, n_disp, scores, cross):
     """scores[k] = ZNCC(patch, strip[:, k:k+w]); patch must already be zero-mean, unit-norm.
 
     Window sums and sums of squares slide along the strip (column sums), so only the
-    cross-correlation costs h * w per disparity."""
+    cross-correlation costs h * w per disparity; it is accumulated for all disparities at once
+    (one multiply-add along the strip per patch pixel, which vectorizes), into the scratch
+    ``cross`` (at least ``n_disp`` long)."""
     h, w = patch.shape
     n = h * w
     n_cols = n_disp - 1 + w
@@ -71,6 +73,13 @@ def _zncc_scan(patch, strip, n_disp, scores):
             x = strip[r, c]
             col_s[c] += x
             col_s2[c] += x * x
+    for k in range(n_disp):
+        cross[k] = 0.0
+    for r in range(h):
+        for c in range(w):
+            p = patch[r, c]
+            for k in range(n_disp):
+                cross[k] += p * strip[r, k + c]
     s = 0.0
     s2 = 0.0
     for c in range(w):
@@ -80,12 +89,8 @@ def _zncc_scan(patch, strip, n_disp, scores):
         if k > 0:
             s += col_s[k + w - 1] - col_s[k - 1]
             s2 += col_s2[k + w - 1] - col_s2[k - 1]
-        cross = 0.0
-        for r in range(h):
-            for c in range(w):
-                cross += patch[r, c] * strip[r, k + c]
         var = s2 - s * s / n
-        scores[k] = cross / np.sqrt(var) if var > 1e-6 * n else 0.0
+        scores[k] = cross[k] / np.sqrt(var) if var > 1e-6 * n else 0.0
 
 
 @numba.njit(cache=True, fastmath=True, nogil=True)
@@ -157,6 +162,7 @@ def _match_kernel(
     scores = np.empty(d_hi_cfg - d_lo + 3)
     lstrip = np.empty((h, d_hi_cfg - d_lo + 3 + w))
     lscores = np.empty(d_hi_cfg - d_lo + 3)
+    cross = np.empty(d_hi_cfg - d_lo + 3)
     for i in range(pts.shape[0]):
         u = pts[i, 0]
         v = pts[i, 1]
@@ -181,7 +187,7 @@ def _match_kernel(
         # strip column k holds the right image at u - (d_hi + 1) + k - half_w, i.e. disparity
         # d = d_hi + 1 - k for the window starting at k.
         _sample_rows(right, x_first - (d_hi + 1), y_first, h, n_scan - 1 + w, strip)
-        _zncc_scan(patch, strip, n_scan, scores)
+        _zncc_scan(patch, strip, n_scan, scores, cross)
         # Valid disparities d_lo..d_hi are scan indices 1..n_scan-2.
         kb, second = _best_peak(scores, 1, n_scan - 2)
         best = scores[kb]
@@ -213,7 +219,7 @@ def _match_kernel(
                 out_status[i] = 1
                 continue
             _sample_rows(left, xr + d_lo - 1, y_first, h, n_l - 1 + w, lstrip)
-            _zncc_scan(back, lstrip, n_l, lscores)
+            _zncc_scan(back, lstrip, n_l, lscores, cross)
             kl = 1
             for k in range(1, n_l - 1):
                 if lscores[k] > lscores[kl]:

@@ -33,6 +33,7 @@ from chimera.vio.config import VioConfig
 from chimera.vio.estimation import EstimationReport, EstimationStep
 from chimera.vio.frontend import FrontendOutput
 from chimera.vio.imu import ImuNoise
+from chimera.vio.remote import BackendView, RemoteEstimation
 from chimera.vio.state import EventLog, FrameLike, KeyframeJob, State, Status
 from chimera.vio.tracking import TrackingReport, TrackingStep
 
@@ -78,16 +79,36 @@ class StereoVio:
             )
         self.rig = rig
         noise = ImuNoise.from_calibration(imu_calibration, c.imu)
+        self._noise = noise
         self.events = EventLog()
         self.tracking = TrackingStep(
             rig, noise, float(imu_calibration.rate_hz), c, ground_truth, self.events
         )
-        self.estimation = EstimationStep(rig, noise, c, self.events)
+        self.estimation: EstimationStep | RemoteEstimation = EstimationStep(
+            rig, noise, c, self.events
+        )
 
     @classmethod
     def from_dataset(cls, ds: EurocDataset, config: VioConfig | None = None) -> StereoVio:
         rig = StereoRig.from_calibration(ds.cam0, ds.cam1)
         return cls(rig, ds.imu, config, ds.ground_truth)
+
+    def estimate_in_process(self, landmark_min_observations: int | None = None) -> None:
+        """From now on the estimation step runs in a child process (before the first frame):
+        the smoother then never holds the GIL the frontend needs. ``landmark_min_observations``:
+        landmarks the :attr:`backend` view returns after each keyframe (None: none)."""
+        if isinstance(self.estimation, RemoteEstimation):
+            return
+        if self.estimation.report.keyframes or self.estimation.published is not None:
+            raise RuntimeError("the estimation step moves to a process before the first keyframe")
+        self.estimation = RemoteEstimation(
+            self.rig, self._noise, self.config, self.events, landmark_min_observations
+        )
+
+    def close(self) -> None:
+        """Stop the estimation process, if any (its counters stay readable)."""
+        if isinstance(self.estimation, RemoteEstimation):
+            self.estimation.close()
 
     def process(self, frame: FrameLike) -> State:
         """Both steps for one frame."""
@@ -118,7 +139,7 @@ class StereoVio:
         )
 
     @property
-    def backend(self) -> VioBackend:
+    def backend(self) -> VioBackend | BackendView:
         return self.estimation.backend
 
     @property

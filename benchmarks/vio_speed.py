@@ -1,0 +1,199 @@
+"""Where `chimera vio`'s time goes, and what the whole command costs, on full-size datasets.
+
+Usage::
+
+    .venv/bin/python benchmarks/vio_speed.py DATASET [DATASET ...] [--frames 400]
+        [--repeats 1] [--skip-steps] [--skip-cli] [--work-dir /tmp/chimera_vio_speed]
+
+Two tables, each a comparison inside one run:
+
+1. The frontend per step (rectify, KLT, RANSAC, detection, stereo matching, output): CPU time
+   of the calling thread per frame, OpenCV on one thread so that every step's work is counted
+   where it runs; keyframes and other frames apart, tracks per frame. The IMU rotation prior
+   comes from gyro integration with the ground-truth bias. Two configurations fed the same
+   frames alternately: the defaults, and the backward KLT pass over the full pyramid (the
+   setting before it was cut to ``klt_fb_max_level``).
+2. The whole command (``chimera vio DATASET --no-progress``, start to exit), run back to back
+   ``--repeats`` times in each mode: sequential (``--sequential``, the deterministic mode),
+   threaded with the estimation step in a thread, threaded with it in a child process (the
+   default). Wall and CPU seconds (user + sys, children included), real-time factor (sequence
+   length / wall), frontend ms/frame and backend ms/keyframe from timing.json, keyframe ATE.
+
+CPU time is the figure to compare on a loaded machine; wall time and RTF only mean something
+on a quiet one.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO / "benchmarks"))
+
+from tables import print_table  # noqa: E402
+
+MODES = {
+    "sequential": ["--sequential"],
+    "threaded, backend thread": ["--no-backend-process"],
+    "threaded, backend process": [],
+}
+
+
+# ---------------------------------------------------------------------------- frontend steps
+def frontend_steps(root: Path, n_frames: int) -> list[dict[str, str]]:
+    import cv2
+
+    from chimera.core.geometry import integrate_gyro
+    from chimera.io.euroc import EurocDataset
+    from chimera.vio.camera import StereoRig
+    from chimera.vio.config import FrontendConfig
+    from chimera.vio.frontend import FRONTEND_STEPS, StereoFrontend
+
+    cv2.setNumThreads(1)
+    ds = EurocDataset.open(root)
+    n = min(n_frames, len(ds))
+    rig = StereoRig.from_calibration(ds.cam0, ds.cam1)
+    gt, R_BI = ds.ground_truth, ds.imu.T_BS[:3, :3]
+    base = FrontendConfig()
+    configs = {
+        "defaults": base,
+        "full-pyramid backward KLT": base.model_copy(update={"klt_fb_max_level": 3}),
+    }
+    warm = StereoFrontend(rig, base)  # numba kernels load from their cache: not timed
+    for i in range(min(2, len(ds))):
+        warm.process(ds.frame(i).stamp_ns, ds.frame(i).left, ds.frame(i).right, None)
+    fes = {k: StereoFrontend(rig, c) for k, c in configs.items()}
+    rec: dict[str, dict[str, list[float]]] = {k: {"cpu": [], "kf": [], "tracks": []} for k in fes}
+    prev = None
+    for i in range(n):
+        f = ds.frame(i)
+        left, right = f.left, f.right
+        R = None
+        if prev is not None:
+            bias = np.zeros(3)
+            if gt is not None and gt.gyro_bias is not None:
+                j = min(int(np.searchsorted(gt.stamps_ns, f.stamp_ns)), len(gt) - 1)
+                bias = gt.gyro_bias[j]
+            R = integrate_gyro(f.imu_gyro, f.imu_stamps_ns, prev, bias, R_BI)
+        prev = f.stamp_ns
+        for k, fe in fes.items():
+            c0 = time.thread_time()
+            out = fe.process(f.stamp_ns, left, right, R)
+            r = rec[k]
+            r["cpu"].append(1e3 * (time.thread_time() - c0))
+            r["kf"].append(out.is_keyframe)
+            r["tracks"].append(len(out.landmark_ids))
+    rows = []
+    for k, fe in fes.items():
+        r = rec[k]
+        cpu, kf = np.array(r["cpu"][1:]), np.array(r["kf"][1:], bool)  # frame 0: set-up
+        row = {"dataset": root.name, "config": k, "frames": str(n), "KFs": str(int(kf.sum()) + 1)}
+        row.update({s: f"{fe.clock.ms[s] / n:.2f}" for s in FRONTEND_STEPS})
+        row["CPU ms/frame"] = f"{cpu.mean():.2f}"
+        row["KF / other"] = f"{cpu[kf].mean():.1f} / {cpu[~kf].mean():.1f}"
+        row["tracks/frame"] = f"{np.mean(r['tracks']):.1f}"
+        rows.append(row)
+    return rows
+
+
+# ---------------------------------------------------------------------------- whole command
+def run_cli(root: Path, mode_args: list[str], out: Path) -> dict[str, str]:
+    env = dict(os.environ, PYTHONPATH=str(REPO / "src"))
+    cmd = [sys.executable, str(Path(__file__).resolve()), "--cli", str(root), "--output-dir"]
+    cmd += [str(out), "--no-progress", "--overwrite", *mode_args]
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    t0 = time.perf_counter()
+    proc = subprocess.run(cmd, env=env, capture_output=True, text=True, check=False)
+    wall = time.perf_counter() - t0
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    if proc.returncode != 0:
+        raise RuntimeError(f"{' '.join(cmd)} failed:\n{proc.stderr[-2000:]}")
+    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    t = json.loads((out / "timing.json").read_text())
+    s = json.loads((out / "status.json").read_text())
+    duration = float(t["sequence_duration_s"])
+    return {
+        "wall s": f"{wall:.1f}",
+        "CPU s": f"{cpu:.1f}",
+        "RTF": f"{duration / wall:.2f}",
+        "frontend ms/frame": f"{t['frontend_per_frame'].get('mean_ms', float('nan')):.1f}",
+        "backend ms/KF": f"{t['backend_per_keyframe'].get('mean_ms', float('nan')):.1f}",
+        "KFs": str(s["keyframes"]),
+        "tracks/frame": f"{s['tracked_features_per_frame']:.1f}",
+        "ATE cm": _ate_cm(root, out),
+    }
+
+
+def _ate_cm(root: Path, out: Path) -> str:
+    """Keyframe ATE (SE(3) alignment), as ``chimera eval ate`` scores it; "-" without truth."""
+    from chimera.errors import ChimeraError
+    from chimera.eval.trajectory_metrics import ate, load_trajectory
+
+    try:
+        errors = ate(load_trajectory(root), load_trajectory(out / "trajectory.tum"))
+    except ChimeraError:
+        return "-"
+    return f"{100 * errors.stats['rmse']:.2f}"
+
+
+def cli_table(roots: list[Path], repeats: int, work: Path) -> list[dict[str, str]]:
+    rows = []
+    for root in roots:
+        for rep in range(repeats):
+            for mode, args in MODES.items():
+                row = {"dataset": root.name, "mode": mode, "run": str(rep + 1)}
+                row.update(run_cli(root, args, work / f"{root.name}-{len(rows)}"))
+                rows.append(row)
+                print(f"  {root.name} {mode} run {rep + 1}: {row['wall s']} s", flush=True)
+    return rows
+
+
+def _cli_entry(argv: list[str]) -> int:
+    """``chimera vio`` itself; ``--no-backend-process`` keeps the estimation step in a thread
+    (for the comparison only: the stage threads' switch is not a user option)."""
+    if "--no-backend-process" in argv:
+        argv.remove("--no-backend-process")
+        from functools import partial
+
+        from chimera.system import runner
+
+        runner.StageThreads = partial(runner.StageThreads, vio_process=False)  # type: ignore[misc]
+    from chimera.cli import main
+
+    sys.argv = ["chimera", "vio", *argv]
+    return int(main() or 0)
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv and argv[0] == "--cli":
+        return _cli_entry(argv[1:])
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("datasets", type=Path, nargs="+")
+    ap.add_argument("--frames", type=int, default=400, help="frames for the per-step table")
+    ap.add_argument("--repeats", type=int, default=1, help="back-to-back runs per mode")
+    ap.add_argument("--skip-steps", action="store_true")
+    ap.add_argument("--skip-cli", action="store_true")
+    ap.add_argument("--work-dir", type=Path, default=Path("/tmp/chimera_vio_speed"))
+    args = ap.parse_args(argv)
+    if not args.skip_steps:
+        rows = [r for root in args.datasets for r in frontend_steps(root, args.frames)]
+        print_table("Frontend per step: thread CPU ms per frame (OpenCV on one thread)", rows)
+    if not args.skip_cli:
+        args.work_dir.mkdir(parents=True, exist_ok=True)
+        rows = cli_table(args.datasets, args.repeats, args.work_dir)
+        print_table(f"`chimera vio DATASET` start to exit, {os.cpu_count()} cores", rows)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
