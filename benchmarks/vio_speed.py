@@ -11,8 +11,8 @@ Two tables, each a comparison inside one run:
    of the calling thread per frame, OpenCV on one thread so that every step's work is counted
    where it runs; keyframes and other frames apart, tracks per frame. The IMU rotation prior
    comes from gyro integration with the ground-truth bias. Two configurations fed the same
-   frames alternately: the defaults, and the backward KLT pass over the full pyramid (the
-   setting before it was cut to ``klt_fb_max_level``).
+   frames alternately: the defaults, and the KLT settings before they were cut (21 px window,
+   0.01 px epsilon, backward pass over the full pyramid).
 2. The whole command (``chimera vio DATASET --no-progress``, start to exit), run back to back
    ``--repeats`` times in each mode: sequential (``--sequential``, the deterministic mode),
    threaded with the estimation step in a thread, threaded with it in a child process (the
@@ -66,7 +66,9 @@ def frontend_steps(root: Path, n_frames: int) -> list[dict[str, str]]:
     base = FrontendConfig()
     configs = {
         "defaults": base,
-        "full-pyramid backward KLT": base.model_copy(update={"klt_fb_max_level": 3}),
+        "KLT before (21 px, 0.01 px, full backward pyramid)": base.model_copy(
+            update={"klt_window": 21, "klt_epsilon": 0.01, "klt_fb_max_level": 3}
+        ),
     }
     warm = StereoFrontend(rig, base)  # numba kernels load from their cache: not timed
     for i in range(min(2, len(ds))):

@@ -76,13 +76,13 @@ def test_box_mean_cache_and_short_backward_pyramid_keep_the_tracks() -> None:
     base = _u8(_texture((H, W), seed=21))
     frames = [_shift(base, 1.7 * k, -0.6 * k) for k in range(6)]
     pts = detect_features(frames[0], np.zeros((0, 2)), 250, min_distance=15.0)
-    cached = KltTracker(fb_max_level=1)
+    cached = KltTracker()  # two backward levels
     p_c = p_f = pts
     for k in range(1, len(frames)):
         guess_c = p_c + [1.7 + 3.0, -0.6 - 2.0]  # the prediction is a few pixels off
         guess_f = p_f + [1.7 + 3.0, -0.6 - 2.0]
         new_c, ok_c = cached.track(frames[k - 1], frames[k], p_c, guess_c)
-        new_f, ok_f = KltTracker().track(frames[k - 1], frames[k], p_f, guess_f)
+        new_f, ok_f = KltTracker(fb_max_level=3).track(frames[k - 1], frames[k], p_f, guess_f)
         assert new_c.tobytes() == new_f.tobytes()
         assert np.array_equal(ok_c, ok_f) and ok_c.mean() > 0.9
         p_c, p_f = new_c[ok_c], new_f[ok_f]

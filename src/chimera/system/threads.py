@@ -48,9 +48,10 @@ class StageThreads:
         """``degrade``: deferrable stages may leave keyframes out when behind the data clock;
         ``vio_process``: the VIO's estimation step runs in a child process."""
         self.system = system
-        if vio_process and system.vio is not None:
+        self._vio = getattr(system, "vio", None)  # None: a pose source, or a stand-in system
+        if vio_process and self._vio is not None:
             # before any thread of ours starts: the child is forked
-            system.vio.estimate_in_process(landmarks=bool(system.keyframe_stages))
+            self._vio.estimate_in_process(landmarks=bool(system.keyframe_stages))
         self._stop = threading.Event()
         self._errors: list[BaseException] = []
         self._frames: queue.Queue[Any] = queue.Queue(queue_size)
@@ -90,8 +91,8 @@ class StageThreads:
         for t in self._threads:
             while t.is_alive():
                 t.join(_POLL_S)
-        if self.system.vio is not None:
-            self.system.vio.close()
+        if self._vio is not None:
+            self._vio.close()
         self._raise()
 
     @property

@@ -35,13 +35,16 @@ class FrontendConfig(Section):
     )
 
     # KLT tracking on the rectified left image.
-    klt_window: int = Field(21, ge=5)
+    # Window 15, epsilon 0.03 px and a 2-level backward pass (was 21, 0.01, 4 levels) cost 35 %
+    # less KLT CPU for the same tracks and no worse keyframe ATE (tuning room 9141: 0.57 ->
+    # 0.46 cm, warehouse 9142: 2.01 -> 1.59 cm, sequential, full size).
+    klt_window: int = Field(15, ge=5)
     klt_max_level: int = Field(3, ge=0, description="pyramid levels above the base")
     klt_iterations: int = Field(30, ge=1)
-    klt_epsilon: float = Field(0.01, gt=0)
+    klt_epsilon: float = Field(0.03, gt=0, description="px: an update this small ends the search")
     klt_fb_threshold_px: float = Field(1.0, gt=0, description="forward-backward check")
     klt_fb_max_level: int = Field(
-        3,
+        1,
         ge=0,
         description="pyramid levels of the backward (check) pass, at most klt_max_level: it "
         "starts from the forward result, so it only has to undo the correction of the prediction",

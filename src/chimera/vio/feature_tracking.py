@@ -101,18 +101,18 @@ class KltTracker:
     def __init__(
         self,
         *,
-        window: int = 21,
+        window: int = 15,
         max_level: int = 3,
         iterations: int = 30,
-        epsilon: float = 0.01,
+        epsilon: float = 0.03,
         fb_threshold_px: float = 1.0,
-        fb_max_level: int | None = None,
+        fb_max_level: int = 1,
         gain_threshold: float = 0.1,
     ) -> None:
         self.gain_threshold = gain_threshold
         self.window = (window, window)
         self.max_level = max_level
-        self.fb_max_level = max_level if fb_max_level is None else min(fb_max_level, max_level)
+        self.fb_max_level = min(fb_max_level, max_level)
         self.criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, iterations, epsilon)
         self.fb_threshold_px = fb_threshold_px
         # the last current image and its box means: the next call's previous image
