@@ -148,7 +148,7 @@ def _ate_cm(root: Path, out: Path) -> str:
 
 
 def cli_table(roots: list[Path], repeats: int, work: Path) -> list[dict[str, str]]:
-    rows = []
+    rows: list[dict[str, str]] = []
     for root in roots:
         for rep in range(repeats):
             for mode, args in MODES.items():
@@ -168,11 +168,11 @@ def _cli_entry(argv: list[str]) -> int:
 
         from chimera.system import runner
 
-        runner.StageThreads = partial(runner.StageThreads, vio_process=False)  # type: ignore[misc]
+        runner.StageThreads = partial(runner.StageThreads, vio_process=False)  # type: ignore[misc,assignment]
     from chimera.cli import main
 
-    sys.argv = ["chimera", "vio", *argv]
-    return int(main() or 0)
+    main(["vio", *argv])
+    return 0
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -20,9 +20,9 @@ K = np.array([[458.0, 0.0, 376.0], [0.0, 458.0, 240.0], [0.0, 0.0, 1.0]])
 
 
 def _shift(img: np.ndarray, dx: float, dy: float) -> np.ndarray:
-    M = np.float32([[1, 0, dx], [0, 1, dy]])
-    return cv2.warpAffine(img, M, (img.shape[1], img.shape[0]), flags=cv2.INTER_LINEAR,
-                          borderMode=cv2.BORDER_REFLECT)  # fmt: skip
+    M = np.array([[1, 0, dx], [0, 1, dy]], np.float32)
+    size = (img.shape[1], img.shape[0])
+    return cv2.warpAffine(img, M, size, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
 
 
 def test_huge_texture_frames_keep_every_step_within_max_features(monkeypatch) -> None:
@@ -37,15 +37,15 @@ def test_huge_texture_frames_keep_every_step_within_max_features(monkeypatch) ->
     real_track, real_detect = KltTracker.track, frontend_module.detect_features
     real_match = frontend_module.match_stereo
 
-    def track(self, a, b, pts, guess):  # type: ignore[no-untyped-def]
+    def track(self, a, b, pts, guess):
         work["klt"].append(len(pts))
         return real_track(self, a, b, pts, guess)
 
-    def detect(image, existing, n_target, **kw):  # type: ignore[no-untyped-def]
+    def detect(image, existing, n_target, **kw):
         work["detect"].append(n_target)
         return real_detect(image, existing, n_target, **kw)
 
-    def match(left, right, pts, **kw):  # type: ignore[no-untyped-def]
+    def match(left, right, pts, **kw):
         work["stereo"].append(len(pts))
         return real_match(left, right, pts, **kw)
 
@@ -78,9 +78,9 @@ def test_box_mean_cache_and_short_backward_pyramid_keep_the_tracks() -> None:
     pts = detect_features(frames[0], np.zeros((0, 2)), 250, min_distance=15.0)
     cached = KltTracker()  # two backward levels
     p_c = p_f = pts
+    off = np.array([1.7 + 3.0, -0.6 - 2.0])  # the prediction is a few pixels off
     for k in range(1, len(frames)):
-        guess_c = p_c + [1.7 + 3.0, -0.6 - 2.0]  # the prediction is a few pixels off
-        guess_f = p_f + [1.7 + 3.0, -0.6 - 2.0]
+        guess_c, guess_f = p_c + off, p_f + off
         new_c, ok_c = cached.track(frames[k - 1], frames[k], p_c, guess_c)
         new_f, ok_f = KltTracker(fb_max_level=3).track(frames[k - 1], frames[k], p_f, guess_f)
         assert new_c.tobytes() == new_f.tobytes()
@@ -95,8 +95,9 @@ def test_exposure_jump_is_still_divided_out_with_the_cache() -> None:
     pts = detect_features(base, np.zeros((0, 2)), 200, min_distance=15.0)
     tracker = KltTracker()
     tracker.track(_shift(base, -1.0, 0.0), base, pts, pts)  # base's box means now cached
-    _, ok = tracker.track(base, bright, pts, pts + [1.0, 0.0])
-    _, ok_fresh = KltTracker().track(base, bright, pts, pts + [1.0, 0.0])
+    guess = pts + np.array([1.0, 0.0])
+    _, ok = tracker.track(base, bright, pts, guess)
+    _, ok_fresh = KltTracker().track(base, bright, pts, guess)
     assert np.array_equal(ok, ok_fresh) and ok.mean() > 0.8
 
 

@@ -48,7 +48,9 @@ def test_a_child_process_gives_the_in_thread_result_bit_for_bit(room: SynthSeque
         if b.is_keyframe and b.frontend is not None:
             assert b.frontend.left_rect is not None
     assert sum(s.is_keyframe and s.initialized for s in states) >= 6
-    assert dataclasses.asdict(vio.estimation.report) == dataclasses.asdict(ref_vio.estimation.report)
+    assert dataclasses.asdict(vio.estimation.report) == dataclasses.asdict(
+        ref_vio.estimation.report
+    )
     assert vio.backend.stats.as_dict() == ref_vio.backend.stats.as_dict()
     assert len(vio.backend_ms) == len(ref_vio.backend_ms) > 0
     assert vio.report.events == ref_vio.report.events

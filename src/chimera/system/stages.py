@@ -345,14 +345,6 @@ class PoseSourceStage:
     def frames(self) -> int:
         return len(self.stats.outputs)
 
-    def estimate_in_process(self, landmarks: bool) -> None:
-        """Run the VIO's estimation step in a child process (threaded runs): GTSAM holds the
-        GIL while it optimizes. ``landmarks``: keyframe stages want the horizon's landmarks."""
-        self.pipeline.estimate_in_process(self.min_observations if landmarks else None)
-
-    def close(self) -> None:
-        self.pipeline.close()
-
     def track(self, frame: StereoFrame) -> TrackedFrame:
         self.clock.start(frame.t)
         return TrackedFrame(frame, None, 0.0)

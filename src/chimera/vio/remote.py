@@ -147,8 +147,7 @@ class RemoteEstimation:
         self.backend.landmarks_min_observations = landmark_min_observations
         self.published: NavEstimate | None = None
         self.child_cpu_s = 0.0
-        method = "fork" if sys.platform.startswith("linux") else "spawn"
-        ctx = mp.get_context(method)
+        ctx: Any = mp.get_context("fork" if sys.platform.startswith("linux") else "spawn")
         self._conn, child = ctx.Pipe(duplex=True)
         self._proc = ctx.Process(
             target=_serve,
