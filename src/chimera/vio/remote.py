@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import dataclasses
 import multiprocessing as mp
+import pickle
 import signal
 import sys
 import time
@@ -95,13 +96,21 @@ def _serve(
             )
             listed, count, sent_ms = len(snap), total, len(step.backend_ms)
         except BaseException as e:  # handed to the parent, which raises it
-            answer = e
+            answer = _portable(e)
         try:
             conn.send(answer)
         except (EOFError, OSError):
             return
-        except Exception as e:  # an exception that does not pickle: send its text
-            conn.send(SolverError(f"VIO backend process: {type(e).__name__}: {e}"))
+
+
+def _portable(e: BaseException) -> BaseException:
+    """``e`` if it survives a trip through pickle (as ChimeraError's subclasses do), else a
+    SolverError with its text: the parent must get an exception it can raise."""
+    try:
+        pickle.loads(pickle.dumps(e))
+    except Exception:
+        return SolverError(f"VIO backend process: {type(e).__name__}: {e}")
+    return e
 
 
 class BackendView:
