@@ -41,6 +41,34 @@ def _sampson_px(x_ref: np.ndarray, x_cur: np.ndarray, E: np.ndarray, focal: floa
     return focal * np.sqrt(num / np.maximum(den, 1e-300))
 
 
+@numba.njit(cache=True, nogil=True)
+def _sampson_inlier_counts(
+    x_ref: np.ndarray, x_cur: np.ndarray, E: np.ndarray, threshold: float
+) -> np.ndarray:
+    """Per essential matrix in E (K, 3, 3): correspondences whose Sampson distance (normalised
+    coordinates) is below ``threshold``; the (K, N) errors are never stored."""
+    k_hyp, n = E.shape[0], x_ref.shape[0]
+    counts = np.zeros(k_hyp, np.int64)
+    t2 = threshold * threshold
+    for k in range(k_hyp):
+        e = E[k]
+        c = 0
+        for i in range(n):
+            r0, r1, r2 = x_ref[i, 0], x_ref[i, 1], x_ref[i, 2]
+            q0, q1, q2 = x_cur[i, 0], x_cur[i, 1], x_cur[i, 2]
+            ex0 = e[0, 0] * q0 + e[0, 1] * q1 + e[0, 2] * q2
+            ex1 = e[1, 0] * q0 + e[1, 1] * q1 + e[1, 2] * q2
+            ex2 = e[2, 0] * q0 + e[2, 1] * q1 + e[2, 2] * q2
+            et0 = e[0, 0] * r0 + e[1, 0] * r1 + e[2, 0] * r2
+            et1 = e[0, 1] * r0 + e[1, 1] * r1 + e[2, 1] * r2
+            num = r0 * ex0 + r1 * ex1 + r2 * ex2
+            den = max(ex0 * ex0 + ex1 * ex1 + et0 * et0 + et1 * et1, 1e-300)
+            if num * num / den < t2:
+                c += 1
+        counts[k] = c
+    return counts
+
+
 def _samples(rng: np.random.Generator, n: int, k: int, iterations: int) -> np.ndarray:
     """(iterations, k) minimal samples of distinct indices in [0, n), uniformly: the j-th index
     is drawn from the n - j left and shifted past the ones already drawn (k draws per sample,
@@ -83,10 +111,11 @@ def mono_ransac_known_rotation(
         return MonoResult(np.ones(n, bool), R_ref_cur, None)
     t_hyp = t_hyp[keep] / norms[keep, None]
     E = skew(t_hyp) @ R_ref_cur
-    err = _sampson_px(x_ref, x_cur, E, focal)
-    inl = err < threshold_px
-    best = int(np.argmax(inl.sum(axis=1)))
-    inliers = inl[best]
+    counts = _sampson_inlier_counts(
+        np.ascontiguousarray(x_ref), np.ascontiguousarray(x_cur), E, threshold_px / focal
+    )
+    best = int(np.argmax(counts))
+    inliers = _sampson_px(x_ref, x_cur, E[best : best + 1], focal)[0] < threshold_px
     # Least-squares refinement: t is the null vector of the inliers' plane normals.
     t = t_hyp[best]
     if inliers.sum() >= 3:
