@@ -16,6 +16,7 @@ where the step runs) and spawned elsewhere. It ignores Ctrl-C: the parent stops 
 from __future__ import annotations
 
 import dataclasses
+import gc
 import multiprocessing as mp
 import pickle
 import signal
@@ -164,7 +165,11 @@ class RemoteEstimation:
             name="chimera-vio-backend",
             daemon=True,
         )
-        self._proc.start()
+        gc.freeze()  # the child's collector leaves the inherited objects (and their pages) alone
+        try:
+            self._proc.start()
+        finally:
+            gc.unfreeze()
         child.close()
         self._closed = False
 
