@@ -39,12 +39,14 @@ class Mesh:
 
 
 @njit(cache=True, nogil=True)
-def _padded_block(hkeys, hslots, tsdf, weight, bc, block_size):
-    """(B+1)^3 TSDF and weight of a block plus the first layer of its +x/+y/+z neighbours."""
+def _padded_block(hkeys, hslots, tsdf, weight, bc, block_size, min_weight):
+    """(B+1)^3 TSDF of a block plus the first layer of its +x/+y/+z neighbours, and whether
+    its known voxels (weight above ``min_weight``) hold both signs (else no surface)."""
     b = block_size
     p = b + 1
     vol = np.zeros((p, p, p), np.float32)
-    wvol = np.zeros((p, p, p), np.float32)
+    neg = False
+    pos = False
     for ox in range(2):
         for oy in range(2):
             for oz in range(2):
@@ -55,65 +57,191 @@ def _padded_block(hkeys, hslots, tsdf, weight, bc, block_size):
                     for y in range(b if oy == 0 else 1):
                         for z in range(b if oz == 0 else 1):
                             lv = (x * b + y) * b + z
-                            vol[x + ox * b, y + oy * b, z + oz * b] = tsdf[slot, lv]
-                            wvol[x + ox * b, y + oy * b, z + oz * b] = weight[slot, lv]
-    return vol, wvol
+                            d = tsdf[slot, lv]
+                            vol[x + ox * b, y + oy * b, z + oz * b] = d
+                            if weight[slot, lv] > min_weight:
+                                neg |= d < 0.0
+                                pos |= d > 0.0
+    return vol, neg and pos
 
 
 @njit(cache=True, nogil=True)
-def _locate(hkeys, hslots, idx, block_size):
-    """Slot and local index of global voxel indices (N, 3); slot -1 when the block is absent."""
-    n = idx.shape[0]
-    slots = np.empty(n, np.int64)
-    local = np.empty(n, np.int64)
+def _neighbour_slots(hkeys, hslots, bc):
+    """Slots (2, 2, 2) of a block and its +x/+y/+z neighbours (-1 where absent)."""
+    out = np.empty((2, 2, 2), np.int64)
+    for ox in range(2):
+        for oy in range(2):
+            for oz in range(2):
+                out[ox, oy, oz] = hash_find(
+                    hkeys, hslots, pack_key(bc[0] + ox, bc[1] + oy, bc[2] + oz)
+                )
+    return out
+
+
+@njit(cache=True, nogil=True)
+def _block_attributes(
+    verts, faces, bc, nb, weight, intensity, intensity_weight, label_count, label_prob,
+    class_ids, min_weight, block_size,
+):  # fmt: skip
+    """Known faces and per-vertex intensity / label of one block's marching-cubes output.
+
+    ``verts`` are in padded-block voxel units; each vertex lies on one voxel edge and is
+    interpolated from the edge's two voxels (found among the block and its +x/+y/+z
+    neighbours ``nb``). A vertex is known when both voxels are observed; a face when its
+    three vertices are. Also returns the global position (1/1024 voxel) of every weld
+    candidate: marching cubes shares vertices inside a block, so only vertices on a block's
+    face plane (shared with a neighbour) or at a voxel corner (where edges meet) can
+    coincide."""
     b = block_size
+    n = verts.shape[0]
+    nc = label_prob.shape[2]
+    known = np.zeros(n, np.bool_)
+    inten = np.zeros(n, np.float32)
+    labels = np.zeros(n, np.uint8)
+    lprob = np.zeros(n, np.float32)
+    prob = np.zeros(nc)
+    cand = np.zeros(n, np.bool_)
+    q = np.empty((n, 3), np.int64)
     for i in range(n):
-        bx = idx[i, 0] // b
-        by = idx[i, 1] // b
-        bz = idx[i, 2] // b
-        slots[i] = hash_find(hkeys, hslots, pack_key(bx, by, bz))
-        local[i] = ((idx[i, 0] - bx * b) * b + (idx[i, 1] - by * b)) * b + (idx[i, 2] - bz * b)
-    return slots, local
+        on_face = False
+        on_corner = True
+        for a in range(3):
+            qa = np.int64(np.rint((np.float64(verts[i, a]) + bc[a] * b) * 1024.0))
+            q[i, a] = qa
+            on_face |= qa % (1024 * b) == 0
+            on_corner &= qa % 1024 == 0
+        cand[i] = on_face or on_corner
+        t = 0.0
+        lo = np.empty(3, np.int64)
+        hi = np.empty(3, np.int64)
+        for a in range(3):
+            x = np.float64(verts[i, a])
+            lo[a] = np.int64(np.floor(x))
+            hi[a] = np.int64(np.ceil(x))
+            t = max(t, x - lo[a])
+        s0, l0 = _slot_local(nb, lo, b)
+        s1, l1 = _slot_local(nb, hi, b)
+        p0 = s0 >= 0 and weight[s0, l0] > min_weight
+        p1 = s1 >= 0 and weight[s1, l1] > min_weight
+        known[i] = p0 and p1
+        w0 = (1.0 - t) if p0 else 0.0
+        w1 = t if p1 else 0.0
+        # intensity is fused only in the truncation band; carved-only voxels hold none
+        wi0 = w0 if p0 and intensity_weight[s0, l0] > 0 else 0.0
+        wi1 = w1 if p1 and intensity_weight[s1, l1] > 0 else 0.0
+        val = 0.0
+        if p0:
+            val += wi0 * intensity[s0, l0]
+        if p1:
+            val += wi1 * intensity[s1, l1]
+        isum = wi0 + wi1
+        inten[i] = val / (isum if isum > 0 else 1.0)
+        if nc == 0:
+            continue
+        wl0 = w0 if p0 and label_count[s0, l0] > 0 else 0.0
+        wl1 = w1 if p1 and label_count[s1, l1] > 0 else 0.0
+        psum = wl0 + wl1
+        if psum <= 0:
+            continue
+        for c in range(nc):
+            v = 0.0
+            if p0:
+                v += wl0 * label_prob[s0, l0, c]
+            if p1:
+                v += wl1 * label_prob[s1, l1, c]
+            prob[c] = v / psum
+        best = 0
+        for c in range(1, nc):
+            if prob[c] > prob[best]:
+                best = c
+        labels[i] = class_ids[best]
+        lprob[i] = prob[best]
+    keep = np.empty(faces.shape[0], np.bool_)
+    for f in range(faces.shape[0]):
+        keep[f] = known[faces[f, 0]] and known[faces[f, 1]] and known[faces[f, 2]]
+    ci = np.flatnonzero(cand)
+    return keep, inten, labels, lprob, ci, q[ci]
+
+
+@njit(cache=True, inline="always")
+def _slot_local(nb, idx, b):
+    """Slot and local voxel index of a padded-block voxel index."""
+    ox = 1 if idx[0] >= b else 0
+    oy = 1 if idx[1] >= b else 0
+    oz = 1 if idx[2] >= b else 0
+    slot = nb[ox, oy, oz]
+    lv = ((idx[0] - ox * b) * b + (idx[1] - oy * b)) * b + (idx[2] - oz * b)
+    return slot, lv
+
+
+@njit(cache=True, nogil=True)
+def _with_padding_readers(hkeys, hslots, block_coords, changed):
+    """Changed blocks plus the blocks whose padding reads them (-x/-y/-z neighbours)."""
+    out = changed.copy()
+    for slot in np.flatnonzero(changed):
+        bc = block_coords[slot]
+        for ox in range(2):
+            for oy in range(2):
+                for oz in range(2):
+                    if ox or oy or oz:
+                        other = hash_find(
+                            hkeys, hslots, pack_key(bc[0] - ox, bc[1] - oy, bc[2] - oz)
+                        )
+                        if other >= 0:
+                            out[other] = True
+    return np.flatnonzero(out)
+
+
+@njit(cache=True, nogil=True)
+def _fingerprints(n, weight, tsdf, intensity_weight, label_count):
+    """One number per block that changes whenever a fusion touches one of its voxels."""
+    fp = np.empty(n)
+    for s in range(n):
+        a = 0.0
+        for lv in range(weight.shape[1]):
+            a += weight[s, lv]
+        for field in (tsdf, intensity_weight, label_count):
+            c = 0.0
+            for lv in range(weight.shape[1]):
+                c += field[s, lv]
+            a = a * 1.000001 + c
+        fp[s] = a
+    return fp
 
 
 def _mesh_block(
-    grid: VoxelGrid, slot: int, min_weight: float
-) -> tuple[np.ndarray, np.ndarray] | None:
-    """Vertices (global voxel units, float) and faces of one block, or None when empty."""
+    grid: VoxelGrid, slot: int, class_ids: np.ndarray, min_weight: float
+) -> tuple[np.ndarray, ...] | None:
+    """Vertices (global voxel units), faces and vertex attributes of one block, or None."""
     bc = grid.block_coords[slot]
-    vol, wvol = _padded_block(
-        grid.hash_keys, grid.hash_slots, grid.tsdf, grid.weight, bc, grid.block_size
+    vol, surface = _padded_block(
+        grid.hash_keys, grid.hash_slots, grid.tsdf, grid.weight, bc, grid.block_size, min_weight
     )
-    known = wvol > min_weight
-    if not known.any():
+    if not surface:
         return None
-    known_vals = vol[known]
-    if known_vals.min() >= 0.0 or known_vals.max() <= 0.0:
-        return None
-    verts, faces, _, _ = _skimage_marching_cubes(vol, level=0.0, allow_degenerate=False)
+    # degenerate faces (two vertices at one voxel corner) are removed by the weld, which
+    # merges every vertex at a voxel corner anyway
+    verts, faces, _, _ = _skimage_marching_cubes(vol, level=0.0, allow_degenerate=True)
+    verts = np.ascontiguousarray(verts)
+    nb = _neighbour_slots(grid.hash_keys, grid.hash_slots, bc)
+    keep, intensity, labels, label_prob, cand, q = _block_attributes(
+        verts, faces, bc, nb, grid.weight, grid.intensity, grid.intensity_weight,
+        grid.label_count, grid.label_prob, class_ids, min_weight, grid.block_size,
+    )  # fmt: skip
+    faces = faces[keep]
     if len(faces) == 0:
         return None
-    lo = np.floor(verts).astype(np.int64)
-    hi = np.ceil(verts).astype(np.int64)
-    ok = known[lo[:, 0], lo[:, 1], lo[:, 2]] & known[hi[:, 0], hi[:, 1], hi[:, 2]]
-    faces = faces[ok[faces].all(axis=1)]
-    if len(faces) == 0:
-        return None
-    return verts + bc * grid.block_size, faces
+    return verts + bc * grid.block_size, faces, intensity, labels, label_prob, cand, q
 
 
-def _weld(verts: np.ndarray, faces: np.ndarray, block_size: int) -> tuple[np.ndarray, np.ndarray]:
-    """Merge vertices at the same position (to 1/1024 voxel), drop degenerate and unused ones.
+def _weld(
+    n: int, faces: np.ndarray, ci: np.ndarray, qc: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Merge the candidate vertices ``ci`` (of ``n``) at the same position ``qc`` (1/1024
+    voxel), drop degenerate and unused vertices.
 
-    Marching cubes already shares vertices inside a block, so only vertices on a block's face
-    plane (or at a voxel corner, where edges meet) can coincide: just those are sorted.
-    Returns the index of each kept vertex in ``verts`` and the re-indexed faces.
-    """
-    q = np.round(verts * 1024.0).astype(np.int64)
-    cand = ((q % (1024 * block_size)) == 0).any(axis=1) | ((q % 1024) == 0).all(axis=1)
-    ci = np.flatnonzero(cand)
-    qc = q[ci]
-    inverse = np.arange(len(verts))
+    Returns the index of each kept vertex and the re-indexed faces."""
+    inverse = np.arange(n)
     if len(ci):
         lo = qc.min(axis=0)
         span = qc.max(axis=0) - lo
@@ -129,49 +257,10 @@ def _weld(verts: np.ndarray, faces: np.ndarray, block_size: int) -> tuple[np.nda
         (faces[:, 0] != faces[:, 1]) & (faces[:, 1] != faces[:, 2]) & (faces[:, 0] != faces[:, 2])
     )
     faces = faces[keep]
-    used = np.zeros(len(verts), bool)
+    used = np.zeros(n, bool)
     used[faces.ravel()] = True
     remap = np.cumsum(used) - 1
     return np.flatnonzero(used), remap[faces]
-
-
-def _vertex_attributes(
-    grid: VoxelGrid, verts: np.ndarray, class_ids: np.ndarray, min_weight: float
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Intensity, label id and label probability, interpolated along each vertex's edge."""
-    lo = np.floor(verts).astype(np.int64)
-    hi = np.ceil(verts).astype(np.int64)
-    t = (verts - lo).max(axis=1)  # only the edge's axis is fractional
-    w_ends = []
-    data = []
-    for end, w in ((lo, 1.0 - t), (hi, t)):
-        slots, local = _locate(grid.hash_keys, grid.hash_slots, end, grid.block_size)
-        s = np.where(slots >= 0, slots, 0)
-        present = (slots >= 0) & (grid.weight[s, local] > min_weight)
-        w_ends.append(np.where(present, w, 0.0))
-        data.append((s, local))
-    # intensity is fused only in the truncation band; carved-only voxels hold none
-    w_int = [
-        w * (grid.intensity_weight[s, lv] > 0) for w, (s, lv) in zip(w_ends, data, strict=True)
-    ]
-    isum = w_int[0] + w_int[1]
-    intensity = sum(w * grid.intensity[s, lv] for w, (s, lv) in zip(w_int, data, strict=True))
-    intensity = intensity / np.where(isum > 0, isum, 1.0)
-    n = len(verts)
-    if grid.num_classes == 0:
-        return intensity.astype(np.float32), np.zeros(n, np.uint8), np.zeros(n, np.float32)
-    prob = np.zeros((n, grid.num_classes))
-    psum = np.zeros(n)
-    for w, (s, lv) in zip(w_ends, data, strict=True):
-        wl = w * (grid.label_count[s, lv] > 0)
-        prob += wl[:, None] * grid.label_prob[s, lv]
-        psum += wl
-    labelled = psum > 0
-    prob[labelled] /= psum[labelled, None]
-    best = prob.argmax(axis=1)
-    labels = np.where(labelled, class_ids[best], 0).astype(np.uint8)
-    label_prob = np.where(labelled, prob[np.arange(n), best], 0.0).astype(np.float32)
-    return intensity.astype(np.float32), labels, label_prob
 
 
 def extract_mesh(grid: VoxelGrid, class_ids: np.ndarray, min_weight: float = 1e-4) -> Mesh:
@@ -203,32 +292,16 @@ class MeshExtractor:
         self.remeshed = 0  # blocks meshed by the last call
         self.deferred = 0  # changed blocks the last call left for the next
 
-    def _fingerprints(self, grid: VoxelGrid) -> np.ndarray:
-        n = grid.num_blocks
-        fp = grid.weight[:n].sum(axis=1, dtype=np.float64)
-        for field in (grid.tsdf, grid.intensity_weight, grid.label_count):
-            fp = fp * 1.000001 + field[:n].sum(axis=1, dtype=np.float64)
-        return fp
-
     def _dirty_slots(self, grid: VoxelGrid, fp: np.ndarray) -> np.ndarray:
         old = len(self._fingerprint)
         changed = np.ones(len(fp), bool)
         changed[:old] = fp[:old] != self._fingerprint
-        slots = set(np.flatnonzero(changed).tolist())
-        for slot in np.flatnonzero(changed):  # blocks whose padding reads this one
-            bx, by, bz = (int(c) for c in grid.block_coords[slot])
-            for ox in (0, 1):
-                for oy in (0, 1):
-                    for oz in (0, 1):
-                        if ox or oy or oz:
-                            other = grid.find_block(bx - ox, by - oy, bz - oz)
-                            if other >= 0:
-                                slots.add(other)
-        return np.array(sorted(slots), dtype=np.int64)
+        return _with_padding_readers(grid.hash_keys, grid.hash_slots, grid.block_coords, changed)
 
     def extract(self, grid: VoxelGrid, class_ids: np.ndarray, complete: bool = False) -> Mesh:
         class_ids = np.asarray(class_ids, np.int64)
-        fp = self._fingerprints(grid)
+        n = grid.num_blocks
+        fp = _fingerprints(n, grid.weight, grid.tsdf, grid.intensity_weight, grid.label_count)
         dirty = self._dirty_slots(grid, fp)
         self._calls += 1
         if self._waiting:
@@ -242,21 +315,12 @@ class MeshExtractor:
         else:
             self._waiting = {}
         self.deferred = len(self._waiting)
-        meshed: list[tuple[int, np.ndarray, np.ndarray]] = []
         for slot in dirty.tolist():
-            out = _mesh_block(grid, slot, self.min_weight)
+            out = _mesh_block(grid, slot, class_ids, self.min_weight)
             if out is None:
                 self._blocks.pop(slot, None)
             else:
-                meshed.append((slot, *out))
-        if meshed:  # attributes of all re-meshed blocks in one vectorized pass
-            attrs = _vertex_attributes(
-                grid, np.concatenate([m[1] for m in meshed]), class_ids, self.min_weight
-            )
-            ends = np.cumsum([len(m[1]) for m in meshed])
-            starts = ends - np.array([len(m[1]) for m in meshed])
-            for (slot, v, f), lo, hi in zip(meshed, starts, ends, strict=True):
-                self._blocks[slot] = (v, f, *(a[lo:hi] for a in attrs))
+                self._blocks[slot] = out
         self._fingerprint = fp
         self.remeshed = len(dirty)
         if self._mesh is not None and len(dirty) == 0:
@@ -269,8 +333,11 @@ class MeshExtractor:
         parts = [self._blocks[k] for k in sorted(self._blocks)]
         sizes = np.cumsum([0] + [len(p[0]) for p in parts])
         verts = np.concatenate([p[0] for p in parts])
-        faces = np.concatenate([p[1] + o for p, o in zip(parts, sizes[:-1], strict=True)])
-        idx, faces = _weld(verts, faces.astype(np.int64), grid.block_size)
+        offsets = sizes[:-1]
+        faces = np.concatenate([p[1] + o for p, o in zip(parts, offsets, strict=True)])
+        ci = np.concatenate([p[5] + o for p, o in zip(parts, offsets, strict=True)])
+        qc = np.concatenate([p[6] for p in parts])
+        idx, faces = _weld(len(verts), faces.astype(np.int64), ci, qc)
         intensity, labels, label_prob = (
             np.concatenate([p[i] for p in parts])[idx] for i in (2, 3, 4)
         )
