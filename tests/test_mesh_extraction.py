@@ -138,3 +138,41 @@ def test_extraction_is_deterministic_and_incremental_equals_full(grid: VoxelGrid
     assert ext.deferred == 0
     for field in ("vertices", "faces", "intensity", "labels", "label_prob"):
         assert getattr(inc, field).tobytes() == getattr(a, field).tobytes()
+
+
+@pytest.mark.parametrize("integration", ["projective", "raycast"])
+def test_integrated_map_remeshes_only_the_fused_blocks(integration: str) -> None:
+    from chimera.semantics import MappingConfig, TsdfIntegrator
+    from semantics_scenes import camera_rays, look_at, render_box_inside
+
+    rays = camera_rays().astype(np.float32)
+    lo, hi = np.array([-2.0, -1.5, 0.0]), np.array([2.0, 1.5, 2.5])
+    integ = TsdfIntegrator(MappingConfig(voxel_size=0.05, block_size=8, integration=integration))
+    g = integ.grid
+    assert g.tracks_updates == (integration == "projective")
+    center = np.array([0.0, 0.0, 1.2])
+    poses = [
+        look_at(center, center + np.array([np.cos(a), np.sin(a), -0.2]))
+        for a in np.linspace(0, 2 * np.pi, 6, endpoint=False)
+    ]
+    extractor = MeshExtractor()
+    for T in poses[:5]:
+        integ.integrate(render_box_inside(T, lo, hi, rays)[0], T, rays=rays)
+        extractor.extract(g, integ.class_ids)
+    extractor.extract(g, integ.class_ids)
+    assert extractor.remeshed == 0
+    before = g.updates[: g.num_blocks].copy()
+    tsdf_before = g.tsdf[: g.num_blocks].copy()
+    integ.integrate(render_box_inside(poses[5], lo, hi, rays)[0], poses[5], rays=rays)
+    inc = extractor.extract(g, integ.class_ids)
+    n_old = len(before)
+    if integration == "projective":
+        fused = np.flatnonzero(g.updates[:n_old] != before)
+        # every block whose TSDF moved was counted as fused
+        moved = np.flatnonzero((g.tsdf[:n_old] != tsdf_before).any(axis=1))
+        assert set(moved) <= set(fused)
+        assert 0 < extractor.remeshed <= 8 * (len(fused) + g.num_blocks - n_old)
+    assert 0 < extractor.remeshed < g.num_blocks
+    full = extract_mesh(g, integ.class_ids)
+    for field in ("vertices", "faces", "intensity", "labels", "label_prob"):
+        assert getattr(inc, field).tobytes() == getattr(full, field).tobytes()

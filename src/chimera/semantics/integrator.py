@@ -388,6 +388,7 @@ class TsdfIntegrator:
         self.label_floor = float(np.exp(-floor)) if floor > 0 else float(np.exp(c.min_log_prob))
         self._last_view: np.ndarray | None = None
         self.grid = VoxelGrid(c.voxel_size, c.block_size, self.num_classes, c.truncation)
+        self.grid.tracks_updates = c.integration == "projective"  # raycast: fingerprints
         self._ray_cache: dict[tuple, np.ndarray] = {}
         self._lookups: dict[tuple, tuple[np.ndarray, projective.PixelLookup]] = {}
         self.evidence = projective.evidence_table(self.log_lik)
@@ -603,6 +604,7 @@ class TsdfIntegrator:
             c.voxel_size, c.block_size, c.truncation, c.max_ray_length, c.max_weight,
             c.constant_weight, c.carve_free_space,
         )  # fmt: skip
+        g.updates[slots] += 1
         return FrameStats(
             points=int(np.count_nonzero(depth > 0)),
             rays=0,

@@ -272,9 +272,11 @@ class MeshExtractor:
     """Incremental extraction: only blocks whose voxels (or whose +x/+y/+z neighbours, which
     pad them) changed since the previous call are meshed again; the rest come from a cache.
 
-    A block counts as changed when a fingerprint of its fields (sums of TSDF, weights, intensity
-    weights and label counts) differs: every fused observation adds weight, and a TSDF change
-    at capped weight moves the TSDF sum.
+    A block counts as changed when its update counter moved (``grid.tracks_updates``: the
+    projective integrator bumps the blocks it fuses, O(blocks) integers to compare) or else
+    when a fingerprint of its fields (sums of TSDF, weights, intensity weights and label
+    counts) differs: every fused observation adds weight, and a TSDF change at capped weight
+    moves the TSDF sum.
 
     ``max_blocks`` bounds one call's work: beyond it, the changed blocks that waited longest
     (then by slot) are meshed and the others wait for the next call, which meshes them first;
@@ -301,7 +303,10 @@ class MeshExtractor:
     def extract(self, grid: VoxelGrid, class_ids: np.ndarray, complete: bool = False) -> Mesh:
         class_ids = np.asarray(class_ids, np.int64)
         n = grid.num_blocks
-        fp = _fingerprints(n, grid.weight, grid.tsdf, grid.intensity_weight, grid.label_count)
+        if grid.tracks_updates:  # the integrator counts the fusions of every block
+            fp = grid.updates[:n].astype(np.float64)
+        else:
+            fp = _fingerprints(n, grid.weight, grid.tsdf, grid.intensity_weight, grid.label_count)
         dirty = self._dirty_slots(grid, fp)
         self._calls += 1
         if self._waiting:

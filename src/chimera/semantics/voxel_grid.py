@@ -95,6 +95,7 @@ class VoxelGrid:
     label_count: np.ndarray
     label_prob: np.ndarray
     block_coords: np.ndarray
+    updates: np.ndarray  # per block: fusions that changed it (when tracks_updates)
 
     def __init__(self, voxel_size: float, block_size: int, num_classes: int, truncation: float):
         self.voxel_size = float(voxel_size)
@@ -102,6 +103,7 @@ class VoxelGrid:
         self.num_classes = int(num_classes)
         self.truncation = float(truncation)
         self.num_blocks = 0
+        self.tracks_updates = False  # set by an integrator that bumps ``updates``
         self._keys = np.full(1024, EMPTY, np.int64)
         self._slots = np.full(1024, -1, np.int32)
         self._alloc(64)
@@ -133,6 +135,10 @@ class VoxelGrid:
         if old:
             coords[:old] = self.block_coords[:old]
         self.block_coords = coords
+        updates = np.zeros(capacity, np.int64)
+        if old:
+            updates[:old] = self.updates[:old]
+        self.updates = updates
 
     @property
     def hash_keys(self) -> np.ndarray:
