@@ -245,22 +245,56 @@ def _weld(
     if len(ci):
         lo = qc.min(axis=0)
         span = qc.max(axis=0) - lo
-        if np.all(span < 1 << 21):  # one int64 key per vertex: a 1-D unique is ~10x faster
+        if np.all(span < 1 << 21):  # one int64 key per vertex: hashed in one pass
             r = qc - lo
-            key = (r[:, 0] << 42) | (r[:, 1] << 21) | r[:, 2]
-            _, first, inv = np.unique(key, return_index=True, return_inverse=True)
+            _first_copies(inverse, ci, (r[:, 0] << 42) | (r[:, 1] << 21) | r[:, 2])
         else:
             _, first, inv = np.unique(qc, axis=0, return_index=True, return_inverse=True)
-        inverse[ci] = ci[first][inv.reshape(-1)]  # every candidate -> its first copy
-    faces = inverse[faces]
-    keep = (
-        (faces[:, 0] != faces[:, 1]) & (faces[:, 1] != faces[:, 2]) & (faces[:, 0] != faces[:, 2])
-    )
-    faces = faces[keep]
-    used = np.zeros(n, bool)
-    used[faces.ravel()] = True
+            inverse[ci] = ci[first][inv.reshape(-1)]  # every candidate -> its first copy
+    return _reindex(inverse, faces)
+
+
+@njit(cache=True, nogil=True)
+def _first_copies(inverse, ci, key):
+    """Point every candidate ``ci[j]`` to the first candidate with the same ``key``."""
+    bits = 1
+    while (1 << bits) < 2 * len(ci):
+        bits += 1
+    size = 1 << bits
+    table = np.full(size, -1, np.int64)  # open addressing: slot -> candidate position
+    shift = np.uint64(64 - bits)
+    for j in range(len(ci)):
+        # Fibonacci hashing: the product's top bits mix every bit of the packed key
+        h = np.int64((np.uint64(key[j]) * np.uint64(0x9E3779B97F4A7C15)) >> shift)
+        while table[h] >= 0 and key[table[h]] != key[j]:
+            h = (h + 1) & (size - 1)
+        if table[h] < 0:
+            table[h] = j
+        inverse[ci[j]] = ci[table[h]]
+
+
+@njit(cache=True, nogil=True)
+def _reindex(inverse, faces):
+    """Faces through ``inverse`` without the degenerate ones; the used vertices, in order."""
+    n = inverse.shape[0]
+    keep = np.zeros(faces.shape[0], np.bool_)
+    used = np.zeros(n, np.bool_)
+    for f in range(faces.shape[0]):
+        a, b, c = inverse[faces[f, 0]], inverse[faces[f, 1]], inverse[faces[f, 2]]
+        if a != b and b != c and a != c:
+            keep[f] = True
+            used[a] = True
+            used[b] = True
+            used[c] = True
     remap = np.cumsum(used) - 1
-    return np.flatnonzero(used), remap[faces]
+    out = np.empty((np.count_nonzero(keep), 3), np.int64)
+    k = 0
+    for f in range(faces.shape[0]):
+        if keep[f]:
+            for i in range(3):
+                out[k, i] = remap[inverse[faces[f, i]]]
+            k += 1
+    return np.flatnonzero(used), out
 
 
 def extract_mesh(grid: VoxelGrid, class_ids: np.ndarray, min_weight: float = 1e-4) -> Mesh:
