@@ -370,13 +370,15 @@ class MeshExtractor:
                 np.zeros((0, 3)), np.zeros((0, 3), np.int64), empty, np.zeros(0, np.uint8), empty
             )
         parts = [self._blocks[k] for k in sorted(self._blocks)]
-        sizes = np.cumsum([0] + [len(p[0]) for p in parts])
+        offsets = np.cumsum([0] + [len(p[0]) for p in parts])[:-1]
         verts = np.concatenate([p[0] for p in parts])
-        offsets = sizes[:-1]
-        faces = np.concatenate([p[1] + o for p, o in zip(parts, offsets, strict=True)])
-        ci = np.concatenate([p[5] + o for p, o in zip(parts, offsets, strict=True)])
+        # block-local vertex indices -> indices into the concatenation, one repeat per array
+        faces = np.concatenate([p[1] for p in parts]).astype(np.int64)
+        faces += np.repeat(offsets, [len(p[1]) for p in parts])[:, None]
+        ci = np.concatenate([p[5] for p in parts])
+        ci += np.repeat(offsets, [len(p[5]) for p in parts])
         qc = np.concatenate([p[6] for p in parts])
-        idx, faces = _weld(len(verts), faces.astype(np.int64), ci, qc)
+        idx, faces = _weld(len(verts), faces, ci, qc)
         intensity, labels, label_prob = (
             np.concatenate([p[i] for p in parts])[idx] for i in (2, 3, 4)
         )
