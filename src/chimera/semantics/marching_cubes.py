@@ -7,6 +7,10 @@ an unobserved voxel is dropped with its triangles (voxblox's rule: every corner 
 so unobserved space never produces a spurious surface. Per-vertex intensity and label
 distribution are interpolated along the vertex's edge from the voxels that hold them.
 Triangle normals point towards free space (positive TSDF), i.e. towards the observer.
+
+Cost of an extraction: skimage's (Lewiner) marching cubes on each re-meshed block, then one
+numba pass over its vertices (known-face filter, attributes, weld candidates); the blocks that
+did not change come from a cache, and the weld hashes only the cached candidates.
 """
 
 from __future__ import annotations
