@@ -14,7 +14,11 @@ unmapped on free; fewer arenas keep the holes few. Elsewhere than glibc these ca
 
 Measured on a 5-minute room (half-size images), median RSS of the second and the last quarter
 of the run: glibc defaults 697 → 748 MB (peak 782); two arenas and a 256 KiB threshold 608 → 626
-MB (peak 700), while the memory in use grew 4 MB (place database and trajectories).
+MB (peak 700), while the memory in use grew 4 MB (place database and trajectories). The
+threshold is 2 MiB since (2026-12-17, held-out 40 s full-size room, quiet machine): at 256 KiB
+every 752x480 image and pyramid level had its own mapping, zeroed on each fault, and `chimera
+vio` spent 5.6 s of system time (20.2 s wall); at 2 MiB 2.0 s (15.4 s), `chimera run` 12.7 → 3.2
+s system, 37.1 → 30.6 s wall, peak RSS 654 → 648 MB.
 """
 
 from __future__ import annotations

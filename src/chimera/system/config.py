@@ -78,9 +78,11 @@ class SystemConfig(Section):
         "memory by fragmentation alone; ignored off glibc.",
     )  # fmt: skip
     malloc_mmap_threshold_kb: int = Field(
-        256, ge=0,
+        2048, ge=0,
         description="Blocks from this size [KiB] get their own mapping, returned on free (0: "
-        "glibc's adaptive threshold, which lets freed images and meshes fragment the heaps).",
+        "glibc's adaptive threshold, which lets freed images and meshes fragment the heaps). "
+        "Images and their pyramids (0.4-1.5 MB at 752x480) stay below it: mapping and "
+        "unmapping each one cost 4.5 s of system time in a 40 s `chimera vio` at 256 KiB.",
     )  # fmt: skip
 
 
