@@ -129,3 +129,15 @@ def test_integration_is_deterministic(integration: str) -> None:
     assert a.num_blocks == b.num_blocks
     for f in ("tsdf", "weight", "label_prob", "label_count", "block_coords"):
         assert getattr(a, f)[: a.num_blocks].tobytes() == getattr(b, f)[: b.num_blocks].tobytes()
+
+
+def test_auto_integration_ray_casts_dense_stereo_and_projects_measured_depth() -> None:
+    """Dense stereo's gappy depth keeps more surface and labels when ray cast (README, TSDF
+    integration); measured depth takes the faster projective path."""
+    from chimera.semantics.config import MappingConfig
+
+    assert MappingConfig().integration_mode == "projective"
+    assert MappingConfig(depth_source="stereo").integration_mode == "raycast"
+    assert MappingConfig(depth_source="stereo", integration="projective").integration_mode == (
+        "projective"
+    )

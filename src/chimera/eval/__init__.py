@@ -42,5 +42,21 @@ _EXPORTS = {
     "load_trajectory": "trajectory_metrics",
     "rpe": "trajectory_metrics",
 }
-__all__ = sorted(_EXPORTS)
+__all__ = [
+    "MapMetrics",
+    "ReportFiles",
+    "TrajectoryErrors",
+    "ate",
+    "error_statistics",
+    "evaluate_map",
+    "evaluate_map_files",
+    "evaluate_trajectory",
+    "load_trajectory",
+    "perturb_trajectory",
+    "plot_timing",
+    "plot_trajectory_errors",
+    "rpe",
+    "save_trajectory_result",
+    "write_report",
+]
 __getattr__, __dir__ = lazy_exports(__name__, _EXPORTS)

@@ -35,11 +35,22 @@ class MappingConfig(Section):
         5.0, gt=0.0, description="Farther depths only carve free space [m]."
     )
     carve_free_space: bool = Field(True, description="Update voxels between camera and surface.")
-    integration: Literal["projective", "raycast"] = Field(
-        "projective",
+    integration: Literal["auto", "projective", "raycast"] = Field(
+        "auto",
         description="projective: every voxel of the blocks in view looks up its pixel (as "
-        "Open3D; fastest); raycast: Kimera's bundled ray casting.",
+        "Open3D; 2-3x faster); raycast: Kimera's bundled ray casting, which keeps more of the "
+        "surface and its labels from dense stereo's gappy, noisy depth (held-out room 8221, "
+        "GT poses: 76 vs 65 % of the seen surface, mIoU 0.775 vs 0.713); auto: raycast for "
+        "depth_source stereo, projective for measured depth.",
     )
+
+    @property
+    def integration_mode(self) -> Literal["projective", "raycast"]:
+        """The integrator ``integration`` resolves to for this depth source."""
+        if self.integration == "auto":
+            return "raycast" if self.depth_source == "stereo" else "projective"
+        return self.integration
+
     bundle_rays: bool = Field(
         True, description="raycast: one ray per end voxel (Kimera's merged integrator)."
     )
@@ -86,8 +97,12 @@ class MappingConfig(Section):
     )
     stereo_block_size: int = Field(5, ge=3, description="SGBM matching window (odd).")
     stereo_min_disparity_px: float = Field(
-        1.0, gt=0.0, description="Smaller disparities are dropped."
-    )
+        6.0, gt=0.0,
+        description="Smaller disparities are dropped: a quarter-pixel error there is >= 4 % of "
+        "the depth. With EuRoC's 11 cm baseline this ends stereo at 8.4 m at full size (so "
+        "stereo_max_depth rules) and 4.2 m at half size (demo room, GT poses: RMSE 8.4 -> 6.5 "
+        "cm, mIoU 0.84 -> 0.88 against 5 m).",
+    )  # fmt: skip
     stereo_uniqueness: int = Field(10, ge=0, le=50, description="SGBM uniqueness ratio [%].")
     stereo_edge_jump_px: float = Field(
         0.5, ge=0.0, description="Drop pixels near disparity jumps above this (0 = off)."

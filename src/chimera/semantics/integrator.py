@@ -1,4 +1,4 @@
-"""TSDF + label integration: projective (default, see ``projective.py``) or bundled raycasting.
+"""TSDF + label integration: projective (see ``projective.py``) or bundled raycasting.
 
 Raycasting is Kimera-Semantics' "merged" integrator. Per frame: every valid pixel becomes a
 world point weighted 1/z^2 (voxblox); points are grouped by the voxel they end in, and ONE ray
@@ -388,7 +388,7 @@ class TsdfIntegrator:
         self.label_floor = float(np.exp(-floor)) if floor > 0 else float(np.exp(c.min_log_prob))
         self._last_view: np.ndarray | None = None
         self.grid = VoxelGrid(c.voxel_size, c.block_size, self.num_classes, c.truncation)
-        self.grid.tracks_updates = c.integration == "projective"  # raycast: fingerprints
+        self.grid.tracks_updates = c.integration_mode == "projective"  # raycast: fingerprints
         self._ray_cache: dict[tuple, np.ndarray] = {}
         self._lookups: dict[tuple, tuple[np.ndarray, projective.PixelLookup]] = {}
         self.evidence = projective.evidence_table(self.log_lik)
@@ -462,7 +462,7 @@ class TsdfIntegrator:
             if labels is not None and c.label_edge_weight < 1.0 and c.label_edge_radius_px > 0
             else np.zeros((0, 0), np.float32)
         )
-        if c.integration == "projective":
+        if c.integration_mode == "projective":
             return self._integrate_projective(
                 depth, rays, T, lab, lab_w, inten, view_weight, t_start, cpu_start
             )
