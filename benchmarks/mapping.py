@@ -5,8 +5,8 @@ Usage::
     .venv/bin/python benchmarks/mapping.py [--rgbd DIR] [--euroc DATASET] [--voxel 0.05]
         [--max-frames N] [--stride K] [--threads 1] [--stereo] [--trajectory TRAJ.tum]
 
-``--raycast`` adds a row for the other integrator (ray casting on depth0, projective on
-stereo). ``--rgbd``: a 7-Scenes /
+``--raycast`` adds rows for the other integrator (ray casting, Kimera's, unless
+``mapping.integration`` picks it already). ``--rgbd``: a 7-Scenes /
 tsdf-fusion folder (default: the shared 7-Scenes excerpt); reports time per frame, memory, MB
 per m^2 and the mean distance between the two meshes. ``--euroc``: a
 synthetic EuRoC-format sequence with depth0 / semantic0 / gt_labeled_points.npz (from ``chimera
@@ -376,8 +376,9 @@ def bench_euroc(args, o3d) -> None:
             stereo_cfg = cfg.model_copy(update={"depth_source": "stereo"})
             runs.append(run_chimera(frames, stereo_cfg, label_ids, name)[0])
             if args.raycast:  # the other integrator on the same stereo depth
-                other = stereo_cfg.model_copy(update={"integration": "projective"})
-                runs.append(run_chimera(frames, other, label_ids, f"{name}, projective")[0])
+                mode = "raycast" if stereo_cfg.integration_mode == "projective" else "projective"
+                other = stereo_cfg.model_copy(update={"integration": mode})
+                runs.append(run_chimera(frames, other, label_ids, f"{name}, {mode}")[0])
     if o3d is not None:
         frames = posed(depth_frames, gt_poses)
         runs.append(run_open3d(o3d, frames, args.voxel, cfg.truncation, args.depth_max, K, (h, w)))

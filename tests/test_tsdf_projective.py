@@ -132,12 +132,10 @@ def test_integration_is_deterministic(integration: str) -> None:
 
 
 def test_auto_integration_ray_casts_dense_stereo_and_projects_measured_depth() -> None:
-    """Dense stereo's gappy depth keeps more surface and labels when ray cast (README, TSDF
-    integration); measured depth takes the faster projective path."""
+    """``integration: auto`` picks the ray caster for dense stereo's gappy depth and the faster
+    projective path for measured depth; the default is projective for both."""
     from chimera.semantics.config import MappingConfig
 
-    assert MappingConfig().integration_mode == "projective"
-    assert MappingConfig(depth_source="stereo").integration_mode == "raycast"
-    assert MappingConfig(depth_source="stereo", integration="projective").integration_mode == (
-        "projective"
-    )
+    assert MappingConfig(depth_source="stereo").integration_mode == "projective"
+    assert MappingConfig(integration="auto").integration_mode == "projective"
+    assert MappingConfig(integration="auto", depth_source="stereo").integration_mode == "raycast"

@@ -35,12 +35,13 @@ class MappingConfig(Section):
         5.0, gt=0.0, description="Farther depths only carve free space [m]."
     )
     carve_free_space: bool = Field(True, description="Update voxels between camera and surface.")
-    integration: Literal["auto", "projective", "raycast"] = Field(
-        "auto",
+    integration: Literal["projective", "raycast", "auto"] = Field(
+        "projective",
         description="projective: every voxel of the blocks in view looks up its pixel (as "
         "Open3D; 2-3x faster); raycast: Kimera's bundled ray casting, which keeps more of the "
-        "surface and its labels from dense stereo's gappy, noisy depth (held-out room 8221, "
-        "GT poses: 76 vs 65 % of the seen surface, mIoU 0.775 vs 0.713); auto: raycast for "
+        "surface from dense stereo's gappy depth (held-out room 8221, GT poses: 76 vs 65 % of "
+        "the seen surface, mIoU 0.775 vs 0.713) but not everywhere (held-out warehouse 1622, "
+        "chimera run: mIoU 0.68 vs 0.78) and costs a 40 s run 7 s; auto: raycast for "
         "depth_source stereo, projective for measured depth.",
     )
 
