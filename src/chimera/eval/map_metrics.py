@@ -21,6 +21,7 @@ the measured difference).
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -150,15 +151,21 @@ def evaluate_map(
     n_gt = len(gt_points)
     # accuracy against every point (thinning would add the kept points' spacing to each
     # distance); an unbalanced tree builds in a third of the time and is queried only V times
-    d_mesh, _ = cKDTree(gt_points, balanced_tree=False, compact_nodes=False).query(
-        vertices, workers=-1
-    )
-    if gt_resolution > 0:
-        keep = voxel_subsample(gt_points, gt_resolution)
-        gt_points = gt_points[keep]
-        if gt_labels is not None and len(np.asarray(gt_labels).reshape(-1)) == n_gt:
-            gt_labels = np.asarray(gt_labels).reshape(-1)[keep]
-    d_gt, nearest_vertex = distances_to_mesh(vertices, gt_points, exact_within=2 * threshold)
+    # (built in a second thread while the ground truth is thinned: both release the GIL)
+    all_points = gt_points
+    with ThreadPoolExecutor(max_workers=1) as pool:
+        accuracy = pool.submit(
+            lambda: cKDTree(all_points, balanced_tree=False, compact_nodes=False).query(
+                vertices, workers=-1
+            )[0]
+        )
+        if gt_resolution > 0:
+            keep = voxel_subsample(gt_points, gt_resolution)
+            gt_points = gt_points[keep]
+            if gt_labels is not None and len(np.asarray(gt_labels).reshape(-1)) == n_gt:
+                gt_labels = np.asarray(gt_labels).reshape(-1)[keep]
+        d_gt, nearest_vertex = distances_to_mesh(vertices, gt_points, exact_within=2 * threshold)
+        d_mesh = accuracy.result()
     covered = d_gt <= threshold
     semantic: dict[str, Any] = {}
     if vertex_labels is not None and gt_labels is not None:
@@ -195,8 +202,10 @@ def evaluate_map(
     )
 
 
-#: cap on the voxels of the distance transform that measures far ground truth (~0.4 GB peak)
-FAR_GRID_MAX_VOXELS = 8_000_000
+#: cap on the voxels of the distance transform that measures far ground truth (~0.1 GB peak;
+#: a 30 x 20 x 8 m warehouse gets 13 cm voxels: mean far distance within 0.2 % of 10 cm's,
+#: in half the time)
+FAR_GRID_MAX_VOXELS = 2_000_000
 
 
 def distances_to_mesh(
@@ -211,7 +220,7 @@ def distances_to_mesh(
     most of its ground truth metres away, where a KD-tree search visits a large share of the
     tree (9.3 M-point warehouse, 6 % mapped: ~50 s). Those points read a Euclidean distance
     transform of the vertices' voxel grid instead (voxel ``exact_within`` or coarser, at most
-    ``FAR_GRID_MAX_VOXELS``), exact to within one voxel diagonal (~1 s)."""
+    ``FAR_GRID_MAX_VOXELS``), exact to within one voxel diagonal (< 1 s)."""
     from scipy import ndimage
 
     d, nearest = cKDTree(vertices).query(points, distance_upper_bound=exact_within, workers=-1)
