@@ -172,22 +172,27 @@ def _sha(path: Path) -> str:
 
 
 @pytest.mark.slow
-@pytest.mark.skipif(not (ORACLE / "SHA").exists(), reason="no oracle run on this machine")
-def test_regularities_off_is_bit_identical_to_the_oracle(tmp_path: Path) -> None:
-    out = tmp_path / "vio"
-    # the oracle predates the 1 px smart-factor default: its run used 2 px
-    cfg = tmp_path / "oracle.yaml"
-    cfg.write_text("vio:\n  backend:\n    smart_noise_sigma_px: 2.0\n")
-    r = subprocess.run(
-        [sys.executable, "-m", "chimera", "vio", str(ORACLE / "ds"), "--output-dir", str(out),
-         "--mesh", "--no-progress", "--sequential", "--config", str(cfg)],
-        capture_output=True, text=True, timeout=900,
-    )  # fmt: skip
-    assert r.returncode == 0, r.stderr
-    expected = {}
-    for line in (ORACLE / "SHA").read_text().splitlines():
-        digest, name = line.split()
-        if name.startswith("vio/trajectory"):
-            expected[name.removeprefix("vio/")] = digest
-    assert len(expected) == 3
-    assert {name: _sha(out / name) for name in expected} == expected
+@pytest.mark.skipif(not (ORACLE / "ds").exists(), reason="no oracle dataset on this machine")
+def test_regularities_off_ignores_every_regularity_setting(tmp_path: Path) -> None:
+    """With regularities off, the plane code must not touch the estimate: a run whose regularity
+    settings are all changed gives the same bytes. (The oracle's own hashes predate the
+    2026-12-17 frontend and backend defaults, so they no longer apply.)"""
+    cfg = tmp_path / "planes.yaml"
+    cfg.write_text(
+        "vio:\n  backend:\n    regularity:\n      min_plane_landmarks: 4\n"
+        "      min_landmark_observations: 2\n      planes:\n        min_inliers: 4\n"
+        "        inlier_distance_m: 0.5\n"
+    )
+    outs = []
+    for extra in ([], ["--config", str(cfg)]):
+        out = tmp_path / f"vio{len(outs)}"
+        r = subprocess.run(
+            [sys.executable, "-m", "chimera", "vio", str(ORACLE / "ds"), "--output-dir",
+             str(out), "--mesh", "--no-progress", "--sequential", *extra],
+            capture_output=True, text=True, timeout=900,
+        )  # fmt: skip
+        assert r.returncode == 0, r.stderr
+        outs.append(out)
+    names = ["trajectory.tum", "trajectory_frames.tum", "trajectory_imu.tum", "mesh_local.ply"]
+    assert [_sha(outs[0] / n) for n in names] == [_sha(outs[1] / n) for n in names]
+    assert (outs[0] / "trajectory.tum").stat().st_size > 1000

@@ -245,3 +245,22 @@ def test_half_scale_matching_gives_the_plane_on_the_full_grid() -> None:
     assert valid.mean() > 0.6
     px = PLANE_Z**2 / (220.0 * 0.11)  # one full-scale pixel of disparity in depth
     assert np.median(np.abs(df.depth[valid] - PLANE_Z)) < px  # half a half-scale pixel
+
+
+def test_disparity_floor_drops_far_depth_but_never_nearer_than_the_min_range() -> None:
+    rng = np.random.default_rng(3)
+    texture = cv2.GaussianBlur(rng.integers(0, 256, (600, 800)).astype(np.uint8), (0, 0), 3.0)
+    T1 = np.eye(4)
+    T1[:3, 3] = [0.11, 0.0, 0.0]
+    cam0, cam1 = _camera(np.eye(4)), _camera(T1)
+    left, right = _render_plane(cam0, texture), _render_plane(cam1, texture)
+    plane_disp = StereoDepth(cam0, cam1, MappingConfig()).focal_baseline / PLANE_Z
+    floor = plane_disp + 2.0  # above the plane's disparity: it would be dropped
+    kept = StereoDepth(
+        cam0, cam1, MappingConfig(stereo_min_disparity_px=floor, stereo_min_range_m=2 * PLANE_Z)
+    )(left, right, None)
+    dropped = StereoDepth(
+        cam0, cam1, MappingConfig(stereo_min_disparity_px=floor, stereo_min_range_m=PLANE_Z / 2)
+    )(left, right, None)
+    assert (kept.depth > 0).mean() > 0.6  # the range floor (2 Z) keeps the plane at Z
+    assert (dropped.depth > 0).mean() < 0.01

@@ -68,7 +68,8 @@ def test_sequential_run_metrics_and_rates_are_plausible(sequential_run) -> None:
     assert m["vio"]["ate"]["rmse"] < 0.05 and m["pgo"]["ate"]["rmse"] < 0.05
     assert m["pgo"]["ate"]["rmse"] <= m["vio"]["ate"]["rmse"] + 1e-6
     assert m["vio"]["rpe"]["pairs"] >= 1
-    assert m["map"]["accuracy_rmse"] < 0.08 and m["map"]["precision"] > 0.7
+    # dense stereo, half size (2026-12-17 filters keep more surface): 64-69 % within 5 cm
+    assert m["map"]["accuracy_rmse"] < 0.08 and m["map"]["precision"] > 0.55
     assert m["map"]["miou"] > 0.6 and m["map"]["semantic_accuracy"] > 0.8
     assert m["performance"]["peak_rss_mb"] > 50 and "rss_growth_after_warmup_mb" in m["performance"]
     t = json.loads((d / "timing.json").read_text())

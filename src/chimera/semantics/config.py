@@ -98,11 +98,17 @@ class MappingConfig(Section):
     )
     stereo_block_size: int = Field(5, ge=3, description="SGBM matching window (odd).")
     stereo_min_disparity_px: float = Field(
-        6.0, gt=0.0,
-        description="Smaller disparities are dropped: a quarter-pixel error there is >= 4 % of "
-        "the depth. With EuRoC's 11 cm baseline this ends stereo at 8.4 m at full size (so "
-        "stereo_max_depth rules) and 4.2 m at half size (demo room, GT poses: RMSE 8.4 -> 6.5 "
-        "cm, mIoU 0.84 -> 0.88 against 5 m).",
+        6.0,
+        gt=0.0,
+        description="Smaller disparities are dropped (a quarter-pixel error is 4 % of the depth "
+        "at 6 px), unless that would end stereo nearer than stereo_min_range_m. With EuRoC's "
+        "11 cm baseline: 8.4 m at full size (stereo_max_depth rules), 4.2 m at half size "
+        "(demo room, GT poses: RMSE 8.4 -> 6.5 cm, mIoU 0.84 -> 0.88 against 1 px).",
+    )
+    stereo_min_range_m: float = Field(
+        3.0, gt=0.0,
+        description="The disparity floor never ends stereo nearer than this [m] (small images: "
+        "at 0.3 scale 6 px would be 2.5 m, leaving a room's walls unmapped).",
     )  # fmt: skip
     stereo_uniqueness: int = Field(10, ge=0, le=50, description="SGBM uniqueness ratio [%].")
     stereo_edge_jump_px: float = Field(

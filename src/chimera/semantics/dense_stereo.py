@@ -116,6 +116,7 @@ class StereoDepth:
         self._min_texture = config.stereo_min_texture
         self._denoise = config.stereo_denoise_sigma
         self._min_disp = config.stereo_min_disparity_px
+        self._min_range = config.stereo_min_range_m
         self._max_depth = config.stereo_max_depth
         self._edge_jump = config.stereo_edge_jump_px
         self._edge_radius = config.stereo_edge_radius_px
@@ -157,7 +158,8 @@ class StereoDepth:
             r_in = cv2.GaussianBlur(r_in, (0, 0), sigma)
         disp = self._disparity(l_in, r_in)
         disp[disp < 0] = 0.0
-        ok = (disp >= self._min_disp) & self._inside
+        min_disp = min(self._min_disp, self.focal_baseline / self._min_range)
+        ok = (disp >= min_disp) & self._inside
         if self._lr_check > 0:
             ok &= left_right_consistent(disp, self._right_disparity(l_in, r_in), self._lr_check)
         if self._min_texture > 0:
