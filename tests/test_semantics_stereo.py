@@ -212,13 +212,21 @@ def test_edge_filter_drops_steps_not_slopes_or_hole_rims() -> None:
     assert fill[:, 50:53].all()
 
 
-def test_padding_matches_the_columns_sgbm_leaves_empty() -> None:
-    rng = np.random.default_rng(0)
+def _rectified_plane_pair(
+    seed: int,
+) -> tuple[CameraCalibration, CameraCalibration, np.ndarray, np.ndarray]:
+    """An ideal rectified rig (11 cm baseline) and its images of the textured plane."""
+    rng = np.random.default_rng(seed)
     texture = cv2.GaussianBlur(rng.integers(0, 256, (600, 800)).astype(np.uint8), (0, 0), 3.0)
     T1 = np.eye(4)
     T1[:3, 3] = [0.11, 0.0, 0.0]
     cam0, cam1 = _camera(np.eye(4)), _camera(T1)
     left, right = _render_plane(cam0, texture), _render_plane(cam1, texture)
+    return cam0, cam1, left, right
+
+
+def test_padding_matches_the_columns_sgbm_leaves_empty() -> None:
+    cam0, cam1, left, right = _rectified_plane_pair(0)
     d_plane = 220.0 * 0.11 / PLANE_Z  # 12.1 px: columns u >= 13 have their match in the image
     n = MappingConfig().stereo_num_disparities
     unpadded = StereoDepth(cam0, cam1, MappingConfig(stereo_pad_left=False))(left, right, None)
@@ -248,12 +256,7 @@ def test_half_scale_matching_gives_the_plane_on_the_full_grid() -> None:
 
 
 def test_disparity_floor_drops_far_depth_but_never_nearer_than_the_min_range() -> None:
-    rng = np.random.default_rng(3)
-    texture = cv2.GaussianBlur(rng.integers(0, 256, (600, 800)).astype(np.uint8), (0, 0), 3.0)
-    T1 = np.eye(4)
-    T1[:3, 3] = [0.11, 0.0, 0.0]
-    cam0, cam1 = _camera(np.eye(4)), _camera(T1)
-    left, right = _render_plane(cam0, texture), _render_plane(cam1, texture)
+    cam0, cam1, left, right = _rectified_plane_pair(3)
     plane_disp = StereoDepth(cam0, cam1, MappingConfig()).focal_baseline / PLANE_Z
     floor = plane_disp + 2.0  # above the plane's disparity: it would be dropped
     kept = StereoDepth(
