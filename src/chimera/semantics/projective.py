@@ -90,6 +90,22 @@ _FLOOR_BIAS = float(1 << 20)  # grid coordinates are within +-2^20 (as pack_key'
 
 
 @njit(cache=True, inline="always")
+def _camera_point(depth, rays, v, u, min_range, max_range):
+    """Pixel (v, u)'s point in the camera frame and its range; range 0 when the depth is
+    missing or outside [min_range, max_range] (or behind the camera)."""
+    z = depth[v, u]
+    if not (z > 0.0) or not np.isfinite(z):
+        return 0.0, 0.0, 0.0, 0.0
+    x = rays[v, u, 0] * z
+    y = rays[v, u, 1] * z
+    zc = rays[v, u, 2] * z
+    rng = np.sqrt(x * x + y * y + zc * zc)
+    if rng < min_range or rng > max_range or zc <= 0.0:
+        return 0.0, 0.0, 0.0, 0.0
+    return x, y, zc, rng
+
+
+@njit(cache=True, inline="always")
 def _floor(x: float) -> int:
     """floor(x) by truncation of a positive number: one instruction, not a libm call."""
     return int(x + _FLOOR_BIAS) - (1 << 20)
@@ -117,14 +133,8 @@ def touched_blocks(
     last = int(EMPTY)
     for v in range(0, h, stride):
         for u in range(0, w, stride):
-            z = depth[v, u]
-            if not (z > 0.0) or not np.isfinite(z):
-                continue
-            x = rays[v, u, 0] * z
-            y = rays[v, u, 1] * z
-            zc = rays[v, u, 2] * z
-            rng = np.sqrt(x * x + y * y + zc * zc)
-            if rng < min_range or rng > max_range or zc <= 0.0:
+            x, y, zc, rng = _camera_point(depth, rays, v, u, min_range, max_range)
+            if rng == 0.0:
                 continue
             for s in range(3):
                 f = 1.0 + (s - 1) * truncation / rng
@@ -445,14 +455,10 @@ def label_groups(
             v = vs * stride
             u = us * stride
             c = class_of_id[labels[v, u]]
-            z = depth[v, u]
-            if c < 0 or not (z > 0.0) or not np.isfinite(z):
+            if c < 0:
                 continue
-            x = rays[v, u, 0] * z
-            y = rays[v, u, 1] * z
-            zc = rays[v, u, 2] * z
-            r = np.sqrt(x * x + y * y + zc * zc)
-            if r < min_range or r > max_range or zc <= 0.0:
+            x, y, zc, r = _camera_point(depth, rays, v, u, min_range, max_range)
+            if r == 0.0:
                 continue
             i = vs * ws + us
             key = pack_key(
