@@ -39,9 +39,9 @@ def room(synthetic_room: Callable[..., Path]) -> Path:
 
 @pytest.fixture(scope="module")
 def long_room(synthetic_room: Callable[..., Path]) -> Path:
-    """Long enough (240 frames) that a SIGINT sent at the first checkpoint lands mid-run even
-    on a fast machine."""
-    return synthetic_room(duration=12.0, seed=12, scale=0.25)
+    """Long enough (600 frames) that a SIGINT sent at the first checkpoint lands mid-run even
+    on a fast machine, or when the test's own process is starved on a loaded one."""
+    return synthetic_room(duration=30.0, seed=12, scale=0.25)
 
 
 @pytest.fixture(scope="module")
