@@ -124,3 +124,19 @@ def test_far_ground_truth_distances_are_exact_near_and_within_a_voxel_far() -> N
     assert np.all(d[~near] >= 0.1)
     assert np.max(np.abs(d[~near] - exact[~near])) <= np.sqrt(3) * 0.1
     assert abs(np.mean(d[~near] - exact[~near])) <= 0.05  # half a voxel on average
+
+
+def test_voxel_subsample_matches_a_per_voxel_search() -> None:
+    """The packed-key kernel keeps, in each voxel, the point nearest its centre (quantized to
+    64 levels, the first on a tie), as a plain per-voxel search does."""
+    pts = np.random.default_rng(7).normal(size=(3000, 3))
+    res = 0.25
+    best: dict[tuple[int, ...], tuple[int, int]] = {}
+    for i, p in enumerate(pts):
+        s = p / res
+        c = np.floor(s)
+        off = int(min(float(np.sum((s - c - 0.5) ** 2)) * 84.0, 63.0))
+        key = tuple(c.astype(int))
+        if key not in best or (off, i) < best[key]:
+            best[key] = (off, i)
+    assert voxel_subsample(pts, res).tolist() == sorted(i for _, i in best.values())

@@ -27,6 +27,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from numba import njit
 from scipy.spatial import cKDTree
 
 from chimera.errors import ChimeraError, DataError
@@ -243,28 +244,80 @@ def distances_to_mesh(
 def voxel_subsample(points: np.ndarray, resolution: float) -> np.ndarray:
     """Indices (increasing) of one point per occupied voxel of size ``resolution``: the one
     nearest the voxel's centre (to 1/64 of the voxel's half-diagonal; the first in input order
-    on a tie), so the kept points keep their exact positions and are not drawn to a corner."""
-    scaled = np.asarray(points, dtype=float) / resolution
-    cells = np.floor(scaled)
-    # squared distance to the centre in [0, 0.75], quantized to 6 bits
-    off = np.minimum(np.sum((scaled - cells - 0.5) ** 2, axis=1) * (63 / 0.75), 63).astype(np.int64)
-    cells_i = cells.astype(np.int64)
-    cells_i -= cells_i.min(axis=0)
-    dims = cells_i.max(axis=0) + 1
+    on a tie), so the kept points keep their exact positions and are not drawn to a corner.
+
+    One sort of packed (voxel, distance, index) integers, each computed in one pass of a numba
+    kernel: a 9.3 M-point ground truth needs no (N, 3) temporaries (they had taken 0.9 GB)."""
+    points = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
     n = len(points)
+    if n == 0:
+        return np.zeros(0, np.int64)
+    lo, hi = _cell_bounds(points, float(resolution))
+    dims = hi - lo + 1
     idx_bits = max(int(n - 1).bit_length(), 1)
     key_bits = max(int(np.prod(dims.astype(object)) - 1).bit_length(), 1)
-    if key_bits + 6 + idx_bits <= 63:  # one sort of packed (voxel, distance, index) integers
-        keys = (cells_i[:, 0] * dims[1] + cells_i[:, 1]) * dims[2] + cells_i[:, 2]
-        packed = np.sort((keys << (6 + idx_bits)) | (off << idx_bits) | np.arange(n))
-        k = packed >> (6 + idx_bits)
-        first = packed[np.r_[True, k[1:] != k[:-1]]] & ((1 << idx_bits) - 1)
-    else:  # a scene too large to pack: rank the voxels, then sort by (voxel, distance)
-        _, keys = np.unique(cells_i, axis=0, return_inverse=True)
-        order = np.lexsort((off, keys.reshape(-1)))
-        k = keys.reshape(-1)[order]
-        first = order[np.r_[True, k[1:] != k[:-1]]]
-    return np.sort(first)
+    if key_bits + 6 + idx_bits <= 63:
+        packed = np.sort(_packed_keys(points, float(resolution), lo, dims, idx_bits))
+        return np.sort(_first_per_voxel(packed, idx_bits))
+    # a scene too large to pack: rank the voxels, then sort by (voxel, distance)
+    scaled = points / resolution
+    cells = np.floor(scaled)
+    off = np.minimum(np.sum((scaled - cells - 0.5) ** 2, axis=1) * (63 / 0.75), 63).astype(np.int64)
+    _, keys = np.unique(cells.astype(np.int64), axis=0, return_inverse=True)
+    order = np.lexsort((off, keys.reshape(-1)))
+    k = keys.reshape(-1)[order]
+    return np.sort(order[np.r_[True, k[1:] != k[:-1]]])
+
+
+@njit(cache=True, nogil=True)
+def _cell_bounds(points: np.ndarray, resolution: float) -> tuple[np.ndarray, np.ndarray]:
+    """Smallest and largest voxel index along each axis."""
+    lo = np.full(3, np.iinfo(np.int64).max, np.int64)
+    hi = np.full(3, np.iinfo(np.int64).min, np.int64)
+    for i in range(points.shape[0]):
+        for a in range(3):
+            c = np.int64(np.floor(points[i, a] / resolution))
+            lo[a] = min(lo[a], c)
+            hi[a] = max(hi[a], c)
+    return lo, hi
+
+
+@njit(cache=True, nogil=True)
+def _packed_keys(
+    points: np.ndarray, resolution: float, lo: np.ndarray, dims: np.ndarray, idx_bits: int
+) -> np.ndarray:
+    """Per point: (voxel key << 6 + idx_bits) | (distance to the voxel centre, 6 bits) << idx_bits
+    | index. The distance is the squared one in [0, 0.75] voxels^2, scaled to 0..63."""
+    out = np.empty(points.shape[0], np.int64)
+    for i in range(points.shape[0]):
+        key = np.int64(0)
+        d2 = 0.0
+        for a in range(3):
+            s = points[i, a] / resolution
+            c = np.floor(s)
+            r = s - c - 0.5
+            d2 += r * r
+            key = key * dims[a] + (np.int64(c) - lo[a])
+        off = np.int64(min(d2 * (63 / 0.75), 63.0))
+        out[i] = (key << (6 + idx_bits)) | (off << idx_bits) | np.int64(i)
+    return out
+
+
+@njit(cache=True, nogil=True)
+def _first_per_voxel(packed: np.ndarray, idx_bits: int) -> np.ndarray:
+    """The index of the first (nearest the centre) entry of each voxel in sorted keys."""
+    out = np.empty(packed.shape[0], np.int64)
+    mask = (np.int64(1) << idx_bits) - 1
+    shift = 6 + idx_bits
+    m = 0
+    prev = np.int64(-1)
+    for j in range(packed.shape[0]):
+        v = packed[j] >> shift
+        if j == 0 or v != prev:
+            out[m] = packed[j] & mask
+            m += 1
+            prev = v
+    return out[:m]
 
 
 def semantic_scores(truth: np.ndarray, predicted: np.ndarray) -> dict[str, Any]:
