@@ -127,6 +127,46 @@ class MapMetrics:
         return f"{c}:{name}" if name else str(c)
 
 
+@dataclass(frozen=True)
+class GroundTruth:
+    """Ground-truth points ready to score meshes against, prepared once (a run prepares them
+    while its last outputs are written): every point's KD-tree for accuracy, the thinned points
+    and their labels for completeness and the semantic scores."""
+
+    points: int  # how many the ground truth has
+    tree: cKDTree  # over every point
+    scored: np.ndarray  # (M, 3) one per ``resolution`` voxel (every point at 0)
+    scored_labels: np.ndarray | None  # (M,) int64
+    resolution: float
+
+
+def prepare_ground_truth(
+    gt_points: np.ndarray, gt_labels: np.ndarray | None, gt_resolution: float = 0.0
+) -> GroundTruth:
+    """Thin GT points (N,3) (and labels (N,)) to one per ``gt_resolution`` voxel (0: every
+    point) and index every point for the accuracy queries."""
+    gt_points = np.asarray(gt_points, dtype=float).reshape(-1, 3)
+    if len(gt_points) == 0:
+        raise ChimeraError("the ground truth has no points: nothing to evaluate against")
+    if not gt_resolution >= 0:
+        raise ChimeraError(f"ground-truth resolution must be >= 0, got {gt_resolution}")
+    n_gt = len(gt_points)
+    labels = None if gt_labels is None else np.asarray(gt_labels).reshape(-1)
+    if labels is not None and len(labels) != n_gt:
+        raise ChimeraError(f"{len(labels)} ground-truth labels for {n_gt} points")
+    # accuracy looks up every point (thinning would add the kept points' spacing to each
+    # distance): an unbalanced tree builds in a third of the time, built in a second thread
+    # while the ground truth is thinned (both release the GIL)
+    with ThreadPoolExecutor(max_workers=1) as pool:
+        tree = pool.submit(cKDTree, gt_points, balanced_tree=False, compact_nodes=False)
+        scored, scored_labels = gt_points, labels
+        if gt_resolution > 0:
+            keep = voxel_subsample(gt_points, gt_resolution)
+            scored = gt_points[keep]
+            scored_labels = None if labels is None else labels[keep]
+        return GroundTruth(n_gt, tree.result(), scored, scored_labels, float(gt_resolution))
+
+
 def evaluate_map(
     vertices: np.ndarray,
     vertex_labels: np.ndarray | None,
@@ -139,43 +179,38 @@ def evaluate_map(
 ) -> MapMetrics:
     """Score mesh ``vertices`` (V,3) (and their labels (V,), or None) against GT points (N,3),
     thinned to one per ``gt_resolution`` voxel first (0: every point)."""
-    vertices = np.asarray(vertices, dtype=float).reshape(-1, 3)
-    gt_points = np.asarray(gt_points, dtype=float).reshape(-1, 3)
+    _check_mesh(vertices, threshold)
+    truth = prepare_ground_truth(gt_points, gt_labels, gt_resolution)
+    return score_map(vertices, vertex_labels, truth, threshold, class_names, vertex_label_prob)
+
+
+def _check_mesh(vertices: np.ndarray, threshold: float) -> None:
     if not threshold > 0:
         raise ChimeraError(f"map threshold must be positive, got {threshold}")
-    if len(vertices) == 0:
+    if len(np.asarray(vertices).reshape(-1, 3)) == 0:
         raise ChimeraError("the mesh has no vertices: nothing to evaluate")
-    if len(gt_points) == 0:
-        raise ChimeraError("the ground truth has no points: nothing to evaluate against")
-    if not gt_resolution >= 0:
-        raise ChimeraError(f"ground-truth resolution must be >= 0, got {gt_resolution}")
-    n_gt = len(gt_points)
-    # accuracy against every point (thinning would add the kept points' spacing to each
-    # distance); an unbalanced tree builds in a third of the time and is queried only V times
-    # (built in a second thread while the ground truth is thinned: both release the GIL)
-    all_points = gt_points
-    with ThreadPoolExecutor(max_workers=1) as pool:
-        accuracy = pool.submit(
-            lambda: cKDTree(all_points, balanced_tree=False, compact_nodes=False).query(
-                vertices, workers=-1
-            )[0]
-        )
-        if gt_resolution > 0:
-            keep = voxel_subsample(gt_points, gt_resolution)
-            gt_points = gt_points[keep]
-            if gt_labels is not None and len(np.asarray(gt_labels).reshape(-1)) == n_gt:
-                gt_labels = np.asarray(gt_labels).reshape(-1)[keep]
-        d_gt, nearest_vertex = distances_to_mesh(vertices, gt_points, exact_within=2 * threshold)
-        d_mesh = accuracy.result()
+
+
+def score_map(
+    vertices: np.ndarray,
+    vertex_labels: np.ndarray | None,
+    truth: GroundTruth,
+    threshold: float = 0.05,
+    class_names: dict[int, str] | None = None,
+    vertex_label_prob: np.ndarray | None = None,
+) -> MapMetrics:
+    """:func:`evaluate_map` against a prepared ground truth."""
+    _check_mesh(vertices, threshold)
+    vertices = np.asarray(vertices, dtype=float).reshape(-1, 3)
+    d_mesh = truth.tree.query(vertices, workers=-1)[0]
+    gt_points, gt_labels = truth.scored, truth.scored_labels
+    d_gt, nearest_vertex = distances_to_mesh(vertices, gt_points, exact_within=2 * threshold)
     covered = d_gt <= threshold
     semantic: dict[str, Any] = {}
     if vertex_labels is not None and gt_labels is not None:
         vertex_labels = np.asarray(vertex_labels).reshape(-1)
         if len(vertex_labels) != len(vertices):
             raise ChimeraError(f"{len(vertex_labels)} vertex labels for {len(vertices)} vertices")
-        gt_labels = np.asarray(gt_labels).reshape(-1)
-        if len(gt_labels) != len(gt_points):
-            raise ChimeraError(f"{len(gt_labels)} ground-truth labels for {n_gt} points")
         scored = covered & (gt_labels != VOID)
         semantic = semantic_scores(gt_labels[scored], vertex_labels[nearest_vertex[scored]])
         if vertex_label_prob is not None and scored.any():
@@ -188,7 +223,7 @@ def evaluate_map(
     return MapMetrics(
         threshold=float(threshold),
         vertices=len(vertices),
-        gt_points=n_gt,
+        gt_points=truth.points,
         accuracy_rmse=float(np.sqrt(np.mean(d_mesh**2))),
         accuracy_mean=float(np.mean(d_mesh)),
         accuracy_median=float(np.median(d_mesh)),
@@ -196,7 +231,7 @@ def evaluate_map(
         completeness=float(np.mean(covered)),
         completeness_mean=float(np.mean(d_gt)),
         class_names=dict(class_names or {}),
-        gt_resolution=float(gt_resolution),
+        gt_resolution=truth.resolution,
         gt_points_scored=len(gt_points),
         queried_points=len(vertices) + len(gt_points),
         **semantic,

@@ -5,23 +5,27 @@ trajectory; map: accuracy / completeness of the global mesh and, when the ground
 are labelled, semantic accuracy and mIoU. A metric that cannot be computed (too short a run,
 an empty mesh) is recorded with its reason instead of failing the run. The map metrics thin the
 ground truth to ``eval.gt_resolution`` (see :mod:`chimera.eval.map_metrics`), so the evaluation
-stays short beside the run; ``chimera run --no-eval`` skips it and writes the report without
-metrics (:func:`write_run_report`).
+stays short beside the run: the runner has them read and thinned while it writes the last
+outputs (:mod:`chimera.system.ground_truth`). ``chimera run --no-eval`` skips the metrics and
+writes the report without them (:func:`write_run_report`).
 """
 
 from __future__ import annotations
 
 import json
 import time
+from concurrent.futures import Future
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from chimera.errors import ChimeraError
-from chimera.eval import evaluate_map, evaluate_trajectory, write_report
+from chimera.eval import evaluate_trajectory, write_report
+from chimera.eval.map_metrics import GroundTruth, score_map
 from chimera.eval.trajectory_metrics import TrajectoryErrors
 from chimera.io.atomic import atomic_write_json
+from chimera.system.ground_truth import prefetch_ground_truth
 from chimera.system.outputs import RunTrajectories
 from chimera.system.system import SlamSystem
 
@@ -29,9 +33,14 @@ RPE_DELTA_S = 1.0
 
 
 def evaluate_run(
-    run_dir: Path, system: SlamSystem, trajs: RunTrajectories, timing_info: dict[str, Any]
+    run_dir: Path,
+    system: SlamSystem,
+    trajs: RunTrajectories,
+    timing_info: dict[str, Any],
+    truth: Future[GroundTruth | None] | None = None,
 ) -> dict[str, Any] | None:
-    """Write ``metrics.json``, ``report.md``/``.html`` and plots; None without ground truth."""
+    """Write ``metrics.json``, ``report.md``/``.html`` and plots; None without ground truth.
+    ``truth``: the ground-truth points from :func:`prefetch_ground_truth` (else read here)."""
     ds = system.dataset
     if ds.ground_truth is None:
         return None
@@ -56,7 +65,7 @@ def evaluate_run(
         ate_of[name] = res["ate"]
     # the map was fused at PGO-corrected poses: the PGO alignment carries it to the GT frame
     alignment = ate_of["pgo"].alignment if "pgo" in ate_of else None
-    metrics["map"] = _map_metrics(system, alignment)
+    metrics["map"] = _map_metrics(system, alignment, truth)
     if system.mapping is not None:
         depth = system.mapping.depth
         metrics["map"] = {"depth_source": depth.name, "depth": depth.description, **metrics["map"]}
@@ -126,7 +135,9 @@ def _objects_section(path: Path) -> dict[str, str]:
     return rows
 
 
-def _map_metrics(system: SlamSystem, alignment: np.ndarray | None) -> dict[str, Any]:
+def _map_metrics(
+    system: SlamSystem, alignment: np.ndarray | None, truth: Future[GroundTruth | None] | None
+) -> dict[str, Any]:
     """Mesh vs ground-truth points, the mesh moved into the ground-truth frame by the
     trajectory's SE(3) alignment (the map lives in the estimate's world frame)."""
     mp = system.mapping
@@ -134,20 +145,16 @@ def _map_metrics(system: SlamSystem, alignment: np.ndarray | None) -> dict[str, 
         return {"error": "no trajectory to align the map with the ground truth"}
     if mp is None:
         return {"error": "mapping disabled"}
-    gt = system.dataset.gt_points()
+    gt = (truth if truth is not None else prefetch_ground_truth(system)).result()
     if gt is None:
         return {"error": "the dataset has no semantics/gt_labeled_points.npz"}
     if mp.latest is None or len(mp.latest.vertices) == 0:
         return {"error": "the global mesh is empty"}
-    points, labels = gt
     table = system.dataset.labels
     names = dict(zip(table.ids.tolist(), table.names, strict=True)) if table is not None else {}
     semantic = system.dataset.has_semantics
     V = mp.latest.vertices @ alignment[:3, :3].T + alignment[:3, 3]
-    ec = system.config.eval
-    m = evaluate_map(
-        V, mp.latest.labels if semantic else None, points,
-        labels.astype("int64") if semantic else None, ec.map_threshold, names,
-        gt_resolution=ec.gt_resolution,
-    )  # fmt: skip
+    m = score_map(
+        V, mp.latest.labels if semantic else None, gt, system.config.eval.map_threshold, names
+    )
     return m.summary()

@@ -149,13 +149,18 @@ def run_system(
                 threads = None
         if on_progress is not None:
             on_progress(Progress(n, n, _info(system)))
+        truth = None
+        if evaluate:  # read and thinned while the last outputs are written
+            from chimera.system.ground_truth import prefetch_ground_truth
+
+            truth = prefetch_ground_truth(system)
         system.finish()
         trajs, info = write(finished=True, interrupted=False)
         metrics = None
         if evaluate:
             from chimera.system.evaluation import evaluate_run
 
-            metrics = evaluate_run(out_dir, system, trajs, info)
+            metrics = evaluate_run(out_dir, system, trajs, info, truth)
     except BaseException as e:
         # Ctrl-C or an error: stop every thread at once, keep what was processed
         for f in ahead:
