@@ -33,10 +33,12 @@ class Mesh3D:
 
 @dataclass
 class Mesher:
-    """Faces are landmark-id triples; vertices follow the latest landmark estimates."""
+    """Faces are landmark-id triples (sorted, one row each); vertices follow the latest landmark
+    estimates. Every step is an array operation on the keyframe's landmark table: the faces of
+    a keyframe number in the thousands, and a Python loop over them cost more than the rest."""
 
     config: MesherConfig = field(default_factory=MesherConfig)
-    _faces: set[tuple[int, int, int]] = field(default_factory=set)
+    _faces: np.ndarray = field(default_factory=lambda: np.zeros((0, 3), np.int64))
     timing_ms: list[float] = field(default_factory=list)
 
     def update(
@@ -53,38 +55,57 @@ class Mesher:
         with enough observations (ids missing from it leave the mesh).
         """
         t0 = time.perf_counter()
-        ids = np.asarray(keypoint_ids, dtype=np.int64)
-        known = np.array([int(i) in landmarks for i in ids], dtype=bool)
-        pts2d = np.asarray(keypoints_rect, dtype=float)[known]
+        table = _LandmarkTable(landmarks)
+        ids = np.asarray(keypoint_ids, dtype=np.int64).reshape(-1)
+        known = table.contains(ids)
+        pts2d = np.asarray(keypoints_rect, dtype=float).reshape(-1, 2)[known]
         ids = ids[known]
         if len(ids) >= 3:
             try:
                 simplices = Delaunay(pts2d).simplices
             except QhullError:  # collinear or repeated points: no triangles this keyframe
                 simplices = np.zeros((0, 3), np.int64)
-            new = np.sort(ids[simplices], axis=1)
+            new = np.sort(ids[simplices], axis=1).reshape(-1, 3)
             if len(new):
-                P = np.array([[landmarks[int(v)] for v in f] for f in new], dtype=float)
+                P = table.points(new)
                 ok = _shape_ok(P, self.config) & _not_elongated(P, T_world_cam, self.config)
-                self._faces.update((int(a), int(b), int(c)) for a, b, c in new[ok])
-        mesh = self._assemble(landmarks)
+                self._faces = np.unique(np.vstack([self._faces, new[ok]]), axis=0)
+        mesh = self._assemble(table)
         self.timing_ms.append((time.perf_counter() - t0) * 1e3)
         return mesh
 
-    def _assemble(self, landmarks: dict[int, np.ndarray]) -> Mesh3D:
+    def _assemble(self, table: _LandmarkTable) -> Mesh3D:
         """Drop faces that left the horizon; re-check the shape filters at the moved vertices."""
-        faces = [f for f in self._faces if all(v in landmarks for v in f)]
-        if not faces:
-            self._faces = set()
+        faces = self._faces[table.contains(self._faces).all(axis=1)]
+        if not len(faces):
+            self._faces = np.zeros((0, 3), np.int64)
             return Mesh3D.empty()
-        F_ids = np.array(faces, dtype=np.int64)
-        P = np.array([[landmarks[v] for v in f] for f in faces], dtype=float)  # (F, 3, 3)
-        keep = _shape_ok(P, self.config)
-        self._faces = {faces[i] for i in np.flatnonzero(keep)}
-        F_ids = F_ids[keep]
-        vertex_ids, inverse = np.unique(F_ids, return_inverse=True)
-        vertices = np.array([landmarks[int(v)] for v in vertex_ids], dtype=float).reshape(-1, 3)
+        keep = _shape_ok(table.points(faces), self.config)
+        self._faces = faces = faces[keep]
+        vertex_ids, inverse = np.unique(faces, return_inverse=True)
+        vertices = table.points(vertex_ids).reshape(-1, 3)
         return Mesh3D(vertex_ids, vertices, inverse.reshape(-1, 3).astype(np.int64))
+
+
+class _LandmarkTable:
+    """The landmarks as sorted ids and their points, for vectorized lookups."""
+
+    def __init__(self, landmarks: dict[int, np.ndarray]):
+        ids = np.fromiter(landmarks.keys(), dtype=np.int64, count=len(landmarks))
+        pts = np.array(list(landmarks.values()), dtype=float).reshape(-1, 3)
+        order = np.argsort(ids)
+        self.ids, self.pts = ids[order], pts[order]
+
+    def contains(self, ids: np.ndarray) -> np.ndarray:
+        """Which of ``ids`` (any shape) are landmarks."""
+        if not len(self.ids):
+            return np.zeros(ids.shape, bool)
+        pos = np.minimum(np.searchsorted(self.ids, ids), len(self.ids) - 1)
+        return self.ids[pos] == ids
+
+    def points(self, ids: np.ndarray) -> np.ndarray:
+        """World points of landmark ``ids`` (every one a landmark), shape ``ids.shape + (3,)``."""
+        return self.pts[np.searchsorted(self.ids, ids)]
 
 
 def _shape_ok(P: np.ndarray, c: MesherConfig) -> np.ndarray:
