@@ -243,6 +243,30 @@ def test_loop_closure_stage_throttles_pgo_and_flushes_at_the_end() -> None:
     assert len(stage.stats.ms) == 38
 
 
+def test_loop_closure_every_nth_keyframe_queries_only_those_and_graphs_every_pose() -> None:
+    from chimera.system.stages import LoopClosureStage, SharedVisualizer
+    from chimera.viz import NullVisualizer
+
+    class Counting(_FakeDetector):
+        asked: list[int] = []
+
+        def add_keyframe(self, kf_id: int, stamp: float, left, right) -> LoopClosure | None:
+            self.asked.append(kf_id)
+            return super().add_keyframe(kf_id, stamp, left, right)
+
+    gt, vio = _drifting_circle()
+    graph = OnlinePoseGraph(OnlinePgoConfig(min_loop_spacing=0))
+    detector = Counting(gt, {30, 31, 32, 33})
+    stage = LoopClosureStage(
+        detector, graph, SharedVisualizer(NullVisualizer()), every_keyframes=3
+    )  # type: ignore[arg-type]
+    _feed(stage, vio, 38)
+    stage.finish(7.6)
+    assert detector.asked == list(range(0, 38, 3))
+    assert [lp.query_id for lp in stage.loops] == [30, 33]
+    assert len(graph.trajectory().positions) == 38 and len(graph.accepted) == 2
+
+
 def test_heap_tuning_is_glibc_only_and_harmless() -> None:
     import platform
 

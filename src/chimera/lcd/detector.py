@@ -170,11 +170,10 @@ class LoopClosureDetector:
             return _KeyframeEntry(
                 kf_id, stamp, np.zeros((0, 2)), np.zeros((0, 32), np.uint8), np.zeros(0)
             )
-        pts = np.array([k.pt for k in kps], dtype=np.float64)
-        # float32 storage: sub-millipixel precision at half the memory of a growing database
-        entry = _KeyframeEntry(
-            kf_id, stamp, pts.astype(np.float32), desc, np.full(len(pts), np.nan, np.float32)
-        )
+        # float32 storage (ORB's own): sub-millipixel precision at half the memory of a
+        # growing database; one C call instead of a Python loop over the keypoints
+        pts = cv2.KeyPoint_convert(kps).reshape(-1, 2).astype(np.float32)
+        entry = _KeyframeEntry(kf_id, stamp, pts, desc, np.full(len(pts), np.nan, np.float32))
         if right is not None:
             entry.images = (left, right)
             entry.matched = np.zeros(len(pts), bool)

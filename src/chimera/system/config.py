@@ -62,6 +62,12 @@ class SystemConfig(Section):
         "the tuning room (seed 9151, 20 s, stereo depth) map RMSE 3.59 vs 3.57 cm, mIoU 0.930 "
         "vs 0.933, completeness 40.9 vs 43.9 % against every keyframe.",
     )  # fmt: skip
+    loop_closure_every_keyframes: int = Field(
+        1, ge=1,
+        description="Query loop closure with every n-th keyframe (the others join the pose "
+        "graph without a query): ORB, the place query and its verification cost ~35 ms of "
+        "CPU a full-size keyframe, and neighbouring keyframes see the same place.",
+    )  # fmt: skip
     global_mesh_period_s: float = Field(
         1.0, gt=0.0, description="Extract the global mesh this often [s of sequence time]."
     )

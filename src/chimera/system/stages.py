@@ -508,9 +508,10 @@ class BackgroundOptimizer:
 class LoopClosureStage:
     """Loop detection per keyframe; verified loops trigger a robust PGO of the graph, at most
     every ``min_period`` seconds (each optimization covers every loop found so far), inline or
-    (``background``) in a thread of its own. When it falls behind the VIO (threaded runs), the
-    runner hands it keyframes to :meth:`defer`: their poses join the graph, detection is skipped
-    and counted."""
+    (``background``) in a thread of its own. Only every ``every_keyframes``-th keyframe queries
+    the detector; the others' poses join the graph. When it falls behind the VIO (threaded
+    runs), the runner hands it keyframes to :meth:`defer`: their poses join the graph, detection
+    is skipped and counted."""
 
     deferrable = True
 
@@ -521,9 +522,11 @@ class LoopClosureStage:
         viz: SharedVisualizer,
         min_period: float = 0.0,
         background: bool = False,
+        every_keyframes: int = 1,
     ):
         self.detector = detector
         self.graph = graph
+        self.every = every_keyframes
         self.viz = viz
         self.min_period = min_period
         self.stats = StageStats()  # per keyframe: detection (+ inline optimization)
@@ -538,12 +541,13 @@ class LoopClosureStage:
 
     def defer(self, p: KeyframePacket) -> KeyframePacket | None:
         """The packet to queue while behind: only the pose (the graph needs every keyframe)."""
-        self.skipped += 1
+        if p.kf_id % self.every == 0:
+            self.skipped += 1
         return dataclasses.replace(p, detect=False, landmarks={})
 
     def handle(self, p: KeyframePacket) -> None:
         self.clock = p.clock
-        if not p.detect:
+        if not p.detect or p.kf_id % self.every:
             self.graph.add_keyframe(p.kf_id, p.stamp, p.T_world_body)
             return
         with self.stats.timed():

@@ -81,7 +81,7 @@ class SlamSystem:
                 detector = LoopClosureDetector(self.vio.pipeline.rig, config=config.loop_closure)
             self.loop_closure = LoopClosureStage(
                 detector, self.pose_graph, self.viz, sc.pgo_min_period_s,
-                background=not sc.sequential,
+                background=not sc.sequential, every_keyframes=sc.loop_closure_every_keyframes,
             )  # fmt: skip
         self.mapping = self._mapping_stage() if sc.mapping else None
 
