@@ -248,7 +248,9 @@ def test_loop_closure_every_nth_keyframe_queries_only_those_and_graphs_every_pos
     from chimera.viz import NullVisualizer
 
     class Counting(_FakeDetector):
-        asked: list[int] = []
+        def __init__(self, gt: np.ndarray, queries: set[int]):
+            super().__init__(gt, queries)
+            self.asked: list[int] = []
 
         def add_keyframe(self, kf_id: int, stamp: float, left, right) -> LoopClosure | None:
             self.asked.append(kf_id)
@@ -257,9 +259,7 @@ def test_loop_closure_every_nth_keyframe_queries_only_those_and_graphs_every_pos
     gt, vio = _drifting_circle()
     graph = OnlinePoseGraph(OnlinePgoConfig(min_loop_spacing=0))
     detector = Counting(gt, {30, 31, 32, 33})
-    stage = LoopClosureStage(
-        detector, graph, SharedVisualizer(NullVisualizer()), every_keyframes=3
-    )  # type: ignore[arg-type]
+    stage = LoopClosureStage(detector, graph, SharedVisualizer(NullVisualizer()), every_keyframes=3)  # type: ignore[arg-type]
     _feed(stage, vio, 38)
     stage.finish(7.6)
     assert detector.asked == list(range(0, 38, 3))
