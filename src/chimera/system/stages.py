@@ -585,10 +585,15 @@ class LoopClosureStage:
             self.graph.optimize()
         self.pgo_stats.emit(stamp)
 
-    def finish(self, stamp: float) -> None:
-        """Optimize the loops that arrived since the last optimization; wait for it."""
+    def flush(self, stamp: float) -> None:
+        """Optimize the loops that arrived since the last optimization (in the background
+        thread, when there is one: :meth:`close` waits for it)."""
         if self._pending:
             self._request(stamp)
+
+    def finish(self, stamp: float) -> None:
+        """:meth:`flush`, then wait for the optimization."""
+        self.flush(stamp)
         self.close()
 
     def close(self, abort: bool = False) -> None:

@@ -151,14 +151,18 @@ class SlamSystem:
         return state
 
     def finish(self) -> None:
-        """End of data: optimize the loops still pending, extract the final global mesh."""
+        """End of data: optimize the loops still pending, extract the final global mesh. The
+        mesh does not depend on that optimization (keyframes were fused at the poses of their
+        time), so in threaded runs the two overlap: the PGO in its thread, the mesh here."""
         if self.loop_closure is not None:
             last = self.trajectories.last_stamp
-            self.loop_closure.finish(0.0 if last is None else last * 1e-9)
+            self.loop_closure.flush(0.0 if last is None else last * 1e-9)
         if self.mapping is not None:
             self.mapping.close()  # the periodic extraction under way first
             if self.mapping.frames or self.vio is None:
                 self.mapping.extract()  # a map of known poses is written even when empty
+        if self.loop_closure is not None:
+            self.loop_closure.close()
 
     def close(self, abort: bool = False) -> None:
         """Stop the background PGO and meshing (``abort``: without their pending work), close
