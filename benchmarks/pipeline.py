@@ -33,6 +33,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import resource
 import subprocess
 import sys
 import tempfile
@@ -116,33 +117,43 @@ def child(path: Path, mode: str, out_json: Path) -> None:
     out_json.write_text(json.dumps(out, default=float))
 
 
-def command(path: Path, cpus: list[int]) -> dict[str, Any]:
+def command(path: Path, cpus: list[int], tree: Path | None = None) -> dict[str, Any]:
     """``chimera run DATASET`` as a user types it, pinned to ``cpus``: the whole command's wall
-    clock (interpreter start, imports, run, outputs, evaluation), with its timing.json."""
+    clock (interpreter start, imports, run, outputs, evaluation) and CPU time (user + system,
+    its VIO backend process included), with its timing.json; ``tree``: a source tree to run
+    (its ``src`` first on PYTHONPATH: old against new code, back to back)."""
+    env = dict(os.environ)
+    if tree is not None:
+        env["PYTHONPATH"] = str(tree / "src")
     with tempfile.TemporaryDirectory() as tmp:
         cmd = [sys.executable, "-m", "chimera", "run", str(path), "--no-progress",
                "--output-dir", tmp]  # fmt: skip
+        before = resource.getrusage(resource.RUSAGE_CHILDREN)
         t0 = time.perf_counter()
         subprocess.run(
-            cmd, check=True, stdout=subprocess.DEVNULL,
+            cmd, check=True, stdout=subprocess.DEVNULL, env=env,
             preexec_fn=lambda: os.sched_setaffinity(0, cpus),
         )  # fmt: skip
         wall = time.perf_counter() - t0
+        after = resource.getrusage(resource.RUSAGE_CHILDREN)
         run = Path(tmp) / "latest"
         out = {k: json.loads((run / f"{k}.json").read_text()) for k in ("timing", "status")}
         metrics = run / "metrics.json"
         out["metrics"] = json.loads(metrics.read_text()) if metrics.is_file() else {}
     out["command_wall_s"] = wall
+    out["command_cpu_s"] = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
     return out
 
 
-def measure(path: Path, mode: str, cores: int, work: Path) -> dict[str, Any]:
-    """Run :func:`child` (or, mode ``command``, :func:`command`) in a fresh interpreter pinned
-    to ``cores`` CPUs."""
+def measure(
+    path: Path, mode: str, cores: int, work: Path, tree: Path | None = None
+) -> dict[str, Any]:
+    """Run :func:`child` (or, mode ``command``, :func:`command` of ``tree``) in a fresh
+    interpreter pinned to ``cores`` CPUs."""
     out = work / f"{path.name}_{mode}_{cores}c.json"
     cpus = sorted(os.sched_getaffinity(0))[:cores]
     if mode == "command":
-        return command(path, cpus)
+        return command(path, cpus, tree)
     cmd = [sys.executable, __file__, "--child", str(path), mode, str(out), ",".join(map(str, cpus))]
     subprocess.run(cmd, check=True)
     result: dict[str, Any] = json.loads(out.read_text())
@@ -179,6 +190,7 @@ def summary_row(name: str, cores: int, mode: str, r: dict[str, Any]) -> dict[str
             t["total_cpu_s"] / t["total_wall_s"] if t["total_wall_s"] else None, ".2f"
         ),
         "command s": _f(cmd, ".1f"),
+        "command cpu s": _f(r.get("command_cpu_s"), ".1f"),
         "eval s": _f(ev, ".1f"),
         "KFs": str(t["output_counts"].get("keyframe_state", "-")),
         "loops det/kept": f"{lc.get('detected', '-')}/{lc.get('accepted', '-')}",
@@ -231,6 +243,12 @@ def main() -> None:
         "--quick", action="store_true",
         help="the reduced table: room_dense and warehouse on 2 cores (about 10 minutes)",
     )  # fmt: skip
+    ap.add_argument(
+        "--trees", nargs="+", type=Path, default=[],
+        help="mode command: run each of these source trees (e.g. /work/main and a branch's "
+        "worktree), alternating, so old and new code meet the same machine load",
+    )  # fmt: skip
+    ap.add_argument("--repeat", type=int, default=1, help="mode command: runs per tree")
     ap.add_argument("--scale", type=float, default=1.0)
     ap.add_argument("--duration", type=float, help="override every sequence's length [s]")
     ap.add_argument("--work-dir", type=Path, default=Path("/tmp/chimera_bench_pipeline"))
@@ -258,11 +276,12 @@ def main() -> None:
             if cores > available:
                 print(f"skipping {cores} cores: only {available} available", flush=True)
                 continue
-            for mode in args.modes:
-                print(f"{name}: {mode} on {cores} core(s)", flush=True)
-                r = measure(path, mode, cores, args.work_dir)
-                summary.append(summary_row(name, cores, mode, r))
-                stages.extend(stage_rows(name, cores, mode, r))
+            for mode, tree in _runs(args.modes, args.trees, args.repeat):
+                label = mode if tree is None else f"{mode}:{tree.name}"
+                print(f"{name}: {label} on {cores} core(s)", flush=True)
+                r = measure(path, mode, cores, args.work_dir, tree)
+                summary.append(summary_row(name, cores, label, r))
+                stages.extend(stage_rows(name, cores, label, r))
     tables = [
         ("Whole run (RTF: sequence seconds per wall / CPU second; lag: output behind the data "
          "clock)", summary),
@@ -275,6 +294,19 @@ def main() -> None:
     if args.markdown:
         args.markdown.write_text("\n".join(markdown(t, r) for t, r in tables))
         print(f"\nwrote {args.markdown}")
+
+
+def _runs(modes: list[str], trees: list[Path], repeat: int) -> list[tuple[str, Path | None]]:
+    """(mode, tree) in the order run: the command mode once per tree and repeat, the trees
+    alternating (ABBA...), so a load that changes over time biases neither."""
+    out: list[tuple[str, Path | None]] = []
+    for mode in modes:
+        if mode != "command" or not trees:
+            out += [(mode, None)] * (repeat if mode == "command" else 1)
+            continue
+        for k in range(repeat):
+            out += [(mode, t) for t in (trees if k % 2 == 0 else trees[::-1])]
+    return out
 
 
 class _SlowStage:
