@@ -76,7 +76,7 @@ def test_sequential_run_metrics_and_rates_are_plausible(sequential_run) -> None:
     rates = t["output_rates_hz"]
     assert 150 < rates["imu_state"] <= 201 and 19 < rates["frame_state"] <= 21
     assert rates["local_mesh"] == pytest.approx(rates["keyframe_state"])
-    assert 0.3 < rates["global_mesh"] <= 2.0  # about once per second of data
+    assert 0.3 < rates["global_mesh"] <= 2.0  # about every 2 s of data, and at the end
     assert t["memory"]["peak_rss_mb"] > 50 and t["real_time_factor"] > 0
     for stage in ("vio_per_frame", "mesher_per_keyframe", "loop_closure_per_keyframe",
                   "mapping_per_keyframe", "global_mesh_per_extraction"):  # fmt: skip

@@ -56,21 +56,28 @@ class SystemConfig(Section):
         "PCM + GNC solve costs ~1 s on a 5-minute graph, so batching keeps the run real-time.",
     )  # fmt: skip
     map_every_keyframes: int = Field(
-        2, ge=1,
+        3, ge=1,
         description="Integrate the depth of every n-th keyframe into the map (dense stereo + "
-        "TSDF is the costliest stage: ~180 ms of CPU a full-size keyframe). 2 halves it; on "
-        "the tuning room (seed 9151, 20 s, stereo depth) map RMSE 3.59 vs 3.57 cm, mIoU 0.930 "
-        "vs 0.933, completeness 40.9 vs 43.9 % against every keyframe.",
+        "TSDF is the costliest stage: ~160 ms of CPU a full-size keyframe). On the tuning room "
+        "(seed 9121, 20 s, stereo depth, sequential) every 3rd (with a global mesh every 2 s) "
+        "against every 2nd (every 1 s): map RMSE 3.29 vs 3.18 cm, mIoU 0.896 vs 0.906, "
+        "completeness 37.1 vs 40.9 %, 3.9 s less CPU per 20 s.",
     )  # fmt: skip
     loop_closure_every_keyframes: int = Field(
-        1, ge=1,
+        2, ge=1,
         description="Query loop closure with every n-th keyframe (the others join the pose "
-        "graph without a query): ORB, the place query and its verification cost ~35 ms of "
-        "CPU a full-size keyframe, and neighbouring keyframes see the same place.",
+        "graph without a query): ORB, the place query and its verification cost ~45 ms of "
+        "CPU a full-size keyframe, and neighbouring keyframes see the same place. On the "
+        "tuning room (seed 9123, 40 s, keyframes at 5 Hz) every 2nd finds 48 loops instead of "
+        "95, none wrong, in every 2 s stretch with a loop (11 of 11), for half the CPU.",
     )  # fmt: skip
     global_mesh_period_s: float = Field(
-        1.0, gt=0.0, description="Extract the global mesh this often [s of sequence time]."
-    )
+        2.0, gt=0.0,
+        description="Extract the global mesh this often [s of sequence time]: each extraction "
+        "re-meshes the blocks changed since the last one, so a block changed throughout is "
+        "re-meshed half as often as at 1 s (global mesh CPU 0.94 vs 1.55 s per 20 s, tuning "
+        "room 9121).",
+    )  # fmt: skip
     checkpoint_period_s: float = Field(
         10.0, gt=0.0, description="Rewrite the outputs this often [s of wall time]."
     )
