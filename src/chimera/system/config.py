@@ -56,12 +56,12 @@ class SystemConfig(Section):
         "PCM + GNC solve costs ~1 s on a 5-minute graph, so batching keeps the run real-time.",
     )  # fmt: skip
     map_every_keyframes: int = Field(
-        3, ge=1,
+        2, ge=1,
         description="Integrate the depth of every n-th keyframe into the map (dense stereo + "
-        "TSDF is the costliest stage: ~160 ms of CPU a full-size keyframe). On the tuning room "
-        "(seed 9121, 20 s, stereo depth, sequential) every 3rd (with a global mesh every 2 s) "
-        "against every 2nd (every 1 s): map RMSE 3.29 vs 3.18 cm, mIoU 0.896 vs 0.906, "
-        "completeness 37.1 vs 40.9 %, 3.9 s less CPU per 20 s.",
+        "TSDF is the costliest stage: ~140 ms of CPU a full-size keyframe). 2 halves it; on "
+        "the tuning room (seed 9151, 20 s, stereo depth) map RMSE 3.59 vs 3.57 cm, mIoU 0.930 "
+        "vs 0.933, completeness 40.9 vs 43.9 % against every keyframe. Every 3rd saves another "
+        "third but cost 4.4 % of the mIoU on the tuning room 9123 (0.877 vs 0.917, 40 s).",
     )  # fmt: skip
     loop_closure_every_keyframes: int = Field(
         2, ge=1,
