@@ -140,3 +140,32 @@ def test_voxel_subsample_matches_a_per_voxel_search() -> None:
         if key not in best or (off, i) < best[key]:
             best[key] = (off, i)
     assert voxel_subsample(pts, res).tolist() == sorted(i for _, i in best.values())
+
+
+def test_prefetched_ground_truth_scores_as_the_direct_evaluation_and_keeps_errors() -> None:
+    from types import SimpleNamespace
+
+    from chimera.errors import DataError
+    from chimera.eval.map_metrics import score_map
+    from chimera.system.config import ChimeraConfig
+    from chimera.system.ground_truth import prefetch_ground_truth
+
+    rng = np.random.default_rng(8)
+    points = rng.uniform(0, 2, (20000, 3))
+    labels = rng.integers(0, 4, len(points))
+    V = points[:5000] + rng.normal(0, 0.01, (5000, 3))
+    VL = labels[:5000]
+    cfg = ChimeraConfig()
+    ds = SimpleNamespace(gt_points=lambda: (points, labels), has_semantics=True)
+    system = SimpleNamespace(dataset=ds, mapping=object(), config=cfg)
+    truth = prefetch_ground_truth(system, warm_report=False).result(timeout=60)  # type: ignore[arg-type]
+    assert truth is not None and truth.resolution == cfg.eval.gt_resolution
+    direct = evaluate_map(V, VL, points, labels, 0.05, gt_resolution=cfg.eval.gt_resolution)
+    assert score_map(V, VL, truth, 0.05) == direct
+
+    def broken() -> None:
+        raise DataError("unreadable npz file", "gt.npz")
+
+    ds.gt_points = broken
+    with pytest.raises(DataError, match="unreadable"):
+        prefetch_ground_truth(system, warm_report=False).result(timeout=60)  # type: ignore[arg-type]
