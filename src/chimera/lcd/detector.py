@@ -172,7 +172,7 @@ class LoopClosureDetector:
             )
         # float32 storage (ORB's own): sub-millipixel precision at half the memory of a
         # growing database; one C call instead of a Python loop over the keypoints
-        pts = cv2.KeyPoint_convert(kps).reshape(-1, 2).astype(np.float32)
+        pts = np.asarray(cv2.KeyPoint.convert(kps), dtype=np.float32).reshape(-1, 2)
         entry = _KeyframeEntry(kf_id, stamp, pts, desc, np.full(len(pts), np.nan, np.float32))
         if right is not None:
             entry.images = (left, right)
