@@ -67,16 +67,18 @@ class SystemConfig(Section):
         2, ge=1,
         description="Query loop closure with every n-th keyframe (the others join the pose "
         "graph without a query): ORB, the place query and its verification cost ~45 ms of "
-        "CPU a full-size keyframe, and neighbouring keyframes see the same place. On the "
-        "tuning room (seed 9123, 40 s, keyframes at 5 Hz) every 2nd finds 48 loops instead of "
-        "95, none wrong, in every 2 s stretch with a loop (11 of 11), for half the CPU.",
+        "CPU a full-size keyframe, and neighbouring keyframes see the same place. Tuning room "
+        "9123 (40 s, keyframes at 5 Hz): every 2nd finds 48 loops instead of 95, none wrong, "
+        "in all 11 two-second stretches with a loop, for half the CPU; PGO ATE 3.8 vs 3.6 mm. "
+        "Tuning warehouse 9124 (30 s, sequential): PGO ATE 1.45 vs 1.61 cm, but the map, fused "
+        "at the corrections of the loops found so far, 4.7 vs 4.1 cm RMSE, mIoU 0.516 vs 0.526.",
     )  # fmt: skip
     global_mesh_period_s: float = Field(
         2.0, gt=0.0,
-        description="Extract the global mesh this often [s of sequence time]: each extraction "
-        "re-meshes the blocks changed since the last one, so a block changed throughout is "
-        "re-meshed half as often as at 1 s (global mesh CPU 0.94 vs 1.55 s per 20 s, tuning "
-        "room 9121).",
+        description="Extract the global mesh this often [s of sequence time]. An extraction "
+        "costs about the same whatever changed (~100 ms of CPU: the cached blocks are "
+        "assembled each time), so 2 s halves the stage against 1 s; the final mesh is the "
+        "same (tuning warehouse 9124: identical map metrics).",
     )  # fmt: skip
     checkpoint_period_s: float = Field(
         10.0, gt=0.0, description="Rewrite the outputs this often [s of wall time]."
