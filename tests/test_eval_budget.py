@@ -124,3 +124,48 @@ def test_far_ground_truth_distances_are_exact_near_and_within_a_voxel_far() -> N
     assert np.all(d[~near] >= 0.1)
     assert np.max(np.abs(d[~near] - exact[~near])) <= np.sqrt(3) * 0.1
     assert abs(np.mean(d[~near] - exact[~near])) <= 0.05  # half a voxel on average
+
+
+def test_voxel_subsample_matches_a_per_voxel_search() -> None:
+    """The packed-key kernel keeps, in each voxel, the point nearest its centre (quantized to
+    64 levels, the first on a tie), as a plain per-voxel search does."""
+    pts = np.random.default_rng(7).normal(size=(3000, 3))
+    res = 0.25
+    best: dict[tuple[int, ...], tuple[int, int]] = {}
+    for i, p in enumerate(pts):
+        s = p / res
+        c = np.floor(s)
+        off = int(min(float(np.sum((s - c - 0.5) ** 2)) * 84.0, 63.0))
+        key = tuple(c.astype(int))
+        if key not in best or (off, i) < best[key]:
+            best[key] = (off, i)
+    assert voxel_subsample(pts, res).tolist() == sorted(i for _, i in best.values())
+
+
+def test_prefetched_ground_truth_scores_as_the_direct_evaluation_and_keeps_errors() -> None:
+    from types import SimpleNamespace
+
+    from chimera.errors import DataError
+    from chimera.eval.map_metrics import score_map
+    from chimera.system.config import ChimeraConfig
+    from chimera.system.ground_truth import prefetch_ground_truth
+
+    rng = np.random.default_rng(8)
+    points = rng.uniform(0, 2, (20000, 3))
+    labels = rng.integers(0, 4, len(points))
+    V = points[:5000] + rng.normal(0, 0.01, (5000, 3))
+    VL = labels[:5000]
+    cfg = ChimeraConfig()
+    ds = SimpleNamespace(gt_points=lambda: (points, labels), has_semantics=True)
+    system = SimpleNamespace(dataset=ds, mapping=object(), config=cfg)
+    truth = prefetch_ground_truth(system, warm_report=False).result(timeout=60)  # type: ignore[arg-type]
+    assert truth is not None and truth.resolution == cfg.eval.gt_resolution
+    direct = evaluate_map(V, VL, points, labels, 0.05, gt_resolution=cfg.eval.gt_resolution)
+    assert score_map(V, VL, truth, 0.05) == direct
+
+    def broken() -> None:
+        raise DataError("unreadable npz file", "gt.npz")
+
+    ds.gt_points = broken
+    with pytest.raises(DataError, match="unreadable"):
+        prefetch_ground_truth(system, warm_report=False).result(timeout=60)  # type: ignore[arg-type]

@@ -27,6 +27,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from numba import njit
 from scipy.spatial import cKDTree
 
 from chimera.errors import ChimeraError, DataError
@@ -126,6 +127,46 @@ class MapMetrics:
         return f"{c}:{name}" if name else str(c)
 
 
+@dataclass(frozen=True)
+class GroundTruth:
+    """Ground-truth points ready to score meshes against, prepared once (a run prepares them
+    while its last outputs are written): every point's KD-tree for accuracy, the thinned points
+    and their labels for completeness and the semantic scores."""
+
+    points: int  # how many the ground truth has
+    tree: cKDTree  # over every point
+    scored: np.ndarray  # (M, 3) one per ``resolution`` voxel (every point at 0)
+    scored_labels: np.ndarray | None  # (M,) int64
+    resolution: float
+
+
+def prepare_ground_truth(
+    gt_points: np.ndarray, gt_labels: np.ndarray | None, gt_resolution: float = 0.0
+) -> GroundTruth:
+    """Thin GT points (N,3) (and labels (N,)) to one per ``gt_resolution`` voxel (0: every
+    point) and index every point for the accuracy queries."""
+    gt_points = np.asarray(gt_points, dtype=float).reshape(-1, 3)
+    if len(gt_points) == 0:
+        raise ChimeraError("the ground truth has no points: nothing to evaluate against")
+    if not gt_resolution >= 0:
+        raise ChimeraError(f"ground-truth resolution must be >= 0, got {gt_resolution}")
+    n_gt = len(gt_points)
+    labels = None if gt_labels is None else np.asarray(gt_labels).reshape(-1)
+    if labels is not None and len(labels) != n_gt:
+        raise ChimeraError(f"{len(labels)} ground-truth labels for {n_gt} points")
+    # accuracy looks up every point (thinning would add the kept points' spacing to each
+    # distance): an unbalanced tree builds in a third of the time, built in a second thread
+    # while the ground truth is thinned (both release the GIL)
+    with ThreadPoolExecutor(max_workers=1) as pool:
+        tree = pool.submit(cKDTree, gt_points, balanced_tree=False, compact_nodes=False)
+        scored, scored_labels = gt_points, labels
+        if gt_resolution > 0:
+            keep = voxel_subsample(gt_points, gt_resolution)
+            scored = gt_points[keep]
+            scored_labels = None if labels is None else labels[keep]
+        return GroundTruth(n_gt, tree.result(), scored, scored_labels, float(gt_resolution))
+
+
 def evaluate_map(
     vertices: np.ndarray,
     vertex_labels: np.ndarray | None,
@@ -138,43 +179,38 @@ def evaluate_map(
 ) -> MapMetrics:
     """Score mesh ``vertices`` (V,3) (and their labels (V,), or None) against GT points (N,3),
     thinned to one per ``gt_resolution`` voxel first (0: every point)."""
-    vertices = np.asarray(vertices, dtype=float).reshape(-1, 3)
-    gt_points = np.asarray(gt_points, dtype=float).reshape(-1, 3)
+    _check_mesh(vertices, threshold)
+    truth = prepare_ground_truth(gt_points, gt_labels, gt_resolution)
+    return score_map(vertices, vertex_labels, truth, threshold, class_names, vertex_label_prob)
+
+
+def _check_mesh(vertices: np.ndarray, threshold: float) -> None:
     if not threshold > 0:
         raise ChimeraError(f"map threshold must be positive, got {threshold}")
-    if len(vertices) == 0:
+    if len(np.asarray(vertices).reshape(-1, 3)) == 0:
         raise ChimeraError("the mesh has no vertices: nothing to evaluate")
-    if len(gt_points) == 0:
-        raise ChimeraError("the ground truth has no points: nothing to evaluate against")
-    if not gt_resolution >= 0:
-        raise ChimeraError(f"ground-truth resolution must be >= 0, got {gt_resolution}")
-    n_gt = len(gt_points)
-    # accuracy against every point (thinning would add the kept points' spacing to each
-    # distance); an unbalanced tree builds in a third of the time and is queried only V times
-    # (built in a second thread while the ground truth is thinned: both release the GIL)
-    all_points = gt_points
-    with ThreadPoolExecutor(max_workers=1) as pool:
-        accuracy = pool.submit(
-            lambda: cKDTree(all_points, balanced_tree=False, compact_nodes=False).query(
-                vertices, workers=-1
-            )[0]
-        )
-        if gt_resolution > 0:
-            keep = voxel_subsample(gt_points, gt_resolution)
-            gt_points = gt_points[keep]
-            if gt_labels is not None and len(np.asarray(gt_labels).reshape(-1)) == n_gt:
-                gt_labels = np.asarray(gt_labels).reshape(-1)[keep]
-        d_gt, nearest_vertex = distances_to_mesh(vertices, gt_points, exact_within=2 * threshold)
-        d_mesh = accuracy.result()
+
+
+def score_map(
+    vertices: np.ndarray,
+    vertex_labels: np.ndarray | None,
+    truth: GroundTruth,
+    threshold: float = 0.05,
+    class_names: dict[int, str] | None = None,
+    vertex_label_prob: np.ndarray | None = None,
+) -> MapMetrics:
+    """:func:`evaluate_map` against a prepared ground truth."""
+    _check_mesh(vertices, threshold)
+    vertices = np.asarray(vertices, dtype=float).reshape(-1, 3)
+    d_mesh = truth.tree.query(vertices, workers=-1)[0]
+    gt_points, gt_labels = truth.scored, truth.scored_labels
+    d_gt, nearest_vertex = distances_to_mesh(vertices, gt_points, exact_within=2 * threshold)
     covered = d_gt <= threshold
     semantic: dict[str, Any] = {}
     if vertex_labels is not None and gt_labels is not None:
         vertex_labels = np.asarray(vertex_labels).reshape(-1)
         if len(vertex_labels) != len(vertices):
             raise ChimeraError(f"{len(vertex_labels)} vertex labels for {len(vertices)} vertices")
-        gt_labels = np.asarray(gt_labels).reshape(-1)
-        if len(gt_labels) != len(gt_points):
-            raise ChimeraError(f"{len(gt_labels)} ground-truth labels for {n_gt} points")
         scored = covered & (gt_labels != VOID)
         semantic = semantic_scores(gt_labels[scored], vertex_labels[nearest_vertex[scored]])
         if vertex_label_prob is not None and scored.any():
@@ -187,7 +223,7 @@ def evaluate_map(
     return MapMetrics(
         threshold=float(threshold),
         vertices=len(vertices),
-        gt_points=n_gt,
+        gt_points=truth.points,
         accuracy_rmse=float(np.sqrt(np.mean(d_mesh**2))),
         accuracy_mean=float(np.mean(d_mesh)),
         accuracy_median=float(np.median(d_mesh)),
@@ -195,7 +231,7 @@ def evaluate_map(
         completeness=float(np.mean(covered)),
         completeness_mean=float(np.mean(d_gt)),
         class_names=dict(class_names or {}),
-        gt_resolution=float(gt_resolution),
+        gt_resolution=truth.resolution,
         gt_points_scored=len(gt_points),
         queried_points=len(vertices) + len(gt_points),
         **semantic,
@@ -243,28 +279,80 @@ def distances_to_mesh(
 def voxel_subsample(points: np.ndarray, resolution: float) -> np.ndarray:
     """Indices (increasing) of one point per occupied voxel of size ``resolution``: the one
     nearest the voxel's centre (to 1/64 of the voxel's half-diagonal; the first in input order
-    on a tie), so the kept points keep their exact positions and are not drawn to a corner."""
-    scaled = np.asarray(points, dtype=float) / resolution
-    cells = np.floor(scaled)
-    # squared distance to the centre in [0, 0.75], quantized to 6 bits
-    off = np.minimum(np.sum((scaled - cells - 0.5) ** 2, axis=1) * (63 / 0.75), 63).astype(np.int64)
-    cells_i = cells.astype(np.int64)
-    cells_i -= cells_i.min(axis=0)
-    dims = cells_i.max(axis=0) + 1
+    on a tie), so the kept points keep their exact positions and are not drawn to a corner.
+
+    One sort of packed (voxel, distance, index) integers, each computed in one pass of a numba
+    kernel: a 9.3 M-point ground truth needs no (N, 3) temporaries (they had taken 0.9 GB)."""
+    points = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
     n = len(points)
+    if n == 0:
+        return np.zeros(0, np.int64)
+    lo, hi = _cell_bounds(points, float(resolution))
+    dims = hi - lo + 1
     idx_bits = max(int(n - 1).bit_length(), 1)
     key_bits = max(int(np.prod(dims.astype(object)) - 1).bit_length(), 1)
-    if key_bits + 6 + idx_bits <= 63:  # one sort of packed (voxel, distance, index) integers
-        keys = (cells_i[:, 0] * dims[1] + cells_i[:, 1]) * dims[2] + cells_i[:, 2]
-        packed = np.sort((keys << (6 + idx_bits)) | (off << idx_bits) | np.arange(n))
-        k = packed >> (6 + idx_bits)
-        first = packed[np.r_[True, k[1:] != k[:-1]]] & ((1 << idx_bits) - 1)
-    else:  # a scene too large to pack: rank the voxels, then sort by (voxel, distance)
-        _, keys = np.unique(cells_i, axis=0, return_inverse=True)
-        order = np.lexsort((off, keys.reshape(-1)))
-        k = keys.reshape(-1)[order]
-        first = order[np.r_[True, k[1:] != k[:-1]]]
-    return np.sort(first)
+    if key_bits + 6 + idx_bits <= 63:
+        packed = np.sort(_packed_keys(points, float(resolution), lo, dims, idx_bits))
+        return np.sort(_first_per_voxel(packed, idx_bits))
+    # a scene too large to pack: rank the voxels, then sort by (voxel, distance)
+    scaled = points / resolution
+    cells = np.floor(scaled)
+    off = np.minimum(np.sum((scaled - cells - 0.5) ** 2, axis=1) * (63 / 0.75), 63).astype(np.int64)
+    _, keys = np.unique(cells.astype(np.int64), axis=0, return_inverse=True)
+    order = np.lexsort((off, keys.reshape(-1)))
+    k = keys.reshape(-1)[order]
+    return np.sort(order[np.r_[True, k[1:] != k[:-1]]])
+
+
+@njit(cache=True, nogil=True)
+def _cell_bounds(points: np.ndarray, resolution: float) -> tuple[np.ndarray, np.ndarray]:
+    """Smallest and largest voxel index along each axis."""
+    lo = np.full(3, np.iinfo(np.int64).max, np.int64)
+    hi = np.full(3, np.iinfo(np.int64).min, np.int64)
+    for i in range(points.shape[0]):
+        for a in range(3):
+            c = np.int64(np.floor(points[i, a] / resolution))
+            lo[a] = min(lo[a], c)
+            hi[a] = max(hi[a], c)
+    return lo, hi
+
+
+@njit(cache=True, nogil=True)
+def _packed_keys(
+    points: np.ndarray, resolution: float, lo: np.ndarray, dims: np.ndarray, idx_bits: int
+) -> np.ndarray:
+    """Per point: (voxel key << 6 + idx_bits) | (distance to the voxel centre, 6 bits) << idx_bits
+    | index. The distance is the squared one in [0, 0.75] voxels^2, scaled to 0..63."""
+    out = np.empty(points.shape[0], np.int64)
+    for i in range(points.shape[0]):
+        key = np.int64(0)
+        d2 = 0.0
+        for a in range(3):
+            s = points[i, a] / resolution
+            c = np.floor(s)
+            r = s - c - 0.5
+            d2 += r * r
+            key = key * dims[a] + (np.int64(c) - lo[a])
+        off = np.int64(min(d2 * (63 / 0.75), 63.0))
+        out[i] = (key << (6 + idx_bits)) | (off << idx_bits) | np.int64(i)
+    return out
+
+
+@njit(cache=True, nogil=True)
+def _first_per_voxel(packed: np.ndarray, idx_bits: int) -> np.ndarray:
+    """The index of the first (nearest the centre) entry of each voxel in sorted keys."""
+    out = np.empty(packed.shape[0], np.int64)
+    mask = (np.int64(1) << idx_bits) - 1
+    shift = 6 + idx_bits
+    m = 0
+    prev = np.int64(-1)
+    for j in range(packed.shape[0]):
+        v = packed[j] >> shift
+        if j == 0 or v != prev:
+            out[m] = packed[j] & mask
+            m += 1
+            prev = v
+    return out[:m]
 
 
 def semantic_scores(truth: np.ndarray, predicted: np.ndarray) -> dict[str, Any]:

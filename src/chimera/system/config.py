@@ -58,13 +58,28 @@ class SystemConfig(Section):
     map_every_keyframes: int = Field(
         2, ge=1,
         description="Integrate the depth of every n-th keyframe into the map (dense stereo + "
-        "TSDF is the costliest stage: ~180 ms of CPU a full-size keyframe). 2 halves it; on "
+        "TSDF is the costliest stage: ~140 ms of CPU a full-size keyframe). 2 halves it; on "
         "the tuning room (seed 9151, 20 s, stereo depth) map RMSE 3.59 vs 3.57 cm, mIoU 0.930 "
-        "vs 0.933, completeness 40.9 vs 43.9 % against every keyframe.",
+        "vs 0.933, completeness 40.9 vs 43.9 % against every keyframe. Every 3rd saves another "
+        "third but cost 4.4 % of the mIoU on the tuning room 9123 (0.877 vs 0.917, 40 s).",
+    )  # fmt: skip
+    loop_closure_every_keyframes: int = Field(
+        2, ge=1,
+        description="Query loop closure with every n-th keyframe (the others join the pose "
+        "graph without a query): ORB, the place query and its verification cost ~45 ms of "
+        "CPU a full-size keyframe, and neighbouring keyframes see the same place. Tuning room "
+        "9123 (40 s, keyframes at 5 Hz): every 2nd finds 48 loops instead of 95, none wrong, "
+        "in all 11 two-second stretches with a loop, for half the CPU; PGO ATE 3.8 vs 3.6 mm. "
+        "Tuning warehouse 9124 (30 s, sequential): PGO ATE 1.45 vs 1.61 cm, but the map, fused "
+        "at the corrections of the loops found so far, 4.7 vs 4.1 cm RMSE, mIoU 0.516 vs 0.526.",
     )  # fmt: skip
     global_mesh_period_s: float = Field(
-        1.0, gt=0.0, description="Extract the global mesh this often [s of sequence time]."
-    )
+        2.0, gt=0.0,
+        description="Extract the global mesh this often [s of sequence time]. An extraction "
+        "costs about the same whatever changed (~100 ms of CPU: the cached blocks are "
+        "assembled each time), so 2 s halves the stage against 1 s; the final mesh is the "
+        "same (tuning warehouse 9124: identical map metrics).",
+    )  # fmt: skip
     checkpoint_period_s: float = Field(
         10.0, gt=0.0, description="Rewrite the outputs this often [s of wall time]."
     )
