@@ -392,6 +392,7 @@ class TsdfIntegrator:
         self._ray_cache: dict[tuple, np.ndarray] = {}
         self._lookups: dict[tuple, tuple[np.ndarray, projective.PixelLookup]] = {}
         self.evidence = projective.evidence_table(self.log_lik)
+        self._group_hash = projective.group_hash(0)  # label_groups' table, grown on demand
 
     def _view_weight(self, T: np.ndarray) -> float:
         """Evidence weight of this frame's labels: the viewpoint change since the previous
@@ -587,22 +588,25 @@ class TsdfIntegrator:
             thinned = n_b + n_c - len(band) - len(carve)
         slots = np.concatenate([band, carve])
         if lab.shape[0] and self.num_classes and view_weight > 0:
+            samples = -(-depth.shape[0] // label_stride) * -(-depth.shape[1] // label_stride)
+            if self._group_hash[0].size < 2 * samples:
+                self._group_hash = projective.group_hash(samples)
             groups = projective.label_groups(
                 depth, rays, R, t, lab, lab_w, self.class_of_id, self.log_lik, c.voxel_size,
-                c.min_ray_length, c.max_ray_length, label_stride,
+                c.min_ray_length, c.max_ray_length, label_stride, *self._group_hash,
             )  # fmt: skip
         else:
             groups = (np.zeros(0, np.int32), np.zeros(0, np.int32), np.zeros(0), np.zeros((0, 0)))
         group, pure, scale, evidence = groups
         ev_values, ev_count, ev_index = self.evidence
-        n_vox = projective.integrate_blocks(
-            slots, g.block_coords, rng, wgt, lk.table, lk.x0, lk.y0, lk.inv_cell, Rt, tt,
-            depth.shape[1], group, pure, scale, evidence, label_stride, inten, ev_values,
-            ev_count, ev_index, view_weight * c.label_evidence_gain,
-            c.label_band_voxels * c.voxel_size, self.label_floor,
-            g.tsdf, g.weight, g.intensity, g.intensity_weight, g.label_prob, g.label_count,
-            c.voxel_size, c.block_size, c.truncation, c.max_ray_length, c.max_weight,
-            c.constant_weight, c.carve_free_space,
+        pyramid = projective.range_pyramid(rng, depth.shape[1], lk.tile_pixels, c.max_ray_length)
+        n_vox, _ = projective.integrate_blocks(
+            slots, g.block_coords, rng, wgt, lk.table, lk.x0, lk.y0, lk.inv_cell, Rt, tt, pyramid,
+            group, pure, scale, evidence, inten, ev_values, ev_count, ev_index,
+            view_weight * c.label_evidence_gain, c.label_band_voxels * c.voxel_size,
+            self.label_floor, g.tsdf, g.weight, g.intensity, g.intensity_weight, g.label_prob,
+            g.label_count, c.voxel_size, c.block_size, c.truncation, c.max_ray_length,
+            c.max_weight, c.constant_weight, c.carve_free_space,
         )  # fmt: skip
         g.updates[slots] += 1
         return FrameStats(

@@ -31,6 +31,11 @@ class PixelLookup:
     inv_cell: float
     ray_norm: np.ndarray  # (H, W) float32: |ray|, range = depth * |ray|
     spacing: float  # median pixel spacing on the normalized plane
+    tile_pixels: np.ndarray  # (Th, Tw, 4) int32: pixel rows v0..v1, columns u0..u1 of a tile
+
+
+#: Lookup cells per side of a tile of :func:`range_pyramid` (about 8 x 8 pixels).
+TILE = 16
 
 
 @njit(cache=True, nogil=True)
@@ -83,7 +88,95 @@ def pixel_lookup(rays: np.ndarray, oversample: float = 2.0) -> PixelLookup:
     reach = np.where(ok, 0.5 * np.sqrt(2.0) * np.maximum(step, 1e-12) * inv_cell, 0.0)
     table = _rasterize_lookup(q, reach, lo[0], lo[1], inv_cell, gh, gw)
     norm = np.linalg.norm(rays, axis=2).astype(np.float32)
-    return PixelLookup(table, float(lo[0]), float(lo[1]), inv_cell, norm, spacing)
+    tiles = _tile_pixels(table, w)
+    return PixelLookup(table, float(lo[0]), float(lo[1]), inv_cell, norm, spacing, tiles)
+
+
+@njit(cache=True, nogil=True)
+def _tile_pixels(table, width):
+    """Bounding box of the pixels the cells of each TILE x TILE tile name (empty: v0 > v1)."""
+    gh, gw = table.shape
+    th = (gh + TILE - 1) // TILE
+    tw = (gw + TILE - 1) // TILE
+    out = np.empty((th, tw, 4), np.int32)
+    out[:, :, 0] = 1 << 30
+    out[:, :, 1] = -1
+    out[:, :, 2] = 1 << 30
+    out[:, :, 3] = -1
+    for iy in range(gh):
+        for ix in range(gw):
+            pix = table[iy, ix]
+            if pix < 0:
+                continue
+            v = pix // width
+            u = pix - v * width
+            o = out[iy // TILE, ix // TILE]
+            o[0] = min(o[0], v)
+            o[1] = max(o[1], v)
+            o[2] = min(o[2], u)
+            o[3] = max(o[3], u)
+    return out
+
+
+@njit(cache=True, nogil=True)
+def range_pyramid(rng, width, tile_pixels, max_range):
+    """Per frame: the largest measured range a tile's pixels see, as a 2-D sparse table: level
+    ``L`` at ``(y, x)`` is the maximum over tiles ``[y, y + 2^L) x [x, x + 2^L)`` (pixels beyond
+    ``max_range`` count as ``max_range``), so :func:`_max_range` answers any tile rectangle
+    with a few reads. Lets :func:`integrate_blocks` skip parts of blocks that lie wholly
+    behind the surface in view."""
+    th, tw = tile_pixels.shape[0], tile_pixels.shape[1]
+    n_lev = 1
+    while (2 << (n_lev - 1)) <= min(th, tw):
+        n_lev += 1
+    lev = np.zeros((n_lev, th, tw), np.float32)
+    for ty in range(th):
+        for tx in range(tw):
+            o = tile_pixels[ty, tx]
+            m = np.float32(0.0)
+            for v in range(o[0], o[1] + 1):
+                row = v * width
+                for u in range(o[2], o[3] + 1):
+                    r = rng[row + u]
+                    if r < 0.0:
+                        r = max_range
+                    if r > m:
+                        m = r
+            lev[0, ty, tx] = m
+    for L in range(1, n_lev):
+        h = 1 << (L - 1)
+        for ty in range(th - 2 * h + 1):
+            for tx in range(tw - 2 * h + 1):
+                lev[L, ty, tx] = max(
+                    max(lev[L - 1, ty, tx], lev[L - 1, ty, tx + h]),
+                    max(lev[L - 1, ty + h, tx], lev[L - 1, ty + h, tx + h]),
+                )
+    return lev
+
+
+@njit(cache=True, inline="always")
+def _max_range(lev, tx0, tx1, ty0, ty1):
+    """Largest range over tiles ``[tx0, tx1] x [ty0, ty1]`` (inclusive) of a range_pyramid."""
+    n = min(tx1 - tx0, ty1 - ty0) + 1
+    L = 0
+    while L + 1 < lev.shape[0] and (2 << L) <= n:
+        L += 1
+    s = 1 << L
+    m = np.float32(0.0)
+    y = ty0
+    while True:
+        yy = min(y, ty1 - s + 1)
+        x = tx0
+        while True:
+            xx = min(x, tx1 - s + 1)
+            m = max(m, lev[L, yy, xx])
+            if xx + s > tx1:
+                break
+            x += s
+        if yy + s > ty1:
+            break
+        y += s
+    return m
 
 
 _FLOOR_BIAS = float(1 << 20)  # grid coordinates are within +-2^20 (as pack_key's)
@@ -267,10 +360,84 @@ def pixel_ranges(depth, rays, ray_norm, min_range, max_range, const_weight):
     return rng, wgt
 
 
+@njit(cache=True, inline="always")
+def _fuse_bundle(
+    prob, g, scale, g_pure, g_scale, g_evidence, ev_values, ev_count, ev_index, factors,
+    distinct, floor,
+):  # fmt: skip
+    """Fuse label bundle ``g`` (from :func:`label_groups`) into one voxel's ``prob``."""
+    k = prob.shape[0]
+    c = g_pure[g]
+    if c >= 0:  # a one-label bundle: that label's distinct values (0 needs no exp)
+        scale *= g_scale[g]
+        for q in range(ev_count[c]):
+            e = ev_values[c, q]
+            distinct[q] = 1.0 if e == 0.0 else np.exp(max(scale * e, -MAX_LOG_FACTOR))
+        for i in range(k):
+            factors[i] = distinct[ev_index[c, i]]
+    else:
+        for i in range(k):
+            factors[i] = np.exp(max(scale * g_evidence[-1 - c, i], -MAX_LOG_FACTOR))
+    fuse_factors(prob, factors, floor)
+
+
+#: Sub-block side [voxels] of integrate_blocks' visibility test.
+SUB = 4
+
+
+@njit(cache=True, inline="always")
+def _hidden(
+    base, ex, ey, ez, coords, b, sx, sy, sz, cam, pyramid, x0, y0, inv_cell, gw, gh,
+    voxel_size, truncation,
+):  # fmt: skip
+    """True when no voxel centre of sub-block ``(sx, sy, sz)`` would be updated: all project
+    outside the image, or all are farther than ``truncation`` behind the largest range the
+    pixels they project onto measure. The centres' box projects inside the hull of its 8
+    corners (all in front of the camera), so its cell rectangle bounds theirs."""
+    hx = min(sx + SUB, b) - 1
+    hy = min(sy + SUB, b) - 1
+    hz = min(sz + SUB, b) - 1
+    fx0 = 1e30  # no infinities: the kernel is compiled with fastmath
+    fx1 = -1e30
+    fy0 = 1e30
+    fy1 = -1e30
+    for corner in range(8):
+        lx = hx if corner & 1 else sx
+        ly = hy if corner & 2 else sy
+        lz = hz if corner & 4 else sz
+        pz = base[2] + lx * ex[2] + ly * ey[2] + lz * ez[2]
+        if pz <= 1e-3:
+            return False
+        px = base[0] + lx * ex[0] + ly * ey[0] + lz * ez[0]
+        py = base[1] + lx * ex[1] + ly * ey[1] + lz * ez[1]
+        fx = (px / pz - x0) * inv_cell
+        fy = (py / pz - y0) * inv_cell
+        fx0 = min(fx0, fx)
+        fx1 = max(fx1, fx)
+        fy0 = min(fy0, fy)
+        fy1 = max(fy1, fy)
+    margin = 0.01  # cells: rounding of the corners versus the voxels' own projection
+    if fx1 < -margin or fy1 < -margin or fx0 >= gw + margin or fy0 >= gh + margin:
+        return True
+    tx0 = int(max(fx0 - margin, 0.0)) // TILE
+    tx1 = int(min(fx1 + margin, gw - 1.0)) // TILE
+    ty0 = int(max(fy0 - margin, 0.0)) // TILE
+    ty1 = int(min(fy1 + margin, gh - 1.0)) // TILE
+    r_max = _max_range(pyramid, tx0, tx1, ty0, ty1)
+    # distance from the camera to the box of the voxel centres (world axes)
+    d2 = 0.0
+    for a in range(3):
+        lo = (coords[a] * b + (sx, sy, sz)[a] + 0.5) * voxel_size
+        hi = (coords[a] * b + (hx, hy, hz)[a] + 0.5) * voxel_size
+        d = max(lo - cam[a], cam[a] - hi, 0.0)
+        d2 += d * d
+    return np.sqrt(d2) > r_max + truncation + 1e-3
+
+
 @njit(cache=True, nogil=True, fastmath=True)
 def integrate_blocks(
-    slots, block_coords, rng, wgt, table, x0, y0, inv_cell, Rt, tt,
-    width, group, g_pure, g_scale, g_evidence, label_stride, intensity, ev_values, ev_count,
+    slots, block_coords, rng, wgt, table, x0, y0, inv_cell, Rt, tt, pyramid,
+    group, g_pure, g_scale, g_evidence, intensity, ev_values, ev_count,
     ev_index, view_weight, label_band, floor, tsdf, weight, inten, inten_weight, label_prob,
     label_count, voxel_size, block_size, truncation, max_range, max_weight, const_weight, carve,
 ):  # fmt: skip
@@ -283,14 +450,15 @@ def integrate_blocks(
     ``+truncation``) when ``carve``; pixels beyond ``max_range`` only carve up to it. Intensity and
     labels are fused in the band only: the evidence of the pixel's label bundle (label_fusion's
     update, as the ray caster fuses it) scaled by the view weight and the distance to the surface.
-    Returns the number of voxels updated.
+    Sub-blocks of ``SUB^3`` voxels that lie wholly outside the image or behind the surface in
+    view (``pyramid`` from :func:`range_pyramid`) are skipped without projecting their voxels
+    (they would all be skipped one by one). Returns the voxels updated and sub-blocks skipped.
     """
     b = block_size
     gh, gw = table.shape
     tab = table.ravel()
     gray = intensity.ravel()
     has_lab = group.shape[0] > 0 and ev_values.shape[0] > 0 and view_weight > 0.0
-    ws = (width + label_stride - 1) // label_stride
     has_int = gray.shape[0] == rng.shape[0]
     k = label_prob.shape[2]
     factors = np.empty(k)
@@ -305,90 +473,92 @@ def integrate_blocks(
         ez[a] = Rt[a, 2] * voxel_size
     dropoff_eps = voxel_size
     taper = 1.0 / (truncation - dropoff_eps)
+    cam = np.empty(3)  # the camera centre in the world
+    for a in range(3):
+        cam[a] = -(Rt[0, a] * tt[0] + Rt[1, a] * tt[1] + Rt[2, a] * tt[2])
     updated = 0
+    skipped = 0
     for j in range(slots.shape[0]):
         slot = slots[j]
         for a in range(3):
             base[a] = tt[a]
             for c in range(3):
                 base[a] += Rt[a, c] * ((block_coords[slot, c] * b + 0.5) * voxel_size)
-        for lx in range(b):
-            for ly in range(b):
-                cx = base[0] + lx * ex[0] + ly * ey[0]
-                cy = base[1] + lx * ex[1] + ly * ey[1]
-                cz = base[2] + lx * ex[2] + ly * ey[2]
-                for lz in range(b):
-                    px = cx + lz * ez[0]
-                    py = cy + lz * ez[1]
-                    pz = cz + lz * ez[2]
-                    if pz <= 1e-6:
+        for sx in range(0, b, SUB):
+            for sy in range(0, b, SUB):
+                for sz in range(0, b, SUB):
+                    if _hidden(
+                        base, ex, ey, ez, block_coords[slot], b, sx, sy, sz, cam, pyramid,
+                        x0, y0, inv_cell, gw, gh, voxel_size, truncation,
+                    ):  # fmt: skip
+                        skipped += 1
                         continue
-                    inv_z = 1.0 / pz
-                    fx = (px * inv_z - x0) * inv_cell
-                    fy = (py * inv_z - y0) * inv_cell
-                    if fx < 0.0 or fy < 0.0 or fx >= gw or fy >= gh:
-                        continue
-                    pix = tab[int(fy) * gw + int(fx)]
-                    if pix < 0:
-                        continue
-                    rm = rng[pix]
-                    if rm == 0.0:
-                        continue
-                    rv = np.sqrt(px * px + py * py + pz * pz)
-                    wt = wgt[pix]
-                    if rm < 0.0:  # beyond max_range: free space up to it
-                        if not carve or rv > max_range:
-                            continue
-                        sdf = truncation
-                        near = False
-                    else:
-                        sdf = rm - rv
-                        if sdf < -truncation:
-                            continue
-                        near = sdf < truncation
-                        if not near:
-                            if not carve:
-                                continue
-                            sdf = truncation
-                        elif sdf < -dropoff_eps and not const_weight:
-                            wt *= (truncation + sdf) * taper
-                            if not wt > 0.0:
-                                continue
-                    lv = (lx * b + ly) * b + lz
-                    w_old = weight[slot, lv]
-                    w_sum = w_old + wt
-                    tsdf[slot, lv] = (tsdf[slot, lv] * w_old + sdf * wt) / w_sum
-                    weight[slot, lv] = w_sum if w_sum < max_weight else max_weight
-                    updated += 1
-                    if not near:
-                        continue
-                    if has_int:
-                        wi = inten_weight[slot, lv]
-                        inten[slot, lv] = (inten[slot, lv] * wi + gray[pix] * wt) / (wi + wt)
-                        inten_weight[slot, lv] = wi + wt
-                    if has_lab:
-                        v = pix // width
-                        g = group[(v // label_stride) * ws + (pix - v * width) // label_stride]
-                        w_lab = 1.0 - abs(sdf) / label_band
-                        if g >= 0 and w_lab > 0.0:
-                            scale = view_weight * w_lab
-                            c = g_pure[g]
-                            if c >= 0:  # a one-label bundle: that label's distinct values
-                                scale *= g_scale[g]
-                                for q in range(ev_count[c]):
-                                    distinct[q] = np.exp(
-                                        max(scale * ev_values[c, q], -MAX_LOG_FACTOR)
-                                    )
-                                for i in range(k):
-                                    factors[i] = distinct[ev_index[c, i]]
-                            else:
-                                for i in range(k):
-                                    factors[i] = np.exp(
-                                        max(scale * g_evidence[g, i], -MAX_LOG_FACTOR)
-                                    )
-                            fuse_factors(label_prob[slot, lv], factors, floor)
-                            label_count[slot, lv] += 1.0
-    return updated
+                    for lx in range(sx, min(sx + SUB, b)):
+                        for ly in range(sy, min(sy + SUB, b)):
+                            cx = base[0] + lx * ex[0] + ly * ey[0]
+                            cy = base[1] + lx * ex[1] + ly * ey[1]
+                            cz = base[2] + lx * ex[2] + ly * ey[2]
+                            for lz in range(sz, min(sz + SUB, b)):
+                                px = cx + lz * ez[0]
+                                py = cy + lz * ez[1]
+                                pz = cz + lz * ez[2]
+                                if pz <= 1e-6:
+                                    continue
+                                inv_z = 1.0 / pz
+                                fx = (px * inv_z - x0) * inv_cell
+                                fy = (py * inv_z - y0) * inv_cell
+                                if fx < 0.0 or fy < 0.0 or fx >= gw or fy >= gh:
+                                    continue
+                                pix = tab[int(fy) * gw + int(fx)]
+                                if pix < 0:
+                                    continue
+                                rm = rng[pix]
+                                if rm == 0.0:
+                                    continue
+                                rv = np.sqrt(px * px + py * py + pz * pz)
+                                wt = wgt[pix]
+                                if rm < 0.0:  # beyond max_range: free space up to it
+                                    if not carve or rv > max_range:
+                                        continue
+                                    sdf = truncation
+                                    near = False
+                                else:
+                                    sdf = rm - rv
+                                    if sdf < -truncation:
+                                        continue
+                                    near = sdf < truncation
+                                    if not near:
+                                        if not carve:
+                                            continue
+                                        sdf = truncation
+                                    elif sdf < -dropoff_eps and not const_weight:
+                                        wt *= (truncation + sdf) * taper
+                                        if not wt > 0.0:
+                                            continue
+                                lv = (lx * b + ly) * b + lz
+                                w_old = weight[slot, lv]
+                                w_sum = w_old + wt
+                                tsdf[slot, lv] = (tsdf[slot, lv] * w_old + sdf * wt) / w_sum
+                                weight[slot, lv] = w_sum if w_sum < max_weight else max_weight
+                                updated += 1
+                                if not near:
+                                    continue
+                                if has_int:
+                                    wi = inten_weight[slot, lv]
+                                    wis = wi + wt
+                                    inten[slot, lv] = (inten[slot, lv] * wi + gray[pix] * wt) / wis
+                                    inten_weight[slot, lv] = wis
+                                if has_lab:
+                                    g = group[pix]
+                                    w_lab = 1.0 - abs(sdf) / label_band
+                                    if g >= 0 and w_lab > 0.0:
+                                        _fuse_bundle(
+                                            label_prob[slot, lv], g, view_weight * w_lab,
+                                            g_pure, g_scale, g_evidence, ev_values, ev_count,
+                                            ev_index, factors, distinct, floor,
+                                        )  # fmt: skip
+                                        label_count[slot, lv] += 1.0
+    return updated, skipped
 
 
 @njit(cache=True, nogil=True)
@@ -427,91 +597,123 @@ def mark_visible(points, seen, rng, table, x0, y0, inv_cell, Rt, tt, tolerance, 
             seen[i] = True
 
 
+def group_hash(samples: int) -> tuple[np.ndarray, np.ndarray]:
+    """Empty hash table (keys, groups) for :func:`label_groups` on up to ``samples`` samples.
+
+    Kept by the integrator and reused frame after frame (label_groups empties the slots it
+    used), so no frame pays for allocating and clearing a table sized for the whole image."""
+    size = 1024
+    while size < 2 * samples:
+        size *= 2
+    return np.full(size, EMPTY, np.int64), np.empty(size, np.int32)
+
+
 @njit(cache=True, nogil=True)
 def label_groups(
     depth, rays, R, t, labels, label_weight, class_of_id, log_lik, voxel_size, min_range,
-    max_range, stride,
+    max_range, stride, hkeys, hgroup,
 ):  # fmt: skip
     """Kimera's label bundles: the labelled pixels whose points end in one voxel are one
     observation, the bundle_evidence of their weighted histogram (a segmenter's per-pixel noise
     averages out inside a voxel's footprint instead of voting pixel by pixel).
 
     Pixels are sampled every ``stride`` px (a 5 cm voxel at 5 m still covers 2 x 2 samples at
-    stride 2). Returns per sample (``(H // stride) x (W // stride)`` rounded up, flat) its group
-    (-1: none), and per group its label when all its pixels agree (-1: mixed), the mean label
-    weight (the pure groups' evidence scale) and, for mixed groups, the evidence (G, K).
+    stride 2); ``hkeys`` / ``hgroup`` from :func:`group_hash` (left empty again). Returns per
+    pixel (flat) the group of its sample (-1: none), and per group its label when all its
+    samples agree (``-1 - m`` when mixed: row ``m`` of the evidence), the mean label weight (the
+    pure groups' evidence scale) and the mixed groups' evidence (M, K).
     """
     h, w = depth.shape
     hs = (h + stride - 1) // stride
     ws = (w + stride - 1) // stride
     k = log_lik.shape[0]
-    group = np.full(hs * ws, -1, np.int32)
+    group = np.full(h * w, -1, np.int32)
     has_lw = label_weight.shape[0] == h
     inv_vs = 1.0 / voxel_size
-    keys = np.full(hs * ws, EMPTY, np.int64)
-    fresh = 0  # samples whose key differs from the left and upper neighbours' (an upper bound)
+    mask = hkeys.shape[0] - 1
+    cap = hs * ws
+    cls = np.empty(cap, np.int32)  # a group's label, -1 once its samples disagree
+    wsum = np.empty(cap, np.float32)
+    npix = np.empty(cap)
+    used = np.empty(cap, np.int64)  # hash slots to empty afterwards
+    prev_key = np.full(ws, EMPTY, np.int64)
+    prev_g = np.empty(ws, np.int32)
+    cur_key = np.full(ws, EMPTY, np.int64)
+    cur_g = np.empty(ws, np.int32)
+    n = 0
+    n_mixed = 0
     for vs in range(hs):
+        v = vs * stride
         for us in range(ws):
-            v = vs * stride
             u = us * stride
+            cur_key[us] = EMPTY
             c = class_of_id[labels[v, u]]
             if c < 0:
                 continue
             x, y, zc, r = _camera_point(depth, rays, v, u, min_range, max_range)
             if r == 0.0:
                 continue
-            i = vs * ws + us
             key = pack_key(
                 _floor((R[0, 0] * x + R[0, 1] * y + R[0, 2] * zc + t[0]) * inv_vs),
                 _floor((R[1, 0] * x + R[1, 1] * y + R[1, 2] * zc + t[1]) * inv_vs),
                 _floor((R[2, 0] * x + R[2, 1] * y + R[2, 2] * zc + t[2]) * inv_vs),
             )
-            keys[i] = key
-            if not ((us > 0 and keys[i - 1] == key) or (vs > 0 and keys[i - ws] == key)):
-                fresh += 1
-    size = 1024
-    while size < 2 * fresh:
-        size *= 2
-    mask = size - 1
-    tkeys = np.full(size, EMPTY, np.int64)
-    tgroup = np.empty(size, np.int32)
-    pure = np.full(fresh, -2, np.int32)
-    hist = np.zeros((fresh, k), np.float32)
-    npix = np.zeros(fresh)
-    n = 0
-    for vs in range(hs):
-        for us in range(ws):
-            i = vs * ws + us
-            key = keys[i]
-            if key == EMPTY:
-                continue
             # a voxel's footprint is compact: the left or upper sample mostly has its group
-            if us > 0 and keys[i - 1] == key:
-                g = group[i - 1]
-            elif vs > 0 and keys[i - ws] == key:
-                g = group[i - ws]
+            if us > 0 and cur_key[us - 1] == key:
+                g = cur_g[us - 1]
+            elif prev_key[us] == key:
+                g = prev_g[us]
             else:
                 s = np.int64(np.uint64(key) * np.uint64(0x9E3779B97F4A7C15) >> np.uint64(20))
                 s &= mask
-                while tkeys[s] != EMPTY and tkeys[s] != key:
+                while hkeys[s] != EMPTY and hkeys[s] != key:
                     s = (s + 1) & mask
-                if tkeys[s] == EMPTY:
-                    tkeys[s] = key
-                    tgroup[s] = n
+                if hkeys[s] == EMPTY:
+                    hkeys[s] = key
+                    hgroup[s] = n
+                    used[n] = s
+                    cls[n] = c
+                    wsum[n] = 0.0
+                    npix[n] = 0.0
                     n += 1
-                g = tgroup[s]
-            group[i] = g
-            v = vs * stride
-            u = us * stride
-            c = class_of_id[labels[v, u]]
-            hist[g, c] += label_weight[v, u] if has_lw else 1.0
+                g = hgroup[s]
+            cur_key[us] = key
+            cur_g[us] = g
+            wsum[g] += label_weight[v, u] if has_lw else 1.0
             npix[g] += 1.0
-            pure[g] = c if pure[g] == -2 or pure[g] == c else -1
+            if cls[g] != c and cls[g] >= 0:
+                cls[g] = -1
+                n_mixed += 1
+            for dv in range(min(stride, h - v)):
+                row = (v + dv) * w + u
+                for du in range(min(stride, w - u)):
+                    group[row + du] = g
+        prev_key, cur_key = cur_key, prev_key
+        prev_g, cur_g = cur_g, prev_g
+    for j in range(n):
+        hkeys[used[j]] = EMPTY
     scale = np.zeros(n)
-    evidence = np.zeros((n, k))
+    evidence = np.zeros((n_mixed, k))
+    if n_mixed:
+        hist = np.zeros((n_mixed, k), np.float32)
+        m = 0
+        for g in range(n):
+            if cls[g] < 0:
+                cls[g] = -1 - m
+                m += 1
+        for vs in range(hs):  # the mixed groups' histograms, in the order of the samples
+            v = vs * stride
+            for us in range(ws):
+                u = us * stride
+                g = group[v * w + u]
+                if g < 0 or cls[g] >= 0:
+                    continue
+                hist[-1 - cls[g], class_of_id[labels[v, u]]] += (
+                    label_weight[v, u] if has_lw else 1.0
+                )
     for g in range(n):
-        if pure[g] >= 0:
-            scale[g] = hist[g, pure[g]] / npix[g]
+        if cls[g] >= 0:
+            scale[g] = wsum[g] / npix[g]
         else:
-            evidence[g] = bundle_evidence(hist[g], npix[g], log_lik)
-    return group, pure[:n], scale, evidence
+            evidence[-1 - cls[g]] = bundle_evidence(hist[-1 - cls[g]], npix[g], log_lik)
+    return group, cls[:n].copy(), scale, evidence
