@@ -139,3 +139,83 @@ def test_auto_integration_ray_casts_dense_stereo_and_projects_measured_depth() -
     assert MappingConfig(depth_source="stereo").integration_mode == "projective"
     assert MappingConfig(integration="auto").integration_mode == "projective"
     assert MappingConfig(integration="auto", depth_source="stereo").integration_mode == "raycast"
+
+
+def test_edge_label_weights_are_label_fusions_label_weights() -> None:
+    """The compiled label weights give label_fusion.label_weights' numbers (label edges of the
+    median labels, depth jumps, holes, NaN) for several radii."""
+    from chimera.semantics.label_fusion import label_weights
+    from chimera.semantics.projective import edge_label_weights
+
+    rng = np.random.default_rng(3)
+    for _ in range(4):
+        coarse = rng.integers(0, 5, (6, 8)).astype(np.uint8)
+        lab = np.kron(coarse, np.ones((14, 14), np.uint8))[:77, :101].copy()
+        lab[rng.random(lab.shape) < 0.03] = 7  # salt noise: the median removes it
+        depth = np.kron(rng.uniform(1.0, 3.0, (3, 4)), np.ones((30, 30)))[:77, :101]
+        depth = depth.astype(np.float32)
+        depth[rng.random(depth.shape) < 0.05] = 0.0
+        depth[rng.random(depth.shape) < 0.01] = np.nan
+        for radius, weight in ((3.0, 0.1), (6.5, 0.3), (1.0, 0.0)):
+            ref = label_weights(lab, depth, radius, weight)
+            ours = edge_label_weights(lab, depth, radius, weight)
+            assert ours.dtype == np.float32 and ours.shape == ref.shape
+            np.testing.assert_allclose(ours, ref, rtol=0, atol=2e-7)
+            if radius == 3.0:  # edges and interiors both present
+                assert 0.1 < np.mean(ref < 1.0) < 0.9
+
+
+def test_skipping_hidden_sub_blocks_changes_no_voxel() -> None:
+    """Sub-blocks wholly behind the surface are skipped without projecting their voxels: the
+    grid is the same as with the skipping test disabled (a range bound no voxel is behind)."""
+    from chimera.semantics import projective
+
+    lo, hi = np.array([-2.0, -1.5, 0.0]), np.array([2.0, 1.5, 2.5])
+    center = np.array([0.3, -0.2, 1.2])
+    cfg = MappingConfig(voxel_size=0.05, block_size=16)
+    grids, skipped = [], []
+    real = projective.range_pyramid
+    for disable in (False, True):
+        if disable:
+            projective.range_pyramid = lambda *a: np.full_like(real(*a), 1e6)
+        try:
+            integ = TsdfIntegrator(cfg, np.array([0, 1, 2]))
+            for a in np.linspace(0, 2 * np.pi, 4, endpoint=False):
+                T = look_at(center, center + np.array([np.cos(a), np.sin(a), -0.3]))
+                depth, face = render_box_inside(T, lo, hi, RAYS)
+                st = integ.integrate(depth, T, rays=RAYS, labels=(face % 2 + 1).astype(np.uint8))
+                skipped.append(st.subblocks_skipped)
+        finally:
+            projective.range_pyramid = real
+        grids.append(integ.grid)
+    # a good part of the band blocks' sub-blocks lie behind the walls (64 sub-blocks a block)
+    assert sum(skipped[:4]) > 0.2 * 64 * grids[0].num_blocks
+    assert sum(skipped[:4]) > sum(skipped[4:])  # disabled: only those outside the image
+    a, b = grids
+    assert a.num_blocks == b.num_blocks
+    for f in ("tsdf", "weight", "label_prob", "label_count"):
+        assert getattr(a, f)[: a.num_blocks].tobytes() == getattr(b, f)[: b.num_blocks].tobytes()
+
+
+def test_range_pyramid_bounds_every_tile_rectangle() -> None:
+    """_max_range over any tile rectangle is the maximum of the tiles' ranges (sparse table)."""
+    from chimera.semantics import projective
+
+    rng = np.random.default_rng(5)
+    lk = pixel_lookup(RAYS)
+    ranges = rng.uniform(0.5, 4.0, RAYS.shape[0] * RAYS.shape[1]).astype(np.float32)
+    ranges[rng.random(ranges.size) < 0.1] = -1.0  # beyond max range: counts as max range
+    lev = projective.range_pyramid(ranges, RAYS.shape[1], lk.tile_pixels, 5.0)
+    th, tw = lev.shape[1:]
+    for _ in range(200):
+        x0, x1 = np.sort(rng.integers(0, tw, 2))
+        y0, y1 = np.sort(rng.integers(0, th, 2))
+        assert projective._max_range(lev, x0, x1, y0, y1) == lev[0, y0 : y1 + 1, x0 : x1 + 1].max()
+    # level 0 bounds every pixel a tile's cells name
+    tab = lk.table
+    r = np.where(ranges < 0, 5.0, ranges)
+    for ty, tx in zip(rng.integers(0, th, 30), rng.integers(0, tw, 30), strict=True):
+        cells = tab[ty * 16 : (ty + 1) * 16, tx * 16 : (tx + 1) * 16]
+        named = cells[cells >= 0]
+        if named.size:
+            assert r[named].max() <= lev[0, ty, tx]

@@ -26,7 +26,6 @@ from chimera.semantics.label_fusion import (
     class_index_table,
     confusion_matrix,
     fuse_evidence,
-    label_weights,
     single_view_gain,
 )
 from chimera.semantics.voxel_grid import EMPTY, VoxelGrid, hash_find, pack_key
@@ -56,6 +55,7 @@ class FrameStats:
     blocks_updated: int = 0  # projective: blocks whose voxels were projected
     blocks_thinned: int = 0  # projective: blocks left out to keep within max_blocks_per_frame
     voxels_updated: int = 0  # projective: voxel updates
+    subblocks_skipped: int = 0  # projective: 4^3 sub-blocks wholly hidden or outside the image
 
 
 @njit(cache=True, nogil=True)
@@ -459,7 +459,7 @@ class TsdfIntegrator:
         )
         view_weight = self._view_weight(T) if labels is not None else 0.0
         lab_w = (
-            label_weights(lab, depth, c.label_edge_radius_px, c.label_edge_weight)
+            projective.edge_label_weights(lab, depth, c.label_edge_radius_px, c.label_edge_weight)
             if labels is not None and c.label_edge_weight < 1.0 and c.label_edge_radius_px > 0
             else np.zeros((0, 0), np.float32)
         )
@@ -600,7 +600,7 @@ class TsdfIntegrator:
         group, pure, scale, evidence = groups
         ev_values, ev_count, ev_index = self.evidence
         pyramid = projective.range_pyramid(rng, depth.shape[1], lk.tile_pixels, c.max_ray_length)
-        n_vox, _ = projective.integrate_blocks(
+        n_vox, n_skip = projective.integrate_blocks(
             slots, g.block_coords, rng, wgt, lk.table, lk.x0, lk.y0, lk.inv_cell, Rt, tt, pyramid,
             group, pure, scale, evidence, inten, ev_values, ev_count, ev_index,
             view_weight * c.label_evidence_gain, c.label_band_voxels * c.voxel_size,
@@ -619,6 +619,7 @@ class TsdfIntegrator:
             blocks_updated=len(slots),
             blocks_thinned=thinned,
             voxels_updated=int(n_vox),
+            subblocks_skipped=int(n_skip),
         )
 
 

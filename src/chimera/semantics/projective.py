@@ -14,6 +14,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 from numba import njit
 
@@ -717,3 +718,65 @@ def label_groups(
         else:
             evidence[-1 - cls[g]] = bundle_evidence(hist[-1 - cls[g]], npix[g], log_lik)
     return group, cls[:n].copy(), scale, evidence
+
+
+def edge_label_weights(
+    labels: np.ndarray, depth: np.ndarray, radius: float, edge_weight: float
+) -> np.ndarray:
+    """label_fusion's :func:`~chimera.semantics.label_fusion.label_weights` (the same numbers:
+    edges of the 5 x 5 median labels and 5 % depth jumps, on both sides, a 3 x 3 chamfer
+    distance) in one compiled pass instead of about twenty full-image array operations."""
+    lab = cv2.medianBlur(np.ascontiguousarray(labels, np.uint8), 5)
+    return _edge_weights(lab, np.ascontiguousarray(depth, np.float32), radius, edge_weight)
+
+
+@njit(cache=True, nogil=True)
+def _edge_weights(lab, z, radius, edge_weight):
+    h, w = lab.shape
+    five = np.float32(0.05)
+    raw = np.zeros((h + 1, w + 1), np.bool_)  # edges before dilation (a spare row / column)
+    for v in range(h):
+        for u in range(w):
+            e = False
+            if u > 0:
+                a, b = z[v, u], z[v, u - 1]
+                e = lab[v, u] != lab[v, u - 1] or (
+                    a > 0 and b > 0 and abs(a - b) > five * max(a, b)
+                )
+            if v > 0 and not e:
+                a, b = z[v, u], z[v - 1, u]
+                e = lab[v, u] != lab[v - 1, u] or (
+                    a > 0 and b > 0 and abs(a - b) > five * max(a, b)
+                )
+            raw[v, u] = e
+    # OpenCV's two-pass 3 x 3 chamfer (0.955, 1.3693) in float32, its neighbour order
+    hv = np.float32(0.955)
+    dg = np.float32(1.3693)
+    big = np.float32(3.4028235e38)
+    d = np.full((h + 2, w + 2), big, np.float32)  # one border of "far" all round
+    for v in range(h):
+        for u in range(w):
+            edge = raw[v, u] or raw[v, u + 1] or raw[v + 1, u] or raw[v + 1, u + 1]
+            if edge:
+                d[v + 1, u + 1] = 0.0
+            else:
+                t0 = d[v, u] + dg
+                t0 = min(t0, d[v, u + 1] + hv)
+                t0 = min(t0, d[v, u + 2] + dg)
+                t0 = min(t0, d[v + 1, u] + hv)
+                d[v + 1, u + 1] = t0
+    out = np.empty((h, w), np.float32)
+    inv_r = np.float32(max(radius, 1e-6))
+    lo = np.float32(edge_weight)
+    span = np.float32(1.0 - edge_weight)
+    for v in range(h - 1, -1, -1):
+        for u in range(w - 1, -1, -1):
+            t0 = d[v + 1, u + 1]
+            if t0 > hv:
+                t0 = min(t0, d[v + 2, u + 2] + dg)
+                t0 = min(t0, d[v + 2, u + 1] + hv)
+                t0 = min(t0, d[v + 2, u] + dg)
+                t0 = min(t0, d[v + 1, u + 2] + hv)
+                d[v + 1, u + 1] = t0
+            out[v, u] = lo + span * min(max(t0 / inv_r, np.float32(0.0)), np.float32(1.0))
+    return out
