@@ -645,50 +645,73 @@ def label_groups(
     n_mixed = 0
     for vs in range(hs):
         v = vs * stride
+        # a run of samples ending in one voxel shares its group: looked up once (the upper
+        # neighbours, then the hash), its weights summed in order as one group's would be
+        g = -1
+        run_key = EMPTY
+        acc = np.float32(0.0)
+        cnt = 0.0
         for us in range(ws):
             u = us * stride
-            cur_key[us] = EMPTY
+            key = EMPTY
             c = class_of_id[labels[v, u]]
-            if c < 0:
-                continue
-            x, y, zc, r = _camera_point(depth, rays, v, u, min_range, max_range)
-            if r == 0.0:
-                continue
-            key = pack_key(
-                _floor((R[0, 0] * x + R[0, 1] * y + R[0, 2] * zc + t[0]) * inv_vs),
-                _floor((R[1, 0] * x + R[1, 1] * y + R[1, 2] * zc + t[1]) * inv_vs),
-                _floor((R[2, 0] * x + R[2, 1] * y + R[2, 2] * zc + t[2]) * inv_vs),
-            )
-            # a voxel's footprint is compact: the left or upper sample mostly has its group
-            if us > 0 and cur_key[us - 1] == key:
-                g = cur_g[us - 1]
-            elif prev_key[us] == key:
-                g = prev_g[us]
-            else:
-                s = np.int64(np.uint64(key) * np.uint64(0x9E3779B97F4A7C15) >> np.uint64(20))
-                s &= mask
-                while hkeys[s] != EMPTY and hkeys[s] != key:
-                    s = (s + 1) & mask
-                if hkeys[s] == EMPTY:
-                    hkeys[s] = key
-                    hgroup[s] = n
-                    used[n] = s
-                    cls[n] = c
-                    wsum[n] = 0.0
-                    npix[n] = 0.0
-                    n += 1
-                g = hgroup[s]
+            if c >= 0:
+                x, y, zc, r = _camera_point(depth, rays, v, u, min_range, max_range)
+                if r != 0.0:
+                    key = pack_key(
+                        _floor((R[0, 0] * x + R[0, 1] * y + R[0, 2] * zc + t[0]) * inv_vs),
+                        _floor((R[1, 0] * x + R[1, 1] * y + R[1, 2] * zc + t[1]) * inv_vs),
+                        _floor((R[2, 0] * x + R[2, 1] * y + R[2, 2] * zc + t[2]) * inv_vs),
+                    )
             cur_key[us] = key
+            if key != run_key:
+                if g >= 0:
+                    wsum[g] = acc
+                    npix[g] += cnt
+                run_key = key
+                if key == EMPTY:
+                    g = -1
+                    continue
+                if prev_key[us] == key:
+                    g = prev_g[us]
+                elif us > 0 and prev_key[us - 1] == key:
+                    g = prev_g[us - 1]
+                elif us + 1 < ws and prev_key[us + 1] == key:
+                    g = prev_g[us + 1]
+                else:
+                    s = np.int64(np.uint64(key) * np.uint64(0x9E3779B97F4A7C15) >> np.uint64(20))
+                    s &= mask
+                    while hkeys[s] != EMPTY and hkeys[s] != key:
+                        s = (s + 1) & mask
+                    if hkeys[s] == EMPTY:
+                        hkeys[s] = key
+                        hgroup[s] = n
+                        used[n] = s
+                        cls[n] = c
+                        wsum[n] = 0.0
+                        npix[n] = 0.0
+                        n += 1
+                    g = hgroup[s]
+                acc = wsum[g]
+                cnt = 0.0
+            elif key == EMPTY:
+                continue
             cur_g[us] = g
-            wsum[g] += label_weight[v, u] if has_lw else 1.0
-            npix[g] += 1.0
+            acc += label_weight[v, u] if has_lw else np.float32(1.0)
+            cnt += 1.0
             if cls[g] != c and cls[g] >= 0:
                 cls[g] = -1
                 n_mixed += 1
-            for dv in range(min(stride, h - v)):
-                row = (v + dv) * w + u
-                for du in range(min(stride, w - u)):
-                    group[row + du] = g
+            if stride == 1:
+                group[v * w + u] = g
+            else:
+                for dv in range(min(stride, h - v)):
+                    row = (v + dv) * w + u
+                    for du in range(min(stride, w - u)):
+                        group[row + du] = g
+        if g >= 0:
+            wsum[g] = acc
+            npix[g] += cnt
         prev_key, cur_key = cur_key, prev_key
         prev_g, cur_g = cur_g, prev_g
     for j in range(n):
@@ -724,59 +747,86 @@ def edge_label_weights(
     labels: np.ndarray, depth: np.ndarray, radius: float, edge_weight: float
 ) -> np.ndarray:
     """label_fusion's :func:`~chimera.semantics.label_fusion.label_weights` (the same numbers:
-    edges of the 5 x 5 median labels and 5 % depth jumps, on both sides, a 3 x 3 chamfer
-    distance) in one compiled pass instead of about twenty full-image array operations."""
+    edges of the 5 x 5 median labels and 5 % depth jumps on both sides, OpenCV's 3 x 3 chamfer
+    distance) in one compiled pass instead of about twenty full-image array operations.
+
+    Only distances below ``radius`` matter, so each edge pixel next to a non-edge one stamps
+    the chamfer distances of a small window (the transform of one source pixel, from OpenCV:
+    a many-source transform is the minimum of one-source ones, float rounding included)."""
     lab = cv2.medianBlur(np.ascontiguousarray(labels, np.uint8), 5)
-    return _edge_weights(lab, np.ascontiguousarray(depth, np.float32), radius, edge_weight)
+    return _edge_weights(
+        lab, np.ascontiguousarray(depth, np.float32), radius, edge_weight, _chamfer_window(radius)
+    )
+
+
+_CHAMFER: dict[float, np.ndarray] = {}
+
+
+def _chamfer_window(radius: float) -> np.ndarray:
+    """OpenCV's 3 x 3 chamfer distance from the centre of a window reaching ``radius``."""
+    if radius not in _CHAMFER:
+        half = int(min(max(radius, 0.0), 64.0) / 0.955) + 1
+        one = np.ones((2 * half + 1, 2 * half + 1), np.uint8)
+        one[half, half] = 0
+        _CHAMFER[radius] = cv2.distanceTransform(one, cv2.DIST_L2, 3)
+    return _CHAMFER[radius]
 
 
 @njit(cache=True, nogil=True)
-def _edge_weights(lab, z, radius, edge_weight):
+def _edge_weights(lab, z, radius, edge_weight, window):
     h, w = lab.shape
+    lf = lab.ravel()
+    zf = z.ravel()
     five = np.float32(0.05)
-    raw = np.zeros((h + 1, w + 1), np.bool_)  # edges before dilation (a spare row / column)
+    # edges before dilation, on a grid with a spare row and column (flat, row length w + 1)
+    w1 = w + 1
+    raw = np.zeros((h + 1) * w1, np.uint8)
     for v in range(h):
+        row = v * w
         for u in range(w):
-            e = False
+            i = row + u
+            a = zf[i]
+            e = 0  # branch-free: a label change or a depth jump to the left or upper pixel
             if u > 0:
-                a, b = z[v, u], z[v, u - 1]
-                e = lab[v, u] != lab[v, u - 1] or (
-                    a > 0 and b > 0 and abs(a - b) > five * max(a, b)
-                )
-            if v > 0 and not e:
-                a, b = z[v, u], z[v - 1, u]
-                e = lab[v, u] != lab[v - 1, u] or (
-                    a > 0 and b > 0 and abs(a - b) > five * max(a, b)
-                )
-            raw[v, u] = e
-    # OpenCV's two-pass 3 x 3 chamfer (0.955, 1.3693) in float32, its neighbour order
-    hv = np.float32(0.955)
-    dg = np.float32(1.3693)
-    big = np.float32(3.4028235e38)
-    d = np.full((h + 2, w + 2), big, np.float32)  # one border of "far" all round
+                b = zf[i - 1]
+                e |= (lf[i] != lf[i - 1]) | ((a > 0) & (b > 0) & (abs(a - b) > five * max(a, b)))
+            if v > 0:
+                b = zf[i - w]
+                e |= (lf[i] != lf[i - w]) | ((a > 0) & (b > 0) & (abs(a - b) > five * max(a, b)))
+            raw[v * w1 + u] = e
+    # both sides of a step: a pixel is an edge when it or its right / lower neighbours are
+    edge = np.empty(h * w, np.uint8)
     for v in range(h):
         for u in range(w):
-            edge = raw[v, u] or raw[v, u + 1] or raw[v + 1, u] or raw[v + 1, u + 1]
-            if edge:
-                d[v + 1, u + 1] = 0.0
-            else:
-                t0 = d[v, u] + dg
-                t0 = min(t0, d[v, u + 1] + hv)
-                t0 = min(t0, d[v, u + 2] + dg)
-                t0 = min(t0, d[v + 1, u] + hv)
-                d[v + 1, u + 1] = t0
-    out = np.empty((h, w), np.float32)
-    inv_r = np.float32(max(radius, 1e-6))
+            j = v * w1 + u
+            edge[v * w + u] = raw[j] | raw[j + 1] | raw[j + w1] | raw[j + w1 + 1]
+    far = np.float32(3.4028235e38)
+    dist = np.full(h * w, far, np.float32)
+    half = window.shape[0] // 2
+    for v in range(h):
+        for u in range(w):
+            if not edge[v * w + u]:
+                continue
+            dist[v * w + u] = 0.0
+            inner = True  # an edge pixel amid edges is never the nearest one
+            for dv in range(max(v - 1, 0), min(v + 2, h)):
+                for du in range(max(u - 1, 0), min(u + 2, w)):
+                    if not edge[dv * w + du]:
+                        inner = False
+            if inner:
+                continue
+            for dv in range(max(v - half, 0), min(v + half + 1, h)):
+                wrow = window[dv - v + half]
+                for du in range(max(u - half, 0), min(u + half + 1, w)):
+                    d = wrow[du - u + half]
+                    if d < dist[dv * w + du]:
+                        dist[dv * w + du] = d
+    out = np.empty(h * w, np.float32)
+    r = np.float32(max(radius, 1e-6))
     lo = np.float32(edge_weight)
     span = np.float32(1.0 - edge_weight)
-    for v in range(h - 1, -1, -1):
-        for u in range(w - 1, -1, -1):
-            t0 = d[v + 1, u + 1]
-            if t0 > hv:
-                t0 = min(t0, d[v + 2, u + 2] + dg)
-                t0 = min(t0, d[v + 2, u + 1] + hv)
-                t0 = min(t0, d[v + 2, u] + dg)
-                t0 = min(t0, d[v + 1, u + 2] + hv)
-                d[v + 1, u + 1] = t0
-            out[v, u] = lo + span * min(max(t0 / inv_r, np.float32(0.0)), np.float32(1.0))
-    return out
+    full = lo + span * np.float32(1.0)  # d >= r rounds d / r to 1 or more
+    for i in range(h * w):
+        d = dist[i]
+        out[i] = lo + span * (d / r) if d < r else full
+    return out.reshape(h, w)
