@@ -802,7 +802,22 @@ def _edge_weights(lab, z, radius, edge_weight, window):
             edge[v * w + u] = raw[j] | raw[j + 1] | raw[j + w1] | raw[j + w1 + 1]
     far = np.float32(3.4028235e38)
     dist = np.full(h * w, far, np.float32)
+    # the window's offsets nearer than radius (farther ones all give weight 1)
     half = window.shape[0] // 2
+    r = np.float32(max(radius, 1e-6))
+    n_near = 0
+    for i in range(window.size):
+        n_near += window.ravel()[i] < r
+    offsets = np.empty((n_near, 2), np.int64)
+    near = np.empty(n_near, np.float32)
+    q = 0
+    for dv in range(-half, half + 1):
+        for du in range(-half, half + 1):
+            if window[dv + half, du + half] < r:
+                offsets[q, 0] = dv
+                offsets[q, 1] = du
+                near[q] = window[dv + half, du + half]
+                q += 1
     for v in range(h):
         for u in range(w):
             if not edge[v * w + u]:
@@ -815,14 +830,15 @@ def _edge_weights(lab, z, radius, edge_weight, window):
                         inner = False
             if inner:
                 continue
-            for dv in range(max(v - half, 0), min(v + half + 1, h)):
-                wrow = window[dv - v + half]
-                for du in range(max(u - half, 0), min(u + half + 1, w)):
-                    d = wrow[du - u + half]
-                    if d < dist[dv * w + du]:
-                        dist[dv * w + du] = d
+            for q in range(offsets.shape[0]):
+                vv = v + offsets[q, 0]
+                uu = u + offsets[q, 1]
+                if vv < 0 or vv >= h or uu < 0 or uu >= w:
+                    continue
+                d = near[q]
+                if d < dist[vv * w + uu]:
+                    dist[vv * w + uu] = d
     out = np.empty(h * w, np.float32)
-    r = np.float32(max(radius, 1e-6))
     lo = np.float32(edge_weight)
     span = np.float32(1.0 - edge_weight)
     full = lo + span * np.float32(1.0)  # d >= r rounds d / r to 1 or more
