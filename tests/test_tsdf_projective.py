@@ -219,3 +219,55 @@ def test_range_pyramid_bounds_every_tile_rectangle() -> None:
         named = cells[cells >= 0]
         if named.size:
             assert r[named].max() <= lev[0, ty, tx]
+
+
+def test_label_groups_bundle_the_pixels_of_one_voxel() -> None:
+    """Every labelled pixel's group holds exactly the pixels whose points end in its voxel
+    (numpy reference), pure groups carry their label and mean weight, mixed ones the mean
+    per-pixel log-likelihood of their weighted histogram."""
+    from chimera.semantics import projective
+    from chimera.semantics.label_fusion import bundle_evidence, class_index_table
+
+    lo, hi = np.array([-2.013, -1.527, 0.011]), np.array([1.987, 1.474, 2.487])  # off the grid
+    center = np.array([0.2, 0.1, 1.1])
+    T = look_at(center, center + np.array([1.0, 0.3, -0.4]))
+    depth, face = render_box_inside(T, lo, hi, RAYS)
+    rng = np.random.default_rng(2)
+    labels = (face % 3 + 1).astype(np.uint8)
+    labels[rng.random(labels.shape) < 0.1] = 2  # mixed bundles
+    labels[rng.random(labels.shape) < 0.05] = 0  # void: no group
+    weight = rng.uniform(0.1, 1.0, labels.shape).astype(np.float32)
+    coi = class_index_table(np.array([0, 1, 2, 3]))
+    log_lik = np.log(np.full((3, 3), 0.05) + np.eye(3) * 0.85)
+    R, t = np.ascontiguousarray(T[:3, :3]), np.ascontiguousarray(T[:3, 3])
+    depth = depth.astype(np.float32)
+    group, pure, scale, evidence = projective.label_groups(
+        depth, RAYS, R, t, labels, weight, coi, log_lik, 0.05, 0.1, 5.0, 1,
+        *projective.group_hash(depth.size),
+    )  # fmt: skip
+    # the camera point in float32 (as the depth), then the world point in float64
+    cam = [(RAYS[..., a] * depth).ravel() for a in range(3)]
+    r = np.sqrt(cam[0] * cam[0] + cam[1] * cam[1] + cam[2] * cam[2])
+    ok = (depth.ravel() > 0) & (coi[labels.ravel()] >= 0) & (r >= 0.1) & (r <= 5.0)
+    pts = np.stack(
+        [R[a, 0] * cam[0] + R[a, 1] * cam[1] + R[a, 2] * cam[2] + t[a] for a in range(3)], axis=1
+    )
+    keys = np.floor(pts * (1.0 / 0.05)).astype(np.int64)
+    assert np.all(group[~ok] == -1) and np.all(group[ok] >= 0)
+    _, voxel = np.unique(keys[ok], axis=0, return_inverse=True)
+    # the same partition: one group per voxel and one voxel per group
+    pairs = np.unique(np.stack([voxel.ravel(), group[ok]]), axis=1)
+    assert pairs.shape[1] == voxel.max() + 1 == len(pure)
+    cls, w = coi[labels.ravel()][ok], weight.ravel()[ok]
+    n_mixed = 0
+    for g in rng.choice(len(pure), 300, replace=False):
+        members = group[ok] == g
+        hist = np.bincount(cls[members], w[members], 3).astype(np.float32)
+        if len(np.unique(cls[members])) == 1:
+            assert pure[g] == cls[members][0]
+            assert scale[g] == pytest.approx(w[members].mean(), rel=1e-5)
+        else:
+            n_mixed += 1
+            ref = bundle_evidence(hist, float(members.sum()), log_lik)
+            np.testing.assert_allclose(evidence[-1 - pure[g]], ref, rtol=1e-5, atol=1e-6)
+    assert n_mixed > 10
