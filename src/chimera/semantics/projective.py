@@ -464,6 +464,12 @@ def integrate_blocks(
     k = label_prob.shape[2]
     factors = np.empty(k)
     distinct = np.empty(k)
+    b3 = b * b * b
+    n_max = slots.shape[0] * b3 if has_lab else 0
+    lab_voxel = np.empty(n_max, np.int64)  # band voxels to label: slot * B^3 + local voxel
+    lab_group = np.empty(n_max, np.int32)
+    lab_scale = np.empty(n_max)
+    n_lab = 0
     base = np.empty(3)
     ex = np.empty(3)
     ey = np.empty(3)
@@ -553,12 +559,20 @@ def integrate_blocks(
                                     g = group[pix]
                                     w_lab = 1.0 - abs(sdf) / label_band
                                     if g >= 0 and w_lab > 0.0:
-                                        _fuse_bundle(
-                                            label_prob[slot, lv], g, view_weight * w_lab,
-                                            g_pure, g_scale, g_evidence, ev_values, ev_count,
-                                            ev_index, factors, distinct, floor,
-                                        )  # fmt: skip
-                                        label_count[slot, lv] += 1.0
+                                        lab_voxel[n_lab] = slot * b3 + lv
+                                        lab_group[n_lab] = g
+                                        lab_scale[n_lab] = view_weight * w_lab
+                                        n_lab += 1
+    # the label updates after the geometry, in one tight loop: a voxel's class probabilities
+    # are a cache miss each, and independent updates let the processor overlap them
+    for q in range(n_lab):
+        slot = lab_voxel[q] // b3
+        lv = lab_voxel[q] - slot * b3
+        _fuse_bundle(
+            label_prob[slot, lv], lab_group[q], lab_scale[q], g_pure, g_scale, g_evidence,
+            ev_values, ev_count, ev_index, factors, distinct, floor,
+        )  # fmt: skip
+        label_count[slot, lv] += 1.0
     return updated, skipped
 
 
@@ -648,12 +662,12 @@ def label_groups(
         # a run of samples ending in one voxel shares its group: looked up once (the upper
         # neighbours, then the hash), its weights summed in order as one group's would be
         g = -1
-        run_key = EMPTY
+        run_key = int(EMPTY)
         acc = np.float32(0.0)
         cnt = 0.0
         for us in range(ws):
             u = us * stride
-            key = EMPTY
+            key = int(EMPTY)
             c = class_of_id[labels[v, u]]
             if c >= 0:
                 x, y, zc, r = _camera_point(depth, rays, v, u, min_range, max_range)
