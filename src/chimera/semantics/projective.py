@@ -465,11 +465,12 @@ def integrate_blocks(
     factors = np.empty(k)
     distinct = np.empty(k)
     b3 = b * b * b
-    n_max = slots.shape[0] * b3 if has_lab else 0
-    lab_voxel = np.empty(n_max, np.int64)  # band voxels to label: slot * B^3 + local voxel
-    lab_group = np.empty(n_max, np.int32)
-    lab_scale = np.empty(n_max)
-    n_lab = 0
+    n_max = slots.shape[0] * b3 if has_lab or has_int else 0
+    near_voxel = np.empty(n_max, np.int64)  # the band's voxels: slot * B^3 + local voxel
+    near_pix = np.empty(n_max, np.int64)
+    near_w = np.empty(n_max)
+    near_sdf = np.empty(n_max)
+    n_near = 0
     base = np.empty(3)
     ex = np.empty(3)
     ey = np.empty(3)
@@ -548,31 +549,34 @@ def integrate_blocks(
                                 tsdf[slot, lv] = (tsdf[slot, lv] * w_old + sdf * wt) / w_sum
                                 weight[slot, lv] = w_sum if w_sum < max_weight else max_weight
                                 updated += 1
-                                if not near:
+                                if not near or not (has_int or has_lab):
                                     continue
-                                if has_int:
-                                    wi = inten_weight[slot, lv]
-                                    wis = wi + wt
-                                    inten[slot, lv] = (inten[slot, lv] * wi + gray[pix] * wt) / wis
-                                    inten_weight[slot, lv] = wis
-                                if has_lab:
-                                    g = group[pix]
-                                    w_lab = 1.0 - abs(sdf) / label_band
-                                    if g >= 0 and w_lab > 0.0:
-                                        lab_voxel[n_lab] = slot * b3 + lv
-                                        lab_group[n_lab] = g
-                                        lab_scale[n_lab] = view_weight * w_lab
-                                        n_lab += 1
-    # the label updates after the geometry, in one tight loop: a voxel's class probabilities
-    # are a cache miss each, and independent updates let the processor overlap them
-    for q in range(n_lab):
-        slot = lab_voxel[q] // b3
-        lv = lab_voxel[q] - slot * b3
-        _fuse_bundle(
-            label_prob[slot, lv], lab_group[q], lab_scale[q], g_pure, g_scale, g_evidence,
-            ev_values, ev_count, ev_index, factors, distinct, floor,
-        )  # fmt: skip
-        label_count[slot, lv] += 1.0
+                                near_voxel[n_near] = slot * b3 + lv
+                                near_pix[n_near] = pix
+                                near_w[n_near] = wt
+                                near_sdf[n_near] = sdf
+                                n_near += 1
+    # intensity and labels after the geometry, in one tight loop over the band's voxels: their
+    # fields are a cache miss each, and independent updates let the processor overlap them
+    for q in range(n_near):
+        slot = near_voxel[q] // b3
+        lv = near_voxel[q] - slot * b3
+        pix = near_pix[q]
+        wt = near_w[q]
+        if has_int:
+            wi = inten_weight[slot, lv]
+            wis = wi + wt
+            inten[slot, lv] = (inten[slot, lv] * wi + gray[pix] * wt) / wis
+            inten_weight[slot, lv] = wis
+        if has_lab:
+            g = group[pix]
+            w_lab = 1.0 - abs(near_sdf[q]) / label_band
+            if g >= 0 and w_lab > 0.0:
+                _fuse_bundle(
+                    label_prob[slot, lv], g, view_weight * w_lab, g_pure, g_scale, g_evidence,
+                    ev_values, ev_count, ev_index, factors, distinct, floor,
+                )  # fmt: skip
+                label_count[slot, lv] += 1.0
     return updated, skipped
 
 
