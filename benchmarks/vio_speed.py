@@ -33,6 +33,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -159,9 +160,90 @@ def cli_table(roots: list[Path], repeats: int, work: Path) -> list[dict[str, str
     return rows
 
 
+def _install_trace(path: Path) -> None:
+    """Record when the command reaches each phase (monotonic clock, shared by all processes,
+    and this process's CPU time then) and each thread's CPU time; written to ``path`` at exit.
+    Wraps the functions it times, so any version of the code under ``PYTHONPATH`` can be traced.
+    """
+    import atexit
+    import threading
+
+    marks: dict[str, tuple[float, float]] = {}
+    threads: dict[str, float] = {}
+    names: dict[int, str] = {}
+
+    def mark(name: str) -> None:
+        marks[name] = (time.monotonic(), time.process_time())
+
+    mark("interpreter ready")
+    run = threading.Thread.run
+
+    def traced_run(self: threading.Thread) -> None:
+        names[threading.get_native_id()] = self.name
+        try:
+            run(self)
+        finally:
+            key = self.name.rstrip("_0123456789")
+            threads[key] = threads.get(key, 0.0) + time.thread_time()
+
+    threading.Thread.run = traced_run  # type: ignore[method-assign]
+
+    def wrap(owner: Any, attr: str, before: str | None, after: str | None, once: bool) -> None:
+        fn = getattr(owner, attr)
+
+        def wrapper(*a: Any, **k: Any) -> Any:
+            if before is not None and not (once and before in marks):
+                mark(before)
+            out = fn(*a, **k)
+            if after is not None and not (once and after in marks):
+                mark(after)
+            return out
+
+        setattr(owner, attr, wrapper)
+
+    def imports_done() -> None:
+        from chimera.io.euroc import EurocDataset
+        from chimera.system import runner, stages
+
+        mark("imports done")
+        wrap(EurocDataset, "open", None, "dataset open", True)
+        wrap(runner, "run_system", "run_system", "outputs written", True)
+        wrap(runner.SlamSystem, "__init__", None, "system built", True)
+        wrap(stages.VioStage, "track", None, "first frame tracked", True)
+        wrap(stages.VioStage, "track", None, "last frame tracked", False)
+        wrap(runner.SlamSystem, "finish", "threads joined", "finished", True)
+
+    def dump() -> None:
+        mark("exit")
+        main = threading.main_thread()
+        threads["main"] = time.thread_time()
+        names[main.native_id or 0] = "main"
+        native = 0.0
+        tick = os.sysconf("SC_CLK_TCK")
+        for tid in os.listdir("/proc/self/task"):
+            if int(tid) in names:
+                continue
+            with open(f"/proc/self/task/{tid}/stat") as f:
+                fields = f.read().rsplit(")", 1)[1].split()
+            native += (int(fields[11]) + int(fields[12])) / tick
+        threads["native (OpenCV pool...)"] = native
+        path.write_text(json.dumps({"marks": marks, "threads_cpu_s": threads}))
+
+    atexit.register(dump)
+    _TRACE_HOOKS.append(imports_done)
+
+
+_TRACE_HOOKS: list[Any] = []
+
+
 def _cli_entry(argv: list[str]) -> int:
     """``chimera vio`` itself; ``--no-backend-process`` keeps the estimation step in a thread
-    (for the comparison only: the stage threads' switch is not a user option)."""
+    (for the comparison only: the stage threads' switch is not a user option); ``--trace
+    FILE``: phase times and thread CPU (:func:`_install_trace`)."""
+    if "--trace" in argv:
+        i = argv.index("--trace")
+        _install_trace(Path(argv[i + 1]))
+        del argv[i : i + 2]
     if "--no-backend-process" in argv:
         argv.remove("--no-backend-process")
         from functools import partial
@@ -171,6 +253,8 @@ def _cli_entry(argv: list[str]) -> int:
         runner.StageThreads = partial(runner.StageThreads, vio_process=False)  # type: ignore[misc,assignment]
     from chimera.cli import main
 
+    for hook in _TRACE_HOOKS:
+        hook()
     main(["vio", *argv])
     return 0
 

@@ -37,9 +37,9 @@ def test_huge_texture_frames_keep_every_step_within_max_features(monkeypatch) ->
     real_track, real_detect = KltTracker.track, frontend_module.detect_features
     real_match = frontend_module.match_stereo
 
-    def track(self, a, b, pts, guess):
+    def track(self, a, b, pts, guess, *box):
         work["klt"].append(len(pts))
-        return real_track(self, a, b, pts, guess)
+        return real_track(self, a, b, pts, guess, *box)
 
     def detect(image, existing, n_target, **kw):
         work["detect"].append(n_target)

@@ -243,6 +243,8 @@ class StereoFrame:
         self.imu_stamps_ns = imu_stamps_ns
         self.imu_gyro = imu_gyro
         self.imu_acc = imu_acc
+        #: what a consumer computed from the images ahead of use (the VIO's rectified left)
+        self.prepared: object | None = None
 
     def __repr__(self) -> str:
         n = len(self.imu_stamps_ns)
@@ -255,6 +257,12 @@ class StereoFrame:
     @cached_property
     def right(self) -> np.ndarray:
         return load_gray_image(self.paths["cam1"], self.resolution)  # type: ignore[arg-type]
+
+    @property
+    def right_listed(self) -> bool:
+        """The dataset lists a right image for this frame (decoded only when ``right`` is read,
+        which may still fail)."""
+        return self.paths.get("cam1") is not None
 
     @cached_property
     def depth(self) -> np.ndarray | None:

@@ -68,8 +68,10 @@ def read_tum(path: str | Path, skip_duplicate_stamps: bool = False) -> Trajector
 
 def write_tum(path: str | Path, traj: Trajectory) -> None:
     """Write atomically at full float precision."""
+    # one array of Python floats, then repr per value in C (map): the IMU-rate trajectory of a
+    # 40 s run is 8 000 rows, rewritten at every checkpoint
+    q = traj.quats_wxyz
+    rows = np.column_stack([traj.stamps, traj.positions, q[:, 1:], q[:, :1]]).tolist()
     with atomic_open(path) as f:
         f.write("# timestamp tx ty tz qx qy qz qw\n")
-        for t, p, q in zip(traj.stamps, traj.positions, traj.quats_wxyz, strict=True):
-            vals = (t, p[0], p[1], p[2], q[1], q[2], q[3], q[0])
-            f.write(" ".join(repr(float(v)) for v in vals) + "\n")
+        f.writelines(" ".join(map(repr, r)) + "\n" for r in rows)

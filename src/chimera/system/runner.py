@@ -58,10 +58,15 @@ class RunResult:
     system: SlamSystem
 
 
-def _read(dataset: EurocDataset, index: int) -> StereoFrame:
-    """Read frame ``index`` and decode its images here (cv2 releases the GIL); a bad image
-    resurfaces in the stages, any other error (or an interrupt) where the frame is awaited."""
+def _read(dataset: EurocDataset, index: int, system: SlamSystem) -> StereoFrame:
+    """Read frame ``index`` and decode its images here (cv2 releases the GIL); with the VIO,
+    its left image is also rectified here and the right one left to the keyframes that use
+    it. A bad image resurfaces in the stages, any other error (or an interrupt) where the
+    frame is awaited."""
     frame = dataset.frame(index)
+    if system.vio is not None:
+        system.vio.pipeline.prepare(frame)
+        return frame
     for name in ("left", "right"):
         with contextlib.suppress(Exception):
             getattr(frame, name)
@@ -131,7 +136,7 @@ def run_system(
         with pool:
             for k in range(n):
                 while len(ahead) <= PREFETCH_FRAMES and k + len(ahead) < n:
-                    ahead.append(pool.submit(_read, dataset, indices[k + len(ahead)]))
+                    ahead.append(pool.submit(_read, dataset, indices[k + len(ahead)], system))
                 frame = ahead.popleft().result()
                 if threads is None:
                     system.process(frame)

@@ -124,8 +124,10 @@ class KltTracker:
         img_cur: np.ndarray,
         pts_prev: np.ndarray,
         pts_guess: np.ndarray,
+        box_cur: np.ndarray | None = None,
     ) -> tuple[np.ndarray, np.ndarray]:
-        """Track (N, 2) points; returns (positions (N, 2), ok (N,) bool).
+        """Track (N, 2) points; returns (positions (N, 2), ok (N,) bool). ``box_cur``:
+        :func:`box_means` of ``img_cur`` if already computed.
 
         A track survives if KLT converges both ways, tracking back lands within
         ``fb_threshold_px`` of where it started, and the point stays inside the image. The
@@ -141,7 +143,8 @@ class KltTracker:
         g = np.ascontiguousarray(pts_guess, dtype=np.float32).reshape(-1, 1, 2)
         cached = self._box is not None and self._box[0] is img_prev
         box_prev = self._box[1] if cached and self._box is not None else box_means(img_prev)
-        box_cur = box_means(img_cur)
+        if box_cur is None:
+            box_cur = box_means(img_cur)
         self._box = (img_cur, box_cur)
         gain = exposure_ratio(
             img_prev, img_cur, pts_prev, pts_guess, box_prev=box_prev, box_cur=box_cur
@@ -178,6 +181,11 @@ class KltTracker:
         inside = (p1[:, 0] >= 0) & (p1[:, 0] <= w - 1) & (p1[:, 1] >= 0) & (p1[:, 1] <= h - 1)
         ok = (st1.ravel() == 1) & (st2.ravel() == 1) & (fb < self.fb_threshold_px) & inside
         return p1, ok
+
+    def remember(self, img: np.ndarray, box: np.ndarray) -> None:
+        """``img`` (with its :func:`box_means`) is the next call's previous image, also when
+        this frame had nothing to track."""
+        self._box = (img, box)
 
 
 #: Side of the boxes whose mean intensities :func:`exposure_ratio` compares.

@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import enum
 import time
+from collections.abc import Callable
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 
 import cv2
@@ -21,7 +23,12 @@ import numpy as np
 from chimera.errors import DataError
 from chimera.vio.camera import StereoRig
 from chimera.vio.config import FrontendConfig
-from chimera.vio.feature_tracking import KltTracker, detect_features, predict_with_rotation
+from chimera.vio.feature_tracking import (
+    KltTracker,
+    box_means,
+    detect_features,
+    predict_with_rotation,
+)
 from chimera.vio.ransac import (
     mono_ransac_5point,
     mono_ransac_known_rotation,
@@ -65,6 +72,25 @@ class TrackingStatus(enum.Enum):
     DISABLED = "disabled"
 
 
+@dataclass(frozen=True, eq=False)
+class PreparedImage:
+    """A left image checked, rectified and box-filtered ahead of tracking
+    (:meth:`StereoFrontend.prepare`, in the frame reader's thread: OpenCV releases the GIL), so
+    that the tracking thread only tracks. Bit for bit what :meth:`StereoFrontend.process` would
+    compute itself; valid only for the rig it was made with."""
+
+    rig: StereoRig
+    left_rect: np.ndarray  # (H, W) uint8
+    box: np.ndarray  # KLT's exposure box means of ``left_rect``
+    std: float  # intensity std of every 4th pixel of the raw image (blank-frame check)
+
+
+#: A right image, or a loader called only on keyframes (the others never use it): PNG
+#: decoding is the largest cost of reading a frame. A loader returns None or raises
+#: DataError/OSError when the image is missing or unreadable.
+RightImage = np.ndarray | Callable[[], np.ndarray | None] | None
+
+
 @dataclass
 class FrontendOutput:
     """One processed frame. Measurement arrays are row-aligned with ``landmark_ids``."""
@@ -86,6 +112,7 @@ class FrontendOutput:
     timing_ms: float
     left_rect: np.ndarray | None = None  # rectified left image (uint8), keyframes only
     right_rect: np.ndarray | None = None  # rectified right image, keyframes with a right image
+    right_failed: bool = False  # a keyframe whose right-image loader found none
 
 
 class _Tracks:
@@ -140,6 +167,20 @@ class StereoFrontend:
         self._last_mono_status = TrackingStatus.DISABLED
         self._force = False
         self.clock = StepClock()
+        self._loader: ThreadPoolExecutor | None = None  # loads keyframes' right images
+
+    def prepare(self, left: np.ndarray) -> PreparedImage:
+        """The per-frame image work that needs no tracking state (any thread); DataError for a
+        wrong size or type."""
+        img = self._check_image(left, "left")
+        rect = self.rig.rectify_left(img)
+        return PreparedImage(self.rig, rect, box_means(rect), float(np.std(img[::4, ::4])))
+
+    def close(self) -> None:
+        """Stop the right-image loader thread, if one was started."""
+        if self._loader is not None:
+            self._loader.shutdown()
+            self._loader = None
 
     def force_keyframe(self) -> None:
         """Make the next processed frame a keyframe (e.g. after a backend reset)."""
@@ -149,21 +190,24 @@ class StereoFrontend:
     def process(
         self,
         stamp_ns: int,
-        left: np.ndarray,
-        right: np.ndarray | None,
+        left: np.ndarray | PreparedImage,
+        right: RightImage,
         R_body_prev_cur: np.ndarray | None,
     ) -> FrontendOutput:
         """Track into this frame; on keyframes also run RANSAC, detection and stereo matching.
 
-        ``R_body_prev_cur``: body rotation previous frame <- this frame from gyro integration
-        (None without IMU). ``right=None``: no stereo this frame (uR = NaN).
+        ``left``: the raw image, or this rig's :meth:`prepare` of it. ``R_body_prev_cur``: body
+        rotation previous frame <- this frame from gyro integration (None without IMU).
+        ``right=None``: no stereo this frame (uR = NaN); a loader is called on keyframes only.
         """
         t_start = time.perf_counter()
         clock = self.clock
         clock.start()
-        left = self._check_image(left, "left")
-        right = self._check_image(right, "right") if right is not None else None
-        left_rect = self.rig.rectify_left(left)
+        if not (isinstance(left, PreparedImage) and left.rig is self.rig):
+            left = self.prepare(left)
+        if isinstance(right, np.ndarray):
+            right = self._check_image(right, "right")
+        left_rect, box = left.left_rect, left.box
         clock.lap("rectify")
         R_cam = None
         if R_body_prev_cur is not None and np.all(np.isfinite(R_body_prev_cur)):
@@ -175,7 +219,7 @@ class StereoFrontend:
             guess = predict_with_rotation(
                 tr.pts, self.rig.K, R_cam, self.rig.width, self.rig.height
             )
-            new_pts, ok = self._tracker.track(self._prev_img, left_rect, tr.pts, guess)
+            new_pts, ok = self._tracker.track(self._prev_img, left_rect, tr.pts, guess, box)
             tr.pts = new_pts
             tr.keep(ok)
         n_tracked = len(tr)
@@ -186,6 +230,7 @@ class StereoFrontend:
             else:
                 self._R_lkf_cur = self._R_lkf_cur @ R_cam
         self._prev_img = left_rect
+        self._tracker.remember(left_rect, box)
 
         if self._is_keyframe(stamp_ns):
             out = self._process_keyframe(stamp_ns, left_rect, right, n_tracked)
@@ -243,12 +288,34 @@ class StereoFrontend:
         return moving or self._last_mono_status is not TrackingStatus.LOW_DISPARITY
 
     # ------------------------------------------------------------------ keyframes
+    def _load_right(self, right: Callable[[], np.ndarray | None]) -> np.ndarray | None:
+        """A keyframe's right image, checked and rectified (None: missing, unreadable, or of
+        the wrong size or type: the keyframe goes on without stereo)."""
+        try:
+            img = right()
+            return None if img is None else self.rig.rectify_right(self._check_image(img, "right"))
+        except (DataError, OSError):
+            return None
+
+    def _right_rect(
+        self, right: RightImage
+    ) -> Future[np.ndarray | None] | np.ndarray | None:
+        """The rectified right image, or its loading started in the loader thread (decoding
+        and rectifying release the GIL: they overlap this keyframe's RANSAC and detection)."""
+        if right is None or isinstance(right, np.ndarray):
+            return right if right is None else self.rig.rectify_right(right)
+        if self._loader is None:
+            self._loader = ThreadPoolExecutor(1, thread_name_prefix="chimera-right-image")
+        return self._loader.submit(self._load_right, right)
+
     def _process_keyframe(
-        self, stamp_ns: int, left_rect: np.ndarray, right: np.ndarray | None, n_tracked: int
+        self, stamp_ns: int, left_rect: np.ndarray, right: RightImage, n_tracked: int
     ) -> FrontendOutput:
         c = self.config
         tr = self._tracks
         first = self._lkf_stamp_ns is None
+        pending = self._right_rect(right)
+        right_failed = False
         R_known = self._R_lkf_cur.copy() if (self._rotation_known and not first) else None
 
         mono_status, n_mono, R_out = TrackingStatus.DISABLED, 0, None
@@ -280,9 +347,11 @@ class StereoFrontend:
         clock.lap("detect")
 
         uR = np.full(len(tr), np.nan)
-        stereo_status, t_out, right_rect = TrackingStatus.DISABLED, None, None
-        if right is not None:
-            right_rect = self.rig.rectify_right(right)
+        stereo_status, t_out = TrackingStatus.DISABLED, None
+        right_rect = pending.result() if isinstance(pending, Future) else pending
+        if isinstance(pending, Future) and right_rect is None:
+            right_failed = True
+        if right_rect is not None:
             clock.lap("rectify")
             fb = self.rig.fx_baseline
             uR, _, _ = match_stereo(
@@ -308,7 +377,7 @@ class StereoFrontend:
         out = self._output(
             stamp_ns, True, mono_status, stereo_status, uR, R_out, t_out, n_tracked, n_mono, n_new
         )
-        out.left_rect, out.right_rect = left_rect, right_rect
+        out.left_rect, out.right_rect, out.right_failed = left_rect, right_rect, right_failed
         tr.lkf_pts = tr.pts.copy()
         tr.lkf_stereo = out.stereo_meas.copy()
         self._lkf_stamp_ns = stamp_ns

@@ -106,9 +106,17 @@ class StereoVio:
         )
 
     def close(self) -> None:
-        """Stop the estimation process, if any (its counters stay readable)."""
+        """Stop the estimation process, if any (its counters stay readable), and the
+        frontend's image loader."""
+        self.tracking.frontend.close()
         if isinstance(self.estimation, RemoteEstimation):
             self.estimation.close()
+
+    def prepare(self, frame: FrameLike) -> None:
+        """The frame's image work that needs no tracking state, done ahead in the caller's
+        thread (a frame reader): :meth:`track` then only tracks. Optional; the result is the
+        same either way."""
+        self.tracking.prepare(frame)
 
     def process(self, frame: FrameLike) -> State:
         """Both steps for one frame."""

@@ -17,7 +17,7 @@ from chimera.io.euroc import GroundTruth
 from chimera.vio.backend import NavEstimate
 from chimera.vio.camera import StereoRig
 from chimera.vio.config import VioConfig
-from chimera.vio.frontend import FrontendOutput, StereoFrontend
+from chimera.vio.frontend import FrontendOutput, PreparedImage, RightImage, StereoFrontend
 from chimera.vio.imu import ImuBuffer, ImuNoise, gyro_rotation
 from chimera.vio.initialization import (
     gravity_aligned_rotation,
@@ -90,7 +90,12 @@ class TrackingStep:
             self._reset_propagation(latest)
         self._check_frame_gap(stamp)
         new_imu = self._add_imu(frame, stamp)
-        left, right = self._images(frame, stamp)
+        try:
+            left, right = self._images(frame, stamp)
+        except DataError as e:  # wrong image size/type for this frame only
+            self.report.frames_without_left += 1
+            self.events.record(stamp, "bad_image", detail=str(e))
+            left = None
         if left is None:  # unreadable: behave as a dropped frame, keep propagating
             return self._tracked(stamp, self._predicted_state(stamp, None, new_imu))
 
@@ -111,6 +116,9 @@ class TrackingStep:
             self.events.record(stamp, "bad_image", detail=str(e))
             return self._tracked(stamp, self._predicted_state(stamp, None, new_imu))
         self.frontend_ms.append(out.timing_ms)
+        if out.right_failed:
+            self.report.frames_without_right += 1
+            self.events.record(stamp, "no_right_image")
         self._count_frontend(out)
         if out.is_keyframe:
             return self._tracked(stamp, self._keyframe_job(out, stamp, init_state, new_imu))
@@ -175,23 +183,43 @@ class TrackingStep:
             return np.empty(0, np.int64)
         return stamps[stamps > (self._prev_stamp if self._prev_stamp is not None else -1)]
 
-    def _images(self, frame: FrameLike, stamp: int) -> tuple[np.ndarray | None, np.ndarray | None]:
+    def prepare(self, frame: FrameLike) -> None:
+        """Check and rectify the frame's left image ahead of :meth:`track` (the frame reader's
+        thread), kept on the frame as ``prepared``; a frame that cannot take it, or whose
+        image fails, is left for :meth:`track`, which does the same work and reports."""
         try:
-            left = frame.left
-        except (DataError, OSError) as e:
-            self.report.frames_without_left += 1
-            self.events.record(stamp, "no_left_image", detail=str(e))
-            return None, None
-        try:
-            right = frame.right
-        except (DataError, OSError):
-            right = None
+            frame.prepared = self.frontend.prepare(frame.left)  # type: ignore[attr-defined]
+        except Exception:  # noqa: BLE001  (the tracking step meets and reports it in order)
+            return
+
+    def _images(self, frame: FrameLike, stamp: int) -> tuple[PreparedImage | None, RightImage]:
+        """The left image prepared (DataError when of the wrong size or type), and the right
+        one or its loader: a frame that lists its right image (``right_listed``, as the
+        dataset reader's frames do) decodes it only when the frontend needs it (keyframes);
+        any other frame's is read now."""
+        left = getattr(frame, "prepared", None)
+        if not (isinstance(left, PreparedImage) and left.rig is self.frontend.rig):
+            try:
+                raw = frame.left
+            except (DataError, OSError) as e:
+                self.report.frames_without_left += 1
+                self.events.record(stamp, "no_left_image", detail=str(e))
+                return None, None
+            left = self.frontend.prepare(raw)
+        right: RightImage
+        listed = getattr(frame, "right_listed", None)
+        if listed is None:
+            try:
+                right = frame.right
+            except (DataError, OSError):
+                right = None
+        else:
+            right = (lambda: frame.right) if listed else None
         if right is None:
             self.report.frames_without_right += 1
             self.events.record(stamp, "no_right_image")
         # every 4th pixel in each direction: a blank frame is blank everywhere
-        blank_std = self.config.incidents.blank_image_std
-        if left is not None and float(np.std(left[::4, ::4])) < blank_std:
+        if left.std < self.config.incidents.blank_image_std:
             self.report.blank_frames += 1
             if self.report.blank_frames <= MAX_LISTED_EVENTS // 4:
                 self.events.record(stamp, "blank_frame")
