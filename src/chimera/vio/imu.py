@@ -139,11 +139,8 @@ class ImuBuffer:
         would make the position and velocity noise perfectly correlated (a singular covariance,
         hence an indeterminate system), while many steps accumulate it like real samples would.
         """
-        acc, gyro, dt = self.segments(t0_ns, t1_ns)
-        for a, w, d in zip(acc, gyro, dt, strict=True):
-            n = max(int(np.ceil(d / MAX_STEP_S - 1e-9)), 1)
-            for _ in range(n):
-                pim.integrateMeasurement(a, w, float(d / n))
+        for a, w, d in zip(*self.segments(t0_ns, t1_ns), strict=True):
+            integrate_segment(pim, a, w, float(d))
 
     def mean_and_var(
         self, t0_ns: int, t1_ns: int
@@ -168,6 +165,16 @@ class ImuBuffer:
             self._stamps = self._stamps[i:]
             self._acc = self._acc[i:]
             self._gyro = self._gyro[i:]
+
+
+def integrate_segment(
+    pim: gtsam.PreintegratedImuMeasurements, acc: np.ndarray, gyro: np.ndarray, dt: float
+) -> None:
+    """One held sample (a :meth:`ImuBuffer.segments` piece) into ``pim``, in steps of at most
+    MAX_STEP_S (see :meth:`ImuBuffer.integrate`)."""
+    n = max(int(np.ceil(dt / MAX_STEP_S - 1e-9)), 1)
+    for _ in range(n):
+        pim.integrateMeasurement(acc, gyro, dt / n)
 
 
 def gyro_rotation(buffer: ImuBuffer, t0_ns: int, t1_ns: int, gyro_bias: np.ndarray) -> np.ndarray:

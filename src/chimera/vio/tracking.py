@@ -18,7 +18,7 @@ from chimera.vio.backend import NavEstimate
 from chimera.vio.camera import StereoRig
 from chimera.vio.config import VioConfig
 from chimera.vio.frontend import FrontendOutput, PreparedImage, RightImage, StereoFrontend
-from chimera.vio.imu import ImuBuffer, ImuNoise, gyro_rotation
+from chimera.vio.imu import ImuBuffer, ImuNoise, gyro_rotation, integrate_segment
 from chimera.vio.initialization import (
     gravity_aligned_rotation,
     ground_truth_state,
@@ -75,6 +75,7 @@ class TrackingStep:
         self._forwarded_ns: int | None = None  # IMU samples up to here went into a job
         self._base: NavEstimate | None = None  # propagation origin: the newest estimate seen
         self._prop_pim: gtsam.PreintegratedImuMeasurements | None = None
+        self._base_gtsam: tuple[gtsam.NavState, gtsam.imuBias.ConstantBias] | None = None
         self._prop_t: int = 0
         self._fallback = False  # initialized from gravity alone (start neither still nor aligned)
 
@@ -290,23 +291,41 @@ class TrackingStep:
 
     def _reset_propagation(self, est: NavEstimate) -> None:
         self._base = est
+        self._base_gtsam = (est.nav_state(), est.imu_bias())
         self._prop_pim = gtsam.PreintegratedImuMeasurements(self._pim_params, est.imu_bias())
         self._prop_t = est.stamp_ns
 
     def _propagate(self, t_ns: int) -> NavEstimate:
         assert self._base is not None and self._prop_pim is not None
+        assert self._base_gtsam is not None
         if t_ns > self._prop_t:
             self.imu.integrate(self._prop_pim, self._prop_t, t_ns)
             self._prop_t = t_ns
-        nav = self._prop_pim.predict(self._base.nav_state(), self._base.imu_bias())
+        nav = self._prop_pim.predict(*self._base_gtsam)
         return NavEstimate(t_ns, nav.pose().matrix(), np.asarray(nav.velocity()), self._base.bias)
 
     def _propagate_samples(self, stamps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The pose at each new IMU stamp. The samples' intervals come from one
+        :meth:`ImuBuffer.segments` call, each its own piece ending at the next stamp, so the
+        same measurements are integrated as by one :meth:`_propagate` per stamp (bit for bit)
+        at a fraction of the cost."""
         if self._base is None or len(stamps) == 0:
             return np.empty(0, np.int64), np.empty((0, 4, 4))
         stamps = stamps[stamps > self._prop_t]
-        poses = np.array([self._propagate(int(s)).pose for s in stamps]).reshape(-1, 4, 4)
-        return stamps, poses
+        if len(stamps) == 0:
+            return stamps, np.empty((0, 4, 4))
+        assert self._prop_pim is not None and self._base_gtsam is not None
+        acc, gyro, dt = self.imu.segments(self._prop_t, int(stamps[-1]))
+        if len(dt) != len(stamps):  # not one piece per stamp: one call each
+            poses = [self._propagate(int(s)).pose for s in stamps]
+            return stamps, np.array(poses).reshape(-1, 4, 4)
+        pim, base = self._prop_pim, self._base_gtsam
+        out = np.empty((len(stamps), 4, 4))
+        for k in range(len(stamps)):
+            integrate_segment(pim, acc[k], gyro[k], float(dt[k]))
+            out[k] = pim.predict(*base).pose().matrix()
+        self._prop_t = int(stamps[-1])
+        return stamps, out
 
     def _predicted_state(
         self, stamp: int, out: FrontendOutput | None, new_imu: np.ndarray
