@@ -3,7 +3,8 @@
 Usage::
 
     .venv/bin/python benchmarks/vio_speed.py DATASET [DATASET ...] [--frames 400]
-        [--repeats 1] [--skip-steps] [--skip-cli] [--work-dir /tmp/chimera_vio_speed]
+        [--repeats 1] [--skip-steps] [--skip-cli] [--modes sequential thread process]
+        [--baseline-rev REV] [--work-dir /tmp/chimera_vio_speed]
 
 Two tables, each a comparison inside one run:
 
@@ -12,12 +13,19 @@ Two tables, each a comparison inside one run:
    where it runs; keyframes and other frames apart, tracks per frame. The IMU rotation prior
    comes from gyro integration with the ground-truth bias. Two configurations fed the same
    frames alternately: the defaults, and the KLT settings before they were cut (21 px window,
-   0.01 px epsilon, backward pass over the full pyramid).
+   0.01 px epsilon, backward pass over the full pyramid). (Here "rectify" is the image
+   preparation the command does in its frame-reader thread.)
 2. The whole command (``chimera vio DATASET --no-progress``, start to exit), run back to back
-   ``--repeats`` times in each mode: sequential (``--sequential``, the deterministic mode),
-   threaded with the estimation step in a thread, threaded with it in a child process (the
-   default). Wall and CPU seconds (user + sys, children included), real-time factor (sequence
-   length / wall), frontend ms/frame and backend ms/keyframe from timing.json, keyframe ATE.
+   ``--repeats`` times in each ``--modes`` mode: ``sequential`` (the deterministic mode),
+   ``thread`` (threaded, the estimation step in a thread), ``process`` (threaded, the
+   estimation step in a child process: the default). With ``--baseline-rev`` the code of that
+   git revision runs too, alternating with this tree's (old vs new under the same load). Wall
+   and CPU seconds (user + sys, children included), real-time factor (sequence length / wall);
+   from a trace of each run (``--trace``, wrappers the benchmark installs, no library hook):
+   start-up (process start to the first frame tracked, wall, and the CPU time it took), the
+   frames (first to last frame tracked), the end (last frame tracked to exit), the CPU of the
+   frontend thread, the frame-reader threads and the backend process; the frontend's
+   ms/frame from timing.json; keyframe ATE.
 
 CPU time is the figure to compare on a loaded machine; wall time and RTF only mean something
 on a quiet one.
@@ -42,10 +50,12 @@ sys.path.insert(0, str(REPO / "benchmarks"))
 
 from tables import print_table  # noqa: E402
 
+#: ``--modes`` names: sequential (deterministic), threaded with the estimation step in a
+#: thread, threaded with it in a child process (the default of `chimera vio`)
 MODES = {
     "sequential": ["--sequential"],
-    "threaded, backend thread": ["--no-backend-process"],
-    "threaded, backend process": [],
+    "thread": ["--no-backend-process"],
+    "process": [],
 }
 
 
@@ -109,29 +119,44 @@ def frontend_steps(root: Path, n_frames: int) -> list[dict[str, str]]:
 
 
 # ---------------------------------------------------------------------------- whole command
-def run_cli(root: Path, mode_args: list[str], out: Path) -> dict[str, str]:
-    env = dict(os.environ, PYTHONPATH=str(REPO / "src"))
+def run_cli(root: Path, mode_args: list[str], out: Path, src: Path) -> dict[str, str]:
+    """One traced ``chimera vio`` run of the code in ``src``: its table row."""
+    env = dict(os.environ, PYTHONPATH=str(src))
+    trace = out.with_name(out.name + ".trace.json")
     cmd = [sys.executable, str(Path(__file__).resolve()), "--cli", str(root), "--output-dir"]
-    cmd += [str(out), "--no-progress", "--overwrite", *mode_args]
+    cmd += [str(out), "--no-progress", "--overwrite", "--trace", str(trace), *mode_args]
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
-    t0 = time.perf_counter()
+    t0 = time.monotonic()
     proc = subprocess.run(cmd, env=env, capture_output=True, text=True, check=False)
-    wall = time.perf_counter() - t0
+    wall = time.monotonic() - t0
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
     if proc.returncode != 0:
         raise RuntimeError(f"{' '.join(cmd)} failed:\n{proc.stderr[-2000:]}")
     cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
     t = json.loads((out / "timing.json").read_text())
     s = json.loads((out / "status.json").read_text())
+    tr = json.loads(trace.read_text())
+    marks, threads = tr["marks"], tr["threads_cpu_s"]
     duration = float(t["sequence_duration_s"])
+    first, last = marks["first frame tracked"], marks["last frame tracked"]
+    child = t["stage_seconds"].get("vio_backend_process_cpu")
+    reader = sum(v for k, v in threads.items() if k in ("chimera-imread", "chimera-right-image"))
     return {
         "wall s": f"{wall:.1f}",
         "CPU s": f"{cpu:.1f}",
         "RTF": f"{duration / wall:.2f}",
+        # process start to the first frame's tracking done: interpreter, imports, dataset,
+        # system, backend process, numba kernels, the first keyframe
+        "start s": f"{first[0] - t0:.2f}",
+        "start CPU s": f"{first[1]:.2f}",
+        "frames s": f"{last[0] - first[0]:.1f}",
+        # last frame tracked to exit: the last keyframes, joins, final outputs
+        "end s": f"{t0 + wall - last[0]:.2f}",
+        "frontend thr CPU s": f"{threads.get('chimera-frontend', float('nan')):.1f}",
+        "reader thr CPU s": f"{reader:.1f}",
+        "backend proc CPU s": "-" if child is None else f"{child:.1f}",
         "frontend ms/frame": f"{t['frontend_per_frame'].get('mean_ms', float('nan')):.1f}",
-        "backend ms/KF": f"{t['backend_per_keyframe'].get('mean_ms', float('nan')):.1f}",
         "KFs": str(s["keyframes"]),
-        "tracks/frame": f"{s['tracked_features_per_frame']:.1f}",
         "ATE cm": _ate_cm(root, out),
     }
 
@@ -148,15 +173,41 @@ def _ate_cm(root: Path, out: Path) -> str:
     return f"{100 * errors.stats['rmse']:.2f}"
 
 
-def cli_table(roots: list[Path], repeats: int, work: Path) -> list[dict[str, str]]:
+def baseline_tree(rev: str, work: Path) -> Path:
+    """The ``src`` folder of git revision ``rev`` of this repository, unpacked under ``work``
+    (numba's kernel cache lands beside it: the first run of a fresh tree compiles them)."""
+    sha = subprocess.run(
+        ["git", "-C", str(REPO), "rev-parse", "--short", rev],
+        capture_output=True, text=True, check=True,
+    ).stdout.strip()  # fmt: skip
+    dest = work / f"src-{sha}"
+    if not (dest / "src" / "chimera").is_dir():
+        dest.mkdir(parents=True, exist_ok=True)
+        archive = subprocess.run(
+            ["git", "-C", str(REPO), "archive", sha, "src"], capture_output=True, check=True
+        ).stdout
+        subprocess.run(["tar", "-x", "-C", str(dest)], input=archive, check=True)
+    return dest / "src"
+
+
+def cli_table(
+    roots: list[Path], repeats: int, work: Path, modes: list[str], trees: dict[str, Path]
+) -> list[dict[str, str]]:
+    """Every (code, mode) pair back to back in each repeat, so that the versions share the
+    machine's state; one warm-up run per tree first (numba's cache, the page cache)."""
     rows: list[dict[str, str]] = []
+    for code, src in trees.items():
+        run_cli(roots[0], MODES["process"], work / f"warmup-{code}", src)
     for root in roots:
         for rep in range(repeats):
-            for mode, args in MODES.items():
-                row = {"dataset": root.name, "mode": mode, "run": str(rep + 1)}
-                row.update(run_cli(root, args, work / f"{root.name}-{len(rows)}"))
-                rows.append(row)
-                print(f"  {root.name} {mode} run {rep + 1}: {row['wall s']} s", flush=True)
+            for mode in modes:
+                for code, src in trees.items():
+                    row = {"dataset": root.name, "code": code, "mode": mode, "run": str(rep + 1)}
+                    out = work / f"{root.name}-{code}-{mode}-{rep}"
+                    row.update(run_cli(root, MODES[mode], out, src))
+                    rows.append(row)
+                    print(f"  {root.name} {code} {mode} run {rep + 1}: {row['wall s']} s wall, "
+                          f"{row['CPU s']} s CPU", flush=True)  # fmt: skip
     return rows
 
 
@@ -270,13 +321,23 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--skip-steps", action="store_true")
     ap.add_argument("--skip-cli", action="store_true")
     ap.add_argument("--work-dir", type=Path, default=Path("/tmp/chimera_vio_speed"))
+    ap.add_argument(
+        "--modes", nargs="+", choices=list(MODES), default=list(MODES), help="CLI table modes"
+    )
+    ap.add_argument(
+        "--baseline-rev",
+        help="also run this git revision's code (e.g. 9a5f1b1), back to back with this tree's",
+    )
     args = ap.parse_args(argv)
     if not args.skip_steps:
         rows = [r for root in args.datasets for r in frontend_steps(root, args.frames)]
         print_table("Frontend per step: thread CPU ms per frame (OpenCV on one thread)", rows)
     if not args.skip_cli:
         args.work_dir.mkdir(parents=True, exist_ok=True)
-        rows = cli_table(args.datasets, args.repeats, args.work_dir)
+        trees = {"this tree": REPO / "src"}
+        if args.baseline_rev:
+            trees = {args.baseline_rev: baseline_tree(args.baseline_rev, args.work_dir), **trees}
+        rows = cli_table(args.datasets, args.repeats, args.work_dir, args.modes, trees)
         print_table(f"`chimera vio DATASET` start to exit, {os.cpu_count()} cores", rows)
     return 0
 

@@ -203,8 +203,10 @@ class StereoFrontend:
         t_start = time.perf_counter()
         clock = self.clock
         clock.start()
-        if not (isinstance(left, PreparedImage) and left.rig is self.rig):
+        if not isinstance(left, PreparedImage):
             left = self.prepare(left)
+        elif left.rig is not self.rig:
+            raise ValueError("the left image was prepared by another rig's frontend")
         if isinstance(right, np.ndarray):
             right = self._check_image(right, "right")
         left_rect, box = left.left_rect, left.box
@@ -297,9 +299,7 @@ class StereoFrontend:
         except (DataError, OSError):
             return None
 
-    def _right_rect(
-        self, right: RightImage
-    ) -> Future[np.ndarray | None] | np.ndarray | None:
+    def _right_rect(self, right: RightImage) -> Future[np.ndarray | None] | np.ndarray | None:
         """The rectified right image, or its loading started in the loader thread (decoding
         and rectifying release the GIL: they overlap this keyframe's RANSAC and detection)."""
         if right is None or isinstance(right, np.ndarray):

@@ -190,7 +190,7 @@ class TrackingStep:
         image fails, is left for :meth:`track`, which does the same work and reports."""
         try:
             frame.prepared = self.frontend.prepare(frame.left)  # type: ignore[attr-defined]
-        except Exception:  # noqa: BLE001  (the tracking step meets and reports it in order)
+        except Exception:  # the tracking step meets it (and reports it) in order
             return
 
     def _images(self, frame: FrameLike, stamp: int) -> tuple[PreparedImage | None, RightImage]:
