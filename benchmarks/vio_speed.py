@@ -227,6 +227,18 @@ def _install_trace(path: Path) -> None:
         marks[name] = (time.monotonic(), time.process_time())
 
     mark("interpreter ready")
+    import gc
+
+    gc_s = [0.0, 0.0, 0.0]  # thread CPU in the collector, per generation
+    gc_t = [0.0]
+
+    def on_gc(phase: str, info: dict[str, int]) -> None:
+        if phase == "start":
+            gc_t[0] = time.thread_time()
+        else:
+            gc_s[info["generation"]] += time.thread_time() - gc_t[0]
+
+    gc.callbacks.append(on_gc)
     run = threading.Thread.run
 
     def traced_run(self: threading.Thread) -> None:
@@ -278,7 +290,7 @@ def _install_trace(path: Path) -> None:
                 fields = f.read().rsplit(")", 1)[1].split()
             native += (int(fields[11]) + int(fields[12])) / tick
         threads["native (OpenCV pool...)"] = native
-        path.write_text(json.dumps({"marks": marks, "threads_cpu_s": threads}))
+        path.write_text(json.dumps({"marks": marks, "threads_cpu_s": threads, "gc_cpu_s": gc_s}))
 
     atexit.register(dump)
     _TRACE_HOOKS.append(imports_done)

@@ -26,6 +26,7 @@ from __future__ import annotations
 import ctypes
 import ctypes.util
 import functools
+import gc
 from collections.abc import Callable
 
 from chimera.system.config import SystemConfig
@@ -67,11 +68,14 @@ def release_free_memory() -> None:
 
 
 def configure_process(config: SystemConfig) -> None:
-    """Heap tuning (``malloc_arenas``, ``malloc_mmap_threshold_kb``) and one BLAS thread: the
+    """Heap tuning (``malloc_arenas``, ``malloc_mmap_threshold_kb``), one BLAS thread (the
     stage threads already keep the cores busy, and the stages' small matrices gain nothing from
-    a BLAS pool but contention."""
+    a BLAS pool but contention), and the objects made so far (the imported modules' ~10^5)
+    moved out of the garbage collector's reach: they live as long as the process, and every
+    full collection of the run would scan them all again."""
     import numpy  # noqa: F401  (loads the BLAS the limit applies to)
     from threadpoolctl import threadpool_limits
 
     tune_heap(config.malloc_arenas, config.malloc_mmap_threshold_kb)
     threadpool_limits(limits=1, user_api="blas")
+    gc.freeze()

@@ -165,11 +165,15 @@ class RemoteEstimation:
             name="chimera-vio-backend",
             daemon=True,
         )
-        gc.freeze()  # the child's collector leaves the inherited objects (and their pages) alone
+        # the child's collector leaves the inherited objects (and their pages) alone; a
+        # process that froze its objects already (the command line) keeps them frozen
+        was_frozen = gc.get_freeze_count() > 0
+        gc.freeze()
         try:
             self._proc.start()
         finally:
-            gc.unfreeze()
+            if not was_frozen:
+                gc.unfreeze()
         child.close()
         self._closed = False
 
