@@ -6,6 +6,7 @@ names the file and line; the bulk conversion is numpy's, run only on validated t
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -30,11 +31,19 @@ class CsvTable:
         return len(self.stamps_ns)
 
 
+#: whitespace other than a line break: without any, no field needs stripping
+_INNER_SPACE = re.compile(r"[^\S\n]")
+
+
 def _split_rows(path: Path, ncols: tuple[int, ...], what: str) -> tuple[list[list[str]], list[int]]:
     rows: list[list[str]] = []
     line_numbers: list[int] = []
-    for lineno, line in data_lines(read_text(path)):
-        parts = [p.strip() for p in line.split(",")]
+    text = read_text(path)
+    strip = _INNER_SPACE.search(text) is not None  # EuRoC's files have none: 2x faster
+    for lineno, line in data_lines(text):
+        parts = line.split(",")
+        if strip:
+            parts = [p.strip() for p in parts]
         if not rows and not parts[0][:1].isdigit() and parts[0].lower().startswith("timestamp"):
             continue  # a header line written without the leading '#'
         if len(parts) not in ncols:
