@@ -26,8 +26,10 @@ from chimera.datasets import (
     render,
     simulate_imu,
 )
+from chimera.errors import DataError
 from chimera.io.sensor_yaml import ImuCalibration
 from chimera.vio import KeyframeJob, State, StereoRig, StereoVio, VioConfig
+from chimera.vio.tracking import TrackingStep
 
 SCALE = 0.5
 FRAME_EVERY = 10  # 200 Hz IMU, 20 Hz cameras
@@ -273,6 +275,93 @@ def test_two_instances_in_two_threads_match_one_run(room):
         both = list(pool.map(_pose_bytes, [room, room]))
     assert both == [ref, ref]
     assert sum(np.isfinite(np.frombuffer(p)).all() for p in ref) >= 60
+
+
+class _ListedFrame(SynthFrame):
+    """A frame like the dataset reader's: it says it lists a right image, which it decodes
+    (counted) each time it is read, or fails to (``fail_right``)."""
+
+    def __init__(self, seq: SynthSequence, j: int, lo: int, hi: int):
+        super().__init__(seq, j, lo, hi)
+        self.right_listed = True
+        self.fail_right = False
+        self.right_reads = 0
+
+    @property  # type: ignore[override]
+    def right(self) -> np.ndarray | None:
+        self.right_reads += 1
+        if self.fail_right:
+            raise DataError("unreadable image")
+        return self.seq.render(self.j, 1)
+
+
+def _listed(seq: SynthSequence) -> list[_ListedFrame]:
+    out = []
+    for f in seq.frames():
+        g = _ListedFrame(seq, f.j, 0, 0)
+        g.imu_stamps_ns, g.imu_acc, g.imu_gyro = f.imu_stamps_ns, f.imu_acc, f.imu_gyro
+        out.append(g)
+    return out
+
+
+def _states(seq: SynthSequence, frames: list, prepare: bool) -> list[State]:
+    vio = StereoVio(seq.rig, seq.imu_cal, VioConfig())
+    out = []
+    for f in frames:
+        if prepare:
+            vio.prepare(f)  # as the runner's frame reader does, ahead of tracking
+        out.append(vio.process(f))
+    vio.close()
+    return out
+
+
+def _bytes(states: list[State]) -> list[bytes]:
+    return [s.pose.tobytes() + s.imu_poses.tobytes() for s in states]
+
+
+def test_prepared_frames_and_keyframe_only_right_images_change_nothing(room):
+    """The left image rectified ahead (another thread in a run) and the right one decoded only
+    on keyframes give the states, IMU-rate poses included, of frames read in full, bit for
+    bit; non-keyframes never decode their right image."""
+    ref = _states(room, room.frames(), prepare=False)
+    frames = _listed(room)
+    got = _states(room, frames, prepare=True)
+    assert _bytes(got) == _bytes(ref)
+    frontend_kfs = [s.frontend is not None and s.frontend.is_keyframe for s in got]
+    assert [f.right_reads for f in frames] == [int(k) for k in frontend_kfs]
+    assert 0 < sum(frontend_kfs) < len(frames) / 2
+
+
+def test_an_unreadable_right_image_costs_only_that_keyframes_stereo(room):
+    frames = _listed(room)
+    for f in frames[40:52]:  # moving: a keyframe every ~4 frames
+        f.fail_right = True
+    vio = StereoVio(room.rig, room.imu_cal, VioConfig())
+    states = [vio.process(f) for f in frames]
+    failed = [s.frontend is not None and s.frontend.is_keyframe for s in states[40:52]]
+    assert 0 < sum(failed) < 12  # the non-keyframes among them never read it
+    assert vio.report.frames_without_right == sum(failed)
+    kinds = [e["kind"] for e in vio.report.events]
+    assert kinds.count("no_right_image") == sum(failed)
+    assert all(np.isfinite(s.pose).all() for s in states[-10:])
+
+
+def test_imu_rate_poses_match_one_propagation_per_stamp(room, monkeypatch):
+    """The IMU-rate poses integrated in one pass per frame are those of one ``_propagate``
+    per IMU stamp (the plain computation), bit for bit."""
+    fast = _states(room, room.frames(), prepare=False)
+
+    def per_stamp(self, stamps):
+        if self._base is None or len(stamps) == 0:
+            return np.empty(0, np.int64), np.empty((0, 4, 4))
+        stamps = stamps[stamps > self._prop_t]
+        poses = [self._propagate(int(t)).pose for t in stamps]
+        return stamps, np.array(poses).reshape(-1, 4, 4)
+
+    monkeypatch.setattr(TrackingStep, "_propagate_samples", per_stamp)
+    plain = _states(room, room.frames(), prepare=False)
+    assert _bytes(fast) == _bytes(plain)
+    assert sum(len(s.imu_stamps_ns) for s in fast) > 5 * len(fast)
 
 
 def test_importing_the_vio_config_loads_no_solver_or_vision_library():
