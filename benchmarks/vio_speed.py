@@ -190,6 +190,10 @@ def baseline_tree(rev: str, work: Path) -> Path:
     return dest / "src"
 
 
+def _slug(code: str) -> str:
+    return code.replace(" ", "-")
+
+
 def cli_table(
     roots: list[Path], repeats: int, work: Path, modes: list[str], trees: dict[str, Path]
 ) -> list[dict[str, str]]:
@@ -197,13 +201,13 @@ def cli_table(
     machine's state; one warm-up run per tree first (numba's cache, the page cache)."""
     rows: list[dict[str, str]] = []
     for code, src in trees.items():
-        run_cli(roots[0], MODES["process"], work / f"warmup-{code}", src)
+        run_cli(roots[0], MODES["process"], work / f"warmup-{_slug(code)}", src)
     for root in roots:
         for rep in range(repeats):
             for mode in modes:
                 for code, src in trees.items():
                     row = {"dataset": root.name, "code": code, "mode": mode, "run": str(rep + 1)}
-                    out = work / f"{root.name}-{code}-{mode}-{rep}"
+                    out = work / f"{root.name}-{_slug(code)}-{mode}-{rep}"
                     row.update(run_cli(root, MODES[mode], out, src))
                     rows.append(row)
                     print(f"  {root.name} {code} {mode} run {rep + 1}: {row['wall s']} s wall, "

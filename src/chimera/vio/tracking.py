@@ -199,6 +199,8 @@ class TrackingStep:
         dataset reader's frames do) decodes it only when the frontend needs it (keyframes);
         any other frame's is read now."""
         left = getattr(frame, "prepared", None)
+        if isinstance(left, PreparedImage):
+            frame.prepared = None  # type: ignore[attr-defined]  # queued frames hold it no longer
         if not (isinstance(left, PreparedImage) and left.rig is self.frontend.rig):
             try:
                 raw = frame.left
