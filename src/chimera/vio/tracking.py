@@ -17,8 +17,8 @@ from chimera.io.euroc import GroundTruth
 from chimera.vio.backend import NavEstimate
 from chimera.vio.camera import StereoRig
 from chimera.vio.config import VioConfig
-from chimera.vio.frontend import FrontendOutput, StereoFrontend
-from chimera.vio.imu import ImuBuffer, ImuNoise, gyro_rotation
+from chimera.vio.frontend import FrontendOutput, PreparedImage, RightImage, StereoFrontend
+from chimera.vio.imu import ImuBuffer, ImuNoise, gyro_rotation, integrate_segment
 from chimera.vio.initialization import (
     gravity_aligned_rotation,
     ground_truth_state,
@@ -75,6 +75,7 @@ class TrackingStep:
         self._forwarded_ns: int | None = None  # IMU samples up to here went into a job
         self._base: NavEstimate | None = None  # propagation origin: the newest estimate seen
         self._prop_pim: gtsam.PreintegratedImuMeasurements | None = None
+        self._base_gtsam: tuple[gtsam.NavState, gtsam.imuBias.ConstantBias] | None = None
         self._prop_t: int = 0
         self._fallback = False  # initialized from gravity alone (start neither still nor aligned)
 
@@ -90,7 +91,12 @@ class TrackingStep:
             self._reset_propagation(latest)
         self._check_frame_gap(stamp)
         new_imu = self._add_imu(frame, stamp)
-        left, right = self._images(frame, stamp)
+        try:
+            left, right = self._images(frame, stamp)
+        except DataError as e:  # wrong image size/type for this frame only
+            self.report.frames_without_left += 1
+            self.events.record(stamp, "bad_image", detail=str(e))
+            left = None
         if left is None:  # unreadable: behave as a dropped frame, keep propagating
             return self._tracked(stamp, self._predicted_state(stamp, None, new_imu))
 
@@ -111,6 +117,9 @@ class TrackingStep:
             self.events.record(stamp, "bad_image", detail=str(e))
             return self._tracked(stamp, self._predicted_state(stamp, None, new_imu))
         self.frontend_ms.append(out.timing_ms)
+        if out.right_failed:
+            self.report.frames_without_right += 1
+            self.events.record(stamp, "no_right_image")
         self._count_frontend(out)
         if out.is_keyframe:
             return self._tracked(stamp, self._keyframe_job(out, stamp, init_state, new_imu))
@@ -175,23 +184,45 @@ class TrackingStep:
             return np.empty(0, np.int64)
         return stamps[stamps > (self._prev_stamp if self._prev_stamp is not None else -1)]
 
-    def _images(self, frame: FrameLike, stamp: int) -> tuple[np.ndarray | None, np.ndarray | None]:
+    def prepare(self, frame: FrameLike) -> None:
+        """Check and rectify the frame's left image ahead of :meth:`track` (the frame reader's
+        thread), kept on the frame as ``prepared``; a frame that cannot take it, or whose
+        image fails, is left for :meth:`track`, which does the same work and reports."""
         try:
-            left = frame.left
-        except (DataError, OSError) as e:
-            self.report.frames_without_left += 1
-            self.events.record(stamp, "no_left_image", detail=str(e))
-            return None, None
-        try:
-            right = frame.right
-        except (DataError, OSError):
-            right = None
+            frame.prepared = self.frontend.prepare(frame.left)  # type: ignore[attr-defined]
+        except Exception:  # the tracking step meets it (and reports it) in order
+            return
+
+    def _images(self, frame: FrameLike, stamp: int) -> tuple[PreparedImage | None, RightImage]:
+        """The left image prepared (DataError when of the wrong size or type), and the right
+        one or its loader: a frame that lists its right image (``right_listed``, as the
+        dataset reader's frames do) decodes it only when the frontend needs it (keyframes);
+        any other frame's is read now."""
+        left = getattr(frame, "prepared", None)
+        if isinstance(left, PreparedImage):
+            frame.prepared = None  # type: ignore[attr-defined]  # queued frames hold it no longer
+        if not (isinstance(left, PreparedImage) and left.rig is self.frontend.rig):
+            try:
+                raw = frame.left
+            except (DataError, OSError) as e:
+                self.report.frames_without_left += 1
+                self.events.record(stamp, "no_left_image", detail=str(e))
+                return None, None
+            left = self.frontend.prepare(raw)
+        right: RightImage
+        listed = getattr(frame, "right_listed", None)
+        if listed is None:
+            try:
+                right = frame.right
+            except (DataError, OSError):
+                right = None
+        else:
+            right = (lambda: frame.right) if listed else None
         if right is None:
             self.report.frames_without_right += 1
             self.events.record(stamp, "no_right_image")
         # every 4th pixel in each direction: a blank frame is blank everywhere
-        blank_std = self.config.incidents.blank_image_std
-        if left is not None and float(np.std(left[::4, ::4])) < blank_std:
+        if left.std < self.config.incidents.blank_image_std:
             self.report.blank_frames += 1
             if self.report.blank_frames <= MAX_LISTED_EVENTS // 4:
                 self.events.record(stamp, "blank_frame")
@@ -262,23 +293,41 @@ class TrackingStep:
 
     def _reset_propagation(self, est: NavEstimate) -> None:
         self._base = est
+        self._base_gtsam = (est.nav_state(), est.imu_bias())
         self._prop_pim = gtsam.PreintegratedImuMeasurements(self._pim_params, est.imu_bias())
         self._prop_t = est.stamp_ns
 
     def _propagate(self, t_ns: int) -> NavEstimate:
         assert self._base is not None and self._prop_pim is not None
+        assert self._base_gtsam is not None
         if t_ns > self._prop_t:
             self.imu.integrate(self._prop_pim, self._prop_t, t_ns)
             self._prop_t = t_ns
-        nav = self._prop_pim.predict(self._base.nav_state(), self._base.imu_bias())
+        nav = self._prop_pim.predict(*self._base_gtsam)
         return NavEstimate(t_ns, nav.pose().matrix(), np.asarray(nav.velocity()), self._base.bias)
 
     def _propagate_samples(self, stamps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The pose at each new IMU stamp. The samples' intervals come from one
+        :meth:`ImuBuffer.segments` call, each its own piece ending at the next stamp, so the
+        same measurements are integrated as by one :meth:`_propagate` per stamp (bit for bit)
+        at a fraction of the cost."""
         if self._base is None or len(stamps) == 0:
             return np.empty(0, np.int64), np.empty((0, 4, 4))
         stamps = stamps[stamps > self._prop_t]
-        poses = np.array([self._propagate(int(s)).pose for s in stamps]).reshape(-1, 4, 4)
-        return stamps, poses
+        if len(stamps) == 0:
+            return stamps, np.empty((0, 4, 4))
+        assert self._prop_pim is not None and self._base_gtsam is not None
+        acc, gyro, dt = self.imu.segments(self._prop_t, int(stamps[-1]))
+        if len(dt) != len(stamps):  # not one piece per stamp: one call each
+            poses = [self._propagate(int(s)).pose for s in stamps]
+            return stamps, np.array(poses).reshape(-1, 4, 4)
+        pim, base = self._prop_pim, self._base_gtsam
+        out = np.empty((len(stamps), 4, 4))
+        for k in range(len(stamps)):
+            integrate_segment(pim, acc[k], gyro[k], float(dt[k]))
+            out[k] = pim.predict(*base).pose().matrix()
+        self._prop_t = int(stamps[-1])
+        return stamps, out
 
     def _predicted_state(
         self, stamp: int, out: FrontendOutput | None, new_imu: np.ndarray
