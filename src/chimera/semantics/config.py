@@ -178,7 +178,7 @@ class MappingConfig(Section):
         description="Left-right check against a second SGBM run on the mirrored pair (twice "
         "the cost) as well as SGBM's own check on its cost volume (disp12MaxDiff).",
     )
-    stereo_edge_mode: Literal["fill", "span", "spread"] = Field(
+    stereo_edge_mode: Literal["fill", "span", "spread", "kink"] = Field(
         "fill",
         description="Depth-edge filter: the disparity span in the radius of the valid pixels "
         "with each row's gaps filled by the smaller disparity at their ends (fill: also finds "
@@ -195,6 +195,17 @@ class MappingConfig(Section):
         description="Match at this image scale (0.5: a quarter of the pixels, about 3x cheaper "
         "with half the disparities, coarser depth); the depth is on the full grid.",
     )
+    stereo_refine_iterations: int = Field(
+        0, ge=0, le=10, description="Gauss-Newton sub-pixel refinement steps (0 = SGBM's own)."
+    )
+    stereo_refine_window: int = Field(
+        9, ge=3, le=31, description="Sub-pixel refinement window [px] (full-size images)."
+    )
+    stereo_max_depth_sigma_m: float = Field(
+        0.0, ge=0.0,
+        description="With refinement: drop pixels whose depth standard error (from the "
+        "refinement's residual and gradient energy) exceeds this [m] (0 = off).",
+    )  # fmt: skip
     stereo_denoise_sigma: float | None = Field(
         None, ge=0.0, description="Gaussian pre-smoothing of both images [px] (null: by noise)."
     )

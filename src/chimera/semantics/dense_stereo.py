@@ -122,6 +122,9 @@ class StereoDepth:
         self._edge_radius = config.stereo_edge_radius_px
         self._edge_mode = config.stereo_edge_mode
         self._hole_margin = config.stereo_hole_margin_px
+        self._refine_iters = config.stereo_refine_iterations
+        self._refine_window = config.stereo_refine_window
+        self._max_sigma = config.stereo_max_depth_sigma_m
 
     def _disparity(self, l_in: np.ndarray, r_in: np.ndarray) -> np.ndarray:
         """SGBM disparity [px] of every left pixel (negative: no match)."""
@@ -171,8 +174,19 @@ class StereoDepth:
         if self._edge_jump > 0:
             mode = self._edge_mode
             ok &= ~near_disparity_jump(
-                disp, ok, self._edge_jump, self._edge_radius, mode == "spread", mode == "fill"
+                disp, ok, self._edge_jump, self._edge_radius, mode == "spread", mode == "fill",
+                mode == "kink",
             )
+        if self._refine_iters:
+            # after the filters: they test SGBM's own disparities, whose steps are sharper
+            disp, sigma_d = refine_subpixel(
+                l_in, r_in, disp, self._refine_window, self._refine_iters
+            )
+            ok &= disp > 0
+            if self._max_sigma > 0:
+                # depth std z^2 / fB * sigma_d: far and weakly textured pixels need more
+                fb = np.float32(self.focal_baseline)
+                ok &= sigma_d * fb <= np.float32(self._max_sigma) * disp * disp
         depth = np.zeros(disp.shape, np.float32)
         depth[ok] = self.focal_baseline / disp[ok]
         depth[depth > self._max_depth] = 0.0
@@ -189,6 +203,7 @@ def near_disparity_jump(
     radius: int,
     holes: bool = False,
     fill: bool = False,
+    kink: bool = False,
 ) -> np.ndarray:
     """Pixels whose ``radius`` neighbourhood spans more than ``jump`` [px] of disparity.
 
@@ -197,11 +212,15 @@ def near_disparity_jump(
     rims of holes stay (dropping them cost a tenth of the surface); with ``fill`` each row's gaps
     count as the smaller disparity at their two ends (a half-occluded gap beside a foreground
     edge is background, and the foreground smeared into it is the worst label bleeding); with
-    ``holes`` an unmatched neighbour counts as disparity 0, the stricter older filter."""
+    ``holes`` an unmatched neighbour counts as disparity 0, the stricter older filter. With
+    ``kink`` (gaps filled as with ``fill``) the test is the disparity's second difference over
+    2 px, across rows and columns, within ``radius``: a plane's disparity is linear in the
+    pixel, so a slanted floor or wall passes however steep, and only a step (or a fold) is cut.
+    """
     k = np.ones((2 * radius + 1,) * 2, np.uint8)
     if holes:
         return (cv2.dilate(disp, k) - cv2.erode(disp, k)) > jump
-    if fill:
+    if fill or kink:
         # a half-occluded gap is background: fill it along the row with the smaller disparity
         # of its two ends, so the fattened foreground beside it sees the step it hides
         w = disp.shape[1]
@@ -212,10 +231,65 @@ def near_disparity_jump(
             np.take_along_axis(disp, left, axis=1), np.take_along_axis(disp, right, axis=1)
         )
         d = np.where(valid, disp, ends).astype(np.float32)
+        if kink:
+            return valid & (cv2.dilate(second_difference(d, 2), k) > jump)
         return valid & ((cv2.dilate(d, k) - cv2.erode(d, k)) > jump)
     hi = cv2.dilate(np.where(valid, disp, 0.0).astype(np.float32), k)
     lo = cv2.erode(np.where(valid, disp, np.float32(1e6)).astype(np.float32), k)
     return valid & (hi - lo > jump)
+
+
+def second_difference(d: np.ndarray, step: int) -> np.ndarray:
+    """max(|d(u-s) - 2 d(u) + d(u+s)|, the same down the column) of every pixel (0 at borders)."""
+    s = step
+    out = np.zeros(d.shape, np.float32)
+    c = d[s:-s, s:-s]
+    out[s:-s, s:-s] = np.maximum(
+        np.abs(d[s:-s, : -2 * s] - 2 * c + d[s:-s, 2 * s :]),
+        np.abs(d[: -2 * s, s:-s] - 2 * c + d[2 * s :, s:-s]),
+    )
+    return out
+
+
+def refine_subpixel(
+    left: np.ndarray, right: np.ndarray, disp: np.ndarray, window: int, iterations: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Disparities refined to sub-pixel precision by Gauss-Newton on the intensity residual.
+
+    SGBM's sub-pixel step is a parabola through three costs of a 5 px window: its error is
+    0.15 px (median) on noisy images, i.e. 10 cm at 4 m. Each step here warps the right image
+    by the current disparity (bilinear), and solves, over a ``window`` box around each pixel,
+    the one 1-D shift that best explains the zero-mean residual by the right image's gradient
+    (Lucas-Kanade along the epipolar line). Unmatched pixels (0) stay 0; a step is at most
+    1 px, a pixel that drifts more than 1.5 px in all is left at SGBM's value."""
+    h, w = disp.shape
+    L = left.astype(np.float32)
+    R = right.astype(np.float32)
+    gx = cv2.Sobel(R, cv2.CV_32F, 1, 0, ksize=3) / np.float32(8.0)
+    u, v = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
+    box = (window, window)
+    mean_l = cv2.blur(L, box)
+    valid = disp > 0
+    d = disp.copy()
+    for _ in range(iterations):
+        x = u - d
+        Rw = cv2.remap(R, x, v, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        G = cv2.remap(gx, x, v, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        e = (L - mean_l) - (Rw - cv2.blur(Rw, box))
+        G = G - cv2.blur(G, box)
+        num = cv2.blur(G * e, box)
+        den = cv2.blur(G * G, box)
+        # L(u) ~ R(u - d - delta) ~ Rw - G delta: delta = -sum(G e) / sum(G^2)
+        step = np.where(den > 1e-3, -num / np.maximum(den, 1e-3), 0.0)
+        d = np.where(valid, d + np.clip(step, -1.0, 1.0), 0.0).astype(np.float32)
+    keep = np.abs(d - disp) <= 1.5
+    x = u - d
+    Rw = cv2.remap(R, x, v, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    e = (L - mean_l) - (Rw - cv2.blur(Rw, box))
+    # the shift's standard error: residual variance over the gradient energy of the window
+    sigma = np.sqrt(cv2.blur(e * e, box) / (window * window * np.maximum(den, 1e-3)))
+    sigma = np.where(keep, sigma, np.float32(np.inf))
+    return np.where(keep, d, disp).astype(np.float32), sigma.astype(np.float32)
 
 
 def match_exposure(img: np.ndarray, ref: np.ndarray, mask: np.ndarray) -> np.ndarray:
