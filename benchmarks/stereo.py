@@ -8,13 +8,15 @@ On a ``chimera synth`` sequence (ideally ``--impair difficult``), with ground-tr
 
 * **cost**: CPU ms per full-size frame of ``StereoDepth`` on one OpenCV thread (process CPU time
   of a single-threaded call, so a loaded machine inflates it less than wall time), for the
-  previous defaults (two SGBM runs for the left-right check, hole-eroding edge filter, 4 m) and
-  the current ones, plus the cheaper variants (3-way SGBM, half-scale matching), interleaved
-  frame by frame so the methods see the same load;
+  previous defaults (full-size SGBM, SGBM's own sub-pixel disparity, span edge filter) and the
+  current ones (half-size SGBM on 752 px images, full-size sub-pixel refinement, depth-error
+  bound, slope-invariant edge filter, planar gap filling), with 3-way SGBM and full-size
+  matching as variants, interleaved frame by frame so the methods see the same load;
 * **accuracy**: each variant's depth fused with the dataset's ``semantic0`` labels (corrupted in
   a ``difficult`` dataset) at ground-truth poses, scored against the ground-truth points: mesh
-  RMSE, completeness, and completeness as a share of the surface ``depth0`` sees within
-  ``max_ray_length`` in the same frames (what stereo could have covered), mIoU and label ECE;
+  RMSE, precision (vertices within the threshold), completeness, and the share of the surface
+  ``depth0`` sees within ``max_ray_length`` in the same frames that the mesh covers (what
+  stereo could have covered; as ``benchmarks/mapping.py``), mIoU and label ECE;
   ``depth0`` (the renderer's exact depth) as the reference row.
 """
 
@@ -25,37 +27,25 @@ import time
 from pathlib import Path
 
 import numpy as np
+from mapping import seen_mask  # benchmarks/mapping.py: the same "surface depth0 saw"
 
-VARIANTS: dict[str, dict[str, object]] = {
-    "previous defaults": {
-        "stereo_pad_left": False,
-        "stereo_lr_second_pass": True,
-        "stereo_edge_mode": "spread",
-        "stereo_hole_margin_px": 0,
-        "stereo_max_depth": 4.0,
-    },
-    "defaults": {},
-    "3-way SGBM": {"stereo_mode": "3way"},
-    "half scale": {"stereo_scale": 0.5, "stereo_num_disparities": 32},
+PREVIOUS = {  # the defaults before sub-pixel refinement (main at 9a5f1b1)
+    "stereo_scale": 1.0,
+    "stereo_edge_mode": "fill",
+    "stereo_edge_jump_px": 0.5,
+    "stereo_min_texture": 1.0,
+    "stereo_hole_margin_px": 1,
+    "stereo_refine_iterations": 0,
+    "stereo_max_depth_sigma_m": 0.0,
+    "stereo_fill_gap_px": 0,
 }
-
-
-def seen_surface(gt: np.ndarray, frames, poses, cam, max_range: float) -> np.ndarray:
-    """Mask (N,) of ground-truth points that some frame's depth0 sees within ``max_range``."""
-    import cv2
-
-    w, h = cam.resolution
-    seen = np.zeros(len(gt), bool)
-    for f, T in zip(frames, poses, strict=True):
-        T_cw = np.linalg.inv(T)
-        pc = gt @ T_cw[:3, :3].T + T_cw[:3, 3]
-        sel = np.flatnonzero((pc[:, 2] > 0.1) & (pc[:, 2] < max_range))
-        uv, _ = cv2.projectPoints(pc[sel], np.zeros(3), np.zeros(3), cam.K, cam.distortion)
-        u, v = np.rint(uv.reshape(-1, 2)).astype(int).T
-        inside = (u >= 0) & (u < w) & (v >= 0) & (v < h)
-        sel, u, v = sel[inside], u[inside], v[inside]
-        seen[sel[np.abs(f.depth[v, u] - pc[sel, 2]) < 0.05]] = True
-    return seen
+VARIANTS: dict[str, dict[str, object]] = {
+    "previous defaults": PREVIOUS,
+    "previous, 3-way": {**PREVIOUS, "stereo_mode": "3way"},
+    "defaults": {},
+    "defaults, full size": {"stereo_scale": 1.0},
+    "defaults, 3-way": {"stereo_mode": "3way"},
+}
 
 
 def main() -> None:
@@ -67,6 +57,7 @@ def main() -> None:
     args = p.parse_args()
 
     import cv2
+    from scipy.spatial import cKDTree
 
     from chimera.eval.map_metrics import evaluate_map
     from chimera.io.euroc import EurocDataset, ns_to_seconds
@@ -108,7 +99,10 @@ def main() -> None:
     frames = [ds.frame(k) for k in idx]
     T_wc = [poses[k] @ ds.cam0.T_BS for k in idx]
     base = MappingConfig()
-    seen = seen_surface(gt_points, frames, T_wc, ds.cam0, base.max_ray_length).mean()
+    raw = RawDepth(ds.cam0)
+    depth0 = [raw(f.depth, f.semantic, f.left) for f in frames]
+    posed = [{"depth": d.depth, "rays": d.rays, "T": T} for d, T in zip(depth0, T_wc, strict=True)]
+    seen = seen_mask(gt_points, posed, base)
     names = dict(zip(ds.labels.ids.tolist(), ds.labels.names, strict=True))
 
     def score(depth_frames, cfg):
@@ -116,26 +110,29 @@ def main() -> None:
         for d, T in zip(depth_frames, T_wc, strict=True):
             integ.integrate(d.depth, T, rays=d.rays, labels=d.labels, intensity=d.intensity)
         m = extract_mesh(integ.grid, integ.class_ids, cfg.mesh_min_weight)
-        return evaluate_map(
+        r = evaluate_map(
             m.vertices, m.labels, gt_points, gt_labels, class_names=names,
             vertex_label_prob=m.label_prob,
         )  # fmt: skip
+        d = cKDTree(m.vertices).query(gt_points[seen], workers=-1)[0]
+        return r, float(np.mean(d <= r.threshold))
 
-    raw = RawDepth(ds.cam0)
-    rows = [
-        ("depth0 (ground truth)", score([raw(f.depth, f.semantic, f.left) for f in frames], base))
-    ]
+    rows = [("depth0 (ground truth)", score(depth0, base))]
     for name, st in stereo.items():
         rows.append((name, score([st(f.left, f.right, f.semantic) for f in frames], configs[name])))
     print(
         f"\n{len(idx)} frames (every {args.stride}th), ground-truth poses; depth0 sees "
-        f"{seen * 100:.1f} % of the ground-truth surface within {base.max_ray_length:g} m"
+        f"{seen.mean() * 100:.1f} % of the ground-truth points within {base.max_ray_length:g} m "
+        "(of seen: the share of those with a mesh vertex within the threshold, as "
+        "benchmarks/mapping.py; precision: mesh vertices within it)"
     )
-    print(f"{'depth':22s} {'RMSE cm':>8s} {'compl %':>8s} {'% seen':>7s} {'mIoU':>6s} {'ECE':>6s}")
-    for name, m in rows:
+    head = f"{'depth':22s} {'RMSE cm':>8s} {'prec %':>7s} {'compl %':>8s} {'of seen %':>9s}"
+    print(f"{head} {'mIoU':>6s} {'ECE':>6s}")
+    for name, (m, of_seen) in rows:
         print(
-            f"{name:22s} {m.accuracy_rmse * 100:8.2f} {m.completeness * 100:8.1f} "
-            f"{m.completeness / seen * 100:7.1f} {m.miou or 0.0:6.3f} {m.label_ece or 0.0:6.3f}"
+            f"{name:22s} {m.accuracy_rmse * 100:8.2f} {m.precision * 100:7.1f} "
+            f"{m.completeness * 100:8.1f} {of_seen * 100:9.1f} {m.miou or 0.0:6.3f} "
+            f"{m.label_ece or 0.0:6.3f}"
         )
 
 

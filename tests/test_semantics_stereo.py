@@ -147,6 +147,8 @@ def test_left_right_check_and_filters_remove_occluded_disparities() -> None:
         stereo_uniqueness=0,
         stereo_min_texture=0,
         stereo_hole_margin_px=0,
+        stereo_max_depth_sigma_m=0.0,
+        stereo_fill_gap_px=0,
     )
     bad_off, n_off = bad_in_occlusion(unfiltered)
     assert bad_off > 0.1  # without the check, the occluded band takes the strip's depth
@@ -155,7 +157,7 @@ def test_left_right_check_and_filters_remove_occluded_disparities() -> None:
     bad_lr, n_lr = bad_in_occlusion(unfiltered.model_copy(update=lr))
     assert bad_lr < 0.5 * bad_off
     assert n_lr > 0.7 * n_off  # and it removes little else
-    # one SGBM run: its uniqueness test, hole margin and edge filter clear the band
+    # one SGBM run: its uniqueness test, the depth-error bound and edge filter clear the band
     bad_all, _ = bad_in_occlusion(MappingConfig())
     assert bad_all < 0.02  # the default filters together
 
@@ -174,13 +176,16 @@ def test_depth_edge_filter_keeps_the_foreground_label_off_the_background() -> No
         wrong = valid & (at_wall_depth != (df.labels == 1))
         return int(wrong.sum()), float(valid.mean())
 
-    wrong_off, _ = bleeding(MappingConfig(stereo_edge_jump_px=0.0, stereo_hole_margin_px=0))
-    wrong_span, _ = bleeding(MappingConfig(stereo_edge_mode="span"))
-    wrong_fill, kept = bleeding(MappingConfig())
+    wrong_off, _ = bleeding(MappingConfig(stereo_edge_jump_px=0.0))
+    old = {"stereo_edge_jump_px": 0.5, "stereo_hole_margin_px": 1}
+    wrong_span, _ = bleeding(MappingConfig(**old, stereo_edge_mode="span"))
+    wrong_fill, _ = bleeding(MappingConfig(**old, stereo_edge_mode="fill"))
+    wrong_kink, kept = bleeding(MappingConfig())
     assert wrong_off > 500  # two fattened rims, a few pixels wide, 240 rows
     # the smear into the half-occluded gap left of the strip borders a hole, not a step
     assert wrong_span > 0.1 * wrong_off
     assert wrong_fill < 0.08 * wrong_off
+    assert wrong_kink < 0.02 * wrong_off  # the default: the step's second difference
     assert kept > 0.75
 
 

@@ -94,8 +94,9 @@ class MappingConfig(Section):
     depth_source: Literal["depth0", "stereo"] = "depth0"
     frame_stride: int = Field(1, ge=1, description="Integrate every n-th frame.")
     stereo_num_disparities: int = Field(
-        64, ge=16, description="SGBM search range (multiple of 16)."
-    )
+        64, ge=16, description="SGBM search range on the full-size image [px] (multiple of 16; "
+        "scaled with stereo_scale): 64 reaches 0.75 m at EuRoC's 48 px m focal-baseline.",
+    )  # fmt: skip
     stereo_block_size: int = Field(5, ge=3, description="SGBM matching window (odd).")
     stereo_min_disparity_px: float = Field(
         6.0,
@@ -112,7 +113,7 @@ class MappingConfig(Section):
     )  # fmt: skip
     stereo_uniqueness: int = Field(10, ge=0, le=50, description="SGBM uniqueness ratio [%].")
     stereo_edge_jump_px: float = Field(
-        0.5, ge=0.0, description="Drop pixels near disparity jumps above this (0 = off)."
+        3.0, ge=0.0, description="Drop pixels near disparity jumps above this (0 = off)."
     )
     stereo_edge_radius_px: int = Field(3, ge=1, le=10, description="Edge filter radius [px].")
     stereo_max_depth: float = Field(
@@ -168,7 +169,7 @@ class MappingConfig(Section):
         1.0, ge=0.0, description="Left-right consistency tolerance [px] (0 = off)."
     )
     stereo_min_texture: float = Field(
-        1.0, ge=0.0, description="Drop pixels whose mean |d/dx| in the block is below this."
+        0.0, ge=0.0, description="Drop pixels whose mean |d/dx| in the block is below this."
     )
     stereo_pad_left: bool = Field(
         True, description="Pad the pair so SGBM also matches the left numDisparities columns."
@@ -179,33 +180,47 @@ class MappingConfig(Section):
         "the cost) as well as SGBM's own check on its cost volume (disp12MaxDiff).",
     )
     stereo_edge_mode: Literal["fill", "span", "spread", "kink"] = Field(
-        "fill",
-        description="Depth-edge filter: the disparity span in the radius of the valid pixels "
-        "with each row's gaps filled by the smaller disparity at their ends (fill: also finds "
-        "the fattened foreground beside a half-occluded gap), of the valid pixels only (span), "
-        "or of all of them with holes as 0 (spread: also drops every hole's rim).",
+        "kink",
+        description="Depth-edge filter: the disparity's second difference over 2 px (kink: a "
+        "plane passes however slanted, a step is cut; tuning room 9121: 3 px keeps 80 % of the "
+        "seen surface where fill at 0.5 px kept 62 %), or the disparity span in the radius of "
+        "the valid pixels with each row's gaps filled by the smaller disparity at their ends "
+        "(fill: also finds the fattened foreground beside a half-occluded gap), of the valid "
+        "pixels only (span), or of all of them with holes as 0 (spread: also drops every hole's "
+        "rim).",
     )
     stereo_hole_margin_px: int = Field(
-        1, ge=0, le=10, description="Drop pixels this close to an unmatched one [px]."
+        0, ge=0, le=10, description="Drop pixels this close to an unmatched one [px]."
     )
-    stereo_scale: float = Field(
-        1.0,
+    stereo_scale: float | None = Field(
+        None,
         ge=0.25,
         le=1.0,
-        description="Match at this image scale (0.5: a quarter of the pixels, about 3x cheaper "
-        "with half the disparities, coarser depth); the depth is on the full grid.",
+        description="Match at this image scale (0.5: a quarter of the pixels, about 3x cheaper; "
+        "the sub-pixel refinement and the depth stay on the full grid). null: 0.5 for images "
+        "at least 640 px wide, else 1 (tuning room 9121, GT poses: seen surface 80.0 vs 81.1 %, "
+        "RMSE 4.00 vs 3.95 cm, at 0.37x the CPU).",
     )
     stereo_refine_iterations: int = Field(
-        0, ge=0, le=10, description="Gauss-Newton sub-pixel refinement steps (0 = SGBM's own)."
-    )
+        3, ge=0, le=10, description="Gauss-Newton sub-pixel refinement steps after SGBM "
+        "(0 = SGBM's own sub-pixel disparity; needed by stereo_max_depth_sigma_m).",
+    )  # fmt: skip
     stereo_refine_window: int = Field(
-        9, ge=3, le=31, description="Sub-pixel refinement window [px] (full-size images)."
+        13, ge=3, le=31, description="Sub-pixel refinement window [px] (on the full image)."
     )
     stereo_max_depth_sigma_m: float = Field(
-        0.0, ge=0.0,
+        0.015, ge=0.0,
         description="With refinement: drop pixels whose depth standard error (from the "
         "refinement's residual and gradient energy) exceeds this [m] (0 = off).",
     )  # fmt: skip
+    stereo_fill_gap_px: int = Field(
+        64, ge=0, le=200,
+        description="Fill row gaps up to this long whose ends agree (textureless patches on a "
+        "plane) by linear interpolation of the disparity [px] (0 = off).",
+    )  # fmt: skip
+    stereo_fill_max_step_px: float = Field(
+        0.5, ge=0.0, description="Largest disparity difference of a filled gap's two ends [px]."
+    )
     stereo_denoise_sigma: float | None = Field(
         None, ge=0.0, description="Gaussian pre-smoothing of both images [px] (null: by noise)."
     )

@@ -18,6 +18,11 @@ from chimera.io.sensor_yaml import CameraCalibration
 from chimera.semantics.config import MappingConfig
 
 
+# stereo_scale null: match images at least this wide at half size (752 px EuRoC: SGBM costs a
+# third, and the full-size sub-pixel refinement keeps the depth; tuning room 9121, GT poses)
+AUTO_HALF_SCALE_WIDTH = 640
+
+
 @dataclass(frozen=True)
 class DepthFrame:
     """Depth [m] (H, W) with its cam0 ray table and the labels / intensity on the same pixels."""
@@ -91,8 +96,13 @@ class StereoDepth:
         inside &= (self._map0[1] >= 0) & (self._map0[1] <= h - 1)
         self._inside = inside
         b = config.stereo_block_size
-        # SGBM needs width - disparities > block / 2: narrow images search a shorter range
-        num_disp = min(config.stereo_num_disparities, 16 * ((w - b // 2 - 1) // 16))
+        scale = config.stereo_scale
+        if scale is None:  # the sub-pixel refinement runs on the full image either way
+            scale = 0.5 if w >= AUTO_HALF_SCALE_WIDTH else 1.0
+        self._scale = scale
+        # the search range is given on the full image; SGBM needs width - disparities > block / 2
+        num_disp = 16 * max(1, round(config.stereo_num_disparities * scale / 16))
+        num_disp = min(num_disp, 16 * ((round(w * scale) - b // 2 - 1) // 16))
         if num_disp < 16:
             raise DataError(f"cam0 images are {w} px wide: too narrow for stereo matching")
         mode = {
@@ -107,7 +117,6 @@ class StereoDepth:
             uniquenessRatio=config.stereo_uniqueness, speckleWindowSize=100, speckleRange=2,
             mode=mode,
         )  # fmt: skip
-        self._scale = config.stereo_scale
         # SGBM leaves its first numDisparities columns unmatched: pad them on the left
         self._pad = num_disp if config.stereo_pad_left else 0
         self._lr_check = lr if config.stereo_lr_second_pass else 0.0
@@ -125,6 +134,8 @@ class StereoDepth:
         self._refine_iters = config.stereo_refine_iterations
         self._refine_window = config.stereo_refine_window
         self._max_sigma = config.stereo_max_depth_sigma_m
+        self._fill_gap = config.stereo_fill_gap_px
+        self._fill_step = config.stereo_fill_max_step_px
 
     def _disparity(self, l_in: np.ndarray, r_in: np.ndarray) -> np.ndarray:
         """SGBM disparity [px] of every left pixel (negative: no match)."""
@@ -187,6 +198,8 @@ class StereoDepth:
                 # depth std z^2 / fB * sigma_d: far and weakly textured pixels need more
                 fb = np.float32(self.focal_baseline)
                 ok &= sigma_d * fb <= np.float32(self._max_sigma) * disp * disp
+        if self._fill_gap > 0:
+            disp, ok = fill_planar_gaps(disp, ok, self._fill_gap, self._fill_step)
         depth = np.zeros(disp.shape, np.float32)
         depth[ok] = self.focal_baseline / disp[ok]
         depth[depth > self._max_depth] = 0.0
@@ -254,14 +267,19 @@ def second_difference(d: np.ndarray, step: int) -> np.ndarray:
 def refine_subpixel(
     left: np.ndarray, right: np.ndarray, disp: np.ndarray, window: int, iterations: int
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Disparities refined to sub-pixel precision by Gauss-Newton on the intensity residual.
+    """Disparities refined by Gauss-Newton steps on the intensity residual, with the standard
+    error [px] of each.
 
-    SGBM's sub-pixel step is a parabola through three costs of a 5 px window: its error is
-    0.15 px (median) on noisy images, i.e. 10 cm at 4 m. Each step here warps the right image
-    by the current disparity (bilinear), and solves, over a ``window`` box around each pixel,
-    the one 1-D shift that best explains the zero-mean residual by the right image's gradient
-    (Lucas-Kanade along the epipolar line). Unmatched pixels (0) stay 0; a step is at most
-    1 px, a pixel that drifts more than 1.5 px in all is left at SGBM's value."""
+    SGBM's sub-pixel step is a parabola through three costs: it pulls disparities towards
+    integers by up to 0.3 px (pixel locking: 6 cm at 3 m, the same sign over a whole wall, so
+    fusion does not average it out). Each step warps the right image by the current
+    disparities (bilinear) and moves each pixel by the one 1-D shift that best explains the
+    zero-mean residual of its ``window`` box by the right image's gradient (Lucas-Kanade along
+    the epipolar line). The window's residual does not pin the pixel's own disparity, so the
+    steps are few (3 by default; more let noise drift) and at most 1 px; a pixel that moved
+    more than 1.5 px in all keeps SGBM's value (and an infinite error). Unmatched pixels (0)
+    stay 0. The error is the residual's variance over the window's gradient energy: weak
+    texture, noise and mismatches (occlusions, depth edges) all raise it."""
     h, w = disp.shape
     L = left.astype(np.float32)
     R = right.astype(np.float32)
@@ -271,6 +289,7 @@ def refine_subpixel(
     mean_l = cv2.blur(L, box)
     valid = disp > 0
     d = disp.copy()
+    den = np.ones(disp.shape, np.float32)
     for _ in range(iterations):
         x = u - d
         Rw = cv2.remap(R, x, v, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
@@ -290,6 +309,28 @@ def refine_subpixel(
     sigma = np.sqrt(cv2.blur(e * e, box) / (window * window * np.maximum(den, 1e-3)))
     sigma = np.where(keep, sigma, np.float32(np.inf))
     return np.where(keep, d, disp).astype(np.float32), sigma.astype(np.float32)
+
+
+def fill_planar_gaps(
+    disp: np.ndarray, valid: np.ndarray, max_gap: int, max_step: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Row gaps of at most ``max_gap`` px whose two ends differ by at most ``max_step`` px of
+    disparity, filled by linear interpolation between the ends.
+
+    A textureless patch on a wall or floor leaves a gap whose two sides lie on the same plane,
+    and a plane's disparity is linear along a row, so the interpolation is its depth; a gap
+    between two surfaces (an occlusion, a depth edge) has ends that disagree and stays empty."""
+    h, w = disp.shape
+    cols = np.broadcast_to(np.arange(w), disp.shape)
+    left = np.maximum.accumulate(np.where(valid, cols, -1), axis=1)
+    right = np.minimum.accumulate(np.where(valid, cols, w)[:, ::-1], axis=1)[:, ::-1]
+    inner = ~valid & (left >= 0) & (right < w) & (right - left - 1 <= max_gap)
+    dl = np.take_along_axis(disp, np.clip(left, 0, w - 1), axis=1)
+    dr = np.take_along_axis(disp, np.clip(right, 0, w - 1), axis=1)
+    fill = inner & (np.abs(dl - dr) <= max_step)
+    t = (cols - left) / np.maximum(right - left, 1).astype(np.float32)
+    out = np.where(fill, dl + t * (dr - dl), disp).astype(np.float32)
+    return out, valid | fill
 
 
 def match_exposure(img: np.ndarray, ref: np.ndarray, mask: np.ndarray) -> np.ndarray:
