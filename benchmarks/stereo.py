@@ -27,6 +27,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+
 from mapping import seen_mask  # benchmarks/mapping.py: the same "surface depth0 saw"
 
 PREVIOUS = {  # the defaults before sub-pixel refinement (main at 9a5f1b1)

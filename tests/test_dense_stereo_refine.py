@@ -123,10 +123,11 @@ def test_kink_edge_filter_keeps_a_steep_slope_and_cuts_the_step() -> None:
 
 
 def test_wide_images_match_at_half_size_and_refine_on_the_full_grid() -> None:
+    euroc = np.array([458.0, 457.0, 367.0, 248.0])
     wide = [
-        CameraCalibration(c.T_BS, np.array([458.0, 457.0, 367.0, 248.0]), np.zeros(4), (752, 480), 20.0)
+        CameraCalibration(c.T_BS, euroc, np.zeros(4), (752, 480), 20.0)
         for c in _slanted_pair(2, yaw=0.0)[:2]
-    ]  # fmt: skip
+    ]
     st = StereoDepth(wide[0], wide[1], MappingConfig())
     assert st._scale == 0.5 and st._sgbm.getNumDisparities() == 32  # 64 px of the full image
     pair = _slanted_pair(2, yaw=0.3)

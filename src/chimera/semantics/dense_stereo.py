@@ -17,7 +17,6 @@ from chimera.errors import DataError
 from chimera.io.sensor_yaml import CameraCalibration
 from chimera.semantics.config import MappingConfig
 
-
 # stereo_scale null: match images at least this wide at half size (752 px EuRoC: SGBM costs a
 # third, and the full-size sub-pixel refinement keeps the depth; tuning room 9121, GT poses)
 AUTO_HALF_SCALE_WIDTH = 640
@@ -185,9 +184,9 @@ class StereoDepth:
         if self._edge_jump > 0:
             mode = self._edge_mode
             ok &= ~near_disparity_jump(
-                disp, ok, self._edge_jump, self._edge_radius, mode == "spread", mode == "fill",
-                mode == "kink",
-            )
+                disp, ok, self._edge_jump, self._edge_radius,
+                holes=mode == "spread", fill=mode == "fill", kink=mode == "kink",
+            )  # fmt: skip
         if self._refine_iters:
             # after the filters: they test SGBM's own disparities, whose steps are sharper
             disp, sigma_d = refine_subpixel(
@@ -289,7 +288,7 @@ def refine_subpixel(
     mean_l = cv2.blur(L, box)
     valid = disp > 0
     d = disp.copy()
-    den = np.ones(disp.shape, np.float32)
+    den: np.ndarray = np.ones(disp.shape, np.float32)
     for _ in range(iterations):
         x = u - d
         Rw = cv2.remap(R, x, v, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
@@ -320,7 +319,7 @@ def fill_planar_gaps(
     A textureless patch on a wall or floor leaves a gap whose two sides lie on the same plane,
     and a plane's disparity is linear along a row, so the interpolation is its depth; a gap
     between two surfaces (an occlusion, a depth edge) has ends that disagree and stays empty."""
-    h, w = disp.shape
+    w = disp.shape[1]
     cols = np.broadcast_to(np.arange(w), disp.shape)
     left = np.maximum.accumulate(np.where(valid, cols, -1), axis=1)
     right = np.minimum.accumulate(np.where(valid, cols, w)[:, ::-1], axis=1)[:, ::-1]
