@@ -182,12 +182,12 @@ class MappingConfig(Section):
     stereo_edge_mode: Literal["fill", "span", "spread", "kink"] = Field(
         "kink",
         description="Depth-edge filter: the disparity's second difference over 2 px (kink: a "
-        "plane passes however slanted, a step is cut; tuning room 9121: 3 px keeps 80 % of the "
-        "seen surface where fill at 0.5 px kept 62 %), or the disparity span in the radius of "
-        "the valid pixels with each row's gaps filled by the smaller disparity at their ends "
-        "(fill: also finds the fattened foreground beside a half-occluded gap), of the valid "
-        "pixels only (span), or of all of them with holes as 0 (spread: also drops every hole's "
-        "rim).",
+        "plane passes however slanted, a step is cut: the span of fill at 0.5 px dropped 39 % of "
+        "the tuning room 9121's pixels, slanted floor and walls), or the disparity span in the "
+        "radius of the valid pixels with each row's gaps filled by the smaller disparity at "
+        "their ends (fill: also finds the fattened foreground beside a half-occluded gap), of "
+        "the valid pixels only (span), or of all of them with holes as 0 (spread: also drops "
+        "every hole's rim).",
     )
     stereo_hole_margin_px: int = Field(
         0, ge=0, le=10, description="Drop pixels this close to an unmatched one [px]."
@@ -198,8 +198,8 @@ class MappingConfig(Section):
         le=1.0,
         description="Match at this image scale (0.5: a quarter of the pixels, about 3x cheaper; "
         "the sub-pixel refinement and the depth stay on the full grid). null: 0.5 for images "
-        "at least 640 px wide, else 1 (tuning room 9121, GT poses: seen surface 80.0 vs 81.1 %, "
-        "RMSE 4.00 vs 3.95 cm, at 0.37x the CPU).",
+        "at least 640 px wide, else 1 (tuning room 9121, GT poses: seen surface 79.8 vs 80.0 %, "
+        "RMSE 4.00 vs 3.93 cm, at about half the CPU of full-size matching).",
     )
     stereo_refine_iterations: int = Field(
         3, ge=0, le=10, description="Gauss-Newton sub-pixel refinement steps after SGBM "

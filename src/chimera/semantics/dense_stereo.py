@@ -18,7 +18,7 @@ from chimera.io.sensor_yaml import CameraCalibration
 from chimera.semantics.config import MappingConfig
 
 # stereo_scale null: match images at least this wide at half size (752 px EuRoC: SGBM costs a
-# third, and the full-size sub-pixel refinement keeps the depth; tuning room 9121, GT poses)
+# quarter, and the full-size sub-pixel refinement keeps the depth; tuning room 9121, GT poses)
 AUTO_HALF_SCALE_WIDTH = 640
 
 
