@@ -61,14 +61,17 @@ class RawDepth:
 class StereoDepth:
     """cv2.StereoSGBM on the rectified pair; depth lives on the rectified cam0 grid.
 
-    Low-confidence disparities are removed by SGBM's uniqueness test, its left-right check on
-    its own cost volume (``disp12MaxDiff``; a second, mirrored SGBM run is optional: it doubles
-    the cost and removed almost nothing more on the tuning rooms) and speckle filter, a texture
-    test, a thin margin around unmatched regions, an edge filter (pixels whose valid
-    neighbourhood spans a disparity jump: depth discontinuities smear), plus a minimum disparity
-    and a maximum depth. The pair is padded on the left so SGBM also matches the first
-    ``numDisparities`` columns, which it otherwise leaves empty. Labels are carried to the
-    rectified grid with nearest-neighbour remapping.
+    Wide images are matched at half size (SGBM's cost) and refined to sub-pixel precision on
+    the full image (:func:`refine_subpixel`), which also gives each pixel's depth standard
+    error. Low-confidence disparities are removed by SGBM's uniqueness test, its left-right
+    check on its own cost volume (``disp12MaxDiff``; a second, mirrored SGBM run is optional:
+    it doubles the cost and removed almost nothing more on the tuning rooms) and speckle
+    filter, the bound on the depth error (weak texture, noise, mismatches), an edge filter
+    (disparity steps: depth discontinuities smear the foreground onto the background), plus a
+    minimum disparity and a maximum depth; the optional texture test and hole margin are off
+    by default. Short row gaps whose ends agree are filled on their plane. The pair is padded
+    on the left so SGBM also matches the first ``numDisparities`` columns, which it otherwise
+    leaves empty. Labels are carried to the rectified grid with nearest-neighbour remapping.
     """
 
     def __init__(self, cam0: CameraCalibration, cam1: CameraCalibration, config: MappingConfig):
