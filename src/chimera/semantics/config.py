@@ -202,8 +202,9 @@ class MappingConfig(Section):
         "RMSE 4.00 vs 3.93 cm, at about half the CPU of full-size matching).",
     )
     stereo_refine_iterations: int = Field(
-        3, ge=0, le=10, description="Gauss-Newton sub-pixel refinement steps after SGBM "
-        "(0 = SGBM's own sub-pixel disparity; needed by stereo_max_depth_sigma_m).",
+        2, ge=0, le=10, description="Gauss-Newton sub-pixel refinement steps after SGBM "
+        "(0 = SGBM's own sub-pixel disparity; needed by stereo_max_depth_sigma_m). Tuning room "
+        "9121: 2 steps give RMSE 3.72 cm, 79.8 % of the seen surface; 3 steps 4.00 cm, 79.8 %.",
     )  # fmt: skip
     stereo_refine_window: int = Field(
         13, ge=3, le=31, description="Sub-pixel refinement window [px] (on the full image)."

@@ -278,7 +278,7 @@ def refine_subpixel(
     disparities (bilinear) and moves each pixel by the one 1-D shift that best explains the
     zero-mean residual of its ``window`` box by the right image's gradient (Lucas-Kanade along
     the epipolar line). The window's residual does not pin the pixel's own disparity, so the
-    steps are few (3 by default; more let noise drift) and at most 1 px; a pixel that moved
+    steps are few (2 by default; more let noise drift) and at most 1 px; a pixel that moved
     more than 1.5 px in all keeps SGBM's value (and an infinite error). Unmatched pixels (0)
     stay 0. The error is the residual's variance over the window's gradient energy: weak
     texture, noise and mismatches (occlusions, depth edges) all raise it."""
