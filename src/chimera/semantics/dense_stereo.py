@@ -308,7 +308,9 @@ def refine_subpixel(
     Rw = cv2.remap(R, x, v, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
     e = (L - mean_l) - (Rw - cv2.blur(Rw, box))
     # the shift's standard error: residual variance over the gradient energy of the window
-    sigma = np.sqrt(cv2.blur(e * e, box) / (window * window * np.maximum(den, 1e-3)))
+    # (the box filter's running sums can leave a perfect match's variance slightly negative)
+    var = np.maximum(cv2.blur(e * e, box), 0.0)
+    sigma = np.sqrt(var / (window * window * np.maximum(den, 1e-3)))
     sigma = np.where(keep, sigma, np.float32(np.inf))
     return np.where(keep, d, disp).astype(np.float32), sigma.astype(np.float32)
 
