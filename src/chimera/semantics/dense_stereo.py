@@ -17,6 +17,10 @@ from chimera.errors import DataError
 from chimera.io.sensor_yaml import CameraCalibration
 from chimera.semantics.config import MappingConfig
 
+# stereo_scale null: match images at least this wide at half size (752 px EuRoC: SGBM costs a
+# quarter, and the full-size sub-pixel refinement keeps the depth; tuning room 9121, GT poses)
+AUTO_HALF_SCALE_WIDTH = 640
+
 
 @dataclass(frozen=True)
 class DepthFrame:
@@ -57,14 +61,17 @@ class RawDepth:
 class StereoDepth:
     """cv2.StereoSGBM on the rectified pair; depth lives on the rectified cam0 grid.
 
-    Low-confidence disparities are removed by SGBM's uniqueness test, its left-right check on
-    its own cost volume (``disp12MaxDiff``; a second, mirrored SGBM run is optional: it doubles
-    the cost and removed almost nothing more on the tuning rooms) and speckle filter, a texture
-    test, a thin margin around unmatched regions, an edge filter (pixels whose valid
-    neighbourhood spans a disparity jump: depth discontinuities smear), plus a minimum disparity
-    and a maximum depth. The pair is padded on the left so SGBM also matches the first
-    ``numDisparities`` columns, which it otherwise leaves empty. Labels are carried to the
-    rectified grid with nearest-neighbour remapping.
+    Wide images are matched at half size (SGBM's cost) and refined to sub-pixel precision on
+    the full image (:func:`refine_subpixel`), which also gives each pixel's depth standard
+    error. Low-confidence disparities are removed by SGBM's uniqueness test, its left-right
+    check on its own cost volume (``disp12MaxDiff``; a second, mirrored SGBM run is optional:
+    it doubles the cost and removed almost nothing more on the tuning rooms) and speckle
+    filter, the bound on the depth error (weak texture, noise, mismatches), an edge filter
+    (disparity steps: depth discontinuities smear the foreground onto the background), plus a
+    minimum disparity and a maximum depth; the optional texture test and hole margin are off
+    by default. Short row gaps whose ends agree are filled on their plane. The pair is padded
+    on the left so SGBM also matches the first ``numDisparities`` columns, which it otherwise
+    leaves empty. Labels are carried to the rectified grid with nearest-neighbour remapping.
     """
 
     def __init__(self, cam0: CameraCalibration, cam1: CameraCalibration, config: MappingConfig):
@@ -91,8 +98,13 @@ class StereoDepth:
         inside &= (self._map0[1] >= 0) & (self._map0[1] <= h - 1)
         self._inside = inside
         b = config.stereo_block_size
-        # SGBM needs width - disparities > block / 2: narrow images search a shorter range
-        num_disp = min(config.stereo_num_disparities, 16 * ((w - b // 2 - 1) // 16))
+        scale = config.stereo_scale
+        if scale is None:  # the sub-pixel refinement runs on the full image either way
+            scale = 0.5 if w >= AUTO_HALF_SCALE_WIDTH else 1.0
+        self._scale = scale
+        # the search range is given on the full image; SGBM needs width - disparities > block / 2
+        num_disp = 16 * max(1, round(config.stereo_num_disparities * scale / 16))
+        num_disp = min(num_disp, 16 * ((round(w * scale) - b // 2 - 1) // 16))
         if num_disp < 16:
             raise DataError(f"cam0 images are {w} px wide: too narrow for stereo matching")
         mode = {
@@ -107,7 +119,6 @@ class StereoDepth:
             uniquenessRatio=config.stereo_uniqueness, speckleWindowSize=100, speckleRange=2,
             mode=mode,
         )  # fmt: skip
-        self._scale = config.stereo_scale
         # SGBM leaves its first numDisparities columns unmatched: pad them on the left
         self._pad = num_disp if config.stereo_pad_left else 0
         self._lr_check = lr if config.stereo_lr_second_pass else 0.0
@@ -122,6 +133,11 @@ class StereoDepth:
         self._edge_radius = config.stereo_edge_radius_px
         self._edge_mode = config.stereo_edge_mode
         self._hole_margin = config.stereo_hole_margin_px
+        self._refine_iters = config.stereo_refine_iterations
+        self._refine_window = config.stereo_refine_window
+        self._max_sigma = config.stereo_max_depth_sigma_m
+        self._fill_gap = config.stereo_fill_gap_px
+        self._fill_step = config.stereo_fill_max_step_px
 
     def _disparity(self, l_in: np.ndarray, r_in: np.ndarray) -> np.ndarray:
         """SGBM disparity [px] of every left pixel (negative: no match)."""
@@ -171,8 +187,21 @@ class StereoDepth:
         if self._edge_jump > 0:
             mode = self._edge_mode
             ok &= ~near_disparity_jump(
-                disp, ok, self._edge_jump, self._edge_radius, mode == "spread", mode == "fill"
+                disp, ok, self._edge_jump, self._edge_radius,
+                holes=mode == "spread", fill=mode == "fill", kink=mode == "kink",
+            )  # fmt: skip
+        if self._refine_iters:
+            # after the filters: they test SGBM's own disparities, whose steps are sharper
+            disp, sigma_d = refine_subpixel(
+                l_in, r_in, disp, self._refine_window, self._refine_iters
             )
+            ok &= disp > 0
+            if self._max_sigma > 0:
+                # depth std z^2 / fB * sigma_d: far and weakly textured pixels need more
+                fb = np.float32(self.focal_baseline)
+                ok &= sigma_d * fb <= np.float32(self._max_sigma) * disp * disp
+        if self._fill_gap > 0:
+            disp, ok = fill_planar_gaps(disp, ok, self._fill_gap, self._fill_step)
         depth = np.zeros(disp.shape, np.float32)
         depth[ok] = self.focal_baseline / disp[ok]
         depth[depth > self._max_depth] = 0.0
@@ -189,6 +218,7 @@ def near_disparity_jump(
     radius: int,
     holes: bool = False,
     fill: bool = False,
+    kink: bool = False,
 ) -> np.ndarray:
     """Pixels whose ``radius`` neighbourhood spans more than ``jump`` [px] of disparity.
 
@@ -197,11 +227,15 @@ def near_disparity_jump(
     rims of holes stay (dropping them cost a tenth of the surface); with ``fill`` each row's gaps
     count as the smaller disparity at their two ends (a half-occluded gap beside a foreground
     edge is background, and the foreground smeared into it is the worst label bleeding); with
-    ``holes`` an unmatched neighbour counts as disparity 0, the stricter older filter."""
+    ``holes`` an unmatched neighbour counts as disparity 0, the stricter older filter. With
+    ``kink`` (gaps filled as with ``fill``) the test is the disparity's second difference over
+    2 px, across rows and columns, within ``radius``: a plane's disparity is linear in the
+    pixel, so a slanted floor or wall passes however steep, and only a step (or a fold) is cut.
+    """
     k = np.ones((2 * radius + 1,) * 2, np.uint8)
     if holes:
         return (cv2.dilate(disp, k) - cv2.erode(disp, k)) > jump
-    if fill:
+    if fill or kink:
         # a half-occluded gap is background: fill it along the row with the smaller disparity
         # of its two ends, so the fattened foreground beside it sees the step it hides
         w = disp.shape[1]
@@ -212,10 +246,95 @@ def near_disparity_jump(
             np.take_along_axis(disp, left, axis=1), np.take_along_axis(disp, right, axis=1)
         )
         d = np.where(valid, disp, ends).astype(np.float32)
+        if kink:
+            return valid & (cv2.dilate(second_difference(d, 2), k) > jump)
         return valid & ((cv2.dilate(d, k) - cv2.erode(d, k)) > jump)
     hi = cv2.dilate(np.where(valid, disp, 0.0).astype(np.float32), k)
     lo = cv2.erode(np.where(valid, disp, np.float32(1e6)).astype(np.float32), k)
     return valid & (hi - lo > jump)
+
+
+def second_difference(d: np.ndarray, step: int) -> np.ndarray:
+    """max(|d(u-s) - 2 d(u) + d(u+s)|, the same down the column) of every pixel (0 at borders)."""
+    s = step
+    out = np.zeros(d.shape, np.float32)
+    c = d[s:-s, s:-s]
+    out[s:-s, s:-s] = np.maximum(
+        np.abs(d[s:-s, : -2 * s] - 2 * c + d[s:-s, 2 * s :]),
+        np.abs(d[: -2 * s, s:-s] - 2 * c + d[2 * s :, s:-s]),
+    )
+    return out
+
+
+def refine_subpixel(
+    left: np.ndarray, right: np.ndarray, disp: np.ndarray, window: int, iterations: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Disparities refined by Gauss-Newton steps on the intensity residual, with the standard
+    error [px] of each.
+
+    SGBM's sub-pixel step is a parabola through three costs: it pulls disparities towards
+    integers by up to 0.3 px (pixel locking: 6 cm at 3 m, the same sign over a whole wall, so
+    fusion does not average it out). Each step warps the right image by the current
+    disparities (bilinear) and moves each pixel by the one 1-D shift that best explains the
+    zero-mean residual of its ``window`` box by the right image's gradient (Lucas-Kanade along
+    the epipolar line). The window's residual does not pin the pixel's own disparity, so the
+    steps are few (2 by default; more let noise drift) and at most 1 px; a pixel that moved
+    more than 1.5 px in all keeps SGBM's value (and an infinite error). Unmatched pixels (0)
+    stay 0. The error is the residual's variance over the window's gradient energy: weak
+    texture, noise and mismatches (occlusions, depth edges) all raise it."""
+    h, w = disp.shape
+    L = left.astype(np.float32)
+    R = right.astype(np.float32)
+    gx = cv2.Sobel(R, cv2.CV_32F, 1, 0, ksize=3) / np.float32(8.0)
+    u, v = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
+    box = (window, window)
+    mean_l = cv2.blur(L, box)
+    valid = disp > 0
+    d = disp.copy()
+    den: np.ndarray = np.ones(disp.shape, np.float32)
+    for _ in range(iterations):
+        x = u - d
+        Rw = cv2.remap(R, x, v, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        G = cv2.remap(gx, x, v, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        e = (L - mean_l) - (Rw - cv2.blur(Rw, box))
+        G = G - cv2.blur(G, box)
+        num = cv2.blur(G * e, box)
+        den = cv2.blur(G * G, box)
+        # L(u) ~ R(u - d - delta) ~ Rw - G delta: delta = -sum(G e) / sum(G^2)
+        step = np.where(den > 1e-3, -num / np.maximum(den, 1e-3), 0.0)
+        d = np.where(valid, d + np.clip(step, -1.0, 1.0), 0.0).astype(np.float32)
+    keep = np.abs(d - disp) <= 1.5
+    x = u - d
+    Rw = cv2.remap(R, x, v, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    e = (L - mean_l) - (Rw - cv2.blur(Rw, box))
+    # the shift's standard error: residual variance over the gradient energy of the window
+    # (the box filter's running sums can leave a perfect match's variance slightly negative)
+    var = np.maximum(cv2.blur(e * e, box), 0.0)
+    sigma = np.sqrt(var / (window * window * np.maximum(den, 1e-3)))
+    sigma = np.where(keep, sigma, np.float32(np.inf))
+    return np.where(keep, d, disp).astype(np.float32), sigma.astype(np.float32)
+
+
+def fill_planar_gaps(
+    disp: np.ndarray, valid: np.ndarray, max_gap: int, max_step: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Row gaps of at most ``max_gap`` px whose two ends differ by at most ``max_step`` px of
+    disparity, filled by linear interpolation between the ends.
+
+    A textureless patch on a wall or floor leaves a gap whose two sides lie on the same plane,
+    and a plane's disparity is linear along a row, so the interpolation is its depth; a gap
+    between two surfaces (an occlusion, a depth edge) has ends that disagree and stays empty."""
+    w = disp.shape[1]
+    cols = np.broadcast_to(np.arange(w), disp.shape)
+    left = np.maximum.accumulate(np.where(valid, cols, -1), axis=1)
+    right = np.minimum.accumulate(np.where(valid, cols, w)[:, ::-1], axis=1)[:, ::-1]
+    inner = ~valid & (left >= 0) & (right < w) & (right - left - 1 <= max_gap)
+    dl = np.take_along_axis(disp, np.clip(left, 0, w - 1), axis=1)
+    dr = np.take_along_axis(disp, np.clip(right, 0, w - 1), axis=1)
+    fill = inner & (np.abs(dl - dr) <= max_step)
+    t = (cols - left) / np.maximum(right - left, 1).astype(np.float32)
+    out = np.where(fill, dl + t * (dr - dl), disp).astype(np.float32)
+    return out, valid | fill
 
 
 def match_exposure(img: np.ndarray, ref: np.ndarray, mask: np.ndarray) -> np.ndarray:
