@@ -6,7 +6,7 @@ from __future__ import annotations
 import gtsam
 import numpy as np
 
-from chimera.core.geometry import so3_log
+from chimera.core.geometry import so3_exp, so3_log
 from chimera.vio.imu import ImuBuffer, gyro_rotation
 from test_backend import BIAS, euroc_imu, simulate
 
@@ -87,3 +87,50 @@ def test_pruning_keeps_the_sample_holding_at_the_cut():
     after = buf.segments(cut, int(sim.stamps_ns[100]))
     for a, b in zip(before, after, strict=True):
         np.testing.assert_array_equal(a, b)
+
+
+def _vibrating(scale_acc: np.ndarray, scale_gyro: np.ndarray, seed: int = 0) -> ImuBuffer:
+    """A still IMU whose white noise is ``scale`` times the EuRoC densities, per axis."""
+    noise = euroc_imu()
+    rng = np.random.default_rng(seed)
+    n = 400
+    stamps = np.arange(n, dtype=np.int64) * 5_000_000
+    acc = np.r_[0.0, 0.0, 9.81] + rng.normal(size=(n, 3)) * scale_acc * noise.acc_sigma * np.sqrt(200)
+    gyro = rng.normal(size=(n, 3)) * scale_gyro * noise.gyro_sigma * np.sqrt(200)
+    buf = ImuBuffer()
+    buf.append(stamps, acc, gyro)
+    return buf
+
+
+def test_an_interval_model_follows_the_vibration_of_each_axis():
+    noise = euroc_imu()  # defaults: half the measured noise, per axis, above 2x the model
+    buf = _vibrating(np.array([1.0, 30.0, 8.0]), np.array([1.0, 1.0, 12.0]))
+    model = noise.for_interval(buf, 0, 2_000_000_000)
+    np.testing.assert_allclose(model.acc_axes, (1.0, 15.0, 4.0), rtol=0.2, atol=0.01)
+    np.testing.assert_allclose(model.gyro_axes, (1.0, 1.0, 6.0), rtol=0.2, atol=0.01)
+    cov = model.preintegration_params().getAccelerometerCovariance()
+    np.testing.assert_allclose(np.sqrt(np.diag(cov)) / noise.acc_sigma, model.acc_axes)
+    quiet = _vibrating(np.ones(3), np.ones(3))
+    assert noise.for_interval(quiet, 0, 2_000_000_000) is noise  # the datasheet model holds
+    assert noise.for_interval(buf, 0, 50_000_000) is noise  # too few samples to measure
+
+
+def test_a_centred_hold_integrates_instantaneous_samples_more_accurately():
+    # gyro samples are the rate at their stamps (EuRoC, chimera synth); compare both holds
+    # against the exact rotation of w(t) = (0.8 sin 3t, 0.5 cos 2t, 0.3 sin 5t)
+    def rate(t):
+        return np.c_[0.8 * np.sin(3 * t), 0.5 * np.cos(2 * t), 0.3 * np.sin(5 * t)]
+
+    fine = np.arange(0, 2.0, 1e-5)
+    R_true = np.eye(3)
+    for D in so3_exp(rate(fine + 0.5e-5) * 1e-5):
+        R_true = R_true @ D
+    stamps = np.arange(0, 401, dtype=np.int64) * 5_000_000
+    gyro = rate(stamps * 1e-9)
+    errors = []
+    for shift in (0, -2_500_000):
+        buf = ImuBuffer()
+        buf.append(stamps + shift, np.zeros_like(gyro), gyro)
+        R = gyro_rotation(buf, 0, 2_000_000_000, np.zeros(3))
+        errors.append(np.linalg.norm(so3_log(R.T @ R_true)))
+    assert errors[1] < 0.2 * errors[0]  # measured: forward 2.2e-3 rad, centred 4.6e-6

@@ -8,12 +8,11 @@ import numpy as np
 from chimera.core.geometry import quat_wxyz_to_matrix, rotation_angle
 from chimera.io.euroc import read_euroc_ground_truth, read_euroc_imu
 from chimera.vio.config import InitConfig
-from chimera.vio.imu import ImuBuffer
+from chimera.vio.imu import ImuBuffer, measured_noise_ratio
 from chimera.vio.initialization import (
     VisualInertialAligner,
     gravity_aligned_rotation,
     is_still,
-    measured_noise_ratio,
     static_initialization,
 )
 from test_backend import BIAS, DT_NS, KF_EVERY, euroc_imu, simulate

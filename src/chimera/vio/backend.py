@@ -174,7 +174,11 @@ class VioBackend:
         ``imu_gap``: samples are missing in the interval, so its IMU factor is down-weighted.
         """
         prev = self.latest
-        params = self.gap_pim_params if imu_gap else self.pim_params
+        if imu_gap:
+            params = self.gap_pim_params
+        else:
+            noise = self.noise.for_interval(imu, prev.stamp_ns, kf.stamp_ns)
+            params = self.pim_params if noise is self.noise else noise.preintegration_params()
         pim = gtsam.PreintegratedImuMeasurements(params, prev.imu_bias())
         imu.integrate(pim, prev.stamp_ns, kf.stamp_ns)
         predicted = pim.predict(prev.nav_state(), prev.imu_bias())

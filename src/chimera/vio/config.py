@@ -201,6 +201,37 @@ class ImuConfig(Section):
         2.0, ge=1.0, description="measured / model noise density above which it is used"
     )
     max_noise_inflation: float = Field(50.0, ge=1.0, description="cap on that inflation")
+    interval_noise_weight: float = Field(
+        0.5,
+        ge=0.0,
+        description="per keyframe interval, this times the noise measured on the interval's own "
+        "samples (rotor vibration grows in flight) where it exceeds the model by "
+        "noise_inflation_threshold; 0 keeps one model",
+    )
+    centred_samples: bool = Field(
+        True,
+        description="hold each IMU sample over the half periods around its stamp (a sample is "
+        "the motion at its stamp) instead of the period after it",
+    )
+    estimate_time_offset: bool = Field(
+        False,
+        description="estimate the camera-IMU time offset online (gyro vs stereo-VO rotations "
+        "between keyframes) and shift the IMU stamps by it",
+    )
+    max_time_offset_s: float = Field(0.03, gt=0.0, description="offsets searched: +-this")
+    time_offset_step_s: float = Field(0.001, gt=0.0, description="grid of the search")
+    time_offset_min_intervals: int = Field(
+        30, ge=3, description="keyframe intervals scored before an offset is used"
+    )
+    time_offset_max_std_s: float = Field(
+        0.001, gt=0.0, description="an offset is used once its standard error is below this"
+    )
+    time_offset_residual_cap_rad: float = Field(
+        0.02, gt=0.0, description="robust cap on one interval's gyro-vs-VO rotation residual"
+    )
+    interval_noise_per_axis: bool = Field(
+        True, description="the interval model inflates each axis by its own measured noise"
+    )
     max_gap_s: float = Field(
         0.05, gt=0.0, description="a larger gap between IMU samples is recorded as an IMU gap"
     )

@@ -18,9 +18,10 @@ from chimera.vio.backend import KeyframeMeasurements, NavEstimate, VioBackend
 from chimera.vio.camera import StereoRig
 from chimera.vio.config import VioConfig
 from chimera.vio.frontend import FrontendOutput, TrackingStatus
-from chimera.vio.imu import ImuBuffer, ImuNoise
-from chimera.vio.initialization import VisualInertialAligner, measured_noise_ratio
+from chimera.vio.imu import ImuBuffer, ImuNoise, measured_noise_ratio
+from chimera.vio.initialization import VisualInertialAligner
 from chimera.vio.state import EventLog, KeyframeJob, State, Status
+from chimera.vio.time_offset import TimeOffsetEstimator, vision_rotation
 
 #: Keyframes with fewer stereo/mono observations than this are reported as vision lost.
 MIN_VISION_OBSERVATIONS = 10
@@ -38,6 +39,9 @@ class EstimationReport:
     imu_noise_inflation: tuple[float, float] = (1.0, 1.0)
     stationary_keyframes: int = 0
     vision_lost_keyframes: int = 0
+    #: camera-IMU time offset in use (s, added to the IMU stamps) and its standard error
+    time_offset_s: float = 0.0
+    time_offset_std_s: float | None = None
 
 
 class EstimationStep:
@@ -53,6 +57,9 @@ class EstimationStep:
         self.backend = VioBackend(rig, noise, config.backend)
         self.aligner = VisualInertialAligner(noise, config.init)
         self.imu = ImuBuffer()
+        self.time_offset = TimeOffsetEstimator(config.imu)
+        self._last_kf: KeyframeMeasurements | None = None
+        self._hold_ns: int | None = None
         self._recoveries_seen = 0
         #: the newest estimate, replaced (never mutated) by each keyframe
         self.published: NavEstimate | None = None
@@ -60,7 +67,12 @@ class EstimationStep:
     def estimate(self, job: KeyframeJob) -> State:
         """Initialize, or add the keyframe to the smoother; publish the new estimate."""
         imu_stamps, acc, gyro = job.imu
-        self.imu.append(imu_stamps, acc, gyro)
+        imu_stamps = np.asarray(imu_stamps, dtype=np.int64)
+        if self._hold_ns is None and len(imu_stamps) > 1:
+            self._centre_samples(imu_stamps)
+        self.imu.append(imu_stamps + self.time_offset.offset_ns, acc, gyro)
+        if self.backend.initialized and self.time_offset.enabled:
+            self._update_time_offset(job.stamp_ns)
         if self.backend.initialized:
             state = self._keyframe(job)
         else:
@@ -74,6 +86,9 @@ class EstimationStep:
             keep_from -= int(self.config.init.static_window_s * 1e9)
             if self.aligner.stamps_ns:
                 keep_from = min(keep_from, self.aligner.stamps_ns[0])
+        pending = self.time_offset.keep_from_ns()
+        if pending is not None:
+            keep_from = min(keep_from, pending)
         self.imu.prune_before(keep_from)
         return state
 
@@ -87,6 +102,30 @@ class EstimationStep:
             return None
         T_BC = self.rig.T_B_Lrect
         return T_BC @ make_pose(out.R_lkf_cur, out.t_lkf_cur) @ np.linalg.inv(T_BC)
+
+    def _centre_samples(self, stamps: np.ndarray) -> None:
+        """Hold each IMU sample over the half periods around its stamp, not the period after it.
+
+        A sample is the motion at its stamp (EuRoC's, and ``chimera synth``'s exact samples);
+        the forward hold preintegration applies delays every sample by half a period (2.5 ms at
+        200 Hz): semi-real V1_02 tuning seeds 9161 / 9162 3.59 / 3.41 cm forward, 2.43 / 2.62
+        centred."""
+        self._hold_ns = 0
+        if self.config.imu.centred_samples:
+            self._hold_ns = -int(np.median(np.diff(stamps))) // 2
+            self.time_offset.offset_ns = self._hold_ns
+            self.report.time_offset_s = self._hold_ns * 1e-9
+
+    def _update_time_offset(self, stamp: int) -> None:
+        """Score the finished intervals; move the IMU stamps when the offset estimate moved."""
+        old = self.time_offset.offset_ns
+        new = self.time_offset.update(self.imu)
+        self.report.time_offset_std_s = self.time_offset.std_s
+        if new is None:
+            return
+        self.imu.shift(new - old)
+        self.report.time_offset_s = new * 1e-9
+        self.events.record(stamp, "time_offset", seconds=round(new * 1e-9, 4))
 
     def _publish(self, est: NavEstimate) -> None:
         self.published = NavEstimate(
@@ -107,7 +146,8 @@ class EstimationStep:
         init_state = dataclasses.replace(init_state, stamp_ns=stamp)
         if method == "static":
             self._noise_from_still_window(stamp)
-        est = self.backend.initialize(_measurements(out), init_state)
+        self._last_kf = _measurements(out)
+        est = self.backend.initialize(self._last_kf, init_state)
         self.report.init_method = method
         self.report.init_stamp_ns = stamp
         self.events.record(stamp, "initialized", method=method)
@@ -122,12 +162,7 @@ class EstimationStep:
             return
         t0 = stamp - int(self.config.init.static_window_s * 1e9)
         ratios = measured_noise_ratio(self.imu, t0, stamp, self.noise)
-        if ratios is None:
-            return
-        g, a = (
-            min(r, c.max_noise_inflation) if r > c.noise_inflation_threshold else 1.0
-            for r in ratios
-        )
+        g, a = self.noise.inflation(ratios)
         if (g, a) == (1.0, 1.0):
             return
         self.backend.set_imu_noise(self.noise.scaled(g, a))
@@ -146,7 +181,13 @@ class EstimationStep:
             self.events.record(stamp, "reinitialized", reason="imu_gap", seconds=job.imu_gap_s)
             est, status = self.backend.latest, Status.RECOVERED
         else:
+            prev = self.backend.latest
             est = self.backend.add_keyframe(kf, self.imu, imu_gap=job.imu_gap_s > 0.0)
+            if self.time_offset.enabled and not kf.stationary and self._last_kf is not None:
+                guess = np.linalg.inv(prev.pose) @ est.pose
+                R_vo = vision_rotation(self.rig, self._last_kf, kf, guess)
+                self.time_offset.add_interval(prev.stamp_ns, stamp, R_vo, est.bias[3:])
+        self._last_kf = kf
         self.backend_ms.append((time.perf_counter() - t0) * 1e3)
         self.report.keyframes += 1
         stats = self.backend.stats

@@ -19,6 +19,8 @@ from chimera.vio.config import ImuConfig
 
 #: Longest single integration step (s); longer held segments (IMU gaps) are subdivided.
 MAX_STEP_S = 0.0101
+#: Fewest samples a noise measurement is made from.
+MIN_NOISE_SAMPLES = 20
 
 
 @dataclass(frozen=True)
@@ -32,6 +34,15 @@ class ImuNoise:
     integration_sigma: float
     gravity: float
     gap_inflation: float = 100.0
+    #: per keyframe interval, the noise measured on its own samples times this weight is used
+    #: where it exceeds the model by ``inflation_threshold`` (0 = the fixed model)
+    interval_noise_weight: float = 0.0
+    inflation_threshold: float = 2.0
+    max_inflation: float = 50.0
+    #: per-axis factors on the densities (the interval model inflates each axis on its own)
+    gyro_axes: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    acc_axes: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    interval_noise_per_axis: bool = False
 
     @classmethod
     def from_calibration(cls, cal: ImuCalibration, cfg: ImuConfig) -> ImuNoise:
@@ -43,11 +54,49 @@ class ImuNoise:
             integration_sigma=cfg.integration_sigma,
             gravity=cfg.gravity,
             gap_inflation=cfg.gap_noise_inflation,
+            interval_noise_weight=cfg.interval_noise_weight,
+            inflation_threshold=cfg.noise_inflation_threshold,
+            max_inflation=cfg.max_noise_inflation,
+            interval_noise_per_axis=cfg.interval_noise_per_axis,
         )
 
     def scaled(self, gyro: float, acc: float) -> ImuNoise:
         """The white-noise densities multiplied (random walks unchanged)."""
         return replace(self, gyro_sigma=self.gyro_sigma * gyro, acc_sigma=self.acc_sigma * acc)
+
+    def inflation(self, ratios: tuple[float, float] | None, weight: float = 1.0) -> tuple[float, float]:
+        """(gyro, acc) factors for measured noise ``ratios``: ``weight`` times the ratio where
+        the ratio exceeds ``inflation_threshold`` (at most ``max_inflation``), else 1."""
+        if ratios is None:
+            return 1.0, 1.0
+        g, a = (
+            min(max(weight * r, 1.0), self.max_inflation) if r > self.inflation_threshold else 1.0
+            for r in ratios
+        )
+        return g, a
+
+    def for_interval(self, buffer: ImuBuffer, t0_ns: int, t1_ns: int) -> ImuNoise:
+        """The model for the samples in [t0, t1]: a multicopter's vibration grows with its rotor
+        speed (EuRoC V1_02 in flight: ~30x gyro / ~60x acc its sensor.yaml, ~5x idling), so one
+        density measured at rest under-weights nothing at rest and over-trusts every flying
+        interval. Unchanged when ``interval_noise_weight`` is 0 or the samples are too few."""
+        if self.interval_noise_weight <= 0.0:
+            return self
+        if self.interval_noise_per_axis:
+            axes = measured_axis_ratios(buffer, t0_ns, t1_ns, self)
+            if axes is None:
+                return self
+            w, th, cap = self.interval_noise_weight, self.inflation_threshold, self.max_inflation
+            f = [np.where(r > th, np.clip(w * r, 1.0, cap), 1.0) for r in axes]
+            if not (np.any(f[0] != 1.0) or np.any(f[1] != 1.0)):
+                return self
+            g3 = tuple(float(x) for x in f[0])
+            a3 = tuple(float(x) for x in f[1])
+            return replace(self, gyro_axes=g3, acc_axes=a3)  # type: ignore[arg-type]
+        g, a = self.inflation(
+            measured_noise_ratio(buffer, t0_ns, t1_ns, self), self.interval_noise_weight
+        )
+        return self if (g, a) == (1.0, 1.0) else self.scaled(g, a)
 
     def inflated(self) -> ImuNoise:
         """The noise model for an interval with an IMU gap (held samples are guesses)."""
@@ -60,8 +109,8 @@ class ImuNoise:
         """Every covariance set explicitly: GTSAM's defaults are the identity, not zero."""
         p = gtsam.PreintegrationParams.MakeSharedU(self.gravity)
         I3 = np.eye(3)
-        p.setGyroscopeCovariance(I3 * self.gyro_sigma**2)
-        p.setAccelerometerCovariance(I3 * self.acc_sigma**2)
+        p.setGyroscopeCovariance(np.diag((self.gyro_sigma * np.asarray(self.gyro_axes)) ** 2))
+        p.setAccelerometerCovariance(np.diag((self.acc_sigma * np.asarray(self.acc_axes)) ** 2))
         p.setIntegrationCovariance(I3 * self.integration_sigma**2)
         if body_P_imu is not None and not np.allclose(body_P_imu, np.eye(4)):
             p.setBodyPSensor(gtsam.Pose3(body_P_imu))
@@ -106,6 +155,10 @@ class ImuBuffer:
         self._acc = np.vstack([self._acc, np.asarray(acc, float)[keep]])
         self._gyro = np.vstack([self._gyro, np.asarray(gyro, float)[keep]])
         return np.diff(np.r_[prev, stamps_ns[keep]]) * 1e-9
+
+    def shift(self, dt_ns: int) -> None:
+        """Move every stamp by ``dt_ns`` (a new camera-IMU time offset)."""
+        self._stamps = self._stamps + np.int64(dt_ns)
 
     def samples_after(self, t_ns: int | None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Copies of (stamps, acc, gyro) of the samples stamped after ``t_ns`` (all if None),
@@ -168,6 +221,40 @@ class ImuBuffer:
             self._stamps = self._stamps[i:]
             self._acc = self._acc[i:]
             self._gyro = self._gyro[i:]
+
+
+def measured_noise_ratio(
+    buffer: ImuBuffer, t0_ns: int, t1_ns: int, noise: ImuNoise
+) -> tuple[float, float] | None:
+    """How much noisier than its model the IMU is over a window: (gyro, acc) ratios of the
+    measured white-noise density to the model's, the noisiest axis of each; None when the
+    window holds too few samples.
+
+    A datasheet density is a floor: on a multicopter the rotors shake the sensor (EuRoC's
+    ADIS16448 at rest with its rotors on is 3-6x noisier than its sensor.yaml). Second
+    differences cancel the slow part of the signal (gravity, bias, smooth motion) and leave
+    the white noise, whose sample std is sqrt(6) * density * sqrt(rate); the std is the
+    robust one (1.4826 MAD), so that a bump does not count as noise.
+    """
+    axes = measured_axis_ratios(buffer, t0_ns, t1_ns, noise)
+    return None if axes is None else (float(axes[0].max()), float(axes[1].max()))
+
+
+def measured_axis_ratios(
+    buffer: ImuBuffer, t0_ns: int, t1_ns: int, noise: ImuNoise
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """Per axis (gyro (3,), acc (3,)) what :func:`measured_noise_ratio` takes the maximum of."""
+    stamps, acc, gyro = buffer.samples_between(t0_ns, t1_ns)
+    if len(stamps) < MIN_NOISE_SAMPLES:
+        return None
+    rate = 1e9 / float(np.median(np.diff(stamps)))
+
+    def density(x: np.ndarray) -> np.ndarray:
+        d2 = x[2:] - 2.0 * x[1:-1] + x[:-2]
+        mad = np.median(np.abs(d2 - np.median(d2, axis=0)), axis=0)
+        return np.asarray(1.4826 * mad / np.sqrt(6.0 * rate))
+
+    return density(gyro) / noise.gyro_sigma, density(acc) / noise.acc_sigma
 
 
 def gyro_rotation(buffer: ImuBuffer, t0_ns: int, t1_ns: int, gyro_bias: np.ndarray) -> np.ndarray:

@@ -70,35 +70,6 @@ def static_initialization(
     return NavEstimate(t_end_ns, T, np.zeros(3), np.r_[acc_bias, gyro_mean])
 
 
-def measured_noise_ratio(
-    buffer: ImuBuffer, t0_ns: int, t1_ns: int, noise: ImuNoise
-) -> tuple[float, float] | None:
-    """How much noisier than its model the IMU is over a still window: (gyro, acc) ratios of
-    the measured white-noise density to the model's, the noisiest axis of each; None when the
-    window holds too few samples.
-
-    A datasheet density is a floor: on a multicopter the rotors shake the sensor (EuRoC's
-    ADIS16448 at rest with its rotors on is 3-6x noisier than its sensor.yaml). Second
-    differences cancel the slow part of the signal (gravity, bias, a still body's sway) and
-    leave the white noise, whose sample std is sqrt(6) * density * sqrt(rate); the std is
-    the robust one (1.4826 MAD), so that a bump does not count as noise.
-    """
-    stamps, acc, gyro = buffer.samples_between(t0_ns, t1_ns)
-    if len(stamps) < 20:
-        return None
-    rate = 1e9 / float(np.median(np.diff(stamps)))
-
-    def density(x: np.ndarray) -> np.ndarray:
-        d2 = x[2:] - 2.0 * x[1:-1] + x[:-2]
-        mad = np.median(np.abs(d2 - np.median(d2, axis=0)), axis=0)
-        return np.asarray(1.4826 * mad / np.sqrt(6.0 * rate))
-
-    return (
-        float(density(gyro).max() / noise.gyro_sigma),
-        float(density(acc).max() / noise.acc_sigma),
-    )
-
-
 @dataclass
 class AlignmentResult:
     state: NavEstimate  # at the newest keyframe
