@@ -134,3 +134,40 @@ def test_a_centred_hold_integrates_instantaneous_samples_more_accurately():
         R = gyro_rotation(buf, 0, 2_000_000_000, np.zeros(3))
         errors.append(np.linalg.norm(so3_log(R.T @ R_true)))
     assert errors[1] < 0.2 * errors[0]  # measured: forward 2.2e-3 rad, centred 4.6e-6
+
+
+def test_the_time_offset_estimator_finds_a_shifted_gyro():
+    # the body turns with w(t); the "vision" rotations between keyframes are exact, the gyro
+    # sample stamped s is w(s - 4 ms) with white noise: the IMU's stamps are 4 ms late
+    from chimera.vio.config import ImuConfig
+    from chimera.vio.time_offset import TimeOffsetEstimator
+
+    def rate(t):
+        return np.c_[0.8 * np.sin(3 * t), 0.5 * np.cos(2.3 * t), 0.4 * np.sin(1.7 * t)]
+
+    fine_dt = 1e-4
+    fine = np.arange(0, 12.0, fine_dt)
+    R_fine = np.empty((len(fine) + 1, 3, 3))
+    R_fine[0] = np.eye(3)
+    for i, D in enumerate(so3_exp(rate(fine + 0.5 * fine_dt) * fine_dt)):
+        R_fine[i + 1] = R_fine[i] @ D
+    stamps = np.arange(0, 2401, dtype=np.int64) * 5_000_000
+    rng = np.random.default_rng(1)
+    gyro = rate(stamps * 1e-9 - 0.004) + rng.normal(0, 5e-3, (len(stamps), 3))
+    est = TimeOffsetEstimator(ImuConfig(estimate_time_offset=True, time_offset_min_intervals=20))
+    est.offset_ns = -2_500_000  # centred samples
+    buf = ImuBuffer()
+    buf.append(stamps + est.offset_ns, np.zeros_like(gyro), gyro)
+    kf = np.arange(1, 56) * 200_000_000
+    shift = None
+    for t0, t1 in zip(kf[:-1], kf[1:], strict=True):
+        i0, i1 = round(t0 * 1e-9 / fine_dt), round(t1 * 1e-9 / fine_dt)
+        est.add_interval(int(t0), int(t1), R_fine[i0].T @ R_fine[i1], np.zeros(3))
+        old = est.offset_ns
+        new = est.update(buf)
+        if new is not None:
+            buf.shift(new - old)  # what the estimation step does
+            shift = new
+    assert shift is not None and est.std_s is not None and est.std_s < 1e-3
+    # held forward, stamps + offset: -4 ms for the lateness, -2.5 ms to centre the samples
+    assert abs(shift * 1e-9 - (-0.004 - 0.0025)) < 5e-4
