@@ -141,14 +141,14 @@ def main() -> None:
     rows = {}
     print(
         "| case | ATE off [cm] | ATE on [cm] | landmarks off [cm] | landmarks on [cm] "
-        "| planes | constrained | backend CPU ms/KF off → on | of which planes |"
+        "| planes | constrained | backend CPU ms/KF off → on | added ms/KF | of which planes |"
     )
-    print("|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     for case in a.cases:
         t0 = time.perf_counter()
         root = dataset(a.work, case, a.duration, a.scale)
         if root is None:
-            print(f"| {case} | skipped: ../shared/data/euroc_extras absent | | | | | | | |")
+            print(f"| {case} | skipped: ../shared/data/euroc_extras absent | | | | | | | | |")
             continue
         tree = cKDTree(read_gt_points(root / "semantics" / "gt_labeled_points.npz")[0])
         off, on = run(root, False, tree), run(root, True, tree)
@@ -158,6 +158,7 @@ def main() -> None:
             f"| {off['landmark_median_m'] * 100:.2f} | {on['landmark_median_m'] * 100:.2f} "
             f"| {on['planes']} | {on['constrained']} "
             f"| {off['backend_cpu_ms']:.1f} → {on['backend_cpu_ms']:.1f} "
+            f"| {on['backend_cpu_ms'] - off['backend_cpu_ms']:+.1f} "
             f"| {on['structure_cpu_ms']:.1f} |",
             flush=True,
         )
