@@ -3,6 +3,8 @@ splitting at arbitrary stamps, explicit covariances, and IMU gaps."""
 
 from __future__ import annotations
 
+import itertools
+
 import gtsam
 import numpy as np
 
@@ -95,8 +97,9 @@ def _vibrating(scale_acc: np.ndarray, scale_gyro: np.ndarray, seed: int = 0) -> 
     rng = np.random.default_rng(seed)
     n = 400
     stamps = np.arange(n, dtype=np.int64) * 5_000_000
-    acc = np.r_[0.0, 0.0, 9.81] + rng.normal(size=(n, 3)) * scale_acc * noise.acc_sigma * np.sqrt(200)
-    gyro = rng.normal(size=(n, 3)) * scale_gyro * noise.gyro_sigma * np.sqrt(200)
+    white = rng.normal(size=(n, 3)) * np.sqrt(200)
+    acc = np.r_[0.0, 0.0, 9.81] + white * scale_acc * noise.acc_sigma
+    gyro = rng.normal(size=(n, 3)) * np.sqrt(200) * scale_gyro * noise.gyro_sigma
     buf = ImuBuffer()
     buf.append(stamps, acc, gyro)
     return buf
@@ -160,7 +163,7 @@ def test_the_time_offset_estimator_finds_a_shifted_gyro():
     buf.append(stamps + est.offset_ns, np.zeros_like(gyro), gyro)
     kf = np.arange(1, 56) * 200_000_000
     shift = None
-    for t0, t1 in zip(kf[:-1], kf[1:], strict=True):
+    for t0, t1 in itertools.pairwise(kf):
         i0, i1 = round(t0 * 1e-9 / fine_dt), round(t1 * 1e-9 / fine_dt)
         est.add_interval(int(t0), int(t1), R_fine[i0].T @ R_fine[i1], np.zeros(3))
         old = est.offset_ns

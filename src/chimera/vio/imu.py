@@ -64,7 +64,9 @@ class ImuNoise:
         """The white-noise densities multiplied (random walks unchanged)."""
         return replace(self, gyro_sigma=self.gyro_sigma * gyro, acc_sigma=self.acc_sigma * acc)
 
-    def inflation(self, ratios: tuple[float, float] | None, weight: float = 1.0) -> tuple[float, float]:
+    def inflation(
+        self, ratios: tuple[float, float] | None, weight: float = 1.0
+    ) -> tuple[float, float]:
         """(gyro, acc) factors for measured noise ``ratios``: ``weight`` times the ratio where
         the ratio exceeds ``inflation_threshold`` (at most ``max_inflation``), else 1."""
         if ratios is None:

@@ -88,7 +88,7 @@ class TimeOffsetEstimator:
 
     def __init__(self, cfg: ImuConfig):
         self.cfg = cfg
-        n = int(round(cfg.max_time_offset_s / cfg.time_offset_step_s))
+        n = round(cfg.max_time_offset_s / cfg.time_offset_step_s)
         #: candidate shifts added to the IMU's raw stamps (ns)
         self.grid_ns = np.round(np.arange(-n, n + 1) * cfg.time_offset_step_s * 1e9).astype(
             np.int64
@@ -127,7 +127,8 @@ class TimeOffsetEstimator:
         last = buffer.last_stamp_ns
         if last is None:
             return None
-        while self._pending and self._pending[0].t1_ns + int(self.grid_ns[-1]) + self.offset_ns < last:
+        late = int(self.grid_ns[-1]) + self.offset_ns  # the newest sample an interval needs
+        while self._pending and self._pending[0].t1_ns + late < last:
             self._score(buffer, self._pending.pop(0))
         if self.intervals < self.cfg.time_offset_min_intervals:
             return None
@@ -135,7 +136,7 @@ class TimeOffsetEstimator:
         self.std_s = std
         if est is None or std > self.cfg.time_offset_max_std_s:
             return None
-        new = int(round(est * 1e9 / 1e5)) * 100_000  # 0.1 ms resolution
+        new = round(est * 1e9 / 1e5) * 100_000  # 0.1 ms resolution
         if abs(new - self.offset_ns) < self.cfg.time_offset_step_s * 1e9:
             return None
         self.offset_ns = new
