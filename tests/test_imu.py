@@ -174,3 +174,28 @@ def test_the_time_offset_estimator_finds_a_shifted_gyro():
     assert shift is not None and est.std_s is not None and est.std_s < 1e-3
     # held forward, stamps + offset: -4 ms for the lateness, -2.5 ms to centre the samples
     assert abs(shift * 1e-9 - (-0.004 - 0.0025)) < 5e-4
+
+
+def test_the_vision_rotation_ignores_the_imu_guess():
+    from chimera.vio.backend import KeyframeMeasurements
+    from chimera.vio.time_offset import vision_rotation
+    from test_backend import ideal_rig, observe
+
+    sim = simulate(3.0, bias=BIAS)
+    rig = ideal_rig()
+    i0, i1 = 200, 240  # 0.2 s apart
+    R_true = sim.R[i0].T @ sim.R[i1]
+    off = np.eye(4)
+    off[:3, :3] = R_true @ so3_exp(np.array([0.0, 0.02, 0.0]))  # a gyro 1.1 deg off
+    errors = []
+    for noise_px in (0.0, 0.5):
+        rng = np.random.default_rng(4)
+        kfs = [KeyframeMeasurements(0, *observe(sim, rig, i, noise_px, rng)) for i in (i0, i1)]
+        for guess in (off, np.eye(4)):
+            R = vision_rotation(rig, kfs[0], kfs[1], guess)
+            assert R is not None
+            errors.append(np.degrees(np.linalg.norm(so3_log(R.T @ R_true))))
+    assert max(errors[:2]) < 1e-4  # exact without pixel noise, whatever the guess
+    assert abs(errors[2] - errors[3]) < 1e-4 and errors[2] < 0.3  # 39 points, 0.5 px: 0.12 deg
+    few = KeyframeMeasurements(0, kfs[1].landmark_ids[:10], kfs[1].stereo_meas[:10])
+    assert vision_rotation(rig, kfs[0], few, off) is None
