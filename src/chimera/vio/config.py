@@ -115,7 +115,9 @@ class RegularityConfig(Section):
     min_landmark_observations: int = Field(
         3, ge=2, description="keyframes seeing a landmark before it may join a plane"
     )
-    point_plane_sigma_m: float = Field(0.02, gt=0.0, description="point-on-plane residual sigma")
+    point_plane_sigma_m: float = Field(
+        0.05, gt=0.0, description="point-on-plane residual sigma (2 cm: worse on real-IMU flights)"
+    )
     point_plane_huber_k: float = Field(1.345, gt=0.0, description="in sigmas")
     plane_prior_normal_sigma: float = Field(0.1, gt=0.0, description="rad, at creation")
     plane_prior_distance_sigma: float = Field(0.1, gt=0.0, description="m, at creation")
