@@ -107,9 +107,9 @@ class EstimationStep:
         """Hold each IMU sample over the half periods around its stamp, not the period after it.
 
         A sample is the motion at its stamp (EuRoC's, and ``chimera synth``'s exact samples);
-        the forward hold preintegration applies delays every sample by half a period (2.5 ms at
-        200 Hz): semi-real V1_02 tuning seeds 9161 / 9162 3.59 / 3.41 cm forward, 2.43 / 2.62
-        centred."""
+        holding it over the period after its stamp delays it by half a period (2.5 ms at 200 Hz).
+        Semi-real V1_02 tuning seeds 9161 / 9162 / 9131: 3.59 / 3.41 / 4.11 cm held forward,
+        2.43 / 2.62 / 3.12 cm centred (synthetic warehouses lost up to 0.6 cm, rooms gained)."""
         self._hold_ns = 0
         if self.config.imu.centred_samples:
             self._hold_ns = -int(np.median(np.diff(stamps))) // 2
