@@ -96,7 +96,9 @@ def test_labels_fused_only_in_the_truncation_band() -> None:
     z = centres[:, 2]
     trunc = integ.config.truncation
     free = (weight > 0) & (z > trunc + 0.5 * integ.config.voxel_size)
-    band = (weight > 0) & (np.abs(z) < trunc - 0.5 * integ.config.voxel_size)
+    vs = integ.config.voxel_size
+    front = integ.config.label_surface_band_voxels * vs  # labels in front of the surface
+    band = (weight > 0) & (z > -trunc + 0.5 * vs) & (z < front - 0.5 * vs)
     assert free.sum() > 1000 and band.sum() > 1000
     assert np.all(label_count[free] == 0)  # carved free space holds no label evidence
     assert np.all(label_prob[free] == pytest.approx(1 / 3))  # still the uniform prior

@@ -155,8 +155,37 @@ class MappingConfig(Section):
         description="projective: scale of a view's label evidence on a voxel (the ray caster "
         "applies each bundle to every voxel its ray crosses, several a view).",
     )
+    label_region_check: bool = Field(
+        True,
+        description="Weigh each connected region of a frame's labels by how far it agrees with "
+        "what the map already knows there (region confusions and blobs contradict it).",
+    )
+    label_region_min_views: float = Field(
+        3.0, ge=1.0, description="A voxel counts as known after labels from this many frames."
+    )
+    label_region_min_prob: float = Field(
+        0.9, gt=0.0, lt=1.0, description="... and when its top class has this probability."
+    )
+    label_region_min_known: int = Field(
+        25,
+        ge=1,
+        description="A region is judged when the map knows this many of its samples (one per "
+        "2 x 2 px).",
+    )
+    label_region_agreement: tuple[float, float] = Field(
+        (0.2, 0.5),
+        description="Agreement with the known map at which a region's weight is 0 and 1.",
+    )
     label_band_voxels: float = Field(
         3.0, gt=0.0, description="Labels are fused within this of the surface [voxels]."
+    )
+    label_surface_band_voxels: float = Field(
+        1.0,
+        gt=0.0,
+        description="projective: in front of the surface only this far along its normal "
+        "[voxels] (a ray at incidence a: this / cos a, at most label_band_voxels): a voxel in "
+        "front of a wall, at a foreground object's outline, is not the wall's (clean labels, "
+        "tuning rooms 9141-9143, every 6th frame: mIoU 0.936 -> 0.946).",
     )
     stereo_mode: Literal["sgbm", "3way", "hh"] = Field(
         "sgbm", description="OpenCV SGBM variant (3way is faster, hh the full 8-path)."

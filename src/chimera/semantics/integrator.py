@@ -22,11 +22,14 @@ from numba import njit
 from chimera.semantics import projective
 from chimera.semantics.config import MappingConfig
 from chimera.semantics.label_fusion import (
+    LABEL_MIN_COS,
     bundle_evidence,
     class_index_table,
     confusion_matrix,
     fuse_evidence,
+    label_bands,
     label_weights,
+    region_check_weights,
     single_view_gain,
 )
 from chimera.semantics.voxel_grid import EMPTY, VoxelGrid, hash_find, pack_key
@@ -462,6 +465,8 @@ class TsdfIntegrator:
             if labels is not None and c.label_edge_weight < 1.0 and c.label_edge_radius_px > 0
             else np.zeros((0, 0), np.float32)
         )
+        if labels is not None and c.label_region_check and self.num_classes:
+            lab_w = region_check_weights(self.grid, c, lab, lab_w, depth, rays, T, self.class_of_id)
         if c.integration_mode == "projective":
             return self._integrate_projective(
                 depth, rays, T, lab, lab_w, inten, view_weight, t_start, cpu_start
@@ -594,12 +599,16 @@ class TsdfIntegrator:
         else:
             groups = (np.zeros(0, np.int32), np.zeros(0, np.int32), np.zeros(0), np.zeros((0, 0)))
         group, pure, scale, evidence = groups
+        bands = label_bands(
+            depth, rays, label_stride, c.label_surface_band_voxels * c.voxel_size,
+            c.label_band_voxels * c.voxel_size, LABEL_MIN_COS,
+        ) if group.shape[0] else np.zeros(0)  # fmt: skip
         ev_values, ev_count, ev_index = self.evidence
         n_vox = projective.integrate_blocks(
             slots, g.block_coords, rng, wgt, lk.table, lk.x0, lk.y0, lk.inv_cell, Rt, tt,
             depth.shape[1], group, pure, scale, evidence, label_stride, inten, ev_values,
             ev_count, ev_index, view_weight * c.label_evidence_gain,
-            c.label_band_voxels * c.voxel_size, self.label_floor,
+            bands, c.label_band_voxels * c.voxel_size, self.label_floor,
             g.tsdf, g.weight, g.intensity, g.intensity_weight, g.label_prob, g.label_count,
             c.voxel_size, c.block_size, c.truncation, c.max_ray_length, c.max_weight,
             c.constant_weight, c.carve_free_space,

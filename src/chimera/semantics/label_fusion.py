@@ -24,9 +24,16 @@ to dense class indices ``0..K-1``.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import cv2
 import numpy as np
 from numba import njit
+
+from chimera.semantics.voxel_grid import VoxelGrid, hash_find, pack_key
+
+if TYPE_CHECKING:
+    from chimera.semantics.config import MappingConfig
 
 
 def measurement_gain(label_probability: float, num_classes: int) -> float:
@@ -201,3 +208,224 @@ def posterior(
     logp = logp - logp.max(axis=-1, keepdims=True)
     p = np.exp(logp)
     return p / p.sum(axis=-1, keepdims=True)
+
+
+@njit(cache=True, nogil=True)
+def _root(parent: np.ndarray, i: int) -> int:
+    while parent[i] != i:
+        parent[i] = parent[parent[i]]
+        i = parent[i]
+    return i
+
+
+@njit(cache=True, nogil=True)
+def label_components(labels: np.ndarray, class_of_id: np.ndarray, stride: int):
+    """4-connected regions of one label on the ``stride`` sample grid: per sample (flat,
+    ``ceil(H / stride) x ceil(W / stride)``) its region (-1: void), and the region count."""
+    h, w = labels.shape
+    hs = (h + stride - 1) // stride
+    ws = (w + stride - 1) // stride
+    parent = np.arange(hs * ws)
+    cls = np.full(hs * ws, -1, np.int32)
+    for vs in range(hs):
+        for us in range(ws):
+            i = vs * ws + us
+            c = class_of_id[labels[vs * stride, us * stride]]
+            cls[i] = c
+            if c < 0:
+                continue
+            if us > 0 and cls[i - 1] == c:
+                parent[i] = _root(parent, i - 1)
+            if vs > 0 and cls[i - ws] == c:
+                a = _root(parent, i)
+                b = _root(parent, i - ws)
+                if a != b:
+                    parent[max(a, b)] = min(a, b)
+    comp = np.full(hs * ws, -1, np.int32)
+    index = np.full(hs * ws, -1, np.int32)
+    n = 0
+    for i in range(hs * ws):
+        if cls[i] < 0:
+            continue
+        r = _root(parent, i)
+        if index[r] < 0:
+            index[r] = n
+            n += 1
+        comp[i] = index[r]
+    return comp, n
+
+
+@njit(cache=True, nogil=True)
+def component_agreement(
+    comp, n_comp, depth, rays, R, t, labels, class_of_id, stride, hkeys, hslots, label_prob,
+    label_count, voxel_size, block_size, min_range, max_range, min_count, min_prob,
+):  # fmt: skip
+    """Per region (``label_components``): its samples, those whose surface voxel the map
+    already knows (fused from at least ``min_count`` frames, top class at least ``min_prob``),
+    and of those, the ones where the map's class is the region's label."""
+    w = depth.shape[1]
+    ws = (w + stride - 1) // stride
+    size = np.zeros(n_comp)
+    known = np.zeros(n_comp)
+    agree = np.zeros(n_comp)
+    k = label_prob.shape[2]
+    inv_vs = 1.0 / voxel_size
+    b = block_size
+    for i in range(comp.shape[0]):
+        g = comp[i]
+        if g < 0:
+            continue
+        size[g] += 1.0
+        v = (i // ws) * stride
+        u = (i % ws) * stride
+        z = depth[v, u]
+        if not (z > 0.0) or not np.isfinite(z):
+            continue
+        x = rays[v, u, 0] * z
+        y = rays[v, u, 1] * z
+        zc = rays[v, u, 2] * z
+        r = np.sqrt(x * x + y * y + zc * zc)
+        if r < min_range or r > max_range or zc <= 0.0:
+            continue
+        vox = np.empty(3, np.int64)
+        for a in range(3):
+            p = R[a, 0] * x + R[a, 1] * y + R[a, 2] * zc + t[a]
+            vox[a] = np.int64(np.floor(p * inv_vs))
+        bx, by, bz = vox[0] // b, vox[1] // b, vox[2] // b
+        slot = hash_find(hkeys, hslots, pack_key(bx, by, bz))
+        if slot < 0:
+            continue
+        lv = ((vox[0] - bx * b) * b + (vox[1] - by * b)) * b + (vox[2] - bz * b)
+        if label_count[slot, lv] < min_count:
+            continue
+        best = 0
+        for c in range(1, k):
+            if label_prob[slot, lv, c] > label_prob[slot, lv, best]:
+                best = c
+        if label_prob[slot, lv, best] < min_prob:
+            continue
+        known[g] += 1.0
+        if best == class_of_id[labels[v, u]]:
+            agree[g] += 1.0
+    return size, known, agree
+
+
+def region_weights(
+    size: np.ndarray, known: np.ndarray, agree: np.ndarray, min_known: float, low: float,
+    high: float,
+) -> np.ndarray:  # fmt: skip
+    """Evidence weight of each region: 1 unless the map already knows ``min_known`` samples of
+    it, then rising linearly from 0 at agreement ``low`` to 1 at ``high``.
+
+    Segmenters fail by regions (a wall read as a pillar, a blob of another class): such a region
+    contradicts what earlier views fused, where a correct one agrees with it."""
+    with np.errstate(invalid="ignore", divide="ignore"):
+        frac = np.where(known > 0, agree / np.maximum(known, 1.0), 1.0)
+        w = np.clip((frac - low) / max(high - low, 1e-6), 0.0, 1.0)
+    return np.where(known >= min_known, w, 1.0).astype(np.float32)
+
+
+#: sample grid of the region check [px] (a 752 x 480 frame: 94 k samples)
+REGION_STRIDE = 2
+
+
+def region_check_weights(
+    grid: VoxelGrid, config: MappingConfig, labels: np.ndarray, weights: np.ndarray,
+    depth: np.ndarray, rays: np.ndarray, T_world_cam: np.ndarray, class_of_id: np.ndarray,
+) -> np.ndarray:  # fmt: skip
+    """``weights`` (or ones when empty) times each pixel's region weight (:func:`region_weights`)
+    against the map ``grid`` as it is before this frame."""
+    c = config
+    s = REGION_STRIDE
+    comp, n = label_components(labels, class_of_id, s)
+    w = np.ones(labels.shape, np.float32) if weights.shape[0] == 0 else weights.copy()
+    if n == 0 or grid.num_blocks == 0:
+        return w
+    size, known, agree = component_agreement(
+        comp, n, depth, np.ascontiguousarray(rays, np.float32),
+        np.ascontiguousarray(T_world_cam[:3, :3]), np.ascontiguousarray(T_world_cam[:3, 3]),
+        labels, class_of_id, s, grid.hash_keys, grid.hash_slots, grid.label_prob,
+        grid.label_count, c.voxel_size, c.block_size, c.min_ray_length, c.max_ray_length,
+        c.label_region_min_views, c.label_region_min_prob,
+    )  # fmt: skip
+    lo, hi = c.label_region_agreement
+    rw = region_weights(size, known, agree, c.label_region_min_known, lo, hi)
+    if rw.min() >= 1.0:
+        return w
+    h, wd = labels.shape
+    ws = (wd + s - 1) // s
+    per_sample = np.where(comp >= 0, rw[np.maximum(comp, 0)], 1.0).reshape(-1, ws)
+    w *= per_sample[np.arange(h) // s][:, np.arange(wd) // s]
+    return w
+
+
+@njit(cache=True, inline="always")
+def _tangent(depth, rays, v, u, dv, du, z0, out):
+    """Camera-frame step from pixel (v, u) to its neighbour at (v + dv, u + du) or, on a depth
+    edge or a hole, at (v - dv, u - du) (sign kept); False when neither is on the surface."""
+    h, w = depth.shape
+    best = np.inf
+    sign = 0
+    for s in (1, -1):
+        vv = v + s * dv
+        uu = u + s * du
+        if vv < 0 or uu < 0 or vv >= h or uu >= w:
+            continue
+        z = depth[vv, uu]
+        if not (z > 0.0) or not np.isfinite(z):
+            continue
+        jump = abs(z - z0)
+        if jump < best and jump < 0.1 * z0:
+            best = jump
+            sign = s
+    if sign == 0:
+        return False
+    vv = v + sign * dv
+    uu = u + sign * du
+    z = depth[vv, uu]
+    for a in range(3):
+        out[a] = sign * (rays[vv, uu, a] * z - rays[v, u, a] * z0)
+    return True
+
+
+#: incidence cosine below which the band in front of a surface stops widening (78 deg)
+LABEL_MIN_COS = 0.2
+
+
+@njit(cache=True, nogil=True)
+def label_bands(depth, rays, stride, surface_band, max_band, min_cos):
+    """Per label sample (the ``stride`` grid, flat): how far along its ray labels are fused
+    [m]: ``surface_band / cos(incidence)`` (at most ``max_band``), so that every voxel within
+    ``surface_band`` of the surface (measured along its normal) is labelled, at grazing angles as
+    head-on, but no voxel in front of a surface seen head-on takes its label (the background's
+    label bled onto the foreground's outline and the rim in front of a wall)."""
+    h, w = depth.shape
+    hs = (h + stride - 1) // stride
+    ws = (w + stride - 1) // stride
+    out = np.full(hs * ws, surface_band)
+    d = max(stride, 2)
+    tx = np.empty(3)
+    ty = np.empty(3)
+    for vs in range(hs):
+        for us in range(ws):
+            v = vs * stride
+            u = us * stride
+            z0 = depth[v, u]
+            if not (z0 > 0.0) or not np.isfinite(z0):
+                continue
+            if not _tangent(depth, rays, v, u, 0, d, z0, tx):
+                continue
+            if not _tangent(depth, rays, v, u, d, 0, z0, ty):
+                continue
+            nx = tx[1] * ty[2] - tx[2] * ty[1]
+            ny = tx[2] * ty[0] - tx[0] * ty[2]
+            nz = tx[0] * ty[1] - tx[1] * ty[0]
+            px = rays[v, u, 0]
+            py = rays[v, u, 1]
+            pz = rays[v, u, 2]
+            nn = np.sqrt(nx * nx + ny * ny + nz * nz) * np.sqrt(px * px + py * py + pz * pz)
+            if not nn > 0.0:
+                continue
+            cos = abs(nx * px + ny * py + nz * pz) / nn
+            out[vs * ws + us] = min(surface_band / max(cos, min_cos), max_band)
+    return out

@@ -271,8 +271,9 @@ def pixel_ranges(depth, rays, ray_norm, min_range, max_range, const_weight):
 def integrate_blocks(
     slots, block_coords, rng, wgt, table, x0, y0, inv_cell, Rt, tt,
     width, group, g_pure, g_scale, g_evidence, label_stride, intensity, ev_values, ev_count,
-    ev_index, view_weight, label_band, floor, tsdf, weight, inten, inten_weight, label_prob,
-    label_count, voxel_size, block_size, truncation, max_range, max_weight, const_weight, carve,
+    ev_index, view_weight, label_band, back_band, floor, tsdf, weight, inten, inten_weight,
+    label_prob, label_count, voxel_size, block_size, truncation, max_range, max_weight,
+    const_weight, carve,
 ):  # fmt: skip
     """Projective update of every voxel of ``slots`` (world -> camera is ``Rt @ p + tt``);
     ``rng`` / ``wgt`` from :func:`pixel_ranges`, the label bundles from :func:`label_groups`.
@@ -282,7 +283,8 @@ def integrate_blocks(
     tapered behind the surface; voxels more than ``truncation`` in front are carved (set to
     ``+truncation``) when ``carve``; pixels beyond ``max_range`` only carve up to it. Intensity and
     labels are fused in the band only: the evidence of the pixel's label bundle (label_fusion's
-    update, as the ray caster fuses it) scaled by the view weight and the distance to the surface.
+    update, as the ray caster fuses it) scaled by the view weight and the distance to the surface
+    (tapering to 0 at ``back_band`` behind it, at the sample's ``label_band`` in front of it).
     Returns the number of voxels updated.
     """
     b = block_size
@@ -368,8 +370,13 @@ def integrate_blocks(
                         inten_weight[slot, lv] = wi + wt
                     if has_lab:
                         v = pix // width
-                        g = group[(v // label_stride) * ws + (pix - v * width) // label_stride]
-                        w_lab = 1.0 - abs(sdf) / label_band
+                        si = (v // label_stride) * ws + (pix - v * width) // label_stride
+                        g = group[si]
+                        # in front of the surface: the sample's band (``label_bands``)
+                        if sdf > 0.0:  # full weight to half of it, none beyond it
+                            w_lab = min(2.0 - 2.0 * sdf / label_band[si], 1.0)
+                        else:
+                            w_lab = 1.0 + sdf / back_band
                         if g >= 0 and w_lab > 0.0:
                             scale = view_weight * w_lab
                             c = g_pure[g]
