@@ -164,7 +164,11 @@ class MappingConfig(Section):
         3.0, ge=1.0, description="A voxel counts as known after labels from this many frames."
     )
     label_region_min_prob: float = Field(
-        0.9, gt=0.0, lt=1.0, description="... and when its top class has this probability."
+        0.99,
+        gt=0.0,
+        lt=1.0,
+        description="... and when its top class has this probability (about two agreeing views; "
+        "0.9, one view, lets a mistake that reached the map reject the labels correcting it).",
     )
     label_region_min_known: int = Field(
         25,
@@ -173,8 +177,9 @@ class MappingConfig(Section):
         "2 x 2 px).",
     )
     label_region_agreement: tuple[float, float] = Field(
-        (0.2, 0.5),
-        description="Agreement with the known map at which a region's weight is 0 and 1.",
+        (0.1, 0.4),
+        description="Agreement with the known map at which a region's weight is 0 and 1 (6 "
+        "difficult tuning rooms 9141-9146, every 6th frame, depth0: mIoU 0.867 -> 0.909).",
     )
     label_band_voxels: float = Field(
         3.0, gt=0.0, description="Labels are fused within this of the surface [voxels]."
