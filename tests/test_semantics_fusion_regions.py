@@ -90,9 +90,7 @@ def test_a_whole_region_confusion_is_rejected_where_the_map_knows_better() -> No
 
     views = [(e, const(1)) for e in eyes[:4]] + [(eyes[4], const(2))]
     on = _centre_posterior(_floor(MappingConfig(voxel_size=0.05), views))
-    off = _centre_posterior(
-        _floor(MappingConfig(voxel_size=0.05, label_region_check=False), views)
-    )
+    off = _centre_posterior(_floor(MappingConfig(voxel_size=0.05, label_region_check=False), views))
     assert on.argmax() == 0 and off.argmax() == 0
     # the confused frame adds no evidence for class 2 (it stays at class 3's level) with the
     # check, and a view's worth without it
