@@ -438,9 +438,10 @@ def _hidden(
 @njit(cache=True, nogil=True, fastmath=True)
 def integrate_blocks(
     slots, block_coords, rng, wgt, table, x0, y0, inv_cell, Rt, tt, pyramid,
-    group, g_pure, g_scale, g_evidence, intensity, ev_values, ev_count,
-    ev_index, view_weight, label_band, floor, tsdf, weight, inten, inten_weight, label_prob,
-    label_count, voxel_size, block_size, truncation, max_range, max_weight, const_weight, carve,
+    group, g_pure, g_scale, g_evidence, intensity, ev_values, ev_count, ev_index, view_weight,
+    width, label_stride, label_band, back_band, floor, tsdf, weight, inten, inten_weight,
+    label_prob, label_count, voxel_size, block_size, truncation, max_range, max_weight,
+    const_weight, carve,
 ):  # fmt: skip
     """Projective update of every voxel of ``slots`` (world -> camera is ``Rt @ p + tt``);
     ``rng`` / ``wgt`` from :func:`pixel_ranges`, the label bundles from :func:`label_groups`.
@@ -450,7 +451,9 @@ def integrate_blocks(
     tapered behind the surface; voxels more than ``truncation`` in front are carved (set to
     ``+truncation``) when ``carve``; pixels beyond ``max_range`` only carve up to it. Intensity and
     labels are fused in the band only: the evidence of the pixel's label bundle (label_fusion's
-    update, as the ray caster fuses it) scaled by the view weight and the distance to the surface.
+    update, as the ray caster fuses it) scaled by the view weight and the distance to the surface
+    (tapering to 0 at ``back_band`` behind it, and in front of it at the band of the pixel's label
+    sample: ``label_band`` on the ``label_stride`` grid of an image ``width`` wide).
     Sub-blocks of ``SUB^3`` voxels that lie wholly outside the image or behind the surface in
     view (``pyramid`` from :func:`range_pyramid`) are skipped without projecting their voxels
     (they would all be skipped one by one). Returns the voxels updated and sub-blocks skipped.
@@ -462,6 +465,7 @@ def integrate_blocks(
     has_lab = group.shape[0] > 0 and ev_values.shape[0] > 0 and view_weight > 0.0
     has_int = gray.shape[0] == rng.shape[0]
     k = label_prob.shape[2]
+    ws = (width + label_stride - 1) // label_stride
     factors = np.empty(k)
     distinct = np.empty(k)
     b3 = b * b * b
@@ -570,7 +574,13 @@ def integrate_blocks(
             inten_weight[slot, lv] = wis
         if has_lab:
             g = group[pix]
-            w_lab = 1.0 - abs(near_sdf[q]) / label_band
+            sdf = near_sdf[q]
+            if sdf > 0.0:  # in front: full weight to half the sample's band, none beyond it
+                v = pix // width
+                band = label_band[(v // label_stride) * ws + (pix - v * width) // label_stride]
+                w_lab = min(2.0 - 2.0 * sdf / band, 1.0)
+            else:
+                w_lab = 1.0 + sdf / back_band
             if g >= 0 and w_lab > 0.0:
                 _fuse_bundle(
                     label_prob[slot, lv], g, view_weight * w_lab, g_pure, g_scale, g_evidence,
