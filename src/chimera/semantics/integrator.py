@@ -33,6 +33,9 @@ from chimera.semantics.label_fusion import (
 )
 from chimera.semantics.voxel_grid import EMPTY, VoxelGrid, hash_find, pack_key
 
+#: Pixel grid [px] of the labelled band's surface normals (label_fusion.label_bands).
+BAND_STRIDE = 4
+
 
 def pinhole_rays(K: np.ndarray, width: int, height: int) -> np.ndarray:
     """Ray table (H, W, 3) float32 with z = 1: ``point_cam = rays[v, u] * depth[v, u]``."""
@@ -603,8 +606,11 @@ class TsdfIntegrator:
         else:
             groups = (np.zeros(0, np.int32), np.zeros(0, np.int32), np.zeros(0), np.zeros((0, 0)))
         group, pure, scale, evidence = groups
+        # the band in front of a surface follows its normal, which varies slowly: a coarser
+        # grid than the bundles' (16 ms a 752x480 frame at every pixel, 1 ms on a 4 px grid)
+        band_stride = max(label_stride, BAND_STRIDE)
         bands = label_bands(
-            depth, rays, label_stride, c.label_surface_band_voxels * c.voxel_size,
+            depth, rays, band_stride, c.label_surface_band_voxels * c.voxel_size,
             c.label_band_voxels * c.voxel_size, LABEL_MIN_COS,
         ) if group.shape[0] else np.zeros(0)  # fmt: skip
         ev_values, ev_count, ev_index = self.evidence
@@ -612,7 +618,7 @@ class TsdfIntegrator:
         n_vox, n_skip = projective.integrate_blocks(
             slots, g.block_coords, rng, wgt, lk.table, lk.x0, lk.y0, lk.inv_cell, Rt, tt, pyramid,
             group, pure, scale, evidence, inten, ev_values, ev_count, ev_index,
-            view_weight * c.label_evidence_gain, depth.shape[1], label_stride, bands,
+            view_weight * c.label_evidence_gain, depth.shape[1], band_stride, bands,
             c.label_band_voxels * c.voxel_size, self.label_floor, g.tsdf, g.weight, g.intensity,
             g.intensity_weight, g.label_prob, g.label_count, c.voxel_size, c.block_size,
             c.truncation, c.max_ray_length, c.max_weight, c.constant_weight, c.carve_free_space,

@@ -439,7 +439,7 @@ def _hidden(
 def integrate_blocks(
     slots, block_coords, rng, wgt, table, x0, y0, inv_cell, Rt, tt, pyramid,
     group, g_pure, g_scale, g_evidence, intensity, ev_values, ev_count, ev_index, view_weight,
-    width, label_stride, label_band, back_band, floor, tsdf, weight, inten, inten_weight,
+    width, band_stride, label_band, back_band, floor, tsdf, weight, inten, inten_weight,
     label_prob, label_count, voxel_size, block_size, truncation, max_range, max_weight,
     const_weight, carve,
 ):  # fmt: skip
@@ -453,7 +453,7 @@ def integrate_blocks(
     labels are fused in the band only: the evidence of the pixel's label bundle (label_fusion's
     update, as the ray caster fuses it) scaled by the view weight and the distance to the surface
     (tapering to 0 at ``back_band`` behind it, and in front of it at the band of the pixel's label
-    sample: ``label_band`` on the ``label_stride`` grid of an image ``width`` wide).
+    sample: ``label_band`` on the ``band_stride`` grid of an image ``width`` wide).
     Sub-blocks of ``SUB^3`` voxels that lie wholly outside the image or behind the surface in
     view (``pyramid`` from :func:`range_pyramid`) are skipped without projecting their voxels
     (they would all be skipped one by one). Returns the voxels updated and sub-blocks skipped.
@@ -465,7 +465,7 @@ def integrate_blocks(
     has_lab = group.shape[0] > 0 and ev_values.shape[0] > 0 and view_weight > 0.0
     has_int = gray.shape[0] == rng.shape[0]
     k = label_prob.shape[2]
-    ws = (width + label_stride - 1) // label_stride
+    ws = (width + band_stride - 1) // band_stride
     factors = np.empty(k)
     distinct = np.empty(k)
     b3 = b * b * b
@@ -577,7 +577,7 @@ def integrate_blocks(
             sdf = near_sdf[q]
             if sdf > 0.0:  # in front: full weight to half the sample's band, none beyond it
                 v = pix // width
-                band = label_band[(v // label_stride) * ws + (pix - v * width) // label_stride]
+                band = label_band[(v // band_stride) * ws + (pix - v * width) // band_stride]
                 w_lab = min(2.0 - 2.0 * sdf / band, 1.0)
             else:
                 w_lab = 1.0 + sdf / back_band
