@@ -31,7 +31,7 @@ from chimera.semantics.label_fusion import (
     region_check_weights,
     single_view_gain,
 )
-from chimera.semantics.voxel_grid import EMPTY, VoxelGrid, hash_find, pack_key
+from chimera.semantics.voxel_grid import EMPTY, VoxelGrid, hash_find, pack_key, probe, table_size
 
 #: Pixel grid [px] of the labelled band's surface normals (label_fusion.label_bands).
 BAND_STRIDE = 4
@@ -116,9 +116,7 @@ def _bundle_points(
         for u in range(w):
             if _pixel_point(depth, rays, R, t, v, u, min_range, max_range, pw)[0] > 0:
                 n_valid += 1
-    size = 1024
-    while size < 2 * n_valid:
-        size *= 2
+    size = table_size(n_valid)
     mask = size - 1
     tkeys = np.full(size, EMPTY, np.int64)
     tgroup = np.empty(size, np.int32)
@@ -136,9 +134,7 @@ def _bundle_points(
             else:
                 key = np.int64(v * w + u) * 2 + (kind - 1)
             if key != last_key:
-                s = np.int64(np.uint64(key) * np.uint64(0x9E3779B97F4A7C15) >> np.uint64(20)) & mask
-                while tkeys[s] != EMPTY and tkeys[s] != key:
-                    s = (s + 1) & mask
+                s = probe(tkeys, key, mask)
                 if tkeys[s] == EMPTY:
                     tkeys[s] = key
                     tgroup[s] = n_groups

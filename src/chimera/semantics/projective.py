@@ -19,7 +19,7 @@ import numpy as np
 from numba import njit
 
 from chimera.semantics.label_fusion import MAX_LOG_FACTOR, bundle_evidence, fuse_factors
-from chimera.semantics.voxel_grid import EMPTY, hash_find, pack_key
+from chimera.semantics.voxel_grid import EMPTY, hash_find, pack_key, probe, table_size
 
 
 @dataclass(frozen=True)
@@ -216,9 +216,7 @@ def touched_blocks(
     """
     h, w = depth.shape
     n_est = ((h + stride - 1) // stride) * ((w + stride - 1) // stride) * 3
-    size = 1024
-    while size < 2 * n_est:
-        size *= 2
+    size = table_size(n_est)
     mask = size - 1
     seen = np.full(size, EMPTY, np.int64)
     out = np.empty(n_est, np.int64)
@@ -243,9 +241,7 @@ def touched_blocks(
                 if key == last:
                     continue
                 last = key
-                i = np.int64(np.uint64(key) * np.uint64(0x9E3779B97F4A7C15) >> np.uint64(20)) & mask
-                while seen[i] != EMPTY and seen[i] != key:
-                    i = (i + 1) & mask
+                i = probe(seen, key, mask)
                 if seen[i] == EMPTY:
                     seen[i] = key
                     out[m] = key
@@ -631,9 +627,7 @@ def group_hash(samples: int) -> tuple[np.ndarray, np.ndarray]:
 
     Kept by the integrator and reused frame after frame (label_groups empties the slots it
     used), so no frame pays for allocating and clearing a table sized for the whole image."""
-    size = 1024
-    while size < 2 * samples:
-        size *= 2
+    size = table_size(samples)
     return np.full(size, EMPTY, np.int64), np.empty(size, np.int32)
 
 
@@ -707,10 +701,7 @@ def label_groups(
                 elif us + 1 < ws and prev_key[us + 1] == key:
                     g = prev_g[us + 1]
                 else:
-                    s = np.int64(np.uint64(key) * np.uint64(0x9E3779B97F4A7C15) >> np.uint64(20))
-                    s &= mask
-                    while hkeys[s] != EMPTY and hkeys[s] != key:
-                        s = (s + 1) & mask
+                    s = probe(hkeys, key, mask)
                     if hkeys[s] == EMPTY:
                         hkeys[s] = key
                         hgroup[s] = n

@@ -32,6 +32,24 @@ def _hash(key: int, mask: int) -> int:
     return int(np.int64(h >> np.uint64(20)) & mask)
 
 
+@njit(cache=True, inline="always")
+def probe(keys: np.ndarray, key: int, mask: int) -> int:
+    """Slot holding ``key`` in an open-addressing table, or the empty slot where it goes."""
+    i = _hash(key, mask)
+    while keys[i] != EMPTY and keys[i] != key:
+        i = (i + 1) & mask
+    return i
+
+
+@njit(cache=True, inline="always")
+def table_size(n: int) -> int:
+    """Power-of-two table size (at least 1024) that keeps ``n`` keys at most half full."""
+    size = 1024
+    while size < 2 * n:
+        size *= 2
+    return size
+
+
 @njit(cache=True, nogil=True)
 def hash_find(keys: np.ndarray, slots: np.ndarray, key: int) -> int:
     """Slot of ``key``, or -1 when the block does not exist."""
