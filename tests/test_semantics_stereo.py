@@ -244,15 +244,9 @@ def test_padding_matches_the_columns_sgbm_leaves_empty() -> None:
 
 
 def test_half_scale_matching_gives_the_plane_on_the_full_grid() -> None:
-    rng = np.random.default_rng(1)
-    texture = cv2.GaussianBlur(rng.integers(0, 256, (600, 800)).astype(np.uint8), (0, 0), 3.0)
-    T1 = np.eye(4)
-    T1[:3, 3] = [0.11, 0.0, 0.0]
-    cam0, cam1 = _camera(np.eye(4)), _camera(T1)
+    cam0, cam1, left, right = _rectified_plane_pair(1)
     cfg = MappingConfig(stereo_scale=0.5, stereo_num_disparities=32)
-    df = StereoDepth(cam0, cam1, cfg)(
-        _render_plane(cam0, texture), _render_plane(cam1, texture), None
-    )
+    df = StereoDepth(cam0, cam1, cfg)(left, right, None)
     assert df.depth.shape == (H, W)
     valid = df.depth > 0
     assert valid.mean() > 0.6
