@@ -25,7 +25,7 @@ Per sequence:
 
 Loop scoring (a simple definition, stated here because ``benchmarks/lcd.py`` scores offline
 detections): a detected loop is correct when its two keyframes' ground-truth views overlap by
->= 30 % (depth0 reprojection, ``lcd._overlap``); a keyframe is an opportunity when an older
+>= 30 % (depth0 reprojection, ``view_overlap``); a keyframe is an opportunity when an older
 keyframe outside the detector's exclusion window overlaps it by >= 50 %. Precision = correct /
 detected; recall = opportunities with a correct loop / opportunities (numerator and denominator
 over the same set). Timings are not reported: accuracy does not depend on the machine's load.
@@ -49,6 +49,7 @@ from chimera.eval import ate
 from chimera.eval.map_metrics import evaluate_map_files
 from chimera.io.euroc import EurocDataset
 from chimera.io.tum import read_tum
+from chimera.lcd.evaluation import view_overlap
 from chimera.semantics.poses import interpolate_poses
 from chimera.system import ChimeraConfig, run_system
 from chimera.system.config import SystemConfig
@@ -56,7 +57,7 @@ from chimera.system.stages import PoseSourceStage
 from chimera.vio.camera import StereoRig
 from chimera.vio.config import FrontendConfig
 from chimera.vio.frontend import StereoFrontend
-from lcd import _cam_poses, _overlap
+from lcd import _cam_poses, _undistorted_depth
 from tables import print_table
 
 REPO = Path(__file__).resolve().parents[1]
@@ -125,7 +126,7 @@ def loop_scores(ds: EurocDataset, status: dict[str, Any], kf_stamps: np.ndarray)
         if k not in depth_cache:
             d = ds.frame(kf_frames[k]).depth
             assert d is not None
-            depth_cache[k] = d
+            depth_cache[k] = _undistorted_depth(ds, d)
         return depth_cache[k]
 
     t = (stamps_ns - stamps_ns[0]) * 1e-9
@@ -137,14 +138,15 @@ def loop_scores(ds: EurocDataset, status: dict[str, Any], kf_stamps: np.ndarray)
     correct_q, n_correct = set(), 0
     for lp in detected:
         q, m = index_of(lp["query_stamp"]), index_of(lp["match_stamp"])
-        if _overlap(ds, depth(q), depth(m), poses[q], poses[m]) >= 0.3:
+        if view_overlap(depth(q), depth(m), ds.cam0.K, poses[q], poses[m]) >= 0.3:
             n_correct += 1
             correct_q.add(q)
     opportunities = set()
     for q in range(len(t)):
         old = np.flatnonzero(t < t[q] - exclude_s)
         near = old[np.linalg.norm(poses[old, :3, 3] - poses[q, :3, 3], axis=1) < 2.0]
-        if any(_overlap(ds, depth(q), depth(m), poses[q], poses[m]) >= 0.5 for m in near):
+        K = ds.cam0.K
+        if any(view_overlap(depth(q), depth(m), K, poses[q], poses[m]) >= 0.5 for m in near):
             opportunities.add(q)
     hits = len(correct_q & opportunities)
     return {

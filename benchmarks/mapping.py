@@ -6,7 +6,8 @@ Usage::
         [--max-frames N] [--stride K] [--threads 1] [--stereo] [--trajectory TRAJ.tum]
 
 ``--raycast`` adds rows for the other integrator (ray casting, Kimera's, unless
-``mapping.integration`` picks it already). ``--rgbd``: a 7-Scenes /
+``mapping.integration`` picks it already); ``--stages`` adds a table of each Chimera row's
+thread-CPU ms a frame in each step of the integrator. ``--rgbd``: a 7-Scenes /
 tsdf-fusion folder (default: the shared 7-Scenes excerpt); reports time per frame, memory, MB
 per m^2 and the mean distance between the two meshes. ``--euroc``: a
 synthetic EuRoC-format sequence with depth0 / semantic0 / gt_labeled_points.npz (from ``chimera
@@ -51,6 +52,7 @@ class Run:
     label_prob: np.ndarray | None = None
     memory_mb: float | None = None
     area_m2: float | None = None
+    stage_ms: dict[str, float] = field(default_factory=dict)  # --stages: CPU ms a frame
 
     def row(self) -> dict[str, str]:
         ms = np.asarray(self.integrate_ms)
@@ -162,6 +164,22 @@ def print_table(title: str, rows: list[dict[str, str]]) -> None:
         print("| " + " | ".join(r.get(k, "-") for k in keys) + " |")
 
 
+def print_stages(runs: list[Run]) -> None:
+    """``--stages``: each Chimera run's thread-CPU ms a frame per integrator step (the rest of
+    ``integrate`` is "other")."""
+    timed = [r for r in runs if r.stage_ms]
+    if not timed:
+        return
+    names = [n for names in STAGES.values() for n in names]
+    rows = []
+    for r in timed:
+        row = {"method": r.name, "CPU ms/frame": f"{np.mean(r.cpu_ms):.2f}"}
+        row.update({n: f"{r.stage_ms.get(n, 0.0):.2f}" for n in names})
+        row["other"] = f"{np.mean(r.cpu_ms) - sum(r.stage_ms.values()):.2f}"
+        rows.append(row)
+    print_table("CPU ms a frame in each integrator step (--stages)", rows)
+
+
 def seen_mask(points: np.ndarray, frames, cfg) -> np.ndarray:
     """GT points some frame's depth measured within ``max_ray_length`` (projected onto a pixel
     whose range agrees to 5 cm + 1 %): the surface the map could have covered."""
@@ -186,7 +204,56 @@ def seen_mask(points: np.ndarray, frames, cfg) -> np.ndarray:
     return seen
 
 
-def run_chimera(frames, cfg, label_ids, name: str) -> tuple[Run, object]:
+#: The integrator's steps (``--stages``), by the module the integrator calls each through.
+STAGES = {
+    "chimera.semantics.projective": (
+        "integrate_blocks", "label_groups", "edge_label_weights", "touched_blocks",
+        "pixel_ranges", "range_pyramid", "carve_candidates",
+    ),
+    "chimera.semantics.integrator": (
+        "region_check_weights", "label_bands", "_bundle_points", "_cast_rays",
+    ),
+}  # fmt: skip
+
+
+class StageTimes:
+    """Thread-CPU seconds spent in each integrator step while the context is open (the
+    functions are wrapped for its duration): which step a frame's time goes to."""
+
+    def __init__(self) -> None:
+        self.seconds: dict[str, float] = {}
+        self._saved: list[tuple[object, str, object]] = []
+
+    def _wrap(self, name: str, fn):
+        def timed(*args, **kwargs):
+            t0 = time.thread_time()
+            try:
+                return fn(*args, **kwargs)
+            finally:
+                self.seconds[name] = self.seconds.get(name, 0.0) + time.thread_time() - t0
+
+        return timed
+
+    def __enter__(self) -> StageTimes:
+        import importlib
+
+        for module_name, names in STAGES.items():
+            module = importlib.import_module(module_name)
+            for name in names:
+                fn = getattr(module, name)
+                self._saved.append((module, name, fn))
+                setattr(module, name, self._wrap(name, fn))
+        return self
+
+    def __exit__(self, *exc) -> None:
+        for module, name, fn in self._saved:
+            setattr(module, name, fn)
+        self._saved.clear()
+
+
+def run_chimera(frames, cfg, label_ids, name: str, stages: bool = False) -> tuple[Run, object]:
+    from contextlib import nullcontext
+
     from chimera.semantics import TsdfIntegrator, extract_mesh
 
     def integrate(integ, f):
@@ -198,10 +265,13 @@ def run_chimera(frames, cfg, label_ids, name: str) -> tuple[Run, object]:
     integrate(TsdfIntegrator(cfg, label_ids), frames[0])  # warm-up: load the numba cache
     integ = TsdfIntegrator(cfg, label_ids)
     run = Run(name)
-    for f in frames:
-        st = integrate(integ, f)
-        run.integrate_ms.append(st.seconds * 1e3)
-        run.cpu_ms.append(st.cpu_seconds * 1e3)
+    with StageTimes() if stages else nullcontext() as timer:
+        for f in frames:
+            st = integrate(integ, f)
+            run.integrate_ms.append(st.seconds * 1e3)
+            run.cpu_ms.append(st.cpu_seconds * 1e3)
+    if timer is not None:
+        run.stage_ms = {k: v * 1e3 / len(frames) for k, v in timer.seconds.items()}
     t0 = time.perf_counter()
     mesh = extract_mesh(integ.grid, integ.class_ids, cfg.mesh_min_weight)
     run.mesh_s = time.perf_counter() - t0
@@ -243,11 +313,11 @@ def bench_rgbd(args, o3d) -> None:
              "gray": f.gray}
         )  # fmt: skip
     cfg = MappingConfig(voxel_size=args.voxel, max_ray_length=args.depth_max)
-    ours, _ = run_chimera(frames, cfg, None, "Chimera (1 core)")
+    ours, _ = run_chimera(frames, cfg, None, "Chimera (1 core)", args.stages)
     runs = [ours]
     if args.raycast:
         raycast = cfg.model_copy(update={"integration": "raycast"})
-        runs.append(run_chimera(frames, raycast, None, "Chimera raycast (1 core)")[0])
+        runs.append(run_chimera(frames, raycast, None, "Chimera raycast (1 core)", args.stages)[0])
     extra = ""
     if o3d is not None:
         theirs = run_open3d(
@@ -275,6 +345,7 @@ def bench_rgbd(args, o3d) -> None:
     )
     if extra:
         print("\n" + extra)
+    print_stages(runs)
 
 
 def aligned_estimate(gt, path: Path):
@@ -356,17 +427,21 @@ def bench_euroc(args, o3d) -> None:
     if len(clean_labels) == len(depth_frames) and clean_labels:
         frames = [{**f, "labels": clean_labels[f["k"]]} for f in posed(depth_frames, gt_poses)]
         name = "Chimera depth0, GT poses, clean labels"
-        runs.append(run_chimera(frames, cfg, label_ids, name)[0])
+        runs.append(run_chimera(frames, cfg, label_ids, name, args.stages)[0])
     runs.append(
         run_chimera(
-            posed(depth_frames, gt_poses), cfg, label_ids, f"Chimera depth0, GT poses{corrupted}"
+            posed(depth_frames, gt_poses),
+            cfg,
+            label_ids,
+            f"Chimera depth0, GT poses{corrupted}",
+            args.stages,
         )[0]
     )
     if args.raycast:
         runs.append(
             run_chimera(
                 posed(depth_frames, gt_poses), cfg.model_copy(update={"integration": "raycast"}),
-                label_ids, f"Chimera raycast, depth0, GT poses{corrupted}",
+                label_ids, f"Chimera raycast, depth0, GT poses{corrupted}", args.stages,
             )[0]
         )  # fmt: skip
     for src, poses in pose_sets.items():
@@ -374,11 +449,12 @@ def bench_euroc(args, o3d) -> None:
             frames = posed(stereo_frames, poses)
             name = f"Chimera SGBM stereo, {src}{corrupted}"
             stereo_cfg = cfg.model_copy(update={"depth_source": "stereo"})
-            runs.append(run_chimera(frames, stereo_cfg, label_ids, name)[0])
+            runs.append(run_chimera(frames, stereo_cfg, label_ids, name, args.stages)[0])
             if args.raycast:  # the other integrator on the same stereo depth
                 mode = "raycast" if stereo_cfg.integration_mode == "projective" else "projective"
                 other = stereo_cfg.model_copy(update={"integration": mode})
-                runs.append(run_chimera(frames, other, label_ids, f"{name}, {mode}")[0])
+                other_name = f"{name}, {mode}"
+                runs.append(run_chimera(frames, other, label_ids, other_name, args.stages)[0])
     if o3d is not None:
         frames = posed(depth_frames, gt_poses)
         runs.append(run_open3d(o3d, frames, args.voxel, cfg.truncation, args.depth_max, K, (h, w)))
@@ -411,6 +487,7 @@ def bench_euroc(args, o3d) -> None:
         "some frame's depth0 measured within max range (5 cm + 1 % agreement)"
         + (f": {seen.mean() * 100:.1f} % of the GT points." if seen is not None else ".")
     )
+    print_stages(runs)
 
 
 def main() -> None:
@@ -423,6 +500,9 @@ def main() -> None:
     p.add_argument("--stereo", action="store_true", help="also map --euroc from SGBM stereo")
     p.add_argument(
         "--raycast", action="store_true", help="also run the ray-casting integrator (Kimera's)"
+    )
+    p.add_argument(
+        "--stages", action="store_true", help="also print the CPU ms of each integrator step"
     )
     p.add_argument("--voxel", type=float, default=0.05)
     p.add_argument("--depth-max", type=float, default=5.0)

@@ -190,6 +190,9 @@ def summary_row(name: str, cores: int, mode: str, r: dict[str, Any]) -> dict[str
             t["total_cpu_s"] / t["total_wall_s"] if t["total_wall_s"] else None, ".2f"
         ),
         "command s": _f(cmd, ".1f"),
+        # the command outside its data loop (timing.json's wall): interpreter start, imports,
+        # dataset open, set-up, the last outputs, the evaluation and report, exit
+        "outside loop s": _f(None if cmd is None else cmd - t["total_wall_s"], ".1f"),
         "command cpu s": _f(r.get("command_cpu_s"), ".1f"),
         "eval s": _f(ev, ".1f"),
         "KFs": str(t["output_counts"].get("keyframe_state", "-")),

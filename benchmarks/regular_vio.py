@@ -2,22 +2,27 @@
 
 Usage::
 
-    .venv/bin/python benchmarks/regular_vio.py [--work DIR] [--duration 12] [--scale 0.5]
-        [--cases room:301 warehouse:401 room:302:difficult semireal:room:303] [--json out.json]
+    .venv/bin/python benchmarks/regular_vio.py [--work DIR] [--duration 10] [--scale 0.5]
+        [--cases room:8550 room:8550:difficult semireal:room:8553 ...] [--json out.json]
+        [--variant NAME=backend.regularity.KEY=VALUE[,KEY=VALUE] ...]
 
 Each case is ``scene:seed[:impairment]`` (``difficult`` = ``chimera synth --impair difficult``)
-or ``semireal:scene:seed`` (the real V1_02 EuRoC motion and IMU of ``../shared/data``; skipped
-when absent). The seeds are fresh: the regularity settings were tuned on room seed 21 and the
-oracle room (seed 4242) only (and, session 2, the explicit landmarks' noise and gate on room and
-warehouse seed 9133). Both runs of a case use the same dataset, the default
-configuration (auto initialization) and one thread (the sequential, deterministic order).
+or ``semireal:scene:seed`` (the scene rendered along the real V1_02 EuRoC motion with its real
+IMU, ``../shared/data/euroc_extras``, the whole 39 s unless ``--semireal-duration``; skipped
+when absent). The default cases are fresh seeds 8550-8554: the settings were tuned on room seed
+21, the oracle room (4242), seed 9133 (session 2), 9161-9163 (session 3) and, session 4, rooms
+9151 / 9152 ``difficult``, warehouse 9153 and semi-real 9156 / 9157. Every run of a case uses
+the same dataset, the default configuration (auto initialization) and one thread (the
+sequential, deterministic order). Each ``--variant`` is one more regularities-on run with
+those overrides of the VIO config (``backend.regularities=false`` makes it an off run: a
+perturbed baseline shows how far a change of nothing can move the ATE).
 
 Columns: keyframe ATE after SE(3) alignment (the baseline is regularities off), the landmark
 error (median distance of every keyframe's live landmarks, moved by the same alignment, to the
 dataset's ground-truth surface points ``semantics/gt_labeled_points.npz``, which lie on a 2 cm
 grid: the distances carry up to ~1.4 cm of grid quantization in both columns), the planes and
-constrained landmarks, and the backend's mean time per keyframe off and on (relative only: the
-machine is shared).
+constrained landmarks, the backend's mean CPU time per keyframe (this thread's) off and on and
+the plane step's (mesh, detection, tracking) share of it (relative only on a shared machine).
 """
 
 from __future__ import annotations
@@ -36,23 +41,25 @@ from chimera.datasets import generate, load_impairments
 from chimera.eval import ate
 from chimera.io.euroc import EurocDataset
 from chimera.io.gt_points import read_gt_points
+from chimera.vio.backend import VioBackend
 from chimera.vio.config import VioConfig
 from chimera.vio.regular_factors import RegularFactors
 from chimera.vio.stereo_vio import State, StereoVio
 
 EXTRAS = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "euroc_extras"
 DEFAULT_CASES = [
-    "room:301",
-    "room:302",
-    "warehouse:401",
-    "warehouse:402",
-    "room:303:difficult",
-    "warehouse:403:difficult",
-    "semireal:room:304",
+    "room:8550",
+    "room:8550:difficult",
+    "room:8552",
+    "room:8552:difficult",
+    "warehouse:8551",
+    "warehouse:8551:difficult",
+    "semireal:room:8553",
+    "semireal:room:8554",
 ]
 
 
-def dataset(work: Path, case: str, duration: float, scale: float) -> Path | None:
+def dataset(work: Path, case: str, duration: float | None, scale: float) -> Path | None:
     """Generate (once) the dataset of ``case``; None if its inputs are missing."""
     out = work / case.replace(":", "_")
     if (out / "mav0").exists():
@@ -72,7 +79,9 @@ def dataset(work: Path, case: str, duration: float, scale: float) -> Path | None
 
 def _time_structure(vio: StereoVio) -> list[float]:
     """CPU ms of each keyframe's plane step (mesh, detection, tracking), if regularities are on."""
-    vision = vio.backend._vision
+    backend = vio.backend
+    assert isinstance(backend, VioBackend)  # sequential: the backend itself, not a view
+    vision = backend._vision
     out: list[float] = []
     if not isinstance(vision, RegularFactors):
         return out
@@ -87,10 +96,29 @@ def _time_structure(vio: StereoVio) -> list[float]:
     return out
 
 
-def run(root: Path, regularities: bool, tree: cKDTree) -> dict[str, float]:
+def _override(cfg: VioConfig, setting: str) -> None:
+    """Apply one ``dotted.key=value`` override to ``cfg`` (the value typed as the current one)."""
+    key, _, text = setting.partition("=")
+    *path, name = key.split(".")
+    obj: Any = cfg
+    for part in path:
+        obj = getattr(obj, part)
+    current = getattr(obj, name)
+    if isinstance(current, bool):
+        value: Any = text.lower() in ("1", "true", "yes")
+    else:
+        value = type(current)(text)
+    setattr(obj, name, value)
+
+
+def run(
+    root: Path, regularities: bool, tree: cKDTree, overrides: list[str] | None = None
+) -> dict[str, Any]:
     ds = EurocDataset.open(root)
     cfg = VioConfig()
     cfg.backend.regularities = regularities
+    for setting in overrides or []:
+        _override(cfg, setting)
     vio = StereoVio.from_dataset(ds, cfg)
     stamps, poses, clouds = [], [], []
     cpu_ms: list[float] = []  # backend step, this thread's CPU time (other processes excluded)
@@ -126,44 +154,79 @@ def run(root: Path, regularities: bool, tree: cKDTree) -> dict[str, float]:
         "planes": int(reg.get("planes_detected", 0)),
         "constrained": int(reg.get("landmarks_constrained", 0)),
         "failures": int(vio.backend.stats.failures),
+        "regularity": dict(reg),
     }
+
+
+def _variants(specs: list[str]) -> dict[str, list[str]]:
+    """``NAME=key=value,key=value`` → {NAME: [key=value, ...]}; "on" (the defaults) first."""
+    out: dict[str, list[str]] = {"on": []}
+    for spec in specs:
+        name, _, rest = spec.partition("=")
+        out[name] = [x for x in rest.split(",") if x]
+    return out
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--work", type=Path, default=Path("/tmp/chimera_regular_bench"))
-    ap.add_argument("--duration", type=float, default=12.0)
+    ap.add_argument("--duration", type=float, default=10.0)
+    ap.add_argument(
+        "--semireal-duration",
+        type=float,
+        default=None,
+        help="seconds of the semi-real flights (default: the whole 39 s excerpt)",
+    )
     ap.add_argument("--scale", type=float, default=0.5)
     ap.add_argument("--cases", nargs="*", default=DEFAULT_CASES)
+    ap.add_argument(
+        "--variant",
+        action="append",
+        default=[],
+        metavar="NAME=KEY=VALUE[,KEY=VALUE]",
+        help="also run regularities on with these vio config overrides, e.g. "
+        "sigma2=backend.regularity.point_plane_sigma_m=0.02",
+    )
+    ap.add_argument("--no-on", action="store_true", help="skip the defaults' 'on' column")
     ap.add_argument("--json", type=Path, default=None)
     a = ap.parse_args()
     a.work.mkdir(parents=True, exist_ok=True)
-    rows = {}
+    variants = _variants(a.variant)
+    if a.no_on:
+        del variants["on"]
+    rows: dict[str, Any] = {}
     print(
-        "| case | ATE off [cm] | ATE on [cm] | landmarks off [cm] | landmarks on [cm] "
-        "| planes | constrained | backend CPU ms/KF off → on | added ms/KF | of which planes |"
+        "| case | variant | ATE off [cm] | ATE on [cm] | Δ [cm] | landmarks off [cm] "
+        "| landmarks on [cm] | planes | constrained | backend CPU ms/KF off → on "
+        "| added ms/KF | of which planes |"
     )
-    print("|---|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for case in a.cases:
         t0 = time.perf_counter()
-        root = dataset(a.work, case, a.duration, a.scale)
+        duration = a.semireal_duration if case.startswith("semireal") else a.duration
+        root = dataset(a.work, case, duration, a.scale)
         if root is None:
-            print(f"| {case} | skipped: ../shared/data/euroc_extras absent | | | | | | | | |")
+            print(f"| {case} | skipped: ../shared/data/euroc_extras absent |" + " |" * 10)
             continue
         tree = cKDTree(read_gt_points(root / "semantics" / "gt_labeled_points.npz")[0])
-        off, on = run(root, False, tree), run(root, True, tree)
-        rows[case] = {"off": off, "on": on, "seconds": time.perf_counter() - t0}
-        print(
-            f"| {case} | {off['ate_rmse_m'] * 100:.2f} | {on['ate_rmse_m'] * 100:.2f} "
-            f"| {off['landmark_median_m'] * 100:.2f} | {on['landmark_median_m'] * 100:.2f} "
-            f"| {on['planes']} | {on['constrained']} "
-            f"| {off['backend_cpu_ms']:.1f} → {on['backend_cpu_ms']:.1f} "
-            f"| {on['backend_cpu_ms'] - off['backend_cpu_ms']:+.1f} "
-            f"| {on['structure_cpu_ms']:.1f} |",
-            flush=True,
-        )
-    if a.json is not None:
-        a.json.write_text(json.dumps(rows, indent=2))
+        off = run(root, False, tree)
+        rows[case] = {"off": off}
+        for name, overrides in variants.items():
+            on = run(root, True, tree, overrides)
+            rows[case][name] = on
+            print(
+                f"| {case} | {name} | {off['ate_rmse_m'] * 100:.2f} | {on['ate_rmse_m'] * 100:.2f} "
+                f"| {(on['ate_rmse_m'] - off['ate_rmse_m']) * 100:+.2f} "
+                f"| {off['landmark_median_m'] * 100:.2f} | {on['landmark_median_m'] * 100:.2f} "
+                f"| {on['planes']} | {on['constrained']} "
+                f"| {off['backend_cpu_ms']:.1f} → {on['backend_cpu_ms']:.1f} "
+                f"| {on['backend_cpu_ms'] - off['backend_cpu_ms']:+.1f} "
+                f"| {on['structure_cpu_ms']:.1f} |",
+                flush=True,
+            )
+        rows[case]["seconds"] = time.perf_counter() - t0
+        if a.json is not None:  # after every case: a long run keeps what it measured
+            a.json.write_text(json.dumps(rows, indent=2))
 
 
 if __name__ == "__main__":

@@ -39,6 +39,9 @@ PREVIOUS = {  # the defaults before sub-pixel refinement (main at 9a5f1b1)
     "stereo_refine_iterations": 0,
     "stereo_max_depth_sigma_m": 0.0,
     "stereo_fill_gap_px": 0,
+    "mesh_min_component_vertices": 0,  # the raw mesh, the posterior as label_prob
+    "mesh_min_label_island_vertices": 0,
+    "label_confidence_base": 0.0,
 }
 VARIANTS: dict[str, dict[str, object]] = {
     "previous defaults": PREVIOUS,
@@ -70,6 +73,7 @@ def main() -> None:
         extract_mesh,
         interpolate_poses,
     )
+    from chimera.semantics.objects import clean_mesh
 
     ds = EurocDataset.open(args.euroc)
     configs = {name: MappingConfig(**kv) for name, kv in VARIANTS.items()}  # type: ignore[arg-type]
@@ -111,6 +115,11 @@ def main() -> None:
         for d, T in zip(depth_frames, T_wc, strict=True):
             integ.integrate(d.depth, T, rays=d.rays, labels=d.labels, intensity=d.intensity)
         m = extract_mesh(integ.grid, integ.class_ids, cfg.mesh_min_weight)
+        # as chimera map's final mesh: fragments dropped, islands relabelled, calibrated prob
+        m = clean_mesh(
+            m, cfg.mesh_min_component_vertices, cfg.mesh_min_label_island_vertices,
+            cfg.label_confidence_base,
+        )  # fmt: skip
         r = evaluate_map(
             m.vertices, m.labels, gt_points, gt_labels, class_names=names,
             vertex_label_prob=m.label_prob,

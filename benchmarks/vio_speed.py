@@ -5,6 +5,8 @@ Usage::
     .venv/bin/python benchmarks/vio_speed.py DATASET [DATASET ...] [--frames 400]
         [--repeats 1] [--skip-steps] [--skip-cli] [--modes sequential thread process]
         [--baseline-rev REV] [--work-dir /tmp/chimera_vio_speed]
+    .venv/bin/python benchmarks/vio_speed.py --cli DATASET --output-dir OUT --no-progress \
+        --profile PROFILE_DIR      # one run, every thread profiled: PROFILE_DIR/hot_functions.txt
 
 Two tables, each a comparison inside one run:
 
@@ -12,9 +14,9 @@ Two tables, each a comparison inside one run:
    of the calling thread per frame, OpenCV on one thread so that every step's work is counted
    where it runs; keyframes and other frames apart, tracks per frame. The IMU rotation prior
    comes from gyro integration with the ground-truth bias. Two configurations fed the same
-   frames alternately: the defaults, and the KLT settings before they were cut (21 px window,
-   0.01 px epsilon, backward pass over the full pyramid). (Here "rectify" is the image
-   preparation the command does in its frame-reader thread.)
+   frames alternately: the defaults, and a 13 px KLT window (21 % less KLT CPU, not the
+   default: threaded runs of the held-out room tracked slightly worse with it).
+   (Here "rectify" is the image preparation the command does in its frame-reader thread.)
 2. The whole command (``chimera vio DATASET --no-progress``, start to exit), run back to back
    ``--repeats`` times in each ``--modes`` mode: ``sequential`` (the deterministic mode),
    ``thread`` (threaded, the estimation step in a thread), ``process`` (threaded, the
@@ -77,9 +79,7 @@ def frontend_steps(root: Path, n_frames: int) -> list[dict[str, str]]:
     base = FrontendConfig()
     configs = {
         "defaults": base,
-        "KLT before (21 px, 0.01 px, full backward pyramid)": base.model_copy(
-            update={"klt_window": 21, "klt_epsilon": 0.01, "klt_fb_max_level": 3}
-        ),
+        "KLT window 13 px (candidate)": base.model_copy(update={"klt_window": 13}),
     }
     warm = StereoFrontend(rig, base)  # numba kernels load from their cache: not timed
     for i in range(min(2, len(ds))):
@@ -303,13 +303,65 @@ def _install_trace(path: Path) -> None:
 _TRACE_HOOKS: list[Any] = []
 
 
+def _install_profile(folder: Path, top: int = 30) -> None:
+    """Every Python thread of the run (and the main one) under its own cProfile on the
+    thread's CPU clock (a loaded machine's waiting is not counted); at exit ``folder`` gets
+    ``<thread>.prof`` and ``hot_functions.txt`` (each thread's top functions by own time).
+    The profiler's own cost inflates Python-heavy code (numba's start-up most), not C calls."""
+    import atexit
+    import cProfile
+    import io
+    import pstats
+    import threading
+
+    folder.mkdir(parents=True, exist_ok=True)
+    profiles: list[tuple[str, cProfile.Profile]] = []
+    run = threading.Thread.run
+
+    def profiled_run(self: threading.Thread) -> None:
+        prof = cProfile.Profile(time.thread_time)
+        profiles.append((self.name.rstrip("_0123456789"), prof))
+        prof.enable()
+        try:
+            run(self)
+        finally:
+            prof.disable()
+
+    threading.Thread.run = profiled_run  # type: ignore[method-assign]
+    main_prof = cProfile.Profile(time.thread_time)
+    profiles.append(("main", main_prof))
+
+    def dump() -> None:
+        main_prof.disable()
+        text = io.StringIO()
+        seen: dict[str, int] = {}
+        for name, prof in profiles:
+            k = seen.get(name, 0)
+            seen[name] = k + 1
+            key = name if k == 0 else f"{name}-{k}"
+            prof.dump_stats(folder / f"{key}.prof")
+            stats = pstats.Stats(prof, stream=text)
+            total = float(getattr(stats, "total_tt", 0.0))  # not in the type stubs
+            text.write(f"\n==== thread {key}: {total:.2f} s CPU (profiled)\n")
+            stats.sort_stats("tottime").print_stats(top)
+        (folder / "hot_functions.txt").write_text(text.getvalue())
+
+    atexit.register(dump)
+    main_prof.enable()
+
+
 def _cli_entry(argv: list[str]) -> int:
     """``chimera vio`` itself; ``--no-backend-process`` keeps the estimation step in a thread
     (for the comparison only: the stage threads' switch is not a user option); ``--trace
-    FILE``: phase times and thread CPU (:func:`_install_trace`)."""
+    FILE``: phase times and thread CPU (:func:`_install_trace`); ``--profile DIR``: each
+    thread's hot functions (:func:`_install_profile`)."""
     if "--trace" in argv:
         i = argv.index("--trace")
         _install_trace(Path(argv[i + 1]))
+        del argv[i : i + 2]
+    if "--profile" in argv:
+        i = argv.index("--profile")
+        _install_profile(Path(argv[i + 1]))
         del argv[i : i + 2]
     if "--no-backend-process" in argv:
         argv.remove("--no-backend-process")

@@ -213,3 +213,31 @@ def test_failed_update_is_recovered(monkeypatch):
     pos, _ = errors(sim, kf_idx, ests)
     assert be.stats.failures == 1 and be.stats.recoveries == 1
     assert pos.max() < 1e-3
+
+
+def test_static_start_links_the_first_moving_keyframe_by_vision():
+    """A still start: the smoother starts on a stationary keyframe, the next keyframe comes
+    2.4 s later, and the IMU's acc bias is 0.05 m/s^2 off what the estimator believes (the
+    IMU alone is then ~14 cm off there). The stationary keyframe's observations must enter the
+    vision factors and the update must converge from that poor IMU guess."""
+    bias = np.array([0.05, -0.04, 0.0, 0.0, 0.0, 0.0])
+    sim = simulate(6.0, bias=bias, static_s=2.4)
+    rig = ideal_rig()
+    be = VioBackend(rig, euroc_imu(), BackendConfig())
+    buf = ImuBuffer()
+    buf.append(sim.stamps_ns, sim.acc, sim.gyro)
+    still = round(2.4 / (DT_NS * 1e-9))
+    kf_idx = [0, still, *range(still + KF_EVERY, len(sim.stamps_ns), KF_EVERY)]
+    pos = []
+    for j, i in enumerate(kf_idx):
+        ids, meas = observe(sim, rig, i)
+        kf = KeyframeMeasurements(int(sim.stamps_ns[i]), ids, meas, stationary=j == 0)
+        if j == 0:
+            est = be.initialize(kf, NavEstimate(kf.stamp_ns, sim.pose(i), sim.v[i], np.zeros(6)))
+        else:
+            est = be.add_keyframe(kf, buf)
+        pos.append(np.linalg.norm(est.pose[:3, 3] - sim.p[i]))
+    assert be.stats.failures == 0 and be.stats.rejected_observations == 0
+    assert be.stats.convergence_updates > 0  # one step from that guess is not enough
+    assert pos[1] < 2e-3  # the first keyframe after the still start, as estimated online
+    assert max(pos) < 1e-2

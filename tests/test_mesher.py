@@ -49,3 +49,16 @@ def test_filters_reject_bad_triangles() -> None:
     sides = np.linalg.norm(m.vertices[m.faces] - np.roll(m.vertices[m.faces], 1, axis=1), axis=2)
     assert sides.max() <= 2.0
     assert np.all(sides.min(axis=1) >= 0.2 * sides.max(axis=1))
+
+
+def test_unique_faces_match_numpy_with_small_and_large_ids() -> None:
+    from chimera.mesher.mesher import _unique_rows
+
+    rng = np.random.default_rng(3)
+    for hi in (40, 60_000, 1 << 21, 1 << 40):  # the last two take numpy's row sort
+        faces = np.sort(rng.integers(0, hi, (3000, 3)), axis=1)
+        faces = np.vstack([faces, faces[::3]])  # a third repeated
+        got = _unique_rows(faces)
+        np.testing.assert_array_equal(got, np.unique(faces, axis=0))
+        assert got.dtype == np.int64 and len(got) < len(faces)
+    assert _unique_rows(np.zeros((0, 3), np.int64)).shape == (0, 3)

@@ -132,3 +132,12 @@ def test_robot_a_gnc_thresholds_like_kimera(shared_data, probability, weight_sum
     cfg = RobustPgoConfig(gnc=GncPgoConfig(inlier_probability=probability))
     res = robust_pgo(graph, "gnc", cfg)
     assert res.gnc_weights.sum() == pytest.approx(weight_sum, abs=1e-6)
+
+
+@pytest.mark.parametrize("prob", [0.5, 0.95, 0.999999])
+@pytest.mark.parametrize("dof", [3, 6])
+def test_chi2_quantile_is_scipy_stats_value(prob: float, dof: int) -> None:
+    from chimera.pgo.config import chi2_quantile
+
+    assert chi2_quantile(prob, dof) == float(chi2.ppf(prob, dof))
+    assert chi2.cdf(chi2_quantile(prob, dof), dof) == pytest.approx(prob, abs=1e-12)

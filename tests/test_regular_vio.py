@@ -71,6 +71,70 @@ def test_point_plane_factor_matches_numerical_jacobians() -> None:
     np.testing.assert_allclose(prior.unwhitenedError(moved), [0.01, -0.02, 0.05], atol=2e-4)
 
 
+def _stereo(T_wc: np.ndarray, p: np.ndarray, f: float, c: float, b: float) -> np.ndarray:
+    x, y, z = T_wc[:3, :3].T @ (p - T_wc[:3, 3])
+    return np.array([f * x / z + c, f * (x - b) / z + c, f * y / z + c])
+
+
+def test_landmark_sigma_along_the_normal_matches_monte_carlo_triangulation() -> None:
+    """The membership gate's sigma against an independent estimate: the spread along the
+    normal of Gauss-Newton triangulations from noisy stereo pixels (1 px), three views."""
+    from types import SimpleNamespace
+
+    from gtsam.symbol_shorthand import X
+
+    from chimera.core.geometry import so3_exp
+    from chimera.vio.backend import BackendStats
+    from chimera.vio.config import BackendConfig
+    from chimera.vio.regular_factors import RegularFactors
+    from chimera.vio.vision_factors import Track
+
+    f, c, b = 300.0, 200.0, 0.11
+    T_B_C = np.eye(4)
+    T_B_C[:3, :3] = so3_exp(np.array([0.1, -0.2, 0.05]))
+    T_B_C[:3, 3] = [0.05, -0.02, 0.01]
+    cam = SimpleNamespace(fx=f, fy=f, cx=c, cy=c, baseline=b, T_B_Lrect=T_B_C)
+    strategy = RegularFactors(cam, BackendConfig(regularities=True), BackendStats())
+    p = np.array([0.3, -0.2, 4.0])
+    n = np.array([0.2, 0.1, -1.0]) / np.linalg.norm([0.2, 0.1, -1.0])
+    est, cams, tr = gtsam.Values(), [], Track()
+    for k, cx in enumerate([-0.3, 0.0, 0.25]):
+        T_wc = np.eye(4)
+        T_wc[:3, :3] = so3_exp(np.array([0.0, 0.04 * k, 0.0]))
+        T_wc[:3, 3] = [cx, 0.05 * k, 0.0]
+        cams.append(T_wc)
+        est.insert(X(k), gtsam.Pose3(T_wc @ np.linalg.inv(T_B_C)))
+        tr.add(k, _stereo(T_wc, p, f, c, b))
+    stereo = [True, False, True]  # the middle view is left-only
+    sigma = strategy._normal_sigma(p, n, tr, stereo, est)
+    rng = np.random.default_rng(3)
+    along = []
+    for _ in range(300):
+        meas = [_stereo(T, p, f, c, b) + rng.normal(0, 1.0, 3) for T in cams]
+        q = p.copy()
+        for _ in range(5):  # Gauss-Newton, numerical Jacobians
+            r, J = [], []
+            for T, m, ok in zip(cams, meas, stereo, strict=True):
+                rows = [0, 1, 2] if ok else [0, 2]
+                e0 = (_stereo(T, q, f, c, b) - m)[rows]
+                steps = [q + 1e-6 * e for e in np.eye(3)]
+                Jq = np.stack([(_stereo(T, x, f, c, b) - m)[rows] - e0 for x in steps], axis=1)
+                Jq /= 1e-6
+                r.append(e0)
+                J.append(Jq)
+            q = q - np.linalg.lstsq(np.vstack(J), np.concatenate(r), rcond=None)[0]
+        along.append(n @ (q - p))
+    mc = float(np.std(along))
+    assert 0.02 < sigma < 0.5  # a 4 m point seen over 0.55 m: centimetres to decimetres
+    assert sigma == pytest.approx(mc, rel=0.15)
+    # a nearer point is known better along the normal
+    near = p * 0.4
+    tr_near = Track()
+    for k, T in enumerate(cams):
+        tr_near.add(k, _stereo(T, near, f, c, b))
+    assert strategy._normal_sigma(near, n, tr_near, stereo, est) < 0.3 * sigma
+
+
 def test_regularities_need_the_structureless_mode() -> None:
     from chimera.vio.config import BackendConfig
 
@@ -196,3 +260,54 @@ def test_regularities_off_ignores_every_regularity_setting(tmp_path: Path) -> No
     names = ["trajectory.tum", "trajectory_frames.tum", "trajectory_imu.tum", "mesh_local.ply"]
     assert [_sha(outs[0] / n) for n in names] == [_sha(outs[1] / n) for n in names]
     assert (outs[0] / "trajectory.tum").stat().st_size > 1000
+
+
+def test_a_landmark_the_estimate_puts_off_its_plane_is_released() -> None:
+    """Ten landmarks held to the floor, one of them truly 20 cm above it (a wrong member, its
+    position well measured): after the update exactly that one loses its point-on-plane
+    factor, which the next update removes; the nine true members keep theirs."""
+    from types import SimpleNamespace
+
+    from gtsam.symbol_shorthand import L, P
+
+    from chimera.vio.backend import BackendStats
+    from chimera.vio.config import BackendConfig
+    from chimera.vio.regular_factors import (
+        RegularFactors,
+        plane_prior_factor,
+        point_plane_factor,
+    )
+    from chimera.vio.vision_factors import SmootherUpdate, Track
+
+    cam = SimpleNamespace(fx=300.0, fy=300.0, cx=200.0, cy=200.0, baseline=0.1, T_B_Lrect=np.eye(4))
+    for sigmas, released in ((1.0, [9]), (0.0, [])):
+        cfg = BackendConfig(regularities=True)
+        cfg.regularity.max_plane_residual_sigmas = sigmas
+        strategy = RegularFactors(cam, cfg, BackendStats())
+        smoother = gtsam.IncrementalFixedLagSmoother(15.0, gtsam.ISAM2Params())
+        strategy.reset(smoother)
+        u = SmootherUpdate()
+        floor = gtsam.OrientedPlane3(gtsam.Unit3(np.array([0.0, 0.0, 1.0])), 0.0)
+        u.values.insert(P(1), floor)
+        u.graph.add(plane_prior_factor(gtsam.noiseModel.Isotropic.Sigma(3, 1e-3), P(1), floor))
+        u.stamps[P(1)] = 0.0
+        rng = np.random.default_rng(5)
+        for i in range(10):
+            p = np.r_[rng.uniform(-2, 2, 2), 0.2 if i == 9 else 0.0]
+            u.values.insert(L(i), p)
+            u.stamps[L(i)] = 0.0
+            u.graph.add(gtsam.PriorFactorPoint3(L(i), p, gtsam.noiseModel.Isotropic.Sigma(3, 0.01)))
+            strategy.tracks[i] = Track(var=i, plane=1, last_kf=0)
+            strategy._plane_factor_pos.append((u.graph.size(), i))
+            u.graph.add(point_plane_factor(strategy._plane_noise, P(1), L(i)))
+        smoother.update(u.graph, u.values, u.stamps, [])
+        strategy.after_update(list(smoother.getISAM2Result().getNewFactorsIndices()), 0)
+        slots = dict(strategy._plane_slot)
+        assert sorted(slots) == list(range(10))
+        strategy._check_plane_residuals(smoother.calculateEstimate())
+        assert [i for i in range(10) if strategy.tracks[i].plane is None] == released
+        assert strategy.counts["landmarks_released"] == len(released)
+        assert strategy._drop_slots == [slots[i] for i in released]
+        smoother.update(gtsam.NonlinearFactorGraph(), gtsam.Values(), {}, strategy._drop_slots)
+        factors = smoother.getFactors()
+        assert [i for i in range(10) if not factors.exists(slots[i])] == released

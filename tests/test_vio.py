@@ -346,20 +346,61 @@ def test_an_unreadable_right_image_costs_only_that_keyframes_stereo(room):
     assert all(np.isfinite(s.pose).all() for s in states[-10:])
 
 
+def _propagate_per_stamp(self, stamps):
+    """The plain computation the one-pass IMU-rate poses must equal: one ``_propagate`` per
+    IMU stamp."""
+    if self._base is None or len(stamps) == 0:
+        return np.empty(0, np.int64), np.empty((0, 4, 4))
+    stamps = stamps[stamps > self._prop_t]
+    poses = [self._propagate(int(t)).pose for t in stamps]
+    return stamps, np.array(poses).reshape(-1, 4, 4)
+
+
 def test_imu_rate_poses_match_one_propagation_per_stamp(room, monkeypatch):
     """The IMU-rate poses integrated in one pass per frame are those of one ``_propagate``
     per IMU stamp (the plain computation), bit for bit."""
     fast = _states(room, room.frames(), prepare=False)
 
-    def per_stamp(self, stamps):
-        if self._base is None or len(stamps) == 0:
-            return np.empty(0, np.int64), np.empty((0, 4, 4))
-        stamps = stamps[stamps > self._prop_t]
-        poses = [self._propagate(int(t)).pose for t in stamps]
-        return stamps, np.array(poses).reshape(-1, 4, 4)
-
-    monkeypatch.setattr(TrackingStep, "_propagate_samples", per_stamp)
+    monkeypatch.setattr(TrackingStep, "_propagate_samples", _propagate_per_stamp)
     plain = _states(room, room.frames(), prepare=False)
+    assert _bytes(fast) == _bytes(plain)
+    assert sum(len(s.imu_stamps_ns) for s in fast) > 5 * len(fast)
+
+
+def _lagging_states(seq: SynthSequence) -> list[State]:
+    """Frames tracked while the estimation step runs one keyframe behind (as in a threaded
+    run): every new estimate starts further back than the last IMU-rate pose."""
+    vio = StereoVio(seq.rig, seq.imu_cal, VioConfig())
+    out, waiting = [], []
+    for f in seq.frames():
+        r = vio.track(f)
+        if isinstance(r, State):
+            out.append(r)
+        else:
+            waiting.append(r)
+        if len(waiting) > 1:
+            out.append(vio.estimate(waiting.pop(0)))
+    out.extend(vio.estimate(job) for job in waiting)
+    return out
+
+
+def test_imu_rate_poses_behind_a_lagging_estimate_match_one_propagation_per_stamp(
+    room, monkeypatch
+):
+    calls = []
+    propagate = TrackingStep._propagate
+
+    def counted(self, t_ns):
+        calls.append(t_ns)
+        return propagate(self, t_ns)
+
+    monkeypatch.setattr(TrackingStep, "_propagate", counted)
+    fast = _lagging_states(room)
+    predicted = sum(1 for s in fast if s.initialized and not s.is_keyframe)
+    assert len(calls) > predicted  # the first stamp after a new estimate, on its own
+
+    monkeypatch.setattr(TrackingStep, "_propagate_samples", _propagate_per_stamp)
+    plain = _lagging_states(room)
     assert _bytes(fast) == _bytes(plain)
     assert sum(len(s.imu_stamps_ns) for s in fast) > 5 * len(fast)
 

@@ -9,24 +9,152 @@ functions accept (..., 3, 3) or (..., 4, 4) arrays.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
-from scipy.spatial.transform import Rotation
+
+# The rotation conversions below are numpy only: SciPy's ``Rotation`` costs about 0.4 s of
+# imports (scipy.spatial, sparse, linalg), more than anything else `chimera vio` loads. They
+# follow the formulas and the order of operations of SciPy's implementation (Shepperd's method
+# after an orthogonality check, Taylor series below 1e-3 rad), so they give the same bits.
+
+
+def _matrix_of_quat(x: np.ndarray, y: np.ndarray, z: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """(n,) quaternion components (x, y, z, w), taken as they are → (n, 3, 3) matrices."""
+    q = np.stack([x, y, z, w])
+    x2, y2, z2, w2 = q * q
+    a, b = q[[0, 1, 0]], q[[1, 2, 2]]  # xy, yz, xz
+    c, d = q[[2, 0, 1]], q[[3, 3, 3]]  # zw, xw, yw
+    ab, cd = a * b, c * d
+    t = x2 - y2
+    M = np.empty((9, len(x)))
+    M[0] = t - z2 + w2
+    M[4] = -t - z2 + w2  # -x2 + y2 - z2 + w2 (negation is exact)
+    M[8] = -x2 - y2 + z2 + w2
+    M[[3, 7, 2]] = 2 * (ab + cd)  # 2 (xy + zw), 2 (yz + xw), 2 (xz + yw)
+    M[[1, 5, 6]] = 2 * (ab - cd)  # 2 (xy - zw), 2 (yz - xw), 2 (xz - yw)
+    return M.T.reshape(-1, 3, 3)
+
+
+def _rows_of_one_quat(x: float, y: float, z: float, w: float) -> list[list[float]]:
+    """:func:`_matrix_of_quat` of one quaternion in scalar arithmetic, as nested lists (the
+    same bits, without the cost of numpy calls on one-element arrays)."""
+    x2, y2, z2, w2 = x * x, y * y, z * z, w * w
+    xy, zw, xz, yw, yz, xw = x * y, z * w, x * z, y * w, y * z, x * w
+    return [
+        [x2 - y2 - z2 + w2, 2 * (xy - zw), 2 * (xz + yw)],
+        [2 * (xy + zw), -x2 + y2 - z2 + w2, 2 * (yz - xw)],
+        [2 * (xz - yw), 2 * (yz + xw), -x2 - y2 + z2 + w2],
+    ]
+
+
+def _quat_of_one_matrix(m: list[float]) -> tuple[float, float, float, float] | None:
+    """:func:`_quat_of_matrix` of one row-major rotation in scalar arithmetic; None when the
+    matrix is not orthogonal to 1e-12 with a positive determinant (or not finite): the array
+    version then handles it."""
+    m00, m01, m02, m10, m11, m12, m20, m21, m22 = m
+    tol_diag = 1e-12 + 1e-5  # np.isclose(gram, eye, atol=1e-12): atol + rtol |eye|
+    if not (
+        abs(m00 * m00 + m01 * m01 + m02 * m02 - 1) <= tol_diag
+        and abs(m10 * m10 + m11 * m11 + m12 * m12 - 1) <= tol_diag
+        and abs(m20 * m20 + m21 * m21 + m22 * m22 - 1) <= tol_diag
+        and abs(m00 * m10 + m01 * m11 + m02 * m12) <= 1e-12
+        and abs(m00 * m20 + m01 * m21 + m02 * m22) <= 1e-12
+        and abs(m10 * m20 + m11 * m21 + m12 * m22) <= 1e-12
+        and m00 * (m11 * m22 - m12 * m21)
+        - m01 * (m10 * m22 - m12 * m20)
+        + m02 * (m10 * m21 - m11 * m20)
+        > 0
+    ):
+        return None
+    trace = m00 + m11 + m22
+    choice, best = 0, m00
+    for c, v in ((1, m11), (2, m22), (3, trace)):
+        if v > best:
+            choice, best = c, v
+    if choice == 0:
+        q = (1 - trace + 2 * m00, m10 + m01, m20 + m02, m21 - m12)
+    elif choice == 1:
+        q = (m10 + m01, 1 - trace + 2 * m11, m21 + m12, m02 - m20)
+    elif choice == 2:
+        q = (m20 + m02, m21 + m12, 1 - trace + 2 * m22, m10 - m01)
+    else:
+        q = (m21 - m12, m02 - m20, m10 - m01, 1 + trace)
+    x, y, z, w = q
+    norm = math.sqrt(x * x + y * y + z * z + w * w)
+    return x / norm, y / norm, z / norm, w / norm
+
+
+def _quats_of_matrices(R: np.ndarray) -> np.ndarray:
+    """(n, 3, 3) → (n, 4) quaternions (x, y, z, w): scalar maths for a few rotations (a pose or
+    a frame's IMU poses, where numpy calls would cost more than the arithmetic), arrays else."""
+    if len(R) <= 16:
+        quats = [_quat_of_one_matrix(m) for m in R.reshape(-1, 9).tolist()]
+        if all(q is not None for q in quats):
+            return np.array(quats, dtype=float).reshape(-1, 4)
+    return _quat_of_matrix(R)
+
+
+def _quat_of_matrix(R: np.ndarray) -> np.ndarray:
+    """(n, 3, 3) rotations → (n, 4) unit quaternions (x, y, z, w), sign as the formula gives.
+
+    Matrices more than 1e-12 from orthogonal are first replaced by their nearest rotation
+    (SVD); ValueError for a non-positive determinant."""
+    M = np.array(R, dtype=float)
+    n = len(M)
+    if n == 0:
+        return np.zeros((0, 4))
+    dets = np.linalg.det(M)
+    if np.any(dets <= 0):
+        i = int(np.flatnonzero(dets <= 0)[0])
+        raise ValueError(f"Non-positive determinant in rotation matrix {i}: {M[i]}.")
+    gram = M @ np.transpose(M, (0, 2, 1))
+    skewed = ~np.all(np.isclose(gram, np.eye(3), atol=1e-12), axis=(1, 2))
+    if skewed.any():
+        U, _, Vt = np.linalg.svd(M[skewed])
+        M[skewed] = U @ Vt
+    m00, m01, m02 = M[:, 0, 0], M[:, 0, 1], M[:, 0, 2]
+    m10, m11, m12 = M[:, 1, 0], M[:, 1, 1], M[:, 1, 2]
+    m20, m21, m22 = M[:, 2, 0], M[:, 2, 1], M[:, 2, 2]
+    trace = m00 + m11 + m22
+    decision = np.column_stack([m00, m11, m22, trace])
+    # the first largest, NaN never chosen after the first (a strict ">" scan)
+    scan = np.where(np.isnan(decision), -np.inf, decision)
+    scan[:, 0] = m00
+    choice = np.where(np.isnan(m00), 0, np.argmax(scan, axis=1))
+    # Shepperd's four candidates (x, y, z, w), from the largest of the diagonal and the trace
+    s01, s02, s12 = m10 + m01, m20 + m02, m21 + m12
+    d0, d1, d2 = m21 - m12, m02 - m20, m10 - m01
+    one_minus = 1 - trace
+    cand = np.empty((n, 4, 4))
+    cand[:, 0] = np.column_stack([one_minus + 2 * m00, s01, s02, d0])
+    cand[:, 1] = np.column_stack([s01, one_minus + 2 * m11, s12, d1])
+    cand[:, 2] = np.column_stack([s02, s12, one_minus + 2 * m22, d2])
+    cand[:, 3] = np.column_stack([d0, d1, d2, 1 + trace])
+    q = cand[np.arange(n), choice]
+    norm = np.sqrt(q[:, 0] * q[:, 0] + q[:, 1] * q[:, 1] + q[:, 2] * q[:, 2] + q[:, 3] * q[:, 3])
+    nonzero = norm != 0
+    q[nonzero] /= norm[nonzero, None]
+    return q
 
 
 def quat_wxyz_to_matrix(q: np.ndarray) -> np.ndarray:
-    """(..., 4) w-first quaternions (need not be exactly unit) → (..., 3, 3) rotations."""
+    """(..., 4) w-first quaternions (need not be exactly unit) → (..., 3, 3) rotations.
+    ValueError for a zero or NaN quaternion."""
     q = np.asarray(q, dtype=float)
-    return (
-        Rotation.from_quat(q[..., [1, 2, 3, 0]].reshape(-1, 4))
-        .as_matrix()
-        .reshape((*q.shape[:-1], 3, 3))
-    )
+    flat = q.reshape(-1, 4)
+    w, x, y, z = flat[:, 0], flat[:, 1], flat[:, 2], flat[:, 3]
+    norm = np.sqrt(x * x + y * y + z * z + w * w)
+    if np.any((norm == 0) | np.isnan(norm)):
+        raise ValueError("Found zero norm quaternions in `quat`.")
+    M = _matrix_of_quat(x / norm, y / norm, z / norm, w / norm)
+    return M.reshape((*q.shape[:-1], 3, 3))
 
 
 def matrix_to_quat_wxyz(R: np.ndarray) -> np.ndarray:
     """(..., 3, 3) rotations → (..., 4) unit w-first quaternions with w >= 0."""
     R = np.asarray(R, dtype=float)
-    xyzw = Rotation.from_matrix(R.reshape(-1, 3, 3)).as_quat()
+    xyzw = _quats_of_matrices(R.reshape(-1, 3, 3))
     xyzw *= np.where(xyzw[:, 3:4] < 0.0, -1.0, 1.0)
     return xyzw[:, [3, 0, 1, 2]].reshape((*R.shape[:-2], 4))
 
@@ -60,10 +188,34 @@ def skew(v: np.ndarray) -> np.ndarray:
     return S
 
 
+def _quat_of_rotvec(x: float, y: float, z: float) -> tuple[float, float, float, float]:
+    angle = math.sqrt(x * x + y * y + z * z)
+    if angle <= 1e-3:
+        a2 = angle * angle
+        scale = 0.5 - a2 / 48 + a2 * a2 / 3840
+    else:
+        scale = math.sin(angle / 2) / angle
+    return scale * x, scale * y, scale * z, math.cos(angle / 2)
+
+
 def so3_exp(w: np.ndarray) -> np.ndarray:
-    """Rodrigues' formula for (..., 3) rotation vectors."""
+    """Rotation matrices of (..., 3) rotation vectors (through the quaternion; a Taylor series
+    of its scale below 1e-3 rad)."""
     w = np.asarray(w, dtype=float)
-    return Rotation.from_rotvec(w.reshape(-1, 3)).as_matrix().reshape((*w.shape[:-1], 3, 3))
+    if w.shape == (3,):  # the frequent single vector: scalar maths
+        return np.array(_rows_of_one_quat(*_quat_of_rotvec(*w.tolist())))
+    flat = w.reshape(-1, 3)
+    if len(flat) <= 16:  # a few (a frame's gyro samples): cheaper than numpy calls
+        M = np.array([_rows_of_one_quat(*_quat_of_rotvec(*v)) for v in flat.tolist()])
+        return M.reshape((*w.shape[:-1], 3, 3))
+    x, y, z = flat[:, 0], flat[:, 1], flat[:, 2]
+    angle = np.sqrt(x * x + y * y + z * z)
+    a2 = angle * angle
+    small = angle <= 1e-3
+    large = np.where(small, 1.0, angle)
+    scale = np.where(small, 0.5 - a2 / 48 + a2 * a2 / 3840, np.sin(large / 2) / large)
+    M = _matrix_of_quat(scale * x, scale * y, scale * z, np.cos(angle / 2))
+    return M.reshape((*w.shape[:-1], 3, 3))
 
 
 def integrate_gyro(
@@ -80,9 +232,20 @@ def integrate_gyro(
 
 
 def so3_log(R: np.ndarray) -> np.ndarray:
-    """(..., 3, 3) rotations → (..., 3) rotation vectors."""
+    """(..., 3, 3) rotations → (..., 3) rotation vectors, angle in [0, pi] (through the
+    quaternion; a Taylor series of its scale below 1e-3 rad)."""
     R = np.asarray(R, dtype=float)
-    return Rotation.from_matrix(R.reshape(-1, 3, 3)).as_rotvec().reshape((*R.shape[:-2], 3))
+    q = _quats_of_matrices(R.reshape(-1, 3, 3))
+    # the canonical sign (w > 0, ties broken by x, y, z) puts the angle in [0, pi]
+    x, y, z, w = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
+    flip = (w < 0) | ((w == 0) & ((x < 0) | ((x == 0) & ((y < 0) | ((y == 0) & (z < 0))))))
+    q[flip] *= -1.0
+    x, y, z, w = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
+    angle = 2 * np.arctan2(np.sqrt(x * x + y * y + z * z), w)
+    a2 = angle * angle
+    with np.errstate(divide="ignore", invalid="ignore"):
+        scale = np.where(angle <= 1e-3, 2 + a2 / 12 + 7 * a2 * a2 / 2880, angle / np.sin(angle / 2))
+    return (scale[:, None] * q[:, :3]).reshape((*R.shape[:-2], 3))
 
 
 def project_to_so(M: np.ndarray) -> np.ndarray:

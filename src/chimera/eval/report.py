@@ -46,6 +46,34 @@ class ReportFiles:
     images: list[Path]
 
 
+@dataclass(frozen=True)
+class Figures:
+    """The report's PNGs, drawn apart from the tables (:func:`render_figures`): a run draws
+    them while it still computes the map metrics the tables show."""
+
+    trajectories: list[_Image]  # one per (name, result), in order
+    timing: _Image | None
+
+
+def render_figures(
+    out_dir: str | Path,
+    trajectories: Sequence[tuple[str, TrajectoryErrors]] = (),
+    timing: Mapping[str, float] | None = None,
+) -> Figures:
+    """Draw the trajectory figures and the timing chart of :func:`write_report` into
+    ``out_dir``."""
+    out_dir = Path(out_dir)
+    images = []
+    for name, r in trajectories:
+        slug = re.sub(r"[^A-Za-z0-9_.-]+", "_", name)
+        png = plot_trajectory_errors(r, out_dir / f"{r.kind}_{slug}.png", f"{name}: {r.kind}")
+        images.append(_Image(png, f"{name}: {r.kind.upper()} (ground truth vs estimate)"))
+    chart = None
+    if timing:
+        chart = _Image(plot_timing(timing, out_dir / "timing.png"), "time per stage")
+    return Figures(images, chart)
+
+
 def write_report(
     out_dir: str | Path,
     metrics: Mapping[str, Any],
@@ -53,15 +81,20 @@ def write_report(
     timing: Mapping[str, float] | None = None,
     title: str = "Chimera run report",
     info: Mapping[str, Any] | None = None,
+    figures: Figures | None = None,
 ) -> ReportFiles:
     """Write ``report.md``, ``report.html`` and their PNGs into ``out_dir``.
 
     ``metrics``: section name → flat or nested dict of numbers/strings (e.g.
     ``{"map": MapMetrics.summary()}``); ``trajectories``: (name, ATE or RPE result) pairs to
     tabulate and plot, e.g. ``[("vio", ate_vio), ("vio", rpe_vio), ("pgo", ate_pgo)]``;
-    ``timing``: stage → seconds; ``info``: run facts shown first (dataset, duration, version).
+    ``timing``: stage → seconds; ``info``: run facts shown first (dataset, duration, version);
+    ``figures``: the PNGs of these trajectories and timing, drawn already by
+    :func:`render_figures` (None: drawn here).
     """
     out_dir = Path(out_dir)
+    if figures is None:
+        figures = render_figures(out_dir, trajectories, timing)
     images: list[Path] = []
     sections: list[_Block] = []
     if info:
@@ -76,12 +109,8 @@ def write_report(
                 for name, r in trajectories
             ],
         )
-        content: list[_Table | _Image | str] = [table]
-        for name, r in trajectories:
-            slug = re.sub(r"[^A-Za-z0-9_.-]+", "_", name)
-            png = plot_trajectory_errors(r, out_dir / f"{r.kind}_{slug}.png", f"{name}: {r.kind}")
-            images.append(png)
-            content.append(_Image(png, f"{name}: {r.kind.upper()} (ground truth vs estimate)"))
+        content: list[_Table | _Image | str] = [table, *figures.trajectories]
+        images += [im.path for im in figures.trajectories]
         sections.append(("Trajectories", content))
     for name, values in metrics.items():
         if isinstance(values, Mapping):
@@ -90,15 +119,16 @@ def write_report(
         else:
             sections.append((f"Metrics: {name}", [_fmt(values)]))
     if timing:
-        png = plot_timing(timing, out_dir / "timing.png")
-        images.append(png)
         total = sum(float(s) for s in timing.values())
         rows = [
             [k, f"{float(s):.3f}", f"{100 * float(s) / total:.1f} %" if total else "–"]
             for k, s in timing.items()
         ]
-        table = _Table(["stage", "seconds", "share"], rows)
-        sections.append(("Timing", [table, _Image(png, "time per stage")]))
+        block: list[_Table | _Image | str] = [_Table(["stage", "seconds", "share"], rows)]
+        if figures.timing is not None:
+            images.append(figures.timing.path)
+            block.append(figures.timing)
+        sections.append(("Timing", block))
     md = out_dir / "report.md"
     page = out_dir / "report.html"
     atomic_write_text(md, _markdown(title, sections, out_dir))

@@ -20,7 +20,6 @@ from collections import deque
 from pathlib import Path
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from chimera.core.pose_graph import PoseGraph
 from chimera.errors import DataError
@@ -54,6 +53,8 @@ def _quat_xyzw_to_matrix(q: np.ndarray, path: Path, lines: np.ndarray) -> np.nda
             path,
             int(lines[bad[0]]),
         )
+    from scipy.spatial.transform import Rotation  # here: ~0.4 s of imports `chimera vio` skips
+
     return Rotation.from_quat(q / norms[:, None]).as_matrix()
 
 
@@ -292,6 +293,8 @@ def write_g2o(path: str | Path, graph: PoseGraph) -> None:
         eth = np.arctan2(graph.edge_R[:, 1, 0], graph.edge_R[:, 0, 0])
         evals = np.column_stack([graph.edge_t, eth, graph.information[:, iu[0], iu[1]]])
     else:
+        from scipy.spatial.transform import Rotation  # here: ~0.4 s of imports
+
         vq = (
             Rotation.from_matrix(graph.rotations).as_quat() if graph.num_poses else np.zeros((0, 4))
         )

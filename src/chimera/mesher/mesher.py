@@ -69,7 +69,7 @@ class Mesher:
             if len(new):
                 P = table.points(new)
                 ok = _shape_ok(P, self.config) & _not_elongated(P, T_world_cam, self.config)
-                self._faces = np.unique(np.vstack([self._faces, new[ok]]), axis=0)
+                self._faces = _unique_rows(np.vstack([self._faces, new[ok]]))
         mesh = self._assemble(table)
         self.timing_ms.append((time.perf_counter() - t0) * 1e3)
         return mesh
@@ -106,6 +106,16 @@ class _LandmarkTable:
     def points(self, ids: np.ndarray) -> np.ndarray:
         """World points of landmark ``ids`` (every one a landmark), shape ``ids.shape + (3,)``."""
         return self.pts[np.searchsorted(self.ids, ids)]
+
+
+def _unique_rows(faces: np.ndarray) -> np.ndarray:
+    """``np.unique(faces, axis=0)`` of non-negative (F, 3) ids: while every id fits in 21 bits,
+    one sort of packed int64 keys (the same lexicographic order), not of row views."""
+    if not len(faces) or faces.min() < 0 or faces.max() >= 1 << 21:
+        return np.unique(faces, axis=0)
+    keys = np.unique((faces[:, 0] << 42) | (faces[:, 1] << 21) | faces[:, 2])
+    mask = (1 << 21) - 1
+    return np.column_stack([keys >> 42, (keys >> 21) & mask, keys & mask])
 
 
 def _shape_ok(P: np.ndarray, c: MesherConfig) -> np.ndarray:

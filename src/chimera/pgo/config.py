@@ -10,6 +10,15 @@ from pydantic import Field
 from chimera.config import Section
 
 
+def chi2_quantile(prob: float, dof: int) -> float:
+    """The chi-square quantile ``scipy.stats.chi2.ppf(prob, dof)``, computed as scipy.stats does
+    (2 P^-1(dof / 2, prob)) from scipy.special: importing scipy.stats costs about 0.6 s of CPU,
+    which a run would pay at its first loop closure."""
+    from scipy.special import gammaincinv
+
+    return float(2.0 * gammaincinv(dof / 2.0, prob))
+
+
 class PcmConfig(Section):
     """PCM thresholds. A raw ``*_threshold`` (Mahalanobis distance) overrides the probability;
     a negative threshold disables that test, as in Kimera-RPGO.
@@ -27,13 +36,11 @@ class PcmConfig(Section):
 
     def squared_thresholds(self, dim: int) -> tuple[float, float]:
         """(odometry, loop) thresholds on the squared Mahalanobis distance; inf disables."""
-        from scipy.stats import chi2
-
         dof = 3 if dim == 2 else 6
 
         def one(raw: float | None, prob: float) -> float:
             if raw is None:
-                return float(chi2.ppf(prob, dof))
+                return chi2_quantile(prob, dof)
             return math.inf if raw < 0 else float(raw) ** 2
 
         return one(self.odom_threshold, self.odom_probability), one(

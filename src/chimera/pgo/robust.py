@@ -26,7 +26,7 @@ import numpy as np
 from chimera.core.geometry import adjoint, invert_pose, make_pose, se_log
 from chimera.core.pose_graph import PoseGraph
 from chimera.errors import ConfigError, SolverError
-from chimera.pgo.config import PcmConfig, RobustPgoConfig
+from chimera.pgo.config import PcmConfig, RobustPgoConfig, chi2_quantile
 from chimera.pgo.pcm import Pcm, PcmSolution
 
 if TYPE_CHECKING:
@@ -235,10 +235,8 @@ def prune_clusters(
     hypotheses are scored on the same terms. Clusters of two or more loops are tested: a lone
     outlier is left to GNC.
     """
-    import scipy.stats
-
     dof = 3 if graph.dim == 2 else 6
-    c2 = float(scipy.stats.chi2.ppf(config.gnc.inlier_probability, dof))
+    c2 = chi2_quantile(config.gnc.inlier_probability, dof)
 
     def tls_cost(R: np.ndarray, t: np.ndarray) -> float:
         r_odom = whitened_errors2(graph, odometry, R, t)

@@ -68,6 +68,27 @@ class MappingConfig(Section):
     mesh_min_weight: float = Field(
         1.0e-4, ge=0.0, description="Voxels below this weight are unknown."
     )
+    mesh_min_component_vertices: int = Field(
+        15,
+        ge=0,
+        description="The final mesh drops pieces of fewer vertices (dense stereo's outliers fuse "
+        "into small floating fragments: tuning rooms 9142 / 9144, GT poses, RMSE 3.9 / 4.0 -> "
+        "3.2 / 3.2 cm; 0: keep all).",
+    )
+    mesh_min_label_island_vertices: int = Field(
+        20,
+        ge=0,
+        description="The final mesh relabels a label island of fewer vertices on another "
+        "class's surface to its neighbours' label (2D errors few views saw; 0: keep).",
+    )
+    label_confidence_base: float = Field(
+        0.65,
+        ge=0.0,
+        lt=1.0,
+        description="The final mesh reports a labelled vertex's probability as this + (1 - this) "
+        "* posterior: a calibration fitted on tuning rooms 9141/9142/9144 (the fusion's "
+        "discounted evidence leaves right labels at low posteriors; 0: the posterior).",
+    )
     # budgets, measured on fresh full-size sequences (room seed 1631, warehouse seed 1632, depth0
     # at GT poses): a keyframe view casts 25-30 k rays and changes 127-131 blocks; the defaults
     # are twice that, so they bound pathological frames without thinning ordinary ones

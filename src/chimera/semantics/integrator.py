@@ -395,6 +395,7 @@ class TsdfIntegrator:
         self._lookups: dict[tuple, tuple[np.ndarray, projective.PixelLookup]] = {}
         self.evidence = projective.evidence_table(self.log_lik)
         self._group_hash = projective.group_hash(0)  # label_groups' table, grown on demand
+        self._band_indices: dict[tuple[int, int, int], np.ndarray] = {}
 
     def _view_weight(self, T: np.ndarray) -> float:
         """Evidence weight of this frame's labels: the viewpoint change since the previous
@@ -454,10 +455,13 @@ class TsdfIntegrator:
             if labels is not None
             else np.zeros((0, 0), np.uint8)
         )
+        # 8-bit images stay 8-bit (the same values, a quarter of the cache a frame)
         inten = (
-            np.ascontiguousarray(intensity, np.float32)
-            if intensity is not None
-            else np.zeros((0, 0), np.float32)
+            np.zeros((0, 0), np.float32)
+            if intensity is None
+            else np.ascontiguousarray(intensity)
+            if intensity.dtype == np.uint8
+            else np.ascontiguousarray(intensity, np.float32)
         )
         view_weight = self._view_weight(T) if labels is not None else 0.0
         lab_w = (
@@ -550,6 +554,12 @@ class TsdfIntegrator:
             self._lookups[key] = hit
         return hit[1]
 
+    def _band_index(self, shape: tuple[int, int], stride: int) -> np.ndarray:
+        key = (*shape, stride)
+        if key not in self._band_indices:
+            self._band_indices[key] = projective.band_index(shape[0], shape[1], stride)
+        return self._band_indices[key]
+
     def _integrate_projective(
         self, depth, rays, T, lab, lab_w, inten, view_weight, t_start, cpu_start
     ) -> FrameStats:
@@ -614,7 +624,7 @@ class TsdfIntegrator:
         n_vox, n_skip = projective.integrate_blocks(
             slots, g.block_coords, rng, wgt, lk.table, lk.x0, lk.y0, lk.inv_cell, Rt, tt, pyramid,
             group, pure, scale, evidence, inten, ev_values, ev_count, ev_index,
-            view_weight * c.label_evidence_gain, depth.shape[1], band_stride, bands,
+            view_weight * c.label_evidence_gain, self._band_index(depth.shape, band_stride), bands,
             c.label_band_voxels * c.voxel_size, self.label_floor, g.tsdf, g.weight, g.intensity,
             g.intensity_weight, g.label_prob, g.label_count, c.voxel_size, c.block_size,
             c.truncation, c.max_ray_length, c.max_weight, c.constant_weight, c.carve_free_space,

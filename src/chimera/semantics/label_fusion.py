@@ -255,6 +255,31 @@ def label_components(labels: np.ndarray, class_of_id: np.ndarray, stride: int):
     return comp, n
 
 
+@njit(cache=True, inline="always")
+def _known_class(ix, iy, iz, b, shift, hkeys, hslots, label_prob, label_count, k, min_count,
+                 min_prob):  # fmt: skip
+    """The map's top class at voxel (ix, iy, iz) when fused from ``min_count`` frames with
+    probability ``min_prob`` at least; -1 otherwise (or when its block does not exist)."""
+    if shift >= 0:
+        bx, by, bz = ix >> shift, iy >> shift, iz >> shift
+    else:
+        bx, by, bz = ix // b, iy // b, iz // b
+    slot = hash_find(hkeys, hslots, pack_key(bx, by, bz))
+    if slot < 0:
+        return -1
+    lv = ((ix - bx * b) * b + (iy - by * b)) * b + (iz - bz * b)
+    if label_count[slot, lv] < min_count:
+        return -1
+    prob = label_prob[slot, lv]
+    best = 0
+    top = prob[0]
+    for c in range(1, k):
+        if prob[c] > top:
+            top = prob[c]
+            best = c
+    return best if top >= min_prob else -1
+
+
 @njit(cache=True, nogil=True)
 def component_agreement(
     comp, n_comp, depth, rays, R, t, labels, class_of_id, stride, hkeys, hslots, label_prob,
@@ -263,7 +288,8 @@ def component_agreement(
     """Per region (``label_components``): its samples, those whose surface voxel the map
     already knows (fused from at least ``min_count`` frames, top class at least ``min_prob``),
     and of those, the ones where the map's class is the region's label."""
-    w = depth.shape[1]
+    h, w = depth.shape
+    hs = (h + stride - 1) // stride
     ws = (w + stride - 1) // stride
     size = np.zeros(n_comp)
     known = np.zeros(n_comp)
@@ -271,42 +297,42 @@ def component_agreement(
     k = label_prob.shape[2]
     inv_vs = 1.0 / voxel_size
     b = block_size
-    for i in range(comp.shape[0]):
-        g = comp[i]
-        if g < 0:
-            continue
-        size[g] += 1.0
-        v = (i // ws) * stride
-        u = (i % ws) * stride
-        z = depth[v, u]
-        if not (z > 0.0) or not np.isfinite(z):
-            continue
-        x = rays[v, u, 0] * z
-        y = rays[v, u, 1] * z
-        zc = rays[v, u, 2] * z
-        r = np.sqrt(x * x + y * y + zc * zc)
-        if r < min_range or r > max_range or zc <= 0.0:
-            continue
-        vox = np.empty(3, np.int64)
-        for a in range(3):
-            p = R[a, 0] * x + R[a, 1] * y + R[a, 2] * zc + t[a]
-            vox[a] = np.int64(np.floor(p * inv_vs))
-        bx, by, bz = vox[0] // b, vox[1] // b, vox[2] // b
-        slot = hash_find(hkeys, hslots, pack_key(bx, by, bz))
-        if slot < 0:
-            continue
-        lv = ((vox[0] - bx * b) * b + (vox[1] - by * b)) * b + (vox[2] - bz * b)
-        if label_count[slot, lv] < min_count:
-            continue
-        best = 0
-        for c in range(1, k):
-            if label_prob[slot, lv, c] > label_prob[slot, lv, best]:
-                best = c
-        if label_prob[slot, lv, best] < min_prob:
-            continue
-        known[g] += 1.0
-        if best == class_of_id[labels[v, u]]:
-            agree[g] += 1.0
+    # neighbouring samples mostly fall in one voxel (and block): the map's class there is looked
+    # up once; power-of-two blocks (the default) find their block by shifts, not divisions
+    shift = int(np.log2(b)) if b & (b - 1) == 0 else -1
+    last_voxel = (np.int64(0), np.int64(0), np.int64(0))
+    best = -2  # the map's class at last_voxel (-1: it does not know it; -2: none looked up)
+    for vs in range(hs):
+        v = vs * stride
+        for us in range(ws):
+            g = comp[vs * ws + us]
+            if g < 0:
+                continue
+            size[g] += 1.0
+            u = us * stride
+            z = depth[v, u]
+            if not (z > 0.0) or not np.isfinite(z):
+                continue
+            x = rays[v, u, 0] * z
+            y = rays[v, u, 1] * z
+            zc = rays[v, u, 2] * z
+            r = np.sqrt(x * x + y * y + zc * zc)
+            if r < min_range or r > max_range or zc <= 0.0:
+                continue
+            ix = np.int64(np.floor((R[0, 0] * x + R[0, 1] * y + R[0, 2] * zc + t[0]) * inv_vs))
+            iy = np.int64(np.floor((R[1, 0] * x + R[1, 1] * y + R[1, 2] * zc + t[1]) * inv_vs))
+            iz = np.int64(np.floor((R[2, 0] * x + R[2, 1] * y + R[2, 2] * zc + t[2]) * inv_vs))
+            if best == -2 or (ix, iy, iz) != last_voxel:
+                last_voxel = (ix, iy, iz)
+                best = _known_class(
+                    ix, iy, iz, b, shift, hkeys, hslots, label_prob, label_count, k, min_count,
+                    min_prob,
+                )  # fmt: skip
+            if best < 0:
+                continue
+            known[g] += 1.0
+            if best == class_of_id[labels[v, u]]:
+                agree[g] += 1.0
     return size, known, agree
 
 

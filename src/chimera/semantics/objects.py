@@ -1,5 +1,5 @@
 """Object instances from a semantic mesh: connected components per label, the seed of a 3D scene
-graph (objects -> places -> rooms).
+graph (objects -> places -> rooms); and the final mesh's clean-up by the same components.
 
 Two vertices of the same class belong to one object when a mesh edge joins them or, with
 ``merge_distance``, when they lie that close (this bridges the seams and small holes of a mesh
@@ -10,9 +10,9 @@ vertex count; a pose found by ``chimera.gnc.locate`` can be attached to the comp
 from __future__ import annotations
 
 from collections.abc import Iterable, Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from scipy.sparse import coo_matrix
@@ -21,6 +21,9 @@ from scipy.spatial import cKDTree
 
 from chimera.io.atomic import atomic_write_json
 from chimera.io.euroc import LabelTable
+
+if TYPE_CHECKING:
+    from chimera.semantics.marching_cubes import Mesh
 
 #: classes that are structure (the places/rooms layer), not objects
 STRUCTURE = ("void", "unknown", "floor", "ceiling", "wall")
@@ -73,8 +76,7 @@ def object_instances(
         raise ValueError("without faces, a positive merge_distance defines connectivity")
     edges = [np.zeros((0, 2), dtype=np.int64)]
     if faces is not None and len(faces):
-        f = np.asarray(faces, dtype=np.int64)
-        e = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
+        e = _edges(faces)
         edges.append(e[lab[e[:, 0]] == lab[e[:, 1]]])
     skip = set(int(i) for i in ignore)
     keep_labels = [int(x) for x in np.unique(lab) if int(x) not in skip]
@@ -83,9 +85,7 @@ def object_instances(
             idx = np.flatnonzero(lab == lid)
             pairs = cKDTree(v[idx]).query_pairs(merge_distance, output_type="ndarray")
             edges.append(idx[pairs.astype(np.int64)])
-    e = np.concatenate(edges)
-    graph = coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(len(v), len(v)))
-    _, comp = connected_components(graph, directed=False)
+    comp = _components(len(v), np.concatenate(edges))
     objects: list[SceneObject] = []
     for lid in keep_labels:
         members = np.flatnonzero(lab == lid)
@@ -131,6 +131,84 @@ def map_objects(
         merge_distance=merge_distance,
         min_vertices=min_vertices,
     )
+
+
+def _edges(faces: np.ndarray) -> np.ndarray:
+    """The (3F, 2) vertex pairs of a triangle list (each interior edge twice)."""
+    f = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+    return np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
+
+
+def _components(n: int, edges: np.ndarray) -> np.ndarray:
+    """Connected component of each of ``n`` vertices under ``edges`` (E, 2)."""
+    graph = coo_matrix((np.ones(len(edges)), (edges[:, 0], edges[:, 1])), shape=(n, n))
+    return connected_components(graph, directed=False)[1]
+
+
+def clean_mesh(
+    mesh: Mesh, min_component_vertices: int, min_island_vertices: int, confidence_base: float = 0.0
+) -> Mesh:
+    """The mesh without its pieces of fewer than ``min_component_vertices`` vertices, with
+    each label island (same-label vertices joined by edges) of fewer than
+    ``min_island_vertices`` that borders other labels relabelled to the label most of its
+    border edges reach (its probability: the mean of those neighbours').
+
+    Dense stereo's outliers fuse into small free-floating fragments (tuning rooms 9142 / 9144,
+    GT poses: RMSE 3.9 / 4.0 -> 3.2 / 3.2 cm without pieces under 15 vertices, 0.4 % of the seen
+    surface lost), and 2D segmentation errors that few views saw survive as small islands on
+    another class's surface; one such island of a class the scene does not hold is a whole
+    phantom class (on room 9141 a few table vertices labelled chair: mIoU 0.77 -> 0.87).
+
+    The fusion discounts correlated views and edge pixels, so a vertex few independent views
+    saw keeps a nearly uniform posterior although its top class is right most of the time (the
+    vertices at 0.1-0.2 were right 75-87 % of the time on those rooms): the affine map with a
+    base of 0.65 brings the label ECE from 0.08-0.11 (stereo) / 0.056 (depth0) to 0.02-0.03 /
+    0.01 there."""
+    n = len(mesh.vertices)
+    if n == 0 or len(mesh.faces) == 0:
+        return mesh
+    e = _edges(mesh.faces)
+    labels = np.asarray(mesh.labels).copy()
+    prob = np.asarray(mesh.label_prob, dtype=np.float32).copy()
+    if min_island_vertices > 1:
+        lab = labels.astype(np.int64)
+        same = lab[e[:, 0]] == lab[e[:, 1]]
+        comp = _components(n, e[same])
+        small = np.bincount(comp)[comp] < min_island_vertices
+        a = np.concatenate([e[~same, 0], e[~same, 1]])
+        b = np.concatenate([e[~same, 1], e[~same, 0]])
+        m = small[a] & (lab[a] != 0) & (lab[b] != 0)
+        if m.any():
+            # per (island, neighbour label): border edges and the neighbours' probability
+            key = comp[a[m]] * 256 + lab[b[m]]
+            keys, inv, votes = np.unique(key, return_inverse=True, return_counts=True)
+            p_sum = np.bincount(inv, weights=prob[b[m]], minlength=len(keys))
+            island = keys // 256
+            best = np.lexsort((-votes, island))  # by island, most votes first
+            first = best[np.r_[True, island[best][1:] != island[best][:-1]]]
+            new_label = np.full(comp.max() + 1, -1, np.int64)
+            new_prob = np.zeros(comp.max() + 1, np.float32)
+            new_label[island[first]] = keys[first] % 256
+            new_prob[island[first]] = p_sum[first] / votes[first]
+            hit = small & (lab != 0) & (new_label[comp] >= 0)
+            labels[hit] = new_label[comp[hit]].astype(labels.dtype)
+            prob[hit] = new_prob[comp[hit]]
+    keep = np.ones(n, bool)
+    if min_component_vertices > 1:
+        comp = _components(n, e)
+        keep = np.bincount(comp)[comp] >= min_component_vertices
+    if confidence_base > 0.0:
+        prob = np.where(labels != 0, confidence_base + (1.0 - confidence_base) * prob, prob)
+        prob = prob.astype(np.float32)
+    if keep.all():
+        return replace(mesh, labels=labels, label_prob=prob)
+    index = np.cumsum(keep) - 1
+    faces = np.asarray(mesh.faces, dtype=np.int64)
+    faces = index[faces[keep[faces].all(axis=1)]]
+    return replace(
+        mesh, vertices=mesh.vertices[keep], faces=faces, intensity=mesh.intensity[keep],
+        labels=labels[keep], label_prob=prob[keep],
+    )  # fmt: skip
 
 
 def attach_poses(

@@ -435,7 +435,7 @@ def _hidden(
 def integrate_blocks(
     slots, block_coords, rng, wgt, table, x0, y0, inv_cell, Rt, tt, pyramid,
     group, g_pure, g_scale, g_evidence, intensity, ev_values, ev_count, ev_index, view_weight,
-    width, band_stride, label_band, back_band, floor, tsdf, weight, inten, inten_weight,
+    band_of, label_band, back_band, floor, tsdf, weight, inten, inten_weight,
     label_prob, label_count, voxel_size, block_size, truncation, max_range, max_weight,
     const_weight, carve,
 ):  # fmt: skip
@@ -449,7 +449,7 @@ def integrate_blocks(
     labels are fused in the band only: the evidence of the pixel's label bundle (label_fusion's
     update, as the ray caster fuses it) scaled by the view weight and the distance to the surface
     (tapering to 0 at ``back_band`` behind it, and in front of it at the band of the pixel's label
-    sample: ``label_band`` on the ``band_stride`` grid of an image ``width`` wide).
+    sample: ``label_band[band_of[pixel]]``, :func:`band_index`).
     Sub-blocks of ``SUB^3`` voxels that lie wholly outside the image or behind the surface in
     view (``pyramid`` from :func:`range_pyramid`) are skipped without projecting their voxels
     (they would all be skipped one by one). Returns the voxels updated and sub-blocks skipped.
@@ -461,13 +461,12 @@ def integrate_blocks(
     has_lab = group.shape[0] > 0 and ev_values.shape[0] > 0 and view_weight > 0.0
     has_int = gray.shape[0] == rng.shape[0]
     k = label_prob.shape[2]
-    ws = (width + band_stride - 1) // band_stride
     factors = np.empty(k)
     distinct = np.empty(k)
     b3 = b * b * b
     n_max = slots.shape[0] * b3 if has_lab or has_int else 0
     near_voxel = np.empty(n_max, np.int64)  # the band's voxels: slot * B^3 + local voxel
-    near_pix = np.empty(n_max, np.int64)
+    near_pix = np.empty(n_max, np.int32)
     near_w = np.empty(n_max)
     near_sdf = np.empty(n_max)
     n_near = 0
@@ -557,33 +556,45 @@ def integrate_blocks(
                                 near_sdf[n_near] = sdf
                                 n_near += 1
     # intensity and labels after the geometry, in one tight loop over the band's voxels: their
-    # fields are a cache miss each, and independent updates let the processor overlap them
+    # fields are a cache miss each, and independent updates let the processor overlap them.
+    # The fields are indexed flat (slot * B^3 + voxel): no integer division per voxel
+    inten_f = inten.reshape(-1)
+    inten_w_f = inten_weight.reshape(-1)
+    prob_f = label_prob.reshape((-1, k))
+    count_f = label_count.reshape(-1)
     for q in range(n_near):
-        slot = near_voxel[q] // b3
-        lv = near_voxel[q] - slot * b3
+        i = near_voxel[q]
         pix = near_pix[q]
         wt = near_w[q]
         if has_int:
-            wi = inten_weight[slot, lv]
+            wi = inten_w_f[i]
             wis = wi + wt
-            inten[slot, lv] = (inten[slot, lv] * wi + gray[pix] * wt) / wis
-            inten_weight[slot, lv] = wis
+            inten_f[i] = (inten_f[i] * wi + gray[pix] * wt) / wis
+            inten_w_f[i] = wis
         if has_lab:
             g = group[pix]
             sdf = near_sdf[q]
             if sdf > 0.0:  # in front: full weight to half the sample's band, none beyond it
-                v = pix // width
-                band = label_band[(v // band_stride) * ws + (pix - v * width) // band_stride]
-                w_lab = min(2.0 - 2.0 * sdf / band, 1.0)
+                w_lab = min(2.0 - 2.0 * sdf / label_band[band_of[pix]], 1.0)
             else:
                 w_lab = 1.0 + sdf / back_band
             if g >= 0 and w_lab > 0.0:
                 _fuse_bundle(
-                    label_prob[slot, lv], g, view_weight * w_lab, g_pure, g_scale, g_evidence,
+                    prob_f[i], g, view_weight * w_lab, g_pure, g_scale, g_evidence,
                     ev_values, ev_count, ev_index, factors, distinct, floor,
                 )  # fmt: skip
-                label_count[slot, lv] += 1.0
+                count_f[i] += 1.0
     return updated, skipped
+
+
+def band_index(height: int, width: int, stride: int) -> np.ndarray:
+    """Per pixel (flat, int32): the index of its sample on the ``stride`` grid (flat,
+    ``ceil(W / stride)`` a row), as :func:`~chimera.semantics.label_fusion.label_bands` lays
+    it out; computed once per image size, so the kernel needs no division per voxel."""
+    ws = (width + stride - 1) // stride
+    v = np.arange(height, dtype=np.int32)[:, None] // stride
+    u = np.arange(width, dtype=np.int32)[None, :] // stride
+    return np.ascontiguousarray((v * ws + u).ravel(), np.int32)
 
 
 @njit(cache=True, nogil=True)
@@ -631,6 +642,16 @@ def group_hash(samples: int) -> tuple[np.ndarray, np.ndarray]:
     return np.full(size, EMPTY, np.int64), np.empty(size, np.int32)
 
 
+#: Entries of label_groups' direct-mapped cache of recent voxel keys (fits the L1 cache).
+_RECENT = 1024
+
+
+@njit(cache=True, inline="always")
+def _recent_slot(key):
+    h = np.uint64(key) * np.uint64(0x9E3779B97F4A7C15)
+    return int(np.int64(h >> np.uint64(40)) & (_RECENT - 1))
+
+
 @njit(cache=True, nogil=True)
 def label_groups(
     depth, rays, R, t, labels, label_weight, class_of_id, log_lik, voxel_size, min_range,
@@ -644,7 +665,8 @@ def label_groups(
     stride 2); ``hkeys`` / ``hgroup`` from :func:`group_hash` (left empty again). Returns per
     pixel (flat) the group of its sample (-1: none), and per group its label when all its
     samples agree (``-1 - m`` when mixed: row ``m`` of the evidence), the mean label weight (the
-    pure groups' evidence scale) and the mixed groups' evidence (M, K).
+    pure groups' evidence scale) and the mixed groups' evidence (M, K). Groups are numbered in
+    the order their first sample comes in the image, their weights summed in that order.
     """
     h, w = depth.shape
     hs = (h + stride - 1) // stride
@@ -659,16 +681,16 @@ def label_groups(
     wsum = np.empty(cap, np.float32)
     npix = np.empty(cap)
     used = np.empty(cap, np.int64)  # hash slots to empty afterwards
-    prev_key = np.full(ws, EMPTY, np.int64)
-    prev_g = np.empty(ws, np.int32)
-    cur_key = np.full(ws, EMPTY, np.int64)
-    cur_g = np.empty(ws, np.int32)
+    # noisy depth makes neighbouring samples alternate between a few voxels: the groups of
+    # recent keys are kept in a small direct-mapped table, the full hash is for new ones
+    recent_key = np.full(_RECENT, EMPTY, np.int64)
+    recent_g = np.empty(_RECENT, np.int32)
     n = 0
     n_mixed = 0
     for vs in range(hs):
         v = vs * stride
-        # a run of samples ending in one voxel shares its group: looked up once (the upper
-        # neighbours, then the hash), its weights summed in order as one group's would be
+        # a run of samples ending in one voxel shares its group: looked up once, its weights
+        # summed in order as one group's would be
         g = -1
         run_key = int(EMPTY)
         acc = np.float32(0.0)
@@ -685,7 +707,6 @@ def label_groups(
                         _floor((R[1, 0] * x + R[1, 1] * y + R[1, 2] * zc + t[1]) * inv_vs),
                         _floor((R[2, 0] * x + R[2, 1] * y + R[2, 2] * zc + t[2]) * inv_vs),
                     )
-            cur_key[us] = key
             if key != run_key:
                 if g >= 0:
                     wsum[g] = acc
@@ -694,12 +715,9 @@ def label_groups(
                 if key == EMPTY:
                     g = -1
                     continue
-                if prev_key[us] == key:
-                    g = prev_g[us]
-                elif us > 0 and prev_key[us - 1] == key:
-                    g = prev_g[us - 1]
-                elif us + 1 < ws and prev_key[us + 1] == key:
-                    g = prev_g[us + 1]
+                e = _recent_slot(key)
+                if recent_key[e] == key:
+                    g = recent_g[e]
                 else:
                     s = probe(hkeys, key, mask)
                     if hkeys[s] == EMPTY:
@@ -711,11 +729,12 @@ def label_groups(
                         npix[n] = 0.0
                         n += 1
                     g = hgroup[s]
+                    recent_key[e] = key
+                    recent_g[e] = g
                 acc = wsum[g]
                 cnt = 0.0
             elif key == EMPTY:
                 continue
-            cur_g[us] = g
             acc += label_weight[v, u] if has_lw else np.float32(1.0)
             cnt += 1.0
             if cls[g] != c and cls[g] >= 0:
@@ -731,8 +750,6 @@ def label_groups(
         if g >= 0:
             wsum[g] = acc
             npix[g] += cnt
-        prev_key, cur_key = cur_key, prev_key
-        prev_g, cur_g = cur_g, prev_g
     for j in range(n):
         hkeys[used[j]] = EMPTY
     scale = np.zeros(n)
@@ -819,11 +836,14 @@ def _edge_weights(lab, z, radius, edge_weight, window):
         for u in range(w):
             j = v * w1 + u
             edge[v * w + u] = raw[j] | raw[j + 1] | raw[j + w1] | raw[j + w1 + 1]
-    far = np.float32(3.4028235e38)
-    dist = np.full(h * w, far, np.float32)
-    # the window's offsets nearer than radius (farther ones all give weight 1)
+    # the window's offsets nearer than radius (farther ones all give weight 1), and the weight
+    # at each: the weight rises with the distance, so the smallest weight stamped on a pixel is
+    # the weight of its nearest edge (no distance image, no pass to convert it)
     half = window.shape[0] // 2
     r = np.float32(max(radius, 1e-6))
+    lo = np.float32(edge_weight)
+    span = np.float32(1.0 - edge_weight)
+    full = lo + span * np.float32(1.0)  # d >= r rounds d / r to 1 or more
     n_near = 0
     for i in range(window.size):
         n_near += window.ravel()[i] < r
@@ -832,16 +852,19 @@ def _edge_weights(lab, z, radius, edge_weight, window):
     q = 0
     for dv in range(-half, half + 1):
         for du in range(-half, half + 1):
-            if window[dv + half, du + half] < r:
+            d = window[dv + half, du + half]
+            if d < r:
                 offsets[q, 0] = dv
                 offsets[q, 1] = du
-                near[q] = window[dv + half, du + half]
+                near[q] = lo + span * (d / r)
                 q += 1
+    at_edge = lo + span * (np.float32(0.0) / r)
+    out = np.full(h * w, full, np.float32)
     for v in range(h):
         for u in range(w):
             if not edge[v * w + u]:
                 continue
-            dist[v * w + u] = 0.0
+            out[v * w + u] = at_edge
             inner = True  # an edge pixel amid edges is never the nearest one
             for dv in range(max(v - 1, 0), min(v + 2, h)):
                 for du in range(max(u - 1, 0), min(u + 2, w)):
@@ -854,14 +877,7 @@ def _edge_weights(lab, z, radius, edge_weight, window):
                 uu = u + offsets[q, 1]
                 if vv < 0 or vv >= h or uu < 0 or uu >= w:
                     continue
-                d = near[q]
-                if d < dist[vv * w + uu]:
-                    dist[vv * w + uu] = d
-    out = np.empty(h * w, np.float32)
-    lo = np.float32(edge_weight)
-    span = np.float32(1.0 - edge_weight)
-    full = lo + span * np.float32(1.0)  # d >= r rounds d / r to 1 or more
-    for i in range(h * w):
-        d = dist[i]
-        out[i] = lo + span * (d / r) if d < r else full
+                wq = near[q]
+                if wq < out[vv * w + uu]:
+                    out[vv * w + uu] = wq
     return out.reshape(h, w)

@@ -74,11 +74,14 @@ class SystemConfig(Section):
         "at the corrections of the loops found so far, 4.7 vs 4.1 cm RMSE, mIoU 0.516 vs 0.526.",
     )  # fmt: skip
     global_mesh_period_s: float = Field(
-        2.0, gt=0.0,
-        description="Extract the global mesh this often [s of sequence time]. An extraction "
-        "costs about the same whatever changed (~100 ms of CPU: the cached blocks are "
-        "assembled each time), so 2 s halves the stage against 1 s; the final mesh is the "
-        "same (tuning warehouse 9124: identical map metrics).",
+        4.0, gt=0.0,
+        description="Extract the global mesh this often [s of sequence time] (the live view's "
+        "and the checkpoints' mesh; the final mesh is extracted in full at the end, the same "
+        "whatever the period). Each extraction re-meshes the blocks fused since the last one, "
+        "and most blocks in view are fused again within a second or two, so the work falls "
+        "with the period: tuning room 9123 (40 s, ground-truth poses and depth, every 8th "
+        "frame) re-meshed 3919 blocks in 22 extractions at 2 s (2.8 s of CPU under load), "
+        "2545 in 12 at 4 s (1.7 s); the final mesh byte-identical.",
     )  # fmt: skip
     checkpoint_period_s: float = Field(
         10.0, gt=0.0, description="Rewrite the outputs this often [s of wall time]."

@@ -13,39 +13,80 @@ writes the report without them (:func:`write_run_report`).
 from __future__ import annotations
 
 import json
+import threading
 import time
 from concurrent.futures import Future
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from chimera.core.trajectory import Trajectory
 from chimera.errors import ChimeraError
 from chimera.eval import evaluate_trajectory, write_report
 from chimera.eval.map_metrics import GroundTruth, score_map
+from chimera.eval.report import Figures, render_figures
 from chimera.eval.trajectory_metrics import TrajectoryErrors
 from chimera.io.atomic import atomic_write_json
 from chimera.system.ground_truth import prefetch_ground_truth
-from chimera.system.outputs import RunTrajectories
+from chimera.system.outputs import RunTrajectories, trajectories
 from chimera.system.system import SlamSystem
 
 RPE_DELTA_S = 1.0
 
 
-def evaluate_run(
-    run_dir: Path,
-    system: SlamSystem,
-    trajs: RunTrajectories,
-    timing_info: dict[str, Any],
-    truth: Future[GroundTruth | None] | None = None,
-) -> dict[str, Any] | None:
-    """Write ``metrics.json``, ``report.md``/``.html`` and plots; None without ground truth.
-    ``truth``: the ground-truth points from :func:`prefetch_ground_truth` (else read here)."""
+@dataclass
+class _Trajectories:
+    """Trajectory metrics by name and the (name, error) pairs the report tabulates and plots."""
+
+    metrics: dict[str, Any]
+    plotted: list[tuple[str, TrajectoryErrors]]
+    alignment: np.ndarray | None  # the PGO trajectory's SE(3) alignment to the ground truth
+
+
+@dataclass
+class PendingEvaluation:
+    """The part of the evaluation started as soon as the run's last step is done
+    (:func:`start_evaluation`), in a thread, while the outputs are written and the map is
+    scored: trajectory metrics, then the report's figures (their drawing is the longest step
+    of the evaluation; the writers and the map metrics' KD-tree queries and kernels leave it
+    the GIL much of the time)."""
+
+    trajectories: Future[_Trajectories]
+    figures: Future[Figures]
+
+
+def start_evaluation(
+    run_dir: Path, system: SlamSystem, timing_info: dict[str, Any]
+) -> PendingEvaluation | None:
+    """Start :class:`PendingEvaluation` (None without ground truth)."""
     ds = system.dataset
     if ds.ground_truth is None:
         return None
-    t0 = time.perf_counter()
+    pending = PendingEvaluation(Future(), Future())
     gt = ds.ground_truth.trajectory()
+
+    def run() -> None:
+        try:
+            tr = _trajectory_metrics(gt, trajectories(system))
+        except BaseException as e:  # re-raised where the results are awaited
+            pending.trajectories.set_exception(e)
+            pending.figures.set_exception(e)
+            return
+        pending.trajectories.set_result(tr)
+        try:
+            figures = render_figures(run_dir, tr.plotted, timing_info["stage_seconds"])
+        except BaseException as e:
+            pending.figures.set_exception(e)
+            return
+        pending.figures.set_result(figures)
+
+    threading.Thread(target=run, name="chimera-evaluation", daemon=True).start()
+    return pending
+
+
+def _trajectory_metrics(gt: Trajectory, trajs: RunTrajectories) -> _Trajectories:
     metrics: dict[str, Any] = {}
     plotted: list[tuple[str, TrajectoryErrors]] = []
     ate_of: dict[str, TrajectoryErrors] = {}
@@ -65,7 +106,30 @@ def evaluate_run(
         ate_of[name] = res["ate"]
     # the map was fused at PGO-corrected poses: the PGO alignment carries it to the GT frame
     alignment = ate_of["pgo"].alignment if "pgo" in ate_of else None
-    metrics["map"] = _map_metrics(system, alignment, truth)
+    return _Trajectories(metrics, plotted, alignment)
+
+
+def evaluate_run(
+    run_dir: Path,
+    system: SlamSystem,
+    timing_info: dict[str, Any],
+    truth: Future[GroundTruth | None] | None = None,
+    pending: PendingEvaluation | None = None,
+) -> dict[str, Any] | None:
+    """Write ``metrics.json``, ``report.md``/``.html`` and plots; None without ground truth.
+    ``truth``: the ground-truth points from :func:`prefetch_ground_truth` (else read here);
+    ``pending``: the evaluation :func:`start_evaluation` began (else begun here)."""
+    t0 = time.perf_counter()
+    if pending is None:
+        pending = start_evaluation(run_dir, system, timing_info)
+    if pending is None:
+        return None
+    tr = pending.trajectories.result()
+    metrics: dict[str, Any] = dict(tr.metrics)
+    try:
+        metrics["map"] = _map_metrics(system, tr.alignment, truth)
+    finally:
+        figures = pending.figures.result()
     if system.mapping is not None:
         depth = system.mapping.depth
         metrics["map"] = {"depth_source": depth.name, "depth": depth.description, **metrics["map"]}
@@ -86,7 +150,7 @@ def evaluate_run(
     atomic_write_json(run_dir / "metrics.json", metrics)
     headline = {k: v for k, v in metrics.items() if k not in ("vio", "pgo")}
     headline["map"] = {k: v for k, v in headline["map"].items() if k != "class_iou"}
-    write_run_report(run_dir, system, timing_info, headline, plotted)
+    write_run_report(run_dir, system, timing_info, headline, tr.plotted, figures)
     return metrics
 
 
@@ -96,9 +160,11 @@ def write_run_report(
     timing_info: dict[str, Any],
     headline: dict[str, Any] | None = None,
     plotted: list[tuple[str, TrajectoryErrors]] | None = None,
+    figures: Figures | None = None,
 ) -> None:
     """``report.md``/``.html``: the run's facts, stage times and output lags, with the metrics
-    when they were computed (``headline`` None: the report says they were skipped)."""
+    when they were computed (``headline`` None: the report says they were skipped);
+    ``figures``: the PNGs of ``plotted`` and the stage times, drawn already."""
     ds = system.dataset
     sections: dict[str, Any] = dict(headline or {})
     if headline is None:
@@ -119,6 +185,7 @@ def write_run_report(
             "real_time_factor": timing_info["real_time_factor"],
             "map depth": "–" if system.mapping is None else system.mapping.depth.description,
         },
+        figures,
     )  # fmt: skip
 
 

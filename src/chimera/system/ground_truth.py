@@ -1,8 +1,10 @@
 """The ground truth a run's evaluation scores the map against, read and thinned in a background
-thread while the run's last outputs are written (that phase keeps one core busy: the final mesh
-extraction, the writers), so the evaluation after the outputs starts with it ready. A module of
-its own: the runner starts it without importing the report's plotting (matplotlib), which the
-same thread imports afterwards.
+thread from the end of the data on, while the stages finish their last keyframes, the final
+PGO and mesh, and the outputs are written (the reading, the thinning kernels and the KD-tree
+leave the GIL most of the time), so the evaluation after the outputs starts with it ready. Not
+earlier: held through the run, the room 8520's peak RSS rose by 65 MB. A module of its own: the
+runner starts it without importing the report's plotting (matplotlib), which the same thread
+imports afterwards.
 """
 
 from __future__ import annotations

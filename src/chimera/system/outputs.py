@@ -14,7 +14,7 @@ import resource
 import threading
 import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -23,10 +23,11 @@ from chimera.io.atomic import atomic_open, atomic_write_json
 from chimera.io.euroc import LabelTable
 from chimera.io.ply import write_ply
 from chimera.io.tum import write_tum
-from chimera.semantics.marching_cubes import Mesh
-from chimera.semantics.objects import map_objects, write_objects_json
 from chimera.system.stages import PoseSourceStage, ReportingStage, StageTiming, write_mesh
 from chimera.system.system import SlamSystem
+
+if TYPE_CHECKING:
+    from chimera.semantics.marching_cubes import Mesh
 
 
 class MemoryMonitor:
@@ -199,6 +200,8 @@ def write_objects(run_dir: Path, system: SlamSystem) -> None:
     mp = system.mapping
     if mp is None or mp.latest is None or mp.labels is None:
         return
+    from chimera.semantics.objects import map_objects, write_objects_json
+
     m = mp.latest
     objects = map_objects(
         m.vertices, m.faces, m.labels, mp.labels, merge_distance=mp.integrator.grid.voxel_size

@@ -119,8 +119,11 @@ def run_system(
     memory.start()
     wall0, cpu0 = time.perf_counter(), time.process_time()
 
+    def info_now() -> dict[str, Any]:
+        return timing(system, time.perf_counter() - wall0, time.process_time() - cpu0, memory)
+
     def write(finished: bool, interrupted: bool) -> tuple[RunTrajectories, dict[str, Any]]:
-        info = timing(system, time.perf_counter() - wall0, time.process_time() - cpu0, memory)
+        info = info_now()
         return write_outputs(out_dir, system, info, finished, interrupted), info
 
     # only a live sensor stream (the VIO) justifies leaving keyframes out; known poses
@@ -129,6 +132,7 @@ def run_system(
         None if sc.sequential
         else StageThreads(system, sc.queue_size, degrade=system.vio is not None)
     )  # fmt: skip
+    truth = None
     last_checkpoint = time.perf_counter()
     pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="chimera-imread")
     ahead: deque[Future[StereoFrame]] = deque()
@@ -149,23 +153,26 @@ def run_system(
                     if on_checkpoint is not None:
                         on_checkpoint()
                     last_checkpoint = time.perf_counter()
+            if evaluate:  # read and thinned while the stages finish and the outputs are written
+                from chimera.system.ground_truth import prefetch_ground_truth
+
+                truth = prefetch_ground_truth(system)
             if threads is not None:
                 threads.close()
                 threads = None
         if on_progress is not None:
             on_progress(Progress(n, n, _info(system)))
-        truth = None
-        if evaluate:  # read and thinned while the last outputs are written
-            from chimera.system.ground_truth import prefetch_ground_truth
-
-            truth = prefetch_ground_truth(system)
         system.finish()
-        trajs, info = write(finished=True, interrupted=False)
+        info = info_now()
+        pending = None
+        if evaluate:  # trajectory metrics and the report's figures while the outputs are written
+            from chimera.system.evaluation import evaluate_run, start_evaluation
+
+            pending = start_evaluation(out_dir, system, info)
+        trajs = write_outputs(out_dir, system, info, finished=True, interrupted=False)
         metrics = None
         if evaluate:
-            from chimera.system.evaluation import evaluate_run
-
-            metrics = evaluate_run(out_dir, system, trajs, info, truth)
+            metrics = evaluate_run(out_dir, system, info, truth, pending)
     except BaseException as e:
         # Ctrl-C or an error: stop every thread at once, keep what was processed
         for f in ahead:

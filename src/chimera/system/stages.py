@@ -16,21 +16,23 @@ import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
 from chimera.io.euroc import LabelTable, StereoFrame
 from chimera.io.ply import write_ply
-from chimera.lcd.detector import LoopClosure, LoopClosureDetector
-from chimera.mesher.mesher import Mesh3D, Mesher
-from chimera.pgo.online import OnlinePoseGraph
-from chimera.semantics.integrator import FrameStats, TsdfIntegrator
-from chimera.semantics.marching_cubes import Mesh, MeshExtractor
-from chimera.system.depth import DepthSource
 from chimera.vio.remote import RemoteEstimation
 from chimera.vio.stereo_vio import KeyframeJob, State, StereoVio
 from chimera.viz.visualizer import NullVisualizer
+
+if TYPE_CHECKING:  # the keyframe stages' modules load with their stage (`chimera vio`: none)
+    from chimera.lcd.detector import LoopClosure, LoopClosureDetector
+    from chimera.mesher.mesher import Mesh3D, Mesher
+    from chimera.pgo.online import OnlinePoseGraph
+    from chimera.semantics.integrator import FrameStats, TsdfIntegrator
+    from chimera.semantics.marching_cubes import Mesh
+    from chimera.system.depth import DepthSource
 
 
 class SharedVisualizer:
@@ -411,6 +413,8 @@ class MesherStage:
         self.T_body_cam = T_body_cam
         self.viz = viz
         self.keep_dir = keep_dir  # keep every keyframe's mesh as keep_dir/mesh_<stamp_ns>.ply
+        from chimera.mesher.mesher import Mesh3D
+
         self.stats = StageStats()
         self.clock: DataClock | None = None
         self.latest: Mesh3D = Mesh3D.empty()
@@ -683,6 +687,8 @@ class MappingStage:
         self.lock = threading.Lock()  # held while the map changes
         self._last_mesh_stamp: float | None = None
         self._last_stamp = 0.0
+        from chimera.semantics.marching_cubes import MeshExtractor
+
         ic = integrator.config
         self._extractor = MeshExtractor(ic.mesh_min_weight, ic.mesh_max_blocks)
         self.remeshed: list[int] = []  # blocks re-meshed per extraction (the mesh budget's work)
@@ -740,6 +746,16 @@ class MappingStage:
             mesh = self._extractor.extract(
                 self.integrator.grid, self.integrator.class_ids, complete=complete
             )
+            if complete:
+                from chimera.semantics.objects import clean_mesh
+
+                ic = self.integrator.config
+                mesh = clean_mesh(
+                    mesh,
+                    ic.mesh_min_component_vertices,
+                    ic.mesh_min_label_island_vertices,
+                    ic.label_confidence_base,
+                )
         self.remeshed.append(self._extractor.remeshed)
         self.latest = mesh
         # a background extraction may finish after a newer one was requested: keep the newer

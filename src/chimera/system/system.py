@@ -12,17 +12,12 @@ Which stages exist follows ``config.system`` (``mesher``, ``pose_graph``, ``loop
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from chimera.io.euroc import EurocDataset, StereoFrame
-from chimera.lcd.detector import LoopClosureDetector
-from chimera.mesher.mesher import Mesher
-from chimera.pgo.online import OnlinePoseGraph
-from chimera.semantics.budget import check_map_budget
-from chimera.semantics.integrator import TsdfIntegrator
 from chimera.system.config import ChimeraConfig
-from chimera.system.depth import make_depth_source
 from chimera.system.stages import (
     KeyframePacket,
     LoopClosureStage,
@@ -36,6 +31,9 @@ from chimera.system.stages import (
 from chimera.vio.recording import StateRecorder
 from chimera.vio.stereo_vio import State, StereoVio
 from chimera.viz.visualizer import NullVisualizer
+
+if TYPE_CHECKING:
+    from chimera.pgo.online import OnlinePoseGraph
 
 KeyframeStage = MesherStage | LoopClosureStage | MappingStage
 
@@ -69,23 +67,37 @@ class SlamSystem:
             self.source = self.vio
         else:
             self.source = poses
-        self.pose_graph = OnlinePoseGraph(config.pgo) if sc.pose_graph or sc.loop_closure else None
+        # each keyframe stage's modules load with the stage (`chimera vio` needs none: ~0.5 s)
+        self.pose_graph: OnlinePoseGraph | None = None
+        if sc.pose_graph or sc.loop_closure:
+            from chimera.pgo.online import OnlinePoseGraph
+
+            self.pose_graph = OnlinePoseGraph(config.pgo)
         self.mesher: MesherStage | None = None
         if sc.mesher and self.vio is not None:
+            from chimera.mesher.mesher import Mesher
+
             rig = self.vio.pipeline.rig
             self.mesher = MesherStage(Mesher(config.mesher), rig.T_B_Lrect, self.viz, keep_meshes)
         self.loop_closure: LoopClosureStage | None = None
         if self.pose_graph is not None:
             detector = None
             if sc.loop_closure and self.vio is not None:
+                from chimera.lcd.detector import LoopClosureDetector
+
                 detector = LoopClosureDetector(self.vio.pipeline.rig, config=config.loop_closure)
             self.loop_closure = LoopClosureStage(
                 detector, self.pose_graph, self.viz, sc.pgo_min_period_s,
                 background=not sc.sequential, every_keyframes=sc.loop_closure_every_keyframes,
             )  # fmt: skip
         self.mapping = self._mapping_stage() if sc.mapping else None
+        self._finished: list[KeyframeStage] = []  # stages whose end-of-data work is done
 
     def _mapping_stage(self) -> MappingStage:
+        from chimera.semantics.budget import check_map_budget
+        from chimera.semantics.integrator import TsdfIntegrator
+        from chimera.system.depth import make_depth_source
+
         ds, cfg = self.dataset, self.config
         depth = make_depth_source(ds, cfg.system.depth_source, cfg.mapping)
         if cfg.system.depth_source == "auto":
@@ -150,17 +162,29 @@ class SlamSystem:
                 stage.handle(packet)
         return state
 
-    def finish(self) -> None:
-        """End of data: optimize the loops still pending, extract the final global mesh. The
-        mesh does not depend on that optimization (keyframes were fused at the poses of their
-        time), so in threaded runs the two overlap: the PGO in its thread, the mesh here."""
-        if self.loop_closure is not None:
+    def finish_stage(self, stage: KeyframeStage) -> None:
+        """End of data for one keyframe stage, once its last packet is handled: loop closure
+        optimizes the loops still pending (in its PGO thread, when it has one), mapping
+        extracts the final global mesh. The threaded runner calls it in each stage's own
+        thread as soon as that stage has drained its queue, so the final PGO, the final mesh
+        and the other stages' last keyframes overlap; the mesh does not depend on that
+        optimization (keyframes were fused at the poses of their time)."""
+        if stage in self._finished:
+            return
+        self._finished.append(stage)
+        if stage is self.loop_closure:
             last = self.trajectories.last_stamp
             self.loop_closure.flush(0.0 if last is None else last * 1e-9)
-        if self.mapping is not None:
+        elif stage is self.mapping:
             self.mapping.close()  # the periodic extraction under way first
             if self.mapping.frames or self.vio is None:
                 self.mapping.extract()  # a map of known poses is written even when empty
+
+    def finish(self) -> None:
+        """End of data: :meth:`finish_stage` of every stage not finished yet, in order, then
+        wait for the last optimization."""
+        for stage in self.keyframe_stages:
+            self.finish_stage(stage)
         if self.loop_closure is not None:
             self.loop_closure.close()
 

@@ -20,6 +20,10 @@ So the VIO's estimation step (the smoother) runs in a child process
 (:class:`~chimera.vio.remote.RemoteEstimation`): the backend thread here only hands it each
 keyframe's job and waits on a pipe, without the GIL, while the frontend tracks the next frames;
 in a thread, each optimization had stopped the frontend for as long.
+At the end of the data each stage thread does its stage's end-of-data work
+(:meth:`~chimera.system.system.SlamSystem.finish_stage`: the final PGO request, the final global
+mesh) as soon as its own queue is drained, and the backend thread ends the VIO's child process,
+so these overlap the other stages' last keyframes.
 The first error in any thread stops all of them and is re-raised by :meth:`StageThreads.close`.
 """
 
@@ -153,11 +157,19 @@ class StageThreads:
         finally:
             for q in self._queues:
                 self._put(q, _END)
+        if self._vio is not None and not self._stop.is_set():
+            try:  # the VIO's child process ends while the keyframe stages drain
+                self._vio.close()
+            except BaseException as e:
+                self._fail(e)
 
     def _run_stage(self, stage: Any, q: queue.Queue[Any]) -> None:
         try:
             while (packet := self._get(q)) is not _END:
                 stage.handle(packet)
+            finish = getattr(self.system, "finish_stage", None)  # a stand-in system may lack it
+            if finish is not None and not self._stop.is_set():
+                finish(stage)  # its end-of-data work, overlapping the other stages' last
         except BaseException as e:
             self._fail(e)
 

@@ -67,6 +67,7 @@ class BackendStats:
     divergences: int = 0
     stationary_keyframes: int = 0
     rejected_observations: int = 0
+    convergence_updates: int = 0  # iterations added until the newest state stopped moving
     active_vision_factors: int = 0
     max_active_vision_factors: int = 0
     failure_reasons: list[str] = field(default_factory=list)
@@ -82,6 +83,7 @@ class BackendStats:
             "divergences": self.divergences,
             "stationary_keyframes": self.stationary_keyframes,
             "rejected_observations": self.rejected_observations,
+            "convergence_updates": self.convergence_updates,
             "max_active_vision_factors": self.max_active_vision_factors,
             "failure_reasons": list(self.failure_reasons),
         }
@@ -301,10 +303,25 @@ class VioBackend:
         new_idx = list(self._smoother.getISAM2Result().getNewFactorsIndices())  # read it now
         for _ in range(self.cfg.extra_iterations):
             self._smoother.update()
+        self._converge(k, guess.pose[:3, 3])
         self.stats.updates += 1
         self._k = k
         self._oldest = max(self._oldest, k - self.cfg.lag_keyframes)
         self._vision.after_update(new_idx, k)
+
+    def _converge(self, k: int, before: np.ndarray) -> None:
+        """More iterations while the newest position still moves by more than
+        ``convergence_step_m``: one iSAM2 step from a poor IMU guess (a long still interval of a
+        vibrating real IMU: 7 cm off at V1_02's first keyframe in flight) stops short of the
+        optimum, and the outlier check that follows would reject the good observations."""
+        assert self._smoother is not None
+        for _ in range(self.cfg.convergence_iterations):
+            now = self._smoother.calculateEstimatePose3(X(k)).translation()
+            if np.linalg.norm(now - before) <= self.cfg.convergence_step_m:
+                return
+            before = now
+            self._smoother.update()
+            self.stats.convergence_updates += 1
 
     def _validate_keys(self, u: SmootherUpdate) -> None:
         """Every key must be live or new: a failed update would corrupt the smoother."""

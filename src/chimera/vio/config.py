@@ -37,7 +37,10 @@ class FrontendConfig(Section):
     # KLT tracking on the rectified left image.
     # Window 15, epsilon 0.03 px and a 2-level backward pass (was 21, 0.01, 4 levels) cost 35 %
     # less KLT CPU for the same tracks and no worse keyframe ATE (tuning room 9141: 0.57 ->
-    # 0.46 cm, warehouse 9142: 2.01 -> 1.59 cm, sequential, full size).
+    # 0.46 cm, warehouse 9142: 2.01 -> 1.59 cm, sequential, full size). Window 13 would cost
+    # 21 % less KLT CPU with no worse sequential ATE (room 9102 0.347 -> 0.342 cm, warehouse
+    # 9103 1.417 -> 1.335, held-out room 2.11 -> 1.86), but threaded runs of the held-out
+    # room went 1.59-1.75 -> 1.78-1.79 cm, so it stays 15.
     klt_window: int = Field(15, ge=5)
     klt_max_level: int = Field(3, ge=0, description="pyramid levels above the base")
     klt_iterations: int = Field(30, ge=1)
@@ -115,8 +118,20 @@ class RegularityConfig(Section):
     min_landmark_observations: int = Field(
         3, ge=2, description="keyframes seeing a landmark before it may join a plane"
     )
+    max_landmark_sigma_m: float = Field(
+        1.0,
+        gt=0.0,
+        description="a landmark joins a plane only if its triangulation sigma along the normal "
+        "is below this (6 cm: 9 of 10 room landmarks refused, worse; 1 m: a safety net)",
+    )
     point_plane_sigma_m: float = Field(
         0.05, gt=0.0, description="point-on-plane residual sigma (2 cm: worse on real-IMU flights)"
+    )
+    max_plane_residual_sigmas: float = Field(
+        1.0,
+        ge=0.0,
+        description="a landmark the estimate puts further than this many point-on-plane sigmas "
+        "from its plane loses its point-on-plane factor (0: never; tuned on seeds 9151-9157)",
     )
     point_plane_huber_k: float = Field(1.345, gt=0.0, description="in sigmas")
     plane_prior_normal_sigma: float = Field(0.1, gt=0.0, description="rad, at creation")
@@ -133,6 +148,14 @@ class BackendConfig(Section):
     relinearize_threshold: float = Field(0.01, gt=0.0)
     relinearize_skip: int = Field(1, ge=1)
     extra_iterations: int = Field(0, ge=0, description="extra smoother.update() calls per KF")
+    convergence_iterations: int = Field(
+        3, ge=0, description="at most this many more updates while the newest state moves"
+    )
+    convergence_step_m: float = Field(
+        0.02,
+        gt=0.0,
+        description="newest-position change per update below which it counts as converged",
+    )
     # vision
     smart_noise_sigma_px: float = Field(
         1.0, gt=0.0, description="isotropic (uL, uR, v) sigma (was 2: worse on real-IMU flights)"

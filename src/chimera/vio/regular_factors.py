@@ -102,6 +102,8 @@ class RegularFactors(SmartStereoFactors):
             "planes_retired": 0,
             "landmarks_constrained": 0,
             "landmarks_on_planes": 0,
+            "plane_refusals": 0,
+            "landmarks_released": 0,
         }
         stats.regularity = self.counts
         self._landmark_counter = 0
@@ -117,6 +119,9 @@ class RegularFactors(SmartStereoFactors):
             self.tracker.counters = old.counters
         self._plane_var: dict[int, int] = {}  # tracked plane id -> P(.) index
         self._explicit_obs: dict[int, int] = {}  # landmark id -> keyframes observing it
+        self._plane_factor_pos: list[tuple[int, int]] = []  # (position in graph, landmark id)
+        self._plane_slot: dict[int, int] = {}  # landmark id -> slot of its point-on-plane factor
+        self._drop_slots: list[int] = []  # point-on-plane factors the estimate disagrees with
 
     def reset(self, smoother: gtsam.IncrementalFixedLagSmoother) -> None:
         super().reset(smoother)
@@ -139,7 +144,9 @@ class RegularFactors(SmartStereoFactors):
                 tr.var, tr.plane = None, None  # left the horizon: a smart track again
                 self._explicit_obs.pop(lid, None)
             self._observe(lid, k, m)
-        remove = self._convert(u, k, est)
+        self._plane_factor_pos = []
+        remove = self._convert(u, k, est) + self._drop_slots
+        self._drop_slots = []
         return remove + self._rebuild(u.graph)
 
     def _observe_explicit(
@@ -209,8 +216,12 @@ class RegularFactors(SmartStereoFactors):
                 if not res.valid():
                     continue
                 p = res.get()
-                if abs(plane.normal @ p - plane.d) <= tol:
-                    cands.append((lid, tr, p, stereo))
+                if abs(plane.normal @ p - plane.d) > tol:
+                    continue
+                if self._normal_sigma(p, plane.normal, tr, stereo, est) > rc.max_landmark_sigma_m:
+                    self.counts["plane_refusals"] += 1
+                    continue
+                cands.append((lid, tr, p, stereo))
             if not cands or (pv is None and len(cands) < rc.min_plane_landmarks):
                 continue
             if pv is None:
@@ -235,6 +246,7 @@ class RegularFactors(SmartStereoFactors):
                                 sp, self._stereo_noise, X(kk), L(var), self.K, self.body_P_cam
                             )
                         )
+                self._plane_factor_pos.append((u.graph.size(), lid))
                 u.graph.add(point_plane_factor(self._plane_noise, P(pv), L(var)))
                 self._explicit_obs[lid] = len(tr.kfs)
                 tr.last_kf = max(tr.kfs)
@@ -244,14 +256,83 @@ class RegularFactors(SmartStereoFactors):
                 self.counts["landmarks_constrained"] += 1
         return remove
 
+    def _normal_sigma(
+        self, p: np.ndarray, normal: np.ndarray, tr: Track, stereo: list[bool], est: gtsam.Values
+    ) -> float:
+        """Standard deviation of the triangulated landmark ``p`` along the plane normal.
+
+        The membership test (``|n·p - d| <= inlier_distance_m``) only means something when the
+        point is known better than that along the normal: a far landmark's depth error grows
+        with the square of its distance. The information of every view (the stereo projection's
+        Jacobian at the current poses, pixel noise ``smart_noise_sigma_px``; a left-only view
+        has no ``uR`` row) is summed, so parallax counts, and the normal's variance is read off
+        its inverse.
+        """
+        fx, fy, _, _, b = self.camera
+        info = np.zeros((3, 3))
+        for kk, ok in zip(tr.kfs, stereo, strict=True):
+            if not est.exists(X(kk)):
+                continue
+            T = est.atPose3(X(kk)).compose(self.body_P_cam)
+            Rt = T.rotation().matrix().T
+            x, y, z = Rt @ (p - T.translation())
+            if z <= 1e-6:
+                continue
+            J = (
+                np.array(
+                    [
+                        [fx / z, 0.0, -fx * x / z**2],
+                        [0.0, fy / z, -fy * y / z**2],
+                        [fx / z, 0.0, -fx * (x - b) / z**2],
+                    ]
+                )[: 3 if ok else 2]
+                @ Rt
+            )
+            info += J.T @ J
+        info /= self.cfg.smart_noise_sigma_px**2
+        if np.linalg.cond(info) > 1e12:
+            return float("inf")
+        return float(np.sqrt(normal @ np.linalg.solve(info, normal)))
+
     def after_update(self, new_idx: list[int], k: int) -> None:
         """Smart-factor bookkeeping; forget explicit landmarks that left the horizon."""
         super().after_update(new_idx, k)
+        for pos, lid in self._plane_factor_pos:
+            if pos < len(new_idx):
+                self._plane_slot[lid] = int(new_idx[pos])
+        self._plane_factor_pos = []
         self._forget_left_horizon(k)
 
     def _forget(self, lid: int) -> None:
         super()._forget(lid)
         self._explicit_obs.pop(lid, None)
+        self._plane_slot.pop(lid, None)
+
+    def _check_plane_residuals(self, est: gtsam.Values) -> None:
+        """Release landmarks the smoother's estimate puts off their plane.
+
+        Huber only caps an inconsistent point-on-plane factor's pull; a landmark that after
+        the update still lies more than ``max_plane_residual_sigmas`` point-on-plane sigmas
+        from its plane was a wrong member (a box face's edge, a point in front of a wall):
+        its factor is removed at the next update and the landmark stays an explicit one.
+        """
+        limit = self.rcfg.max_plane_residual_sigmas * self.rcfg.point_plane_sigma_m
+        if limit <= 0.0 or self.smoother is None:
+            return
+        factors = self.smoother.getFactors()
+        for lid, slot in list(self._plane_slot.items()):
+            tr = self.tracks.get(lid)
+            if not factors.exists(slot) or tr is None or tr.var is None or tr.plane is None:
+                del self._plane_slot[lid]
+                continue
+            if not (est.exists(L(tr.var)) and est.exists(P(tr.plane))):
+                continue
+            c = est.atOrientedPlane3(P(tr.plane)).planeCoefficients()
+            if abs(c[:3] @ est.atPoint3(L(tr.var)) - c[3]) > limit:
+                self._drop_slots.append(slot)
+                del self._plane_slot[lid]
+                tr.plane = None
+                self.counts["landmarks_released"] += 1
 
     # -- structure -----------------------------------------------------------------------
 
@@ -260,6 +341,7 @@ class RegularFactors(SmartStereoFactors):
         if self.smoother is None or k not in window:
             return
         est = self.smoother.calculateEstimate()
+        self._check_plane_residuals(est)
         T_wc = window[k].pose @ self.T_B_C
         points = self._points(est, self.rcfg.mesher.min_observations, snap=False)
         mesh = self.mesher.update(

@@ -317,14 +317,23 @@ class TrackingStep:
         if len(stamps) == 0:
             return stamps, np.empty((0, 4, 4))
         assert self._prop_pim is not None and self._base_gtsam is not None
-        acc, gyro, dt = self.imu.segments(self._prop_t, int(stamps[-1]))
-        if len(dt) != len(stamps):  # not one piece per stamp: one call each
-            poses = [self._propagate(int(s)).pose for s in stamps]
-            return stamps, np.array(poses).reshape(-1, 4, 4)
         pim, base = self._prop_pim, self._base_gtsam
         out = np.empty((len(stamps), 4, 4))
-        for k in range(len(stamps)):
-            integrate_segment(pim, acc[k], gyro[k], float(dt[k]))
+        acc, gyro, dt = self.imu.segments(self._prop_t, int(stamps[-1]))
+        first = 0
+        if len(dt) != len(stamps):
+            # not one piece per stamp (a new estimate starts further back): the first stamp
+            # on its own, as one _propagate call would, then one piece per stamp
+            out[0] = self._propagate(int(stamps[0])).pose
+            first = 1
+            acc, gyro, dt = self.imu.segments(self._prop_t, int(stamps[-1]))
+            if len(dt) != len(stamps) - 1:  # irregular samples: one call each
+                poses = [self._propagate(int(s)).pose for s in stamps[1:]]
+                out[1:] = np.array(poses).reshape(-1, 4, 4)
+                return stamps, out
+        for k in range(first, len(stamps)):
+            j = k - first
+            integrate_segment(pim, acc[j], gyro[j], float(dt[j]))
             out[k] = pim.predict(*base).pose().matrix()
         self._prop_t = int(stamps[-1])
         return stamps, out

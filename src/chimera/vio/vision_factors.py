@@ -144,10 +144,14 @@ class VisionFactors(ABC):
     def add(
         self, u: SmootherUpdate, k: int, kf: Observations, guess: Pose, oldest: int
     ) -> list[int]:
-        """Append keyframe ``k``'s observations; return the slots of factors being replaced."""
+        """Append keyframe ``k``'s observations; return the slots of factors being replaced.
+
+        Stationary keyframes are observed too (Kimera skips them): a static start initializes
+        on one, and without its observations the first moving keyframes had no vision link to
+        the keyframe that fixes the gauge (semi-real V1_02: 7 cm off after the still start)."""
         self._pending_slots = []
         self._prune(k, oldest)
-        if kf.stationary or len(kf.landmark_ids) == 0:
+        if len(kf.landmark_ids) == 0:
             return []
         return self._add(u, k, kf, guess)
 
