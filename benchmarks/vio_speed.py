@@ -118,6 +118,67 @@ def frontend_steps(root: Path, n_frames: int) -> list[dict[str, str]]:
     return rows
 
 
+# ---------------------------------------------------------------------------- frame reader
+def reader_steps(root: Path, n_images: int, repeats: int = 5) -> list[dict[str, str]]:
+    """The frame reader's per-image work, each variant timed on the same images in turns
+    (thread CPU, OpenCV on one thread): PNG decoding, and rectification with the fixed-point
+    (CV_16SC2, the default) vs float32 remap tables (less CPU, not taken: see
+    ``chimera.vio.camera.RECTIFY_MAP_TYPE``), with the rectifications' largest difference."""
+    import cv2
+
+    from chimera.io.euroc import EurocDataset
+    from chimera.vio.camera import StereoRig
+
+    cv2.setNumThreads(1)
+    ds = EurocDataset.open(root)
+    rig = StereoRig.from_calibration(ds.cam0, ds.cam1)
+    step = max(len(ds) // n_images, 1)
+    paths = [ds.frame(i).paths["cam0"] for i in range(0, len(ds), step)][:n_images]
+    data = [Path(str(p)).read_bytes() for p in paths]
+    w, h = rig.width, rig.height
+    imgs = [cv2.imdecode(np.frombuffer(d, np.uint8), cv2.IMREAD_GRAYSCALE) for d in data]
+    floats = cv2.initUndistortRectifyMap(
+        rig.K_left, rig.dist_left, rig.R1, rig.P1, (w, h), cv2.CV_32FC1
+    )
+    variants = {
+        "decode: OpenCV": lambda i: cv2.imdecode(
+            np.frombuffer(data[i], np.uint8), cv2.IMREAD_GRAYSCALE
+        ),
+        "rectify: CV_16SC2 tables (default)": lambda i: rig.rectify_left(imgs[i]),
+        "rectify: float32 tables (candidate)": lambda i: cv2.remap(
+            imgs[i], *floats, interpolation=cv2.INTER_LINEAR
+        ),
+    }
+    diff = max(
+        int(
+            np.abs(
+                rig.rectify_left(im).astype(int) - cv2.remap(im, *floats, cv2.INTER_LINEAR)
+            ).max()
+        )
+        for im in imgs
+    )
+    ms: dict[str, list[float]] = {k: [] for k in variants}
+    for f in variants.values():
+        f(0)  # warm-up
+    for _ in range(repeats):
+        for k, f in variants.items():
+            c0 = time.thread_time()
+            for i in range(len(data)):
+                f(i)
+            ms[k].append(1e3 * (time.thread_time() - c0) / len(data))
+    return [
+        {
+            "dataset": root.name,
+            "step": k,
+            "images": str(len(data)),
+            "CPU ms/image (median of turns)": f"{np.median(v):.2f}",
+            "min": f"{min(v):.2f}",
+            "check": "" if k.startswith("decode") else f"max diff {diff} grey",
+        }
+        for k, v in ms.items()
+    ]
+
+
 # ---------------------------------------------------------------------------- whole command
 def run_cli(root: Path, mode_args: list[str], out: Path, src: Path) -> dict[str, str]:
     """One traced ``chimera vio`` run of the code in ``src``: its table row."""
@@ -388,6 +449,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--repeats", type=int, default=1, help="back-to-back runs per mode")
     ap.add_argument("--skip-steps", action="store_true")
     ap.add_argument("--skip-cli", action="store_true")
+    ap.add_argument(
+        "--reader", type=int, default=0, metavar="N", help="also the frame-reader table, N images"
+    )
     ap.add_argument("--work-dir", type=Path, default=Path("/tmp/chimera_vio_speed"))
     ap.add_argument(
         "--modes", nargs="+", choices=list(MODES), default=list(MODES), help="CLI table modes"
@@ -400,6 +464,9 @@ def main(argv: list[str] | None = None) -> int:
     if not args.skip_steps:
         rows = [r for root in args.datasets for r in frontend_steps(root, args.frames)]
         print_table("Frontend per step: thread CPU ms per frame (OpenCV on one thread)", rows)
+    if args.reader:
+        rows = [r for root in args.datasets for r in reader_steps(root, args.reader)]
+        print_table("Frame reader per image: thread CPU ms (OpenCV on one thread)", rows)
     if not args.skip_cli:
         args.work_dir.mkdir(parents=True, exist_ok=True)
         trees = {"this tree": REPO / "src"}

@@ -99,6 +99,24 @@ def test_point_rectification_round_trip_and_image_maps() -> None:
     assert rig.rectify_points_left(np.zeros((0, 2))).shape == (0, 2)
 
 
+def test_image_rectification_samples_the_raw_pixel_of_each_rectified_pixel() -> None:
+    """A rectified pixel's value is the raw image sampled where the point mapping
+    (projectPoints, independent of the remap tables) puts it: within 1/64 px a coordinate, the
+    fixed-point tables' rounding (float tables would be within 1e-4 px)."""
+    rig = StereoRig.from_calibration(CAM0, CAM1)
+    h, w = rig.height, rig.width
+    mx = np.tile(np.arange(w, dtype=np.float32), (h, 1))  # each pixel holds its raw column
+    my = np.tile(np.arange(h, dtype=np.float32)[:, None], (1, w))
+    rng = np.random.default_rng(3)
+    rect = np.column_stack([rng.integers(20, w - 20, 300), rng.integers(20, h - 20, 300)])
+    raw = rig.unrectify_points_left(rect.astype(float))
+    inside = (raw[:, 0] > 1) & (raw[:, 0] < w - 2) & (raw[:, 1] > 1) & (raw[:, 1] < h - 2)
+    u, v = rect[inside].T
+    # bilinear interpolation of a linear ramp is exact: the tables' own error is what is left
+    assert np.abs(rig.rectify_left(mx)[v, u] - raw[inside, 0]).max() < 1 / 64 + 1e-3
+    assert np.abs(rig.rectify_left(my)[v, u] - raw[inside, 1]).max() < 1 / 64 + 1e-3
+
+
 def test_backproject_jacobian_matches_finite_differences() -> None:
     rig = StereoRig.from_calibration(CAM0, CAM1)
     s = np.array([[400.0, 380.0, 200.0], [100.0, 95.0, 420.0]])

@@ -329,7 +329,9 @@ def _open_image_stream(folder: Path, problems: _Problems, dataset_root: Path) ->
     data_dir = folder / "data"
     if not data_dir.is_dir():
         raise DataError("missing image folder", data_dir)
-    listing = set(os.listdir(data_dir))
+    # one directory read tells which names exist and which are symlinks (no stat per image)
+    with os.scandir(data_dir) as entries:
+        listing = {e.name: e.is_symlink() for e in entries}
     paths = [data_dir / str(n) for n in table.columns]
     root = dataset_root.resolve()
     present = np.zeros(len(paths), dtype=bool)
@@ -341,7 +343,7 @@ def _open_image_stream(folder: Path, problems: _Problems, dataset_root: Path) ->
             if name not in listing:
                 missing.append(f"{_where(table, i)}: image data/{name} does not exist")
                 continue
-            if not (data_dir / name).is_symlink():
+            if not listing[name]:
                 present[i] = True
                 continue
         if not _inside(p, root):

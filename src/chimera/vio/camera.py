@@ -18,6 +18,14 @@ from chimera.errors import DataError
 
 _UNDISTORT_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 40, 1e-10)
 
+#: Rectification tables: OpenCV's fixed-point pair (1/32 px steps). Float32 tables rectify in
+#: ~35 % less CPU in OpenCV 5 (1.4-1.8 vs 2.1-3.0 ms a 752x480 frame, one thread,
+#: ``benchmarks/vio_speed.py --reader``) and exactly, but the images differ by up to 4 grey
+#: levels and the keyframe ATE came out worse on all four fresh half-size sequences tried
+#: (sequential, seeds 86300-86303: +14 to +25 %) and both held-out full-size ones (+4, +10 %),
+#: better on 4 of 5 other tuning ones (seeds 9301, 9302, 9310, 9311, 9313): not taken.
+RECTIFY_MAP_TYPE = cv2.CV_16SC2
+
 
 class CameraCalibrationLike(Protocol):
     """What :meth:`StereoRig.from_calibration` reads (the reader's ``CameraCalibration``)."""
@@ -52,7 +60,8 @@ class StereoRig:
     R2: np.ndarray  # (3, 3) rectified-right <- raw-right rotation
     P1: np.ndarray  # (3, 4) rectified-left projection
     P2: np.ndarray  # (3, 4) rectified-right projection
-    maps_left: tuple[np.ndarray, np.ndarray]  # cv2.remap fixed-point maps, raw -> rectified
+    # cv2.remap tables raw -> rectified (RECTIFY_MAP_TYPE)
+    maps_left: tuple[np.ndarray, np.ndarray]
     maps_right: tuple[np.ndarray, np.ndarray]
 
     @classmethod
@@ -64,7 +73,9 @@ class StereoRig:
         P2 = P1.copy()
         P2[0, 3] = -K[0, 0] * baseline
         zero = np.zeros(4)
-        identity = cv2.initUndistortRectifyMap(K, zero, np.eye(3), K, (width, height), cv2.CV_16SC2)
+        identity = cv2.initUndistortRectifyMap(
+            K, zero, np.eye(3), K, (width, height), RECTIFY_MAP_TYPE
+        )
         return cls(
             fx=float(K[0, 0]),
             fy=float(K[1, 1]),
@@ -125,8 +136,9 @@ class StereoRig:
             )
         T_Lraw_Lrect = np.eye(4)
         T_Lraw_Lrect[:3, :3] = R1.T
-        maps_left = cv2.initUndistortRectifyMap(K0, d0, R1, P1, (width, height), cv2.CV_16SC2)
-        maps_right = cv2.initUndistortRectifyMap(K1, d1, R2, P2, (width, height), cv2.CV_16SC2)
+        size = (width, height)
+        maps_left = cv2.initUndistortRectifyMap(K0, d0, R1, P1, size, RECTIFY_MAP_TYPE)
+        maps_right = cv2.initUndistortRectifyMap(K1, d1, R2, P2, size, RECTIFY_MAP_TYPE)
         return cls(
             fx=float(P1[0, 0]),
             fy=float(P1[1, 1]),
