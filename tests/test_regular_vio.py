@@ -200,10 +200,11 @@ def test_regularities_reduce_the_landmark_error_in_a_planar_room(planar_room: Pa
     reg = stats_on["regularity"]
     assert reg["planes_detected"] >= 2 and reg["landmarks_constrained"] >= 50
     assert stats_on["failures"] == 0
-    # measured (seed 21): median 3.2 -> 1.7 cm, mean 5.0 -> 3.4 cm; keyframe RMSE 0.77 -> 0.74 cm
-    assert np.median(on) < 0.75 * np.median(off)
-    assert np.mean(on) < 0.9 * np.mean(off)
-    assert rmse_on < 1.2 * rmse_off + 0.002  # the trajectory is no worse
+    # measured (seed 21, 2026-12-17 session 5): median 2.57 -> 1.50 cm, mean 4.19 -> 2.93 cm;
+    # keyframe RMSE 0.876 -> 0.830 cm (156 landmarks constrained, 6 released)
+    assert np.median(on) < 0.7 * np.median(off)
+    assert np.mean(on) < 0.8 * np.mean(off)
+    assert rmse_on < rmse_off + 0.0005  # the trajectory is no worse (within half a millimetre)
 
 
 @pytest.mark.slow
