@@ -161,6 +161,31 @@ class BackendConfig(Section):
         1.0, gt=0.0, description="isotropic (uL, uR, v) sigma (was 2: worse on real-IMU flights)"
     )
     projection_noise_sigma_px: float = Field(1.5, gt=0.0, description="projection-mode sigma")
+    stereo_edge_check: bool = Field(
+        True,
+        description="drop the right-image measurement of observations whose stereo patch "
+        "straddles a depth edge (its halves matched apart, chimera.vio.stereo_edges): such "
+        "matches land nearer than the track's motion says and shrank every warehouse 0.4-1.6 % "
+        "(tuning warehouse 9310: 2.40 -> 1.21 cm, scale error 0.83 -> 0.27 %)",
+    )
+    stereo_edge_jump_px: float = Field(
+        0.3, gt=0.0, description="halves preferring disparities further apart mark an edge"
+    )
+    stereo_edge_jump_rel: float = Field(
+        0.0,
+        ge=0.0,
+        description="... and further apart than this fraction of the disparity (0: off; 0.03 "
+        "spared near rooms' edges on tuning rooms 9314, but fresh rooms were no better)",
+    )
+    stereo_edge_search_px: int = Field(
+        2, ge=1, description="disparity offsets searched per half around the match (+-px)"
+    )
+    stereo_edge_min_ncc: float = Field(
+        0.7, gt=-1.0, lt=1.0, description="a textured half matching below this marks an edge"
+    )
+    stereo_edge_min_std: float = Field(
+        3.0, ge=0.0, description="grey-level std below which a half is too flat to judge"
+    )
     projection_huber_k: float = Field(1.345, gt=0.0)
     min_track_length: int = Field(2, ge=2, description="keyframes seeing a landmark to add it")
     rank_tolerance: float = Field(1.0, gt=0.0)

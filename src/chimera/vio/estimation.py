@@ -21,6 +21,7 @@ from chimera.vio.frontend import FrontendOutput, TrackingStatus
 from chimera.vio.imu import ImuBuffer, ImuNoise, measured_noise_ratio
 from chimera.vio.initialization import VisualInertialAligner
 from chimera.vio.state import EventLog, KeyframeJob, State, Status
+from chimera.vio.stereo_edges import depth_edge_mask
 from chimera.vio.time_offset import TimeOffsetEstimator, vision_rotation
 
 #: Keyframes with fewer stereo/mono observations than this are reported as vision lost.
@@ -42,6 +43,9 @@ class EstimationReport:
     #: camera-IMU time offset in use (s, added to the IMU stamps) and its standard error
     time_offset_s: float = 0.0
     time_offset_std_s: float | None = None
+    #: stereo observations whose right measurement was dropped: their patch straddles a depth
+    #: edge (``vio.backend.stereo_edge_check``)
+    stereo_edge_observations: int = 0
 
 
 class EstimationStep:
@@ -146,7 +150,7 @@ class EstimationStep:
         init_state = dataclasses.replace(init_state, stamp_ns=stamp)
         if method == "static":
             self._noise_from_still_window(stamp)
-        self._last_kf = _measurements(out)
+        self._last_kf = self._measurements(out)
         est = self.backend.initialize(self._last_kf, init_state)
         self.report.init_method = method
         self.report.init_stamp_ns = stamp
@@ -169,10 +173,36 @@ class EstimationStep:
         self.report.imu_noise_inflation = (g, a)
         self.events.record(stamp, "imu_noise_inflated", gyro=round(g, 3), acc=round(a, 3))
 
+    def _measurements(self, out: FrontendOutput) -> KeyframeMeasurements:
+        """The keyframe's observations, right measurements at depth edges dropped."""
+        meas = np.asarray(out.stereo_meas, dtype=float)
+        c = self.config.backend
+        if c.stereo_edge_check and out.left_rect is not None and out.right_rect is not None:
+            edge = depth_edge_mask(
+                out.left_rect,
+                out.right_rect,
+                meas,
+                search_px=c.stereo_edge_search_px,
+                jump_px=c.stereo_edge_jump_px,
+                jump_rel=c.stereo_edge_jump_rel,
+                min_ncc=c.stereo_edge_min_ncc,
+                min_std=c.stereo_edge_min_std,
+            )
+            if edge.any():
+                meas = meas.copy()
+                meas[edge, 1] = np.nan
+                self.report.stereo_edge_observations += int(edge.sum())
+        return KeyframeMeasurements(
+            out.stamp_ns,
+            np.asarray(out.landmark_ids, dtype=np.int64),
+            meas,
+            stationary=out.mono_status is TrackingStatus.LOW_DISPARITY,
+        )
+
     def _keyframe(self, job: KeyframeJob) -> State:
         out, stamp = job.out, job.stamp_ns
-        kf = _measurements(out)
         t0 = time.perf_counter()
+        kf = self._measurements(out)
         status = Status.TRACKING
         if job.reinit_guess is not None:
             # the IMU chain is broken: restart the smoother at the propagated state
@@ -204,12 +234,3 @@ class EstimationStep:
             self.report.vision_lost_keyframes += 1
         self._publish(est)
         return State.of(est, True, status, out, job.imu_stamps_ns, job.imu_poses)
-
-
-def _measurements(out: FrontendOutput) -> KeyframeMeasurements:
-    return KeyframeMeasurements(
-        out.stamp_ns,
-        np.asarray(out.landmark_ids, dtype=np.int64),
-        np.asarray(out.stereo_meas, dtype=float),
-        stationary=out.mono_status is TrackingStatus.LOW_DISPARITY,
-    )

@@ -5,8 +5,9 @@ backend *thread* stops the frontend thread for as long: the two steps took turns
 overlapping. In a child process the smoother has an interpreter of its own; the parent's
 backend thread only sends the job and waits on the pipe, which releases the GIL, so the frontend
 tracks the next frames meanwhile. A job travels without its images (the backend reads only the
-measurements); the answer carries the keyframe's state, the new published estimate, the step's
-counters and the incidents it recorded, and, when keyframe stages want them, the landmarks.
+measurements, and the rectified pair for ``vio.backend.stereo_edge_check``); the answer carries
+the keyframe's state, the new published estimate, the step's counters and the incidents it
+recorded, and, when keyframe stages want them, the landmarks.
 
 The child is forked on Linux (nothing to re-import; it builds its own estimation step from the
 same rig, noise model and configuration before any job, so the result does not depend on
@@ -178,11 +179,14 @@ class RemoteEstimation:
         self._closed = False
 
     def estimate(self, job: KeyframeJob) -> State:
-        """Send the job (without its images), wait for the answer, mirror it."""
+        """Send the job (without its images unless the stereo depth-edge check reads them),
+        wait for the answer, mirror it."""
         out = job.out
-        light = dataclasses.replace(
-            job, out=dataclasses.replace(out, left_rect=None, right_rect=None)
-        )
+        light = job
+        if not self.config.backend.stereo_edge_check:
+            light = dataclasses.replace(
+                job, out=dataclasses.replace(out, left_rect=None, right_rect=None)
+            )
         try:
             self._conn.send(light)
             answer = self._conn.recv()
