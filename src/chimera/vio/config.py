@@ -175,7 +175,8 @@ class BackendConfig(Section):
         0.0,
         ge=0.0,
         description="... and further apart than this fraction of the disparity (0: off; 0.03 "
-        "spared near rooms' edges on tuning rooms 9314, but fresh rooms were no better)",
+        "spares near edges: tuning room 9314 0.82 -> 0.73 cm, but fresh semi-real 86102 "
+        "1.43 -> 1.93 cm)",
     )
     stereo_edge_search_px: int = Field(
         2, ge=1, description="disparity offsets searched per half around the match (+-px)"
