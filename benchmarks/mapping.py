@@ -19,6 +19,14 @@ truth first, as for ATE). Open3D (``open3d-cpu==0.19.0``: ScalableTSDFVolume; 0.
 is optional: its column is skipped when it is not importable. Both run on ``--threads`` cores
 (OpenMP / TBB limited before the import); Chimera's integrator is single-threaded. Timings on a
 shared machine are noisy: compare within one run.
+
+``--score-mesh MESH.ply --euroc DATASET`` only scores a finished mesh (e.g. ``chimera map``'s
+``semantic_mesh.ply``): mIoU, label ECE, RMSE, each class's IoU, and the share of the surface
+depth0 saw (ground-truth points that depth0 measured within ``--depth-max`` on every
+``--seen-stride``-th frame at ground-truth poses, range agreeing to 5 cm + 1 %) with a mesh
+vertex within 5 cm -- the README's "% of the seen surface" -- and the same share of the surface
+depth0 measured to 2 cm (which leaves out surface hidden just behind the measured one, see
+``seen_mask``).
 """
 
 from __future__ import annotations
@@ -180,9 +188,15 @@ def print_stages(runs: list[Run]) -> None:
     print_table("CPU ms a frame in each integrator step (--stages)", rows)
 
 
-def seen_mask(points: np.ndarray, frames, cfg) -> np.ndarray:
+def seen_mask(
+    points: np.ndarray, frames, cfg, tolerance: float = 0.05, rel_tolerance: float = 0.01
+) -> np.ndarray:
     """GT points some frame's depth measured within ``max_ray_length`` (projected onto a pixel
-    whose range agrees to 5 cm + 1 %): the surface the map could have covered."""
+    whose range agrees to ``tolerance`` + ``rel_tolerance`` x range; 5 cm + 1 %): the surface
+    the map could have covered. The default also counts surface hidden up to that far behind
+    the measured one (a wall behind a shelf, a table top's underside): 7 % of the points seen
+    in tuning room 9301 (every 3rd frame), half of them more than 5 cm from the depth0 mesh,
+    which is half of what that mesh misses; 2 cm + 0 keeps the measured surface only."""
     from chimera.semantics import projective
 
     seen = np.zeros(len(points), bool)
@@ -199,7 +213,7 @@ def seen_mask(points: np.ndarray, frames, cfg) -> np.ndarray:
         Rt = np.ascontiguousarray(R.T)
         tt = -Rt @ f["T"][:3, 3]
         projective.mark_visible(
-            pts, seen, rng, lk.table, lk.x0, lk.y0, lk.inv_cell, Rt, tt, 0.05, 0.01
+            pts, seen, rng, lk.table, lk.x0, lk.y0, lk.inv_cell, Rt, tt, tolerance, rel_tolerance
         )
     return seen
 
@@ -490,6 +504,41 @@ def bench_euroc(args, o3d) -> None:
     print_stages(runs)
 
 
+def score_mesh(args) -> None:
+    """``--score-mesh``: the README's per-map figures for one mesh file."""
+    from chimera.eval.map_metrics import evaluate_map_files
+    from chimera.io.euroc import EurocDataset, ns_to_seconds
+    from chimera.io.ply import read_ply
+    from chimera.semantics import MappingConfig, RawDepth, interpolate_poses
+
+    ds = EurocDataset.open(args.euroc)
+    points, _ = ds.gt_points()
+    poses, ok = interpolate_poses(ds.ground_truth.trajectory(), ns_to_seconds(ds.stereo_stamps_ns))
+    raw = RawDepth(ds.cam0)
+    frames = []
+    for k in range(0, len(ds), args.seen_stride):
+        if ok[k]:
+            d = raw(ds.frame(k).depth, None, None)
+            frames.append({"depth": d.depth, "rays": d.rays, "T": poses[k] @ ds.cam0.T_BS})
+    cfg = MappingConfig(max_ray_length=args.depth_max)
+    seen = seen_mask(points, frames, cfg)
+    measured = seen_mask(points, frames, cfg, 0.02, 0.0)
+    labels_csv = Path(args.euroc) / "semantics" / "labels.csv"
+    m = evaluate_map_files(
+        args.score_mesh,
+        Path(args.euroc) / "semantics" / "gt_labeled_points.npz",
+        labels_csv if labels_csv.is_file() else None,
+    )  # as chimera eval map scores it
+    near = cKDTree(read_ply(args.score_mesh).vertices).query(points, workers=-1)[0] <= m.threshold
+    ious = " ".join(f"{m.class_names.get(c, c)}={iou:.2f}" for c, iou in m.class_iou.items())
+    print(
+        f"{args.score_mesh}: mIoU {m.miou or 0:.3f} ECE {m.label_ece or 0:.3f} "
+        f"RMSE {m.accuracy_rmse * 100:.2f} cm; of seen (5 cm + 1 %) {near[seen].mean() * 100:.1f} "
+        f"%, of measured (2 cm) {near[measured].mean() * 100:.1f} % ({seen.sum()} / "
+        f"{measured.sum()} of {len(points)} GT points, frame stride {args.seen_stride}); {ious}"
+    )
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--rgbd", type=Path, default=DEFAULT_RGBD)
@@ -509,7 +558,12 @@ def main() -> None:
     p.add_argument("--max-frames", type=int, default=200)
     p.add_argument("--stride", type=int, default=1)
     p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--score-mesh", type=Path, default=None, help="only score this mesh (--euroc)")
+    p.add_argument("--seen-stride", type=int, default=3, help="--score-mesh: depth0 frame stride")
     args = p.parse_args()
+    if args.score_mesh is not None:
+        score_mesh(args)
+        return
     o3d = import_open3d(args.threads)
     if args.rgbd and args.rgbd.exists():
         bench_rgbd(args, o3d)

@@ -41,6 +41,7 @@ PREVIOUS = {  # the defaults before sub-pixel refinement (main at 9a5f1b1)
     "stereo_fill_gap_px": 0,
     "mesh_min_component_vertices": 0,  # the raw mesh, the posterior as label_prob
     "mesh_min_label_island_vertices": 0,
+    "mesh_label_island_keep_ratio": 0.0,
     "label_confidence_base": 0.0,
 }
 VARIANTS: dict[str, dict[str, object]] = {
@@ -118,7 +119,7 @@ def main() -> None:
         # as chimera map's final mesh: fragments dropped, islands relabelled, calibrated prob
         m = clean_mesh(
             m, cfg.mesh_min_component_vertices, cfg.mesh_min_label_island_vertices,
-            cfg.label_confidence_base,
+            cfg.label_confidence_base, cfg.mesh_label_island_keep_ratio,
         )  # fmt: skip
         r = evaluate_map(
             m.vertices, m.labels, gt_points, gt_labels, class_names=names,

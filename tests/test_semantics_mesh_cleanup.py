@@ -61,6 +61,31 @@ def test_clean_mesh_relabels_small_islands_and_drops_fragments() -> None:
     assert cal.label_prob[0] == pr[0]
 
 
+def test_an_island_as_sure_of_its_label_as_its_neighbours_is_kept() -> None:
+    """On a class-1 grid at posterior 0.5, two 3 x 3 islands: class 2 at 0.45 (a weak blob,
+    relabelled 1 and given its neighbours' 0.5) and class 3 at 0.5 (as sure as the surface
+    around it: kept with its posterior) at ratio 1; by size alone (ratio 0) both go."""
+    n = 20
+    v, f = _grid_mesh(n, (0.0, 0.0, 0.0))
+    grid = np.arange(n * n).reshape(n, n)
+    labels = np.ones(n * n, np.uint8)
+    prob = np.full(n * n, 0.5, np.float32)
+    weak, strong = grid[3:6, 3:6].ravel(), grid[12:15, 12:15].ravel()
+    labels[weak], prob[weak] = 2, 0.45
+    labels[strong], prob[strong] = 3, 0.5
+    mesh = Mesh(v, f, np.zeros(n * n, np.float32), labels, prob)
+
+    out = clean_mesh(mesh, 0, 30, island_keep_ratio=1.0)
+    assert np.all(out.labels[weak] == 1) and np.all(out.label_prob[weak] == np.float32(0.5))
+    assert np.all(out.labels[strong] == 3) and np.all(out.label_prob[strong] == np.float32(0.5))
+    assert int(np.sum(out.labels != labels)) == 9
+    by_size = clean_mesh(mesh, 0, 30)
+    assert np.all(by_size.labels == 1)
+    # the defaults hold the rule: an island under 30 vertices, kept as sure as its neighbours
+    cfg = MappingConfig()
+    assert cfg.mesh_min_label_island_vertices > 9 and cfg.mesh_label_island_keep_ratio == 1.0
+
+
 def test_a_labelled_depth_outlier_leaves_no_labelled_fragment() -> None:
     """A floor (class 1) seen from five views; the last frame has a 6 x 6 px depth outlier 1 m
     above it (a mismatch) labelled class 3: the raw mesh gets a floating class-3 fragment, the

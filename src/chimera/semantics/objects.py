@@ -146,12 +146,25 @@ def _components(n: int, edges: np.ndarray) -> np.ndarray:
 
 
 def clean_mesh(
-    mesh: Mesh, min_component_vertices: int, min_island_vertices: int, confidence_base: float = 0.0
+    mesh: Mesh,
+    min_component_vertices: int,
+    min_island_vertices: int,
+    confidence_base: float = 0.0,
+    island_keep_ratio: float = 0.0,
 ) -> Mesh:
     """The mesh without its pieces of fewer than ``min_component_vertices`` vertices, with
     each label island (same-label vertices joined by edges) of fewer than
     ``min_island_vertices`` that borders other labels relabelled to the label most of its
-    border edges reach (its probability: the mean of those neighbours').
+    border edges reach (its probability: the mean of those neighbours'), unless its mean
+    posterior is at least ``island_keep_ratio`` times those neighbours' (0: always relabel).
+
+    Size alone cuts both ways: a strip of a surface the map barely rebuilt (a ceiling dense
+    stereo mostly misses) is as small as a 2D blob, and on depth0 the shelf boards between boxes
+    are small islands too (tuning rooms 9301 / 9302, GT poses: islands under 20 relabelled by
+    size fixed 60 / 138 depth0 vertices and broke 110 / 131). A blob that few views saw holds
+    its label more weakly than the surface around it holds its own, a real surface about as
+    strongly: with the ratio at 1 the bound can be 30 and fixes 81 / 159, breaks 106 / 84
+    (stereo: 421 / 296 fixed and 188 / 175 broken -> 429 / 272 and 128 / 105).
 
     Dense stereo's outliers fuse into small free-floating fragments (tuning rooms 9142 / 9144,
     GT poses: RMSE 3.9 / 4.0 -> 3.2 / 3.2 cm without pieces under 15 vertices, 0.4 % of the seen
@@ -190,6 +203,10 @@ def clean_mesh(
             new_prob = np.zeros(comp.max() + 1, np.float32)
             new_label[island[first]] = keys[first] % 256
             new_prob[island[first]] = p_sum[first] / votes[first]
+            if island_keep_ratio > 0.0:
+                size = np.maximum(np.bincount(comp), 1)
+                own = np.bincount(comp, weights=prob, minlength=len(size)) / size
+                new_label[own >= island_keep_ratio * new_prob] = -1
             hit = small & (lab != 0) & (new_label[comp] >= 0)
             labels[hit] = new_label[comp[hit]].astype(labels.dtype)
             prob[hit] = new_prob[comp[hit]]

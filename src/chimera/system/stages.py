@@ -755,6 +755,7 @@ class MappingStage:
                     ic.mesh_min_component_vertices,
                     ic.mesh_min_label_island_vertices,
                     ic.label_confidence_base,
+                    ic.mesh_label_island_keep_ratio,
                 )
         self.remeshed.append(self._extractor.remeshed)
         self.latest = mesh
