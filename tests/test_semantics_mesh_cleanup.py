@@ -81,9 +81,6 @@ def test_an_island_as_sure_of_its_label_as_its_neighbours_is_kept() -> None:
     assert int(np.sum(out.labels != labels)) == 9
     by_size = clean_mesh(mesh, 0, 30)
     assert np.all(by_size.labels == 1)
-    # the defaults hold the rule: an island under 30 vertices, kept as sure as its neighbours
-    cfg = MappingConfig()
-    assert cfg.mesh_min_label_island_vertices > 9 and cfg.mesh_label_island_keep_ratio == 1.0
 
 
 def test_a_labelled_depth_outlier_leaves_no_labelled_fragment() -> None:

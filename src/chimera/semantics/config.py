@@ -76,20 +76,21 @@ class MappingConfig(Section):
         "3.2 / 3.2 cm; 0: keep all).",
     )
     mesh_min_label_island_vertices: int = Field(
-        30,
+        20,
         ge=0,
         description="The final mesh relabels a label island of fewer vertices on another "
         "class's surface to its neighbours' label (2D errors few views saw; 0: keep).",
     )
     mesh_label_island_keep_ratio: float = Field(
-        1.0,
+        0.0,
         ge=0.0,
         description="... unless the island's mean posterior is at least this times its "
-        "neighbours' (a real surface the map barely rebuilt holds its label as strongly as the "
-        "surface around it, a 2D blob more weakly). Tuning rooms 9301 / 9302, GT poses, "
-        "vertices fixed / broken by the relabelling against the ground truth, size 20 alone -> "
-        "size 30 and ratio 1: depth0 60/110 -> 81/106 and 138/131 -> 159/84, stereo 421/188 -> "
-        "429/128 and 296/175 -> 272/105 (0: relabel by size alone).",
+        "neighbours' (a real surface the map barely rebuilt holds its label about as strongly as "
+        "the surface around it, a 2D blob more weakly; 0: by size alone). Tuning rooms 9301 / "
+        "9302, GT poses, vertices fixed / broken against the ground truth, size 20 alone -> 1 "
+        "with size 30: depth0 60/110 -> 81/106 and 138/131 -> 159/84, stereo 421/188 -> 429/128 "
+        "and 296/175 -> 272/105; fresh rooms 86200-86203 mIoU +0.000..+0.009, but on fresh "
+        "warehouse 86204 (stereo) it kept a phantom ceiling island: 0.762 -> 0.653, so off.",
     )
     label_confidence_base: float = Field(
         0.65,

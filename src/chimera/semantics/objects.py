@@ -164,7 +164,9 @@ def clean_mesh(
     size fixed 60 / 138 depth0 vertices and broke 110 / 131). A blob that few views saw holds
     its label more weakly than the surface around it holds its own, a real surface about as
     strongly: with the ratio at 1 the bound can be 30 and fixes 81 / 159, breaks 106 / 84
-    (stereo: 421 / 296 fixed and 188 / 175 broken -> 429 / 272 and 128 / 105).
+    (stereo: 421 / 296 fixed and 188 / 175 broken -> 429 / 272 and 128 / 105). It is off by
+    default: a phantom island is as weak as a weakly seen surface around it can be (fresh
+    warehouse 86204, stereo: a kept ceiling island cost a whole class, mIoU 0.762 -> 0.653).
 
     Dense stereo's outliers fuse into small free-floating fragments (tuning rooms 9142 / 9144,
     GT poses: RMSE 3.9 / 4.0 -> 3.2 / 3.2 cm without pieces under 15 vertices, 0.4 % of the seen
