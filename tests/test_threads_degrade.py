@@ -82,3 +82,25 @@ def test_ahead_of_the_data_clock_nothing_is_skipped() -> None:
     assert system.frames_done == 40
     assert slow.deferred == []
     assert slow.handled == fast.handled == list(range(40))
+
+
+def test_numba_compilation_does_not_put_the_run_behind_the_data_clock() -> None:
+    """A cold kernel cache (a fresh install's first run) compiles on first use; a live system
+    has done that before its sensor starts, so those seconds do not count as falling behind."""
+    import numba
+
+    clock = DataClock()
+    clock.start(0.0)
+    t0 = time.perf_counter()
+
+    @numba.njit
+    def _kernel(x: float) -> float:  # defined here: no cache, so the call compiles it
+        return x * 2.0 + 1.0
+
+    assert _kernel(3.0) == 7.0
+    took = time.perf_counter() - t0
+    assert took > 0.02  # the compilation took real time
+    # a clock that counted it would be behind data stamped half-way through it
+    assert not clock.behind(0.5 * took)
+    time.sleep(0.1)  # real time still counts
+    assert clock.behind(0.05)

@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
+from numba.core import event as numba_event
 
 from chimera.io.euroc import LabelTable, StereoFrame
 from chimera.io.ply import write_ply
@@ -79,23 +80,54 @@ def timing_stats(ms: list[float], cpu_ms: list[float] | None = None) -> dict[str
     return out
 
 
+class _CompileTime(numba_event.Listener):
+    """Wall seconds numba has spent compiling (cache misses only; nested compilations, which
+    run under numba's one compiler lock in the same thread, counted once)."""
+
+    def __init__(self) -> None:
+        self.seconds = 0.0
+        self._depth = 0
+        self._t0 = 0.0
+
+    def on_start(self, event: Any) -> None:
+        if self._depth == 0:
+            self._t0 = time.perf_counter()
+        self._depth += 1
+
+    def on_end(self, event: Any) -> None:
+        self._depth -= 1
+        if self._depth == 0:
+            self.seconds += time.perf_counter() - self._t0
+
+
+_COMPILE_TIME = _CompileTime()
+numba_event.register("numba:compile", _COMPILE_TIME)
+
+
 class DataClock:
     """The data clock against the wall: started by the source at the first frame it receives,
     so an output's lag is how far behind a live sensor stream it appeared (negative: ahead)."""
 
     def __init__(self) -> None:
         self.origin: tuple[float, float] | None = None  # (wall perf_counter, data stamp)
+        self._compiled0 = 0.0  # numba's compile seconds at the start
 
     def start(self, stamp: float) -> None:
         if self.origin is None:
             self.origin = (time.perf_counter(), stamp)
+            self._compiled0 = _COMPILE_TIME.seconds
 
     def behind(self, stamp: float) -> bool:
-        """Is it later now than when a live stream would have delivered data at ``stamp``?"""
+        """Is it later now than when a live stream would have delivered data at ``stamp``,
+        not counting numba's compilation since the start? A fresh install's first run compiles
+        the kernels' cache on first use (about 40 s of a 40 s room's `chimera run`), which a
+        live system does before its sensor starts: counted, it made the threaded mapping leave
+        most keyframes out of the first run's map (8 % of the room mapped instead of 59 %)."""
         if self.origin is None:
             return False
         w0, t0 = self.origin
-        return time.perf_counter() - w0 > stamp - t0
+        compiling = _COMPILE_TIME.seconds - self._compiled0
+        return time.perf_counter() - w0 - compiling > stamp - t0
 
     def lags(self, stamps: list[float], walls: list[float]) -> dict[str, float | int]:
         """Median, 95th percentile, maximum and last lag [s] of outputs (stamps, wall times)."""
