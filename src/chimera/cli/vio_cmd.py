@@ -19,6 +19,15 @@ if TYPE_CHECKING:
 #: the choices typer offers (and checks) for --init
 InitChoice = Literal["auto", "ground-truth"]
 
+#: OpenCV's threads in a threaded run (``cv2.setNumThreads``; 1: the calling thread only). The
+#: frame reader, the frontend and the backend process already keep both cores busy, so
+#: OpenCV's pool (KLT, remap) only moved work between them, and its workers spin while they
+#: wait for the next call: held-out room 1621, old and new alternating under load, the pool's
+#: threads took 1.4-1.7 s of CPU and the frontend thread as much with the pool as without it,
+#: whole command 34.3 / 29.7 s CPU -> 29.2 / 27.5 s. A sequential run (one stage thread, a
+#: core to spare) keeps OpenCV's default.
+OPENCV_THREADS_THREADED = 1
+
 
 def _load_config(path: Path | None) -> ChimeraConfig:
     """A full ``chimera config dump`` file, or a VIO-only YAML (the ``vio`` section)."""
@@ -99,6 +108,10 @@ def vio(
     for line in ds.problems:
         console.print(f"[yellow]warning:[/] {line}", highlight=False, soft_wrap=True)
     configure_process(sc)
+    if not sc.sequential:
+        import cv2
+
+        cv2.setNumThreads(OPENCV_THREADS_THREADED)
     with out.staged() as work:
         with progress_bar("vio", progress) as on_progress:
             res = run_system(
