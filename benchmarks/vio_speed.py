@@ -201,7 +201,11 @@ def run_cli(root: Path, mode_args: list[str], out: Path, src: Path) -> dict[str,
     duration = float(t["sequence_duration_s"])
     first, last = marks["first frame tracked"], marks["last frame tracked"]
     child = t["stage_seconds"].get("vio_backend_process_cpu")
-    reader = sum(v for k, v in threads.items() if k in ("chimera-imread", "chimera-right-image"))
+    reader = sum(
+        v
+        for k, v in threads.items()
+        if k in ("chimera-imread", "chimera-right-image", "chimera-decode-ahead")
+    )
     return {
         "wall s": f"{wall:.1f}",
         "CPU s": f"{cpu:.1f}",
@@ -329,17 +333,21 @@ def _install_trace(path: Path) -> None:
 
         setattr(owner, attr, wrapper)
 
-    def imports_done() -> None:
-        from chimera.io.euroc import EurocDataset
-        from chimera.system import runner, stages
-
-        mark("imports done")
-        wrap(EurocDataset, "open", None, "dataset open", True)
+    def on_runner(runner: Any) -> None:
         wrap(runner, "run_system", "run_system", "outputs written", True)
         wrap(runner.SlamSystem, "__init__", None, "system built", True)
+        wrap(runner.SlamSystem, "finish", "threads joined", "finished", True)
+
+    def on_stages(stages: Any) -> None:
         wrap(stages.VioStage, "track", None, "first frame tracked", True)
         wrap(stages.VioStage, "track", None, "last frame tracked", False)
-        wrap(runner.SlamSystem, "finish", "threads joined", "finished", True)
+
+    def imports_done() -> None:
+        from chimera.io.euroc import EurocDataset
+
+        mark("imports done")  # the command line's modules (the system's come later)
+        wrap(EurocDataset, "open", None, "dataset open", True)
+        _after_import({"chimera.system.runner": on_runner, "chimera.system.stages": on_stages})
 
     def dump() -> None:
         mark("exit")
@@ -362,6 +370,39 @@ def _install_trace(path: Path) -> None:
 
 
 _TRACE_HOOKS: list[Any] = []
+
+
+def _after_import(hooks: dict[str, Any]) -> None:
+    """Call ``hooks[name](module)`` once module ``name`` has run, without importing it here: a
+    command may import its heavy modules late on purpose (``chimera vio`` decodes images
+    meanwhile), and the trace must not move that import."""
+    import importlib.abc
+    import importlib.util
+
+    for name in [n for n in hooks if n in sys.modules]:
+        hooks.pop(name)(sys.modules[name])
+
+    class Finder(importlib.abc.MetaPathFinder):
+        def find_spec(self, name: str, path: Any, target: Any = None) -> Any:
+            if name not in hooks:
+                return None
+            sys.meta_path.remove(self)
+            try:
+                spec = importlib.util.find_spec(name)
+            finally:
+                sys.meta_path.insert(0, self)
+            if spec is None or spec.loader is None:
+                return spec
+            hook, exec_module = hooks.pop(name), spec.loader.exec_module
+
+            def exec_and_hook(module: Any) -> None:
+                exec_module(module)
+                hook(module)
+
+            spec.loader.exec_module = exec_and_hook  # type: ignore[method-assign]
+            return spec
+
+    sys.meta_path.insert(0, Finder())
 
 
 def _install_profile(folder: Path, top: int = 30) -> None:
