@@ -4,7 +4,7 @@ Usage::
 
     .venv/bin/python benchmarks/vio_speed.py DATASET [DATASET ...] [--frames 400]
         [--repeats 1] [--skip-steps] [--skip-cli] [--modes sequential thread process]
-        [--baseline-rev REV] [--work-dir /tmp/chimera_vio_speed]
+        [--baseline-rev REV] [--work-dir /tmp/chimera_vio_speed] [--reader N] [--klt N]
     .venv/bin/python benchmarks/vio_speed.py --cli DATASET --output-dir OUT --no-progress \
         --profile PROFILE_DIR      # one run, every thread profiled: PROFILE_DIR/hot_functions.txt
 
@@ -28,6 +28,10 @@ Two tables, each a comparison inside one run:
    frames (first to last frame tracked), the end (last frame tracked to exit), the CPU of the
    frontend thread, the frame-reader threads and the backend process; the frontend's
    ms/frame from timing.json; keyframe ATE.
+
+``--reader N`` adds the frame reader's decode and rectification per image, ``--klt N`` the KLT
+variants of ``KLT_VARIANTS`` against the defaults on the first N frames (CPU, tracks kept or
+lost otherwise, position differences).
 
 CPU time is the figure to compare on a loaded machine; wall time and RTF only mean something
 on a quiet one.
@@ -115,6 +119,99 @@ def frontend_steps(root: Path, n_frames: int) -> list[dict[str, str]]:
         row["KF / other"] = f"{cpu[kf].mean():.1f} / {cpu[~kf].mean():.1f}"
         row["tracks/frame"] = f"{np.mean(r['tracks']):.1f}"
         rows.append(row)
+    return rows
+
+
+# ---------------------------------------------------------------------------- KLT variants
+#: KLT settings tried against the defaults (``KltTracker`` keyword arguments). Measured
+#: 2026-12-17 (tuning room 9301, full size, under load), thread CPU ms a frame: defaults 7.91,
+#: 15 / 10 iterations 7.56 / 7.54, epsilon 0.05 / 0.1 px 7.27 / 6.81, a one-level backward
+#: pass 6.51 (508 tracks kept or lost differently), 3 pyramid levels instead of 4 6.77, a 13 px
+#: window 5.84. None is the default: 3 levels with epsilon 0.05 tracked as well on the tuning
+#: seeds but worse on fresh ones (sequential half-size ATE, seeds 87300-87303: 0.64 / 0.39 /
+#: 0.63 / 1.24 -> 0.64 / 0.41 / 0.85 / 1.29 cm).
+KLT_VARIANTS: dict[str, dict[str, Any]] = {
+    "iterations 15": {"iterations": 15},
+    "iterations 10": {"iterations": 10},
+    "epsilon 0.05": {"epsilon": 0.05},
+    "epsilon 0.1": {"epsilon": 0.1},
+    "backward 1 level": {"fb_max_level": 0},
+    "3 levels": {"max_level": 2},
+    "3 levels, epsilon 0.05": {"max_level": 2, "epsilon": 0.05},
+    "window 13": {"window": 13},
+}
+
+
+def klt_variants(root: Path, n_frames: int) -> list[dict[str, str]]:
+    """Each KLT variant tracks the default frontend's own tracks of every frame (same previous
+    image, points and IMU-rotation prediction), in turns: thread CPU per frame (OpenCV on one
+    thread), tracks kept or lost otherwise than by the defaults, and the largest position
+    differences of the tracks both keep."""
+    import cv2
+
+    from chimera.core.geometry import integrate_gyro
+    from chimera.io.euroc import EurocDataset
+    from chimera.vio.camera import StereoRig
+    from chimera.vio.config import FrontendConfig
+    from chimera.vio.feature_tracking import KltTracker, box_means, predict_with_rotation
+    from chimera.vio.frontend import StereoFrontend
+
+    cv2.setNumThreads(1)
+    ds = EurocDataset.open(root)
+    rig = StereoRig.from_calibration(ds.cam0, ds.cam1)
+    c = FrontendConfig()
+    fe = StereoFrontend(rig, c)
+    base = {
+        "window": c.klt_window, "max_level": c.klt_max_level, "iterations": c.klt_iterations,
+        "epsilon": c.klt_epsilon, "fb_threshold_px": c.klt_fb_threshold_px,
+        "fb_max_level": c.klt_fb_max_level,
+    }  # fmt: skip
+    trackers = {"defaults": KltTracker(**base)}
+    trackers.update({k: KltTracker(**{**base, **v}) for k, v in KLT_VARIANTS.items()})
+    cpu = dict.fromkeys(trackers, 0.0)
+    flips = dict.fromkeys(trackers, 0)
+    moved: dict[str, list[np.ndarray]] = {k: [] for k in trackers}
+    gt, R_BI = ds.ground_truth, ds.imu.T_BS[:3, :3]
+    prev_stamp, prev, n = None, None, 0
+    for i in range(min(n_frames, len(ds))):
+        f = ds.frame(i)
+        R = None
+        if prev_stamp is not None:
+            bias = np.zeros(3)
+            if gt is not None and gt.gyro_bias is not None:
+                j = min(int(np.searchsorted(gt.stamps_ns, f.stamp_ns)), len(gt) - 1)
+                bias = gt.gyro_bias[j]
+            R = integrate_gyro(f.imu_gyro, f.imu_stamps_ns, prev_stamp, bias, R_BI)
+        prev_stamp = f.stamp_ns
+        prep = fe.prepare(f.left)
+        pts = fe._tracks.pts.copy()
+        if prev is not None and R is not None and len(pts):
+            R_cam = rig.R_B_Lrect.T @ R @ rig.R_B_Lrect
+            guess = predict_with_rotation(pts, rig.K, R_cam, rig.width, rig.height)
+            box_prev = box_means(prev)
+            res = {}
+            for k, t in trackers.items():
+                t.remember(prev, box_prev)
+                c0 = time.thread_time()
+                res[k] = t.track(prev, prep.left_rect, pts, guess, prep.box)
+                cpu[k] += time.thread_time() - c0
+            p0, ok0 = res["defaults"]
+            for k, (p, ok) in res.items():
+                flips[k] += int(np.count_nonzero(ok0 != ok))
+                both = ok0 & ok
+                moved[k].append(np.abs(p[both] - p0[both]).max(axis=1))
+            n += 1
+        fe.process(f.stamp_ns, prep, f.right, R)
+        prev = prep.left_rect
+    rows = []
+    for k in trackers:
+        d = np.concatenate(moved[k]) if moved[k] else np.zeros(1)
+        rows.append({
+            "dataset": root.name, "KLT": k, "frames": str(n),
+            "CPU ms/frame": f"{1e3 * cpu[k] / max(n, 1):.2f}",
+            "tracks kept/lost otherwise": str(flips[k]),
+            "moved px p99 / max": f"{np.percentile(d, 99):.3f} / {d.max():.2f}",
+        })  # fmt: skip
     return rows
 
 
@@ -493,6 +590,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument(
         "--reader", type=int, default=0, metavar="N", help="also the frame-reader table, N images"
     )
+    ap.add_argument(
+        "--klt", type=int, default=0, metavar="N", help="also the KLT-variants table, N frames"
+    )
     ap.add_argument("--work-dir", type=Path, default=Path("/tmp/chimera_vio_speed"))
     ap.add_argument(
         "--modes", nargs="+", choices=list(MODES), default=list(MODES), help="CLI table modes"
@@ -505,6 +605,9 @@ def main(argv: list[str] | None = None) -> int:
     if not args.skip_steps:
         rows = [r for root in args.datasets for r in frontend_steps(root, args.frames)]
         print_table("Frontend per step: thread CPU ms per frame (OpenCV on one thread)", rows)
+    if args.klt:
+        rows = [r for root in args.datasets for r in klt_variants(root, args.klt)]
+        print_table("KLT variants on the default frontend's tracks (OpenCV on one thread)", rows)
     if args.reader:
         rows = [r for root in args.datasets for r in reader_steps(root, args.reader)]
         print_table("Frame reader per image: thread CPU ms (OpenCV on one thread)", rows)
