@@ -298,11 +298,7 @@ def run_cli(root: Path, mode_args: list[str], out: Path, src: Path) -> dict[str,
     duration = float(t["sequence_duration_s"])
     first, last = marks["first frame tracked"], marks["last frame tracked"]
     child = t["stage_seconds"].get("vio_backend_process_cpu")
-    reader = sum(
-        v
-        for k, v in threads.items()
-        if k in ("chimera-imread", "chimera-right-image", "chimera-decode-ahead")
-    )
+    reader = sum(v for k, v in threads.items() if k in ("chimera-imread", "chimera-right-image"))
     return {
         "wall s": f"{wall:.1f}",
         "CPU s": f"{cpu:.1f}",

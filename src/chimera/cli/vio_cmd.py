@@ -28,12 +28,6 @@ InitChoice = Literal["auto", "ground-truth"]
 #: core to spare) keeps OpenCV's default.
 OPENCV_THREADS_THREADED = 1
 
-#: Frames whose left PNGs are decoded in a thread from the moment the dataset is open
-#: (:meth:`~chimera.io.euroc.EurocDataset.decode_ahead`): the start-up (the system's imports,
-#: building it, the first frame's numba kernels) keeps one core busy for about two seconds,
-#: and the decoding (~5 ms a full-size image) fills the other. 150 full-size images are 54 MB.
-DECODE_AHEAD_FRAMES = 150
-
 
 def _load_config(path: Path | None) -> ChimeraConfig:
     """A full ``chimera config dump`` file, or a VIO-only YAML (the ``vio`` section)."""
@@ -96,6 +90,7 @@ def vio(
     from chimera.errors import ConfigError, SolverError
     from chimera.io.euroc import EurocDataset
     from chimera.system.output_folder import OutputFolder
+    from chimera.system.runner import run_system
 
     cfg = _load_config(config)
     out = OutputFolder(output_dir, overwrite, inputs=(dataset, config))  # before any work
@@ -110,9 +105,6 @@ def vio(
     if sequential:
         sc.sequential = True
     ds = EurocDataset.open(dataset)
-    ds.decode_ahead(DECODE_AHEAD_FRAMES)
-    from chimera.system.runner import run_system  # the heavy imports, while images decode
-
     for line in ds.problems:
         console.print(f"[yellow]warning:[/] {line}", highlight=False, soft_wrap=True)
     configure_process(sc)

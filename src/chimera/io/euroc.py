@@ -14,9 +14,7 @@ affected frames skipped.
 from __future__ import annotations
 
 import os
-import threading
 from collections.abc import Callable, Iterator
-from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
@@ -49,18 +47,6 @@ DEFAULT_SYNC_TOLERANCE_NS = 1_000_000
 IMU_GAP_PERIODS = 2.5
 #: Per kind of non-fatal problem, how many individual lines to list before summarizing.
 MAX_LISTED_PROBLEMS = 5
-
-
-#: Held while :meth:`EurocDataset.decode_ahead`'s thread decodes an image, and by a fork until
-#: it is done: the backend's process is forked while images decode, and a child must not
-#: inherit a decoder's locks or buffers halfway through a PNG.
-_DECODE_FORK_GUARD = threading.Lock()
-if hasattr(os, "register_at_fork"):
-    os.register_at_fork(
-        before=_DECODE_FORK_GUARD.acquire,
-        after_in_parent=_DECODE_FORK_GUARD.release,
-        after_in_child=_DECODE_FORK_GUARD.release,
-    )
 
 
 def ns_to_seconds(stamps_ns: np.ndarray | int) -> np.ndarray:
@@ -236,11 +222,6 @@ def load_label_image(path: Path, resolution: tuple[int, int]) -> np.ndarray:
     return img
 
 
-def _decode_ahead(path: Path, resolution: tuple[int, int]) -> np.ndarray:
-    with _DECODE_FORK_GUARD:
-        return load_gray_image(path, resolution)
-
-
 class StereoFrame:
     """One synchronized stereo frame; images load from disk on first access and are cached."""
 
@@ -253,7 +234,6 @@ class StereoFrame:
         imu_stamps_ns: np.ndarray,
         imu_gyro: np.ndarray,
         imu_acc: np.ndarray,
-        left_ahead: Future[np.ndarray] | None = None,
     ):
         self.index = index
         self.stamp_ns = stamp_ns
@@ -265,7 +245,6 @@ class StereoFrame:
         self.imu_acc = imu_acc
         #: what a consumer computed from the images ahead of use (the VIO's rectified left)
         self.prepared: object | None = None
-        self._left_ahead = left_ahead  # the left image being decoded ahead (decode_ahead)
 
     def __repr__(self) -> str:
         n = len(self.imu_stamps_ns)
@@ -273,9 +252,6 @@ class StereoFrame:
 
     @cached_property
     def left(self) -> np.ndarray:
-        if self._left_ahead is not None:  # its errors are the ones loading it here would raise
-            ahead, self._left_ahead = self._left_ahead, None
-            return ahead.result()
         return load_gray_image(self.paths["cam0"], self.resolution)  # type: ignore[arg-type]
 
     @cached_property
@@ -403,8 +379,6 @@ class EurocDataset:
 
         Raises :class:`DataError` listing every fatal problem; non-fatal ones go to ``problems``.
         """
-        self._ahead: dict[int, Future[np.ndarray]] = {}  # frame -> its left image (decode_ahead)
-        self._ahead_lock = threading.Lock()
         self._load(Path(root), sync_tolerance_ns)
 
     @classmethod
@@ -650,36 +624,7 @@ class EurocDataset:
             imu_stamps_ns=self.imu_stamps_ns[lo:hi],
             imu_gyro=self.imu_gyro[lo:hi],
             imu_acc=self.imu_acc[lo:hi],
-            left_ahead=self._take_ahead(k),
         )
-
-    def decode_ahead(self, n_frames: int) -> None:
-        """Start decoding the left images of the first ``n_frames`` frames in a thread of its
-        own. A command calls this as soon as the dataset is open: PNG decoding releases the
-        GIL, so it runs on the core that the command's start-up (imports, building the system,
-        the first frame) leaves idle, and those frames cost the run less. :meth:`frame` hands
-        each image over once (the dataset keeps it no longer); one not started by the time its
-        frame is asked for is left to the frame to decode as usual."""
-        pool = ThreadPoolExecutor(1, thread_name_prefix="chimera-decode-ahead")
-        res = self.cam0.resolution
-        with self._ahead_lock:
-            for k, path in enumerate(self._paths["cam0"][: max(n_frames, 0)]):
-                if path is not None:
-                    self._ahead[k] = pool.submit(_decode_ahead, path, res)
-        pool.shutdown(wait=False)  # the thread ends after the last image
-
-    def _take_ahead(self, k: int) -> Future[np.ndarray] | None:
-        """Frame ``k``'s image from :meth:`decode_ahead`, if started; frames before ``k`` that
-        were never asked for are dropped (not decoded, or their images let go)."""
-        with self._ahead_lock:
-            if not self._ahead:
-                return None
-            for j in [j for j in self._ahead if j < k]:
-                self._ahead.pop(j).cancel()
-            ahead = self._ahead.pop(k, None)
-        if ahead is None or ahead.cancel():  # not started yet: the frame decodes it itself
-            return None
-        return ahead
 
     def __getitem__(self, k: int) -> StereoFrame:
         return self.frame(k)
