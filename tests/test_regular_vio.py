@@ -312,3 +312,53 @@ def test_a_landmark_the_estimate_puts_off_its_plane_is_released() -> None:
         smoother.update(gtsam.NonlinearFactorGraph(), gtsam.Values(), {}, strategy._drop_slots)
         factors = smoother.getFactors()
         assert [i for i in range(10) if not factors.exists(slots[i])] == released
+
+
+def test_an_explicit_landmark_keeps_its_left_only_observations() -> None:
+    """With ``mono_observations`` a left-only view (no right match) of an explicit landmark
+    becomes a projection factor whose residual is the left pinhole reprojection error
+    (independent projection); without it the view is dropped, as before."""
+    from types import SimpleNamespace
+
+    from gtsam.symbol_shorthand import L, X
+
+    from chimera.core.geometry import so3_exp
+    from chimera.vio.backend import BackendStats
+    from chimera.vio.config import BackendConfig
+    from chimera.vio.regular_factors import RegularFactors
+    from chimera.vio.vision_factors import SmootherUpdate, Track
+
+    f, c, b = 300.0, 200.0, 0.11
+    T_B_C = np.eye(4)
+    T_B_C[:3, :3] = so3_exp(np.array([0.1, -0.2, 0.05]))
+    T_B_C[:3, 3] = [0.05, -0.02, 0.01]
+    cam = SimpleNamespace(fx=f, fy=f, cx=c, cy=c, baseline=b, T_B_Lrect=T_B_C)
+    T_wc = np.eye(4)
+    T_wc[:3, :3] = so3_exp(np.array([0.02, 0.05, -0.03]))
+    T_wc[:3, 3] = [0.4, -0.1, 0.2]
+    p = np.array([0.6, 0.3, 3.5])
+    m = _stereo(T_wc, p, f, c, b)
+    m[1] = np.nan
+    body = T_wc @ np.linalg.inv(T_B_C)
+    for mono, added in ((True, 1), (False, 0)):
+        cfg = BackendConfig(regularities=True)
+        cfg.regularity.mono_observations = mono
+        strategy = RegularFactors(cam, cfg, BackendStats())
+        est = gtsam.Values()
+        est.insert(L(0), p)
+        tr = Track(var=0, last_kf=0)
+        u = SmootherUpdate()
+        strategy._observe_explicit(u, 1, 7, tr, m, T_wc, est)
+        assert u.graph.size() == added
+        if not added:
+            continue
+        assert tr.last_kf == 1 and strategy._explicit_obs[7] == 1
+        v = gtsam.Values()
+        v.insert(X(1), gtsam.Pose3(body))
+        moved = p + np.array([0.03, -0.02, 0.1])
+        v.insert(L(0), moved)
+        expect = (_stereo(T_wc, moved, f, c, b) - m)[[0, 2]]
+        err = u.graph.at(0).unwhitenedError(v)
+        np.testing.assert_allclose(err, expect, atol=1e-9)
+        v.update(L(0), p)
+        np.testing.assert_allclose(u.graph.at(0).unwhitenedError(v), 0.0, atol=1e-9)

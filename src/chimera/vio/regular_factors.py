@@ -92,6 +92,11 @@ class RegularFactors(SmartStereoFactors):
             huber(rc.point_plane_huber_k),
             gtsam.noiseModel.Isotropic.Sigma(1, rc.point_plane_sigma_m),
         )
+        self._mono_noise = gtsam.noiseModel.Robust.Create(
+            huber(config.projection_huber_k),
+            gtsam.noiseModel.Isotropic.Sigma(2, config.smart_noise_sigma_px),
+        )
+        self._K_mono = gtsam.Cal3_S2(camera.fx, camera.fy, 0.0, camera.cx, camera.cy)
         n_sig, d_sig = rc.plane_prior_normal_sigma, rc.plane_prior_distance_sigma
         self._prior_noise = gtsam.noiseModel.Diagonal.Sigmas(np.array([n_sig, n_sig, d_sig]))
         self.counts: dict[str, int] = {
@@ -159,9 +164,13 @@ class RegularFactors(SmartStereoFactors):
         T_wc: np.ndarray,
         est: gtsam.Values,
     ) -> None:
-        """One stereo factor on explicit landmark ``tr.var``, gated on its current estimate."""
+        """One stereo (or, ``mono_observations``, left-only) factor on explicit landmark
+        ``tr.var``, gated on its current estimate."""
         assert tr.var is not None
-        if not np.all(np.isfinite(m)) or tr.last_kf == k:
+        mono = not np.isfinite(m[1])
+        if not np.all(np.isfinite(m[[0, 2]])) or tr.last_kf == k:
+            return
+        if mono and not self.rcfg.mono_observations:
             return
         fx, fy, cx, cy, b = self.camera
         pc = T_wc[:3, :3].T @ (est.atPoint3(L(tr.var)) - T_wc[:3, 3])
@@ -171,19 +180,23 @@ class RegularFactors(SmartStereoFactors):
         pred = np.array(
             [fx * pc[0] / pc[2] + cx, fx * (pc[0] - b) / pc[2] + cx, fy * pc[1] / pc[2] + cy]
         )
-        if np.linalg.norm(pred - m) > self.cfg.max_reprojection_error_px:
+        rows = [0, 2] if mono else [0, 1, 2]
+        if np.linalg.norm(pred[rows] - m[rows]) > self.cfg.max_reprojection_error_px:
             self.stats.rejected_observations += 1
             return
-        u.graph.add(
-            gtsam.GenericStereoFactor3D(
-                gtsam.StereoPoint2(m[0], m[1], m[2]),
-                self._stereo_noise,
-                X(k),
-                L(tr.var),
-                self.K,
-                self.body_P_cam,
+        if mono:
+            u.graph.add(self._mono_factor(m, k, tr.var))
+        else:
+            u.graph.add(
+                gtsam.GenericStereoFactor3D(
+                    gtsam.StereoPoint2(m[0], m[1], m[2]),
+                    self._stereo_noise,
+                    X(k),
+                    L(tr.var),
+                    self.K,
+                    self.body_P_cam,
+                )
             )
-        )
         u.stamps[L(tr.var)] = float(k)
         tr.last_kf = k
         self._explicit_obs[lid] = self._explicit_obs.get(lid, 0) + 1
@@ -192,6 +205,13 @@ class RegularFactors(SmartStereoFactors):
                 u.stamps[P(tr.plane)] = float(k)  # the plane lives while its landmarks do
             else:
                 tr.plane = None
+
+    def _mono_factor(self, m: np.ndarray, k: int, var: int) -> gtsam.NonlinearFactor:
+        """Keyframe ``k``'s left-only observation ``m`` (uL, NaN, v) of explicit landmark
+        ``var``: a smart factor uses such views, so dropping them lost information."""
+        return gtsam.GenericProjectionFactorCal3_S2(
+            gtsam.Point2(m[0], m[2]), self._mono_noise, X(k), L(var), self._K_mono, self.body_P_cam
+        )
 
     def _convert(self, u: SmootherUpdate, k: int, est: gtsam.Values) -> list[int]:
         """Landmarks on tracked planes leave their smart factors for explicit landmarks held to
@@ -239,13 +259,15 @@ class RegularFactors(SmartStereoFactors):
                 var = self._landmark_counter
                 u.values.insert(L(var), p)
                 u.stamps[L(var)] = float(k)
-                for kk, sp, ok in zip(tr.kfs, tr.sps, stereo, strict=True):
+                for kk, sp, m, ok in zip(tr.kfs, tr.sps, tr.meas, stereo, strict=True):
                     if ok:
                         u.graph.add(
                             gtsam.GenericStereoFactor3D(
                                 sp, self._stereo_noise, X(kk), L(var), self.K, self.body_P_cam
                             )
                         )
+                    elif rc.mono_observations:
+                        u.graph.add(self._mono_factor(m, kk, var))
                 self._plane_factor_pos.append((u.graph.size(), lid))
                 u.graph.add(point_plane_factor(self._plane_noise, P(pv), L(var)))
                 self._explicit_obs[lid] = len(tr.kfs)
