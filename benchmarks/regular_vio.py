@@ -3,17 +3,19 @@
 Usage::
 
     .venv/bin/python benchmarks/regular_vio.py [--work DIR] [--duration 10] [--scale 0.5]
-        [--cases room:86000 room:86000:difficult semireal:room:86003 ...] [--json out.json]
+        [--cases room:87000 room:87000:difficult semireal:room:87003 ...] [--json out.json]
         [--variant NAME=backend.regularity.KEY=VALUE[,KEY=VALUE] ...]
 
 Each case is ``scene:seed[:impairment]`` (``difficult`` = ``chimera synth --impair difficult``)
 or ``semireal:scene:seed`` (the scene rendered along the real V1_02 EuRoC motion with its real
 IMU, ``../shared/data/euroc_extras``, the whole 39 s unless ``--semireal-duration``; skipped
-when absent). The default cases are session 5's fresh seeds 86000-86004: the settings were
+when absent). The default cases are session 6's fresh seeds 87000-87004: the settings were
 tuned on room seed 21, the oracle room (4242), seed 9133 (session 2), 9161-9163 (session 3),
 session 4's rooms 9151 / 9152 ``difficult``, warehouse 9153 and semi-real 9156 / 9157 (fresh
 then: 8550-8554) and, session 5, rooms 9101-9105 (9101 / 9103 also ``difficult``), warehouse
-9106 (clean and ``difficult``) and semi-real 9107 (20 s). Every run of a case uses
+9106 (clean and ``difficult``) and semi-real 9107 (20 s), and, session 6, rooms 9301-9304
+(9301 / 9302 also ``difficult``), warehouses 9305-9307 (9305 also ``difficult``) and
+semi-real 9308 (session 5's fresh seeds were 86000-86004). Every run of a case uses
 the same dataset, the default configuration (auto initialization) and one thread (the
 sequential, deterministic order). Each ``--variant`` is one more regularities-on run with
 those overrides of the VIO config (``backend.regularities=false`` makes it an off run: a
@@ -50,14 +52,14 @@ from chimera.vio.stereo_vio import State, StereoVio
 
 EXTRAS = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "euroc_extras"
 DEFAULT_CASES = [
-    "room:86000",
-    "room:86000:difficult",
-    "room:86002",
-    "room:86002:difficult",
-    "warehouse:86001",
-    "warehouse:86001:difficult",
-    "semireal:room:86003",
-    "semireal:room:86004",
+    "room:87000",
+    "room:87000:difficult",
+    "room:87002",
+    "room:87002:difficult",
+    "warehouse:87001",
+    "warehouse:87001:difficult",
+    "semireal:room:87003",
+    "semireal:room:87004",
 ]
 
 
