@@ -134,11 +134,11 @@ class RegularityConfig(Section):
         "from its plane loses its point-on-plane factor (0: never; tuned on seeds 9151-9157)",
     )
     mono_observations: bool = Field(
-        True,
+        False,
         description="explicit landmarks keep their left-only observations (no right match: "
-        "far points, the stereo edge check) as projection factors, as their smart factors did "
-        "(False, the earlier code, dropped them: worse on 12 of 14 tuning cases, seeds "
-        "9103/9104/9107, 9301-9308)",
+        "far points, the stereo edge check) as projection factors, as their smart factors do "
+        "(better on 12 of 14 tuning cases, seeds 9103/9104/9107, 9301-9308, but worse on 6 "
+        "of 8 fresh ones, 87000-87004: off by default)",
     )
     point_plane_huber_k: float = Field(1.345, gt=0.0, description="in sigmas")
     plane_prior_normal_sigma: float = Field(0.1, gt=0.0, description="rad, at creation")
