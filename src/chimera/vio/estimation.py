@@ -178,16 +178,7 @@ class EstimationStep:
         meas = np.asarray(out.stereo_meas, dtype=float)
         c = self.config.backend
         if c.stereo_edge_check and out.left_rect is not None and out.right_rect is not None:
-            edge = depth_edge_mask(
-                out.left_rect,
-                out.right_rect,
-                meas,
-                search_px=c.stereo_edge_search_px,
-                jump_px=c.stereo_edge_jump_px,
-                jump_rel=c.stereo_edge_jump_rel,
-                min_ncc=c.stereo_edge_min_ncc,
-                min_std=c.stereo_edge_min_std,
-            )
+            edge = depth_edge_mask(out.left_rect, out.right_rect, meas, c)
             if edge.any():
                 meas = meas.copy()
                 meas[edge, 1] = np.nan

@@ -6,14 +6,17 @@ track says (tuning warehouse 9310, against depth0: disparity +0.48 px on average
 changes within 3 px of the corner, +0.01 px elsewhere). The smoother then reconciles "near by
 stereo, far by parallax" by shrinking the translation: every warehouse came out 0.4-1.6 % too
 small. Each half (left, right, top, bottom) of the patch around the left corner is matched on
-its own around the found disparity; halves that prefer disparities more than ``jump_px`` apart,
-or a textured half that matches nowhere near it, mark the observation, whose right-image
-measurement the backend then drops (the left one stays, a bearing).
+its own around the found disparity; halves that prefer disparities more than
+``vio.backend.stereo_edge_jump_px`` apart, or a textured half that matches nowhere near it, mark
+the observation, whose right-image measurement the backend then drops (the left one stays, a
+bearing). The thresholds are read from ``BackendConfig`` only, so tests and runs agree.
 """
 
 from __future__ import annotations
 
 import numpy as np
+
+from chimera.vio.config import BackendConfig
 
 
 def _rows(img: np.ndarray, x0: np.ndarray, y: np.ndarray, hh: int, width: int) -> np.ndarray:
@@ -29,18 +32,23 @@ def depth_edge_mask(
     left: np.ndarray | None,
     right: np.ndarray | None,
     meas: np.ndarray,
+    config: BackendConfig | None = None,
     half_width: int = 7,
     half_height: int = 3,
-    search_px: int = 3,
-    jump_px: float = 0.3,
-    jump_rel: float = 0.0,
-    min_ncc: float = 0.7,
-    min_std: float = 3.0,
 ) -> np.ndarray:
     """True for the rows of ``meas`` (rectified (uL, uR, v)) whose stereo patch straddles a
-    depth edge: halves apart by more than ``jump_px`` and ``jump_rel`` x the disparity, or a
-    textured half matching below ``min_ncc`` within +-``search_px``. Rows without a right
-    measurement, or without images, are False."""
+    depth edge: halves apart by more than ``stereo_edge_jump_px`` and ``stereo_edge_jump_rel`` x
+    the disparity, or a textured half matching below ``stereo_edge_min_ncc`` within
+    +-``stereo_edge_search_px`` (the keys of ``config``, default ``BackendConfig()``: the
+    thresholds have one source, the config). Rows without a right measurement, or without
+    images, are False."""
+    cfg = config or BackendConfig()
+    s, jump_px, jump_rel = (
+        cfg.stereo_edge_search_px,
+        cfg.stereo_edge_jump_px,
+        cfg.stereo_edge_jump_rel,
+    )
+    min_ncc, min_std = cfg.stereo_edge_min_ncc, cfg.stereo_edge_min_std
     meas = np.asarray(meas, dtype=float)
     out = np.zeros(len(meas), dtype=bool)
     if left is None or right is None or len(meas) == 0:
@@ -48,7 +56,7 @@ def depth_edge_mask(
     idx = np.flatnonzero(np.isfinite(meas[:, 1]) & np.isfinite(meas[:, 0]))
     if len(idx) == 0:
         return out
-    hw, hh, s = half_width, half_height, search_px
+    hw, hh = half_width, half_height
     n = len(idx)
     uL, uR = meas[idx, 0], meas[idx, 1]
     y = np.rint(meas[idx, 2]).astype(np.intp)  # rectified: the same row in both images
