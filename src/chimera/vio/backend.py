@@ -68,6 +68,7 @@ class BackendStats:
     stationary_keyframes: int = 0
     rejected_observations: int = 0
     convergence_updates: int = 0  # iterations added until the newest state stopped moving
+    reupdates: int = 0  # updates run again without the observations the outlier check rejected
     active_vision_factors: int = 0
     max_active_vision_factors: int = 0
     failure_reasons: list[str] = field(default_factory=list)
@@ -84,6 +85,7 @@ class BackendStats:
             "stationary_keyframes": self.stationary_keyframes,
             "rejected_observations": self.rejected_observations,
             "convergence_updates": self.convergence_updates,
+            "reupdates": self.reupdates,
             "max_active_vision_factors": self.max_active_vision_factors,
             "failure_reasons": list(self.failure_reasons),
         }
@@ -190,8 +192,11 @@ class VioBackend:
         self.stats.keyframes += 1
         k_before = self._k
         try:
+            rejected = self.stats.rejected_observations
             self._update(kf, pim, guess)
             self._read_estimate(kf.stamp_ns)
+            if self.cfg.reupdate_after_rejection and self.stats.rejected_observations > rejected:
+                self._reupdate(kf.stamp_ns)
             if self._diverged(self.latest):
                 self.stats.divergences += 1
                 raise RuntimeError("estimate diverged")
@@ -308,6 +313,21 @@ class VioBackend:
         self._k = k
         self._oldest = max(self._oldest, k - self.cfg.lag_keyframes)
         self._vision.after_update(new_idx, k)
+
+    def _reupdate(self, stamp_ns: int) -> None:
+        """Apply the outlier check's rejections at once: one more update with the rebuilt
+        factors, so the keyframe's published estimate is not the one the outliers pulled."""
+        assert self._smoother is not None
+        u = SmootherUpdate()
+        remove = self._vision.refresh(u)
+        if not remove and u.graph.size() == 0:
+            return
+        self._validate_keys(u)
+        self._smoother.update(u.graph, u.values, u.stamps, remove)
+        new_idx = list(self._smoother.getISAM2Result().getNewFactorsIndices())
+        self._vision.after_update(new_idx, self._k)
+        self.stats.reupdates += 1
+        self._read_estimate(stamp_ns)
 
     def _converge(self, k: int, before: np.ndarray) -> None:
         """More iterations while the newest position still moves by more than

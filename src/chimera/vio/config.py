@@ -192,11 +192,23 @@ class BackendConfig(Section):
     rank_tolerance: float = Field(1.0, gt=0.0)
     landmark_distance_threshold_m: float = Field(25.0, gt=0.0)
     dynamic_outlier_threshold_px: float = Field(
-        8.0, gt=0.0, description="GTSAM's own rejection: max reprojection error of a track"
+        8.0,
+        gt=0.0,
+        description="GTSAM's own rejection: a track whose triangulation leaves any observation "
+        "this far off adds nothing until it is triangulated again (4, with "
+        "reupdate_after_rejection: ATE -13 % in sum over 19 tuning sequences, but fresh "
+        "semi-real 87101 1.94 -> 2.57 cm)",
     )
     retriangulation_threshold: float = Field(1e-3, gt=0.0)
     max_reprojection_error_px: float = Field(
         4.0, gt=0.0, description="our check after each update: observations above are dropped"
+    )
+    reupdate_after_rejection: bool = Field(
+        False,
+        description="after the outlier check rejects observations, update the smoother once "
+        "more without them before publishing the keyframe's estimate (off: see "
+        "dynamic_outlier_threshold_px; with the 8 px gate a pulled first estimate can make it "
+        "reject good observations in cascade)",
     )
     min_disparity_px: float = Field(0.5, ge=0.0, description="projection mode: nearer points only")
     # stationary periods (frontend LOW_DISPARITY)

@@ -155,6 +155,12 @@ class VisionFactors(ABC):
             return []
         return self._add(u, k, kf, guess)
 
+    def refresh(self, u: SmootherUpdate) -> list[int]:
+        """Rebuild the factors whose observations the outlier check changed into ``u``; the
+        slots of the factors they replace (none here: only smart factors are rebuilt)."""
+        self._pending_slots = []
+        return []
+
     def after_update(self, new_idx: list[int], k: int) -> None:
         """Record the slots of the factors just added (``new_idx``: the update's indices)."""
         for pos, lid in self._pending_slots:
@@ -245,6 +251,10 @@ class SmartStereoFactors(VisionFactors):
         meas = np.asarray(kf.stereo_meas, dtype=float)
         for lid, m in zip(kf.landmark_ids.tolist(), meas, strict=True):
             self._observe(lid, k, m)
+        return self._rebuild(u.graph)
+
+    def refresh(self, u: SmootherUpdate) -> list[int]:
+        self._pending_slots = []
         return self._rebuild(u.graph)
 
     def _observe(self, lid: int, k: int, m: np.ndarray) -> None:
