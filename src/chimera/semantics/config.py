@@ -92,6 +92,14 @@ class MappingConfig(Section):
         "and 296/175 -> 272/105; fresh rooms 86200-86203 mIoU +0.000..+0.009, but on fresh "
         "warehouse 86204 (stereo) it kept a phantom ceiling island: 0.762 -> 0.653, so off.",
     )
+    mesh_min_class_vertices: int = Field(
+        50,
+        ge=0,
+        description="The final mesh relabels a class holding fewer vertices than this in all "
+        "(a phantom: a stereo fragment with a confused label; 50 vertices is about 0.1 m^2 at "
+        "5 cm voxels) to its neighbours' labels, void where it has none (tuning room 9302, GT "
+        "poses, stereo: a 31-vertex pillar, mIoU 0.810 -> 0.912; 0 = off).",
+    )
     label_confidence_base: float = Field(
         0.65,
         ge=0.0,
@@ -287,6 +295,16 @@ class MappingConfig(Section):
     )  # fmt: skip
     stereo_fill_max_step_px: float = Field(
         0.5, ge=0.0, description="Largest disparity difference of a filled gap's two ends [px]."
+    )
+    stereo_rectify_alpha: float = Field(
+        0.5,
+        ge=0.0,
+        le=1.0,
+        description="cv2.stereoRectify's alpha: 0 crops the rectified image to valid pixels, "
+        "1 keeps every source pixel at a shorter focal length (EuRoC cam0: 0 sees 78 % of the "
+        "raw image at f 436 px, 0.5 93 % at 375 px, 1 all at 313 px, same image size). Tuning "
+        "rooms 9301 / 9302, GT poses: 0 -> 0.5 seen surface 80.5 / 80.1 -> 85.6 / 81.7 %, RMSE "
+        "3.34 / 3.37 -> 3.35 / 3.40 cm; 1: 9302 82.1 %, RMSE 7.15 cm (the distorted corners).",
     )
     stereo_denoise_sigma: float | None = Field(
         None, ge=0.0, description="Gaussian pre-smoothing of both images [px] (null: by noise)."

@@ -82,7 +82,7 @@ class StereoDepth:
         R1, R2, P1, P2, *_ = cv2.stereoRectify(
             cam0.K, d0, cam1.K, d1, (w, h), np.ascontiguousarray(T_c1_c0[:3, :3]),
             np.ascontiguousarray(T_c1_c0[:3, 3:4]),
-            flags=cv2.CALIB_ZERO_DISPARITY, alpha=0,
+            flags=cv2.CALIB_ZERO_DISPARITY, alpha=config.stereo_rectify_alpha,
         )  # fmt: skip
         self._map0 = cv2.initUndistortRectifyMap(cam0.K, d0, R1, P1, (w, h), cv2.CV_32FC1)
         self._map1 = cv2.initUndistortRectifyMap(cam1.K, d1, R2, P2, (w, h), cv2.CV_32FC1)
