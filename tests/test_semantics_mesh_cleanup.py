@@ -107,37 +107,3 @@ def test_a_labelled_depth_outlier_leaves_no_labelled_fragment() -> None:
     assert np.all(np.abs(out.vertices[:, 2]) < 0.1)
     assert len(out.vertices) == int(on_floor.sum())
     assert np.all(out.labels == 1)
-
-
-def test_a_class_with_few_vertices_in_all_is_relabelled_or_void() -> None:
-    n = 20
-    v, f = _grid_mesh(n, (0.0, 0.0, 0.0))
-    labels = np.ones(n * n, np.uint8)
-    prob = np.full(n * n, 0.8, np.float32)
-    grid = np.arange(n * n).reshape(n, n)
-    patch = grid[4:9, 4:9].ravel()  # 25 vertices of class 2 on the floor: a phantom
-    labels[patch], prob[patch] = 2, 0.3
-    big = grid[10:20, 10:20].ravel()  # 100 vertices of class 4: a real object
-    labels[big], prob[big] = 4, 0.9
-    fv, ff = _grid_mesh(5, (5.0, 5.0, 1.0))  # a free-floating 25-vertex fragment of class 5
-    verts = np.concatenate([v, fv])
-    faces = np.concatenate([f, ff + n * n])
-    lab = np.concatenate([labels, np.full(25, 5, np.uint8)])
-    pr = np.concatenate([prob, np.full(25, 0.5, np.float32)])
-    mesh = Mesh(verts, faces, np.zeros(len(verts), np.float32), lab, pr)
-
-    # islands of 25 are above the island rule's 20: only the class rule removes them
-    kept = clean_mesh(mesh, 15, 20)
-    assert set(np.unique(kept.labels).tolist()) == {1, 2, 4, 5}
-    out = clean_mesh(mesh, 15, 20, min_class_vertices=50)
-    assert len(out.vertices) == len(verts)  # the surface stays
-    assert np.all(out.labels[patch] == 1)  # spread inwards from the floor around it
-    np.testing.assert_allclose(out.label_prob[patch], 0.8, rtol=1e-6)
-    assert np.all(out.labels[big] == 4)  # 100 vertices: kept
-    assert np.all(out.labels[n * n :] == 0) and np.all(out.label_prob[n * n :] == 0)
-    assert set(np.unique(out.labels).tolist()) == {0, 1, 4}
-    # the bound counts the whole class: two 25-vertex patches of one class are 50, kept
-    lab2 = lab.copy()
-    lab2[n * n :] = 2
-    both = clean_mesh(Mesh(verts, faces, mesh.intensity, lab2, pr), 15, 20, min_class_vertices=50)
-    np.testing.assert_array_equal(both.labels, lab2)

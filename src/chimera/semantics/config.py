@@ -92,14 +92,6 @@ class MappingConfig(Section):
         "and 296/175 -> 272/105; fresh rooms 86200-86203 mIoU +0.000..+0.009, but on fresh "
         "warehouse 86204 (stereo) it kept a phantom ceiling island: 0.762 -> 0.653, so off.",
     )
-    mesh_min_class_vertices: int = Field(
-        50,
-        ge=0,
-        description="The final mesh relabels a class holding fewer vertices than this in all "
-        "(a phantom: a stereo fragment with a confused label; 50 vertices is about 0.1 m^2 at "
-        "5 cm voxels) to its neighbours' labels, void where it has none (tuning room 9302, GT "
-        "poses, stereo: a 31-vertex pillar, mIoU 0.810 -> 0.912; 0 = off).",
-    )
     label_confidence_base: float = Field(
         0.65,
         ge=0.0,

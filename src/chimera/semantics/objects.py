@@ -151,7 +151,6 @@ def clean_mesh(
     min_island_vertices: int,
     confidence_base: float = 0.0,
     island_keep_ratio: float = 0.0,
-    min_class_vertices: int = 0,
 ) -> Mesh:
     """The mesh without its pieces of fewer than ``min_component_vertices`` vertices, with
     each label island (same-label vertices joined by edges) of fewer than
@@ -179,14 +178,7 @@ def clean_mesh(
     saw keeps a nearly uniform posterior although its top class is right most of the time (the
     vertices at 0.1-0.2 were right 75-87 % of the time on those rooms): the affine map with a
     base of 0.65 brings the label ECE from 0.08-0.11 (stereo) / 0.056 (depth0) to 0.02-0.03 /
-    0.01 there.
-
-    A class with fewer than ``min_class_vertices`` vertices in the whole (kept) mesh is no
-    object the map rebuilt but a phantom, usually a free-floating stereo fragment carrying a
-    confused label (tuning room 9302, GT poses, stereo: 31 pillar vertices, the room's pillar
-    unseen, scored IoU 0: mIoU 0.810 -> 0.912 without them): its vertices take the label most
-    of their labelled neighbours have, spreading inwards, and those with none become void
-    (surface without a label)."""
+    0.01 there."""
     n = len(mesh.vertices)
     if n == 0 or len(mesh.faces) == 0:
         return mesh
@@ -224,8 +216,6 @@ def clean_mesh(
     if min_component_vertices > 1:
         comp = _components(n, e)
         keep = np.bincount(comp)[comp] >= min_component_vertices
-    if min_class_vertices > 1:
-        labels, prob = _relabel_rare_classes(labels, prob, e, keep, min_class_vertices)
     if confidence_base > 0.0:
         prob = np.where(labels != 0, confidence_base + (1.0 - confidence_base) * prob, prob)
         prob = prob.astype(np.float32)
@@ -238,40 +228,6 @@ def clean_mesh(
         mesh, vertices=mesh.vertices[keep], faces=faces, intensity=mesh.intensity[keep],
         labels=labels[keep], label_prob=prob[keep],
     )  # fmt: skip
-
-
-def _relabel_rare_classes(
-    labels: np.ndarray, prob: np.ndarray, e: np.ndarray, keep: np.ndarray, min_vertices: int
-) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`clean_mesh`'s rare-class rule on the ``keep`` vertices (edges ``e``)."""
-    lab = labels.astype(np.int64)
-    count = np.bincount(lab[keep], minlength=256)
-    rare = (count > 0) & (count < min_vertices)
-    rare[0] = False
-    if not rare.any():
-        return labels, prob
-    prob = prob.copy()
-    a = np.concatenate([e[:, 0], e[:, 1]])
-    b = np.concatenate([e[:, 1], e[:, 0]])
-    todo = rare[lab]
-    while todo.any():
-        m = todo[a] & ~todo[b] & (lab[b] != 0)
-        if not m.any():
-            break
-        # each rare vertex on the front takes the label most of its settled neighbours have
-        key = a[m] * 256 + lab[b[m]]
-        keys, inv, votes = np.unique(key, return_inverse=True, return_counts=True)
-        p_sum = np.bincount(inv, weights=prob[b[m]], minlength=len(keys))
-        vert = keys // 256
-        best = np.lexsort((-votes, vert))
-        first = best[np.r_[True, vert[best][1:] != vert[best][:-1]]]
-        v = vert[first]
-        lab[v] = keys[first] % 256
-        prob[v] = p_sum[first] / votes[first]
-        todo[v] = False
-    lab[todo] = 0
-    prob[todo] = 0.0
-    return lab.astype(labels.dtype), prob.astype(np.float32)
 
 
 def attach_poses(
