@@ -288,6 +288,16 @@ class MappingConfig(Section):
     stereo_fill_max_step_px: float = Field(
         0.5, ge=0.0, description="Largest disparity difference of a filled gap's two ends [px]."
     )
+    stereo_rectify_alpha: float = Field(
+        0.5,
+        ge=0.0,
+        le=1.0,
+        description="cv2.stereoRectify's alpha: 0 crops the rectified image to valid pixels, "
+        "1 keeps every source pixel at a shorter focal length (EuRoC cam0: 0 sees 78 % of the "
+        "raw image at f 436 px, 0.5 93 % at 375 px, 1 all at 313 px, same image size). Tuning "
+        "rooms 9301 / 9302, GT poses: 0 -> 0.5 seen surface 80.5 / 80.1 -> 85.6 / 81.7 %, RMSE "
+        "3.34 / 3.37 -> 3.35 / 3.40 cm; 1: 9302 82.1 %, RMSE 7.15 cm (the distorted corners).",
+    )
     stereo_denoise_sigma: float | None = Field(
         None, ge=0.0, description="Gaussian pre-smoothing of both images [px] (null: by noise)."
     )
