@@ -66,10 +66,23 @@ MODES = {
 
 
 # ---------------------------------------------------------------------------- frontend steps
+def _gyro_rotation(f: Any, prev_stamp: int | None, gt: Any, R_BI: np.ndarray) -> np.ndarray | None:
+    """The rotation since the previous frame from the gyro (bias from the ground truth where it
+    has one), as the VIO hands it to the frontend; None for the first frame."""
+    from chimera.core.geometry import integrate_gyro
+
+    if prev_stamp is None:
+        return None
+    bias = np.zeros(3)
+    if gt is not None and gt.gyro_bias is not None:
+        j = min(int(np.searchsorted(gt.stamps_ns, f.stamp_ns)), len(gt) - 1)
+        bias = gt.gyro_bias[j]
+    return integrate_gyro(f.imu_gyro, f.imu_stamps_ns, prev_stamp, bias, R_BI)
+
+
 def frontend_steps(root: Path, n_frames: int) -> list[dict[str, str]]:
     import cv2
 
-    from chimera.core.geometry import integrate_gyro
     from chimera.io.euroc import EurocDataset
     from chimera.vio.camera import StereoRig
     from chimera.vio.config import FrontendConfig
@@ -94,13 +107,7 @@ def frontend_steps(root: Path, n_frames: int) -> list[dict[str, str]]:
     for i in range(n):
         f = ds.frame(i)
         left, right = f.left, f.right
-        R = None
-        if prev is not None:
-            bias = np.zeros(3)
-            if gt is not None and gt.gyro_bias is not None:
-                j = min(int(np.searchsorted(gt.stamps_ns, f.stamp_ns)), len(gt) - 1)
-                bias = gt.gyro_bias[j]
-            R = integrate_gyro(f.imu_gyro, f.imu_stamps_ns, prev, bias, R_BI)
+        R = _gyro_rotation(f, prev, gt, R_BI)
         prev = f.stamp_ns
         for k, fe in fes.items():
             c0 = time.thread_time()
@@ -149,7 +156,6 @@ def klt_variants(root: Path, n_frames: int) -> list[dict[str, str]]:
     differences of the tracks both keep."""
     import cv2
 
-    from chimera.core.geometry import integrate_gyro
     from chimera.io.euroc import EurocDataset
     from chimera.vio.camera import StereoRig
     from chimera.vio.config import FrontendConfig
@@ -175,13 +181,7 @@ def klt_variants(root: Path, n_frames: int) -> list[dict[str, str]]:
     prev_stamp, prev, n = None, None, 0
     for i in range(min(n_frames, len(ds))):
         f = ds.frame(i)
-        R = None
-        if prev_stamp is not None:
-            bias = np.zeros(3)
-            if gt is not None and gt.gyro_bias is not None:
-                j = min(int(np.searchsorted(gt.stamps_ns, f.stamp_ns)), len(gt) - 1)
-                bias = gt.gyro_bias[j]
-            R = integrate_gyro(f.imu_gyro, f.imu_stamps_ns, prev_stamp, bias, R_BI)
+        R = _gyro_rotation(f, prev_stamp, gt, R_BI)
         prev_stamp = f.stamp_ns
         prep = fe.prepare(f.left)
         pts = fe._tracks.pts.copy()
